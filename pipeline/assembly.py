@@ -1,0 +1,194 @@
+"""System matrices: the full assembled ring (eqs. 22-30) and its cyclic-symmetry reduction.
+
+Blade k (0-based) is in packet k // m. A spring κ at ξ_c between blades k and k+1 adds the
+μ×μ block K^C = κ φ(ξ_c) φ(ξ_c)ᵀ to both diagonal blocks and −K^C to the blocks (k, k+1),
+(k+1, k). Disc springs tie every pair (k, (k+1) mod n); shroud springs tie (k, k+1) only
+inside a packet (k % m != m−1).
+
+Cyclic reduction (MODEL.md). With whitened blade coordinates (M = I, see
+:func:`whiten`) the stiffness of one packet is K_0 (d×d, d = mμ) and the coupling to the
+next packet is K_1 (only −D between its last blade and the next packet's first,
+D = β_D φ_D φ_Dᵀ). Harmonic h has K_h = K_0 + z K_1 + z̄ K_1ᵀ, z = e^{iθ}, θ = 2πh/n_p.
+
+K_h is centro-Hermitian: with J the blade-reversal (j ↔ m−1−j), J K_h J = conj(K_h). So
+U = (I + iJ)/√2 makes it real: Uᴴ K_h U = Re K_h + J Im K_h, that is
+
+    R_h = K_0 − cos θ · D (E_{m−1,0} + E_{0,m−1}) − sin θ · D (E_{00} − E_{m−1,m−1}),
+
+a real symmetric d×d problem with the eigenvalues of K_h. For θ = 0 and π, R_h also
+commutes with J and splits into mirror-symmetric and antisymmetric halves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.blade import BladeMatrices
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def spring_block(stiffness: FloatArray, at: FloatArray) -> FloatArray:
+    """κ φ(ξ_c) φ(ξ_c)ᵀ: stiffness (B,), at (B, μ) -> (B, μ, μ)."""
+    return stiffness[:, None, None] * at[:, :, None] * at[:, None, :]
+
+
+@dataclass(frozen=True)
+class BladeSystem:
+    """Per-design ingredients of the assembled system, in whitened coordinates.
+
+    With M = L Lᵀ (Cholesky), coordinates η = L⁻ᵀ x make the blade mass the identity.
+
+    Attributes
+    ----------
+    stiffness : (B, μ, μ)
+        L⁻¹ [K^B + γ²(K^G − M)] L⁻ᵀ, the rotating blade alone.
+    disc, shroud : (B, μ, μ)
+        L⁻¹ K^C L⁻ᵀ of the disc and shroud springs.
+    back : (B, μ, μ)
+        L⁻ᵀ, mapping whitened coordinates back to modal amplitudes.
+    """
+
+    stiffness: FloatArray
+    disc: FloatArray
+    shroud: FloatArray
+    back: FloatArray
+
+
+def whiten(
+    blade: BladeMatrices, speed: FloatArray, hub_radius: FloatArray,
+    disc_stiffness: FloatArray, shroud_stiffness: FloatArray,
+) -> BladeSystem:
+    """Blade stiffness and spring blocks in mass-orthonormal coordinates (all (B,) inputs)."""
+    chol = np.linalg.cholesky(blade.mass)
+    inv = np.linalg.inv(chol)  # lower triangular, small
+    inv_t = np.swapaxes(inv, 1, 2)
+
+    def congruence(a: FloatArray) -> FloatArray:
+        out = inv @ a @ inv_t
+        return 0.5 * (out + np.swapaxes(out, 1, 2))
+
+    disc_vec = np.einsum("bij,bj->bi", inv, blade.at_disc)
+    shroud_vec = np.einsum("bij,bj->bi", inv, blade.at_shroud)
+    return BladeSystem(
+        stiffness=congruence(blade.rotating_stiffness(speed, hub_radius)),
+        disc=spring_block(disc_stiffness, disc_vec),
+        shroud=spring_block(shroud_stiffness, shroud_vec),
+        back=inv_t,
+    )
+
+
+def packet_stiffness(system: BladeSystem, m: int) -> FloatArray:
+    """K_0: one packet with its shroud and disc springs, and on the diagonal of its end
+    blades the disc springs that tie it to the neighbouring packets.
+
+    Returns
+    -------
+    array, shape (B, m, m, μ, μ) of μ×μ blocks
+    """
+    a, d, s = system.stiffness, system.disc, system.shroud
+    b, mu = a.shape[0], a.shape[1]
+    k0 = np.zeros((b, m, m, mu, mu))
+    idx = np.arange(m)
+    k0[:, idx, idx] = (a + 2.0 * d)[:, None]
+    if m > 1:
+        inner = np.arange(m - 1)
+        k0[:, inner, inner] += s[:, None]
+        k0[:, inner + 1, inner + 1] += s[:, None]
+        # neighbours inside the packet share a shroud spring and a disc spring
+        k0[:, inner, inner + 1] -= (s + d)[:, None]
+        k0[:, inner + 1, inner] -= (s + d)[:, None]
+    return k0
+
+
+def harmonic_real(k0: FloatArray, disc: FloatArray, theta: FloatArray) -> FloatArray:
+    """R_h of the module docstring for each problem.
+
+    Parameters
+    ----------
+    k0 : (P, m, m, μ, μ)
+        Packet stiffness blocks per problem.
+    disc : (P, μ, μ)
+        Whitened disc-spring block D per problem.
+    theta : (P,)
+        2πh/n_p per problem.
+
+    Returns
+    -------
+    array, shape (P, mμ, mμ), real symmetric
+    """
+    p, m, _, mu, _ = k0.shape
+    r = k0.copy()
+    c = np.cos(theta)[:, None, None] * disc
+    s = np.sin(theta)[:, None, None] * disc
+    r[:, m - 1, 0] -= c
+    r[:, 0, m - 1] -= c
+    r[:, 0, 0] -= s
+    r[:, m - 1, m - 1] += s
+    return r.transpose(0, 1, 3, 2, 4).reshape(p, m * mu, m * mu)
+
+
+def mirror_split(r: FloatArray, m: int, mu: int) -> tuple[FloatArray, FloatArray]:
+    """Split a J-commuting R (θ = 0 or π) into mirror-symmetric and antisymmetric parts.
+
+    With s_j = (e_j + e_{m−1−j})/√2, a_j = (e_j − e_{m−1−j})/√2 (j < m/2) and the middle
+    blade in the symmetric part when m is odd, R = Q diag(R_s, R_a) Qᵀ.
+
+    Returns
+    -------
+    r_sym : (P, ⌈m/2⌉μ, ⌈m/2⌉μ), r_anti : (P, ⌊m/2⌋μ, ⌊m/2⌋μ)
+    """
+    q_sym, q_anti = mirror_bases(m, mu)
+    return q_sym.T @ r @ q_sym, q_anti.T @ r @ q_anti
+
+
+def mirror_bases(m: int, mu: int) -> tuple[FloatArray, FloatArray]:
+    """Orthonormal bases (mμ × ⌈m/2⌉μ and mμ × ⌊m/2⌋μ) of the mirror subspaces."""
+    half = m // 2
+    sym = np.zeros((m, m - half))
+    anti = np.zeros((m, half))
+    for j in range(half):
+        sym[j, j] = sym[m - 1 - j, j] = np.sqrt(0.5)
+        anti[j, j], anti[m - 1 - j, j] = np.sqrt(0.5), -np.sqrt(0.5)
+    if m % 2:
+        sym[half, half] = 1.0
+    eye = np.eye(mu)
+    return np.kron(sym, eye), np.kron(anti, eye)
+
+
+def unmirror(y: FloatArray, m: int) -> npt.NDArray[np.complex128]:
+    """Complex packet vectors x = U y, U = (I + iJ)/√2: y (..., m, μ) -> (..., m, μ)."""
+    return (y + 1j * y[..., ::-1, :]) / np.sqrt(2.0)
+
+
+def assemble_full(
+    blade: BladeMatrices, speed: float, hub_radius: float, disc_stiffness: float,
+    shroud_stiffness: float, n_blades: int, n_packets: int,
+) -> tuple[FloatArray, FloatArray]:
+    """Dense nμ×nμ stiffness K̄ + γ²(K̄^G − M̄) and mass M̄ of one design (eq. 30).
+
+    ``blade`` holds one design (arrays with leading dimension 1). This is the reference
+    path: a literal assembly of springs, without any symmetry.
+    """
+    n, m = n_blades, n_blades // n_packets
+    mu = blade.mass.shape[-1]
+    a = blade.rotating_stiffness(np.array([speed]), np.array([hub_radius]))[0]
+    kd = disc_stiffness * np.outer(blade.at_disc[0], blade.at_disc[0])
+    ks = shroud_stiffness * np.outer(blade.at_shroud[0], blade.at_shroud[0])
+    k = np.zeros((n * mu, n * mu))
+    mass = np.zeros((n * mu, n * mu))
+    blk = [slice(i * mu, (i + 1) * mu) for i in range(n)]
+    for i in range(n):
+        k[blk[i], blk[i]] += a
+        mass[blk[i], blk[i]] = blade.mass[0]
+    pairs = [(i, (i + 1) % n, kd) for i in range(n)]
+    pairs += [(i, i + 1, ks) for i in range(n - 1) if i % m != m - 1]
+    for i, j, kc in pairs:
+        k[blk[i], blk[i]] += kc
+        k[blk[j], blk[j]] += kc
+        k[blk[i], blk[j]] -= kc
+        k[blk[j], blk[i]] -= kc
+    return k, mass

@@ -1,0 +1,612 @@
+"""Independent Hermite-cubic finite-element oracle for the rotating multi-packet blade system.
+
+This module deliberately shares no code with ``pipeline/``. It discretises every blade of the
+system described in ``shared/spec/MODEL.md`` with Euler-Bernoulli beam elements (cubic Hermite
+shape functions, two dofs ``(w, w')`` per node), in the dimensionless variables of the spec:
+
+* mass per unit length ``(1 - αξ)(1 - βξ)``;
+* bending stiffness ``(1 - αξ)³(1 - βξ)``;
+* centrifugal geometric stiffness ``γ² ∫ g(ξ) w'²`` with the tension ``g`` of MODEL.md;
+* spin softening ``-γ² M``;
+* clamped root ``w(0) = w'(0) = 0``, free tip;
+* disc springs ``β_D`` at ``ξ_D`` between every pair ``(k, (k + 1) mod n)`` and shroud springs
+  ``β_S`` at ``ξ_S`` between ``(k, k + 1)`` when ``k % m != m - 1`` (``m = n / n_p``). Both
+  spring positions are mesh nodes, so a spring acts on a single translational dof.
+
+The whole ``n``-blade system is assembled as sparse matrices (no cyclic-symmetry reduction) and
+solved with a dense generalised eigensolver when small, otherwise with shift-invert Lanczos
+(``eigsh``) at a shift below the whole spectrum, followed by residual and Sylvester-inertia
+checks. Run ``python -m tests.oracle.fem`` to regenerate ``tests/data/fem_reference.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: Gauss-Legendre points per element. The richest integrand is the mass (or geometric)
+#: integrand: a degree-2 (degree-4) property times a product of two cubics (two quadratics),
+#: i.e. degree 8; 6 points are exact up to degree 11.
+N_GAUSS = 6
+
+#: Systems with fewer dofs than this are solved with dense ``scipy.linalg.eigh``.
+DENSE_LIMIT = 1500
+
+#: Largest accepted relative residual ``|Kφ - λMφ| / (|K||φ| + |λ||M||φ|)`` of a sparse solve.
+RESIDUAL_TOL = 1e-9
+
+REFERENCE_PATH = Path(__file__).resolve().parents[1] / "data" / "fem_reference.json"
+
+TABLE2_PARAMETERS: dict[str, float | int] = {
+    "n_blades": 48,
+    "n_packets": 8,
+    "speed": 5.0,
+    "hub_radius": 0.0,
+    "disc_stiffness": 2e6,
+    "shroud_stiffness": 10.0,
+    "disc_position": 0.1,
+    "shroud_position": 1.0,
+}
+TABLE2_TAPERS: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5), (0.5, 0.5))
+REFERENCE_K = 144
+REFERENCE_LEVELS: tuple[int, ...] = (20, 40, 80)
+
+
+# --------------------------------------------------------------------------------------------
+# Blade properties
+# --------------------------------------------------------------------------------------------
+def mass_density(xi: FloatArray, alpha: float, beta: float) -> FloatArray:
+    """Dimensionless mass per unit length ``(1 - αξ)(1 - βξ)``.
+
+    Parameters
+    ----------
+    xi : ndarray, shape (p,)
+        Positions along the blade, in ``[0, 1]``.
+    alpha, beta : float
+        Thickness and width taper ratios.
+
+    Returns
+    -------
+    ndarray, shape (p,)
+    """
+    return (1.0 - alpha * xi) * (1.0 - beta * xi)
+
+
+def bending_stiffness(xi: FloatArray, alpha: float, beta: float) -> FloatArray:
+    """Dimensionless bending stiffness ``(1 - αξ)³(1 - βξ)``.
+
+    Parameters
+    ----------
+    xi : ndarray, shape (p,)
+    alpha, beta : float
+
+    Returns
+    -------
+    ndarray, shape (p,)
+    """
+    return (1.0 - alpha * xi) ** 3 * (1.0 - beta * xi)
+
+
+def tension(xi: FloatArray, alpha: float, beta: float, delta: float) -> FloatArray:
+    """Dimensionless centrifugal tension ``g(ξ)`` of MODEL.md (closed form).
+
+    ``g(ξ) = δ(1-ξ) + ½[1-(α+β)δ](1-ξ²) + ⅓[αβδ-α-β](1-ξ³) + ¼αβ(1-ξ⁴)``, which equals
+    ``∫_ξ^1 (1-αs)(1-βs)(δ+s) ds``.
+
+    Parameters
+    ----------
+    xi : ndarray, shape (p,)
+    alpha, beta : float
+        Taper ratios.
+    delta : float
+        Hub radius ratio ``r / l``.
+
+    Returns
+    -------
+    ndarray, shape (p,)
+    """
+    return (
+        delta * (1.0 - xi)
+        + 0.5 * (1.0 - (alpha + beta) * delta) * (1.0 - xi**2)
+        + (alpha * beta * delta - alpha - beta) / 3.0 * (1.0 - xi**3)
+        + 0.25 * alpha * beta * (1.0 - xi**4)
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Mesh
+# --------------------------------------------------------------------------------------------
+def segment_element_counts(lengths: FloatArray, n_elements: int) -> IntArray:
+    """Split ``n_elements`` over segments roughly proportionally to length (largest remainder).
+
+    Parameters
+    ----------
+    lengths : ndarray, shape (s,)
+        Positive segment lengths.
+    n_elements : int
+        Requested total element count.
+
+    Returns
+    -------
+    ndarray of int, shape (s,)
+        At least one element per segment; the total equals ``n_elements`` unless that is
+        smaller than ``s``.
+    """
+    raw = n_elements * lengths / lengths.sum()
+    counts = np.maximum(np.floor(raw).astype(np.int64), 1)
+    remainder = raw - np.floor(raw)
+    for idx in np.argsort(-remainder, kind="stable"):
+        if counts.sum() >= n_elements:
+            break
+        counts[idx] += 1
+    return counts
+
+
+def build_mesh(n_elements: int, spring_positions: tuple[float, ...]) -> FloatArray:
+    """Node coordinates on ``[0, 1]`` with nodes exactly at every spring position.
+
+    Parameters
+    ----------
+    n_elements : int
+        Requested total number of elements.
+    spring_positions : tuple of float
+        Positions in ``(0, 1]`` that must be nodes.
+
+    Returns
+    -------
+    ndarray, shape (n_nodes,)
+        Strictly increasing node coordinates, ``nodes[0] == 0`` and ``nodes[-1] == 1``.
+    """
+    breaks = np.unique(np.concatenate([[0.0, 1.0], np.asarray(spring_positions, float)]))
+    lengths = np.diff(breaks)
+    counts = segment_element_counts(lengths, n_elements)
+    pieces = [
+        np.linspace(lo, hi, c + 1)[:-1]
+        for lo, hi, c in zip(breaks[:-1], breaks[1:], counts, strict=True)
+    ]
+    nodes = np.concatenate([*pieces, [1.0]])
+    for pos in spring_positions:  # snap exactly (linspace end points are exact already)
+        nodes[np.argmin(np.abs(nodes - pos))] = pos
+    return nodes
+
+
+# --------------------------------------------------------------------------------------------
+# Element and blade matrices
+# --------------------------------------------------------------------------------------------
+def gauss_points(n_points: int = N_GAUSS) -> tuple[FloatArray, FloatArray]:
+    """Gauss-Legendre points and weights on ``[0, 1]``.
+
+    Returns
+    -------
+    t : ndarray, shape (q,)
+    w : ndarray, shape (q,)
+    """
+    x, w = np.polynomial.legendre.leggauss(n_points)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def hermite_shapes(t: FloatArray, h: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Cubic Hermite shape functions and their ξ-derivatives on an element of length ``h``.
+
+    Local dof order is ``(w_0, w'_0, w_1, w'_1)``.
+
+    Parameters
+    ----------
+    t : ndarray, shape (q,)
+        Local coordinates in ``[0, 1]``.
+    h : float
+        Element length.
+
+    Returns
+    -------
+    n0, n1, n2 : ndarray, shape (q, 4)
+        Values, first and second derivatives with respect to ξ.
+    """
+    n0 = np.stack([1 - 3 * t**2 + 2 * t**3, h * (t - 2 * t**2 + t**3),
+                   3 * t**2 - 2 * t**3, h * (-(t**2) + t**3)], axis=1)
+    n1 = np.stack([(-6 * t + 6 * t**2) / h, 1 - 4 * t + 3 * t**2,
+                   (6 * t - 6 * t**2) / h, -2 * t + 3 * t**2], axis=1)
+    n2 = np.stack([(-6 + 12 * t) / h**2, (-4 + 6 * t) / h,
+                   (6 - 12 * t) / h**2, (-2 + 6 * t) / h], axis=1)
+    return n0, n1, n2
+
+
+def element_matrices(
+    x0: float, x1: float, alpha: float, beta: float, delta: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Mass, bending and geometric stiffness matrices of one element ``[x0, x1]``.
+
+    Returns
+    -------
+    me, kbe, kge : ndarray, shape (4, 4)
+        ``∫ρ N Nᵀ``, ``∫EI N'' N''ᵀ`` and ``∫g N' N'ᵀ`` over the element.
+    """
+    h = x1 - x0
+    t, w = gauss_points()
+    xi = x0 + h * t
+    n0, n1, n2 = hermite_shapes(t, h)
+    wm = h * w * mass_density(xi, alpha, beta)
+    wb = h * w * bending_stiffness(xi, alpha, beta)
+    wg = h * w * tension(xi, alpha, beta, delta)
+    return (n0.T * wm) @ n0, (n2.T * wb) @ n2, (n1.T * wg) @ n1
+
+
+def blade_matrices(
+    nodes: FloatArray, alpha: float, beta: float, delta: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Clamped-free single-blade matrices (root dofs removed).
+
+    Parameters
+    ----------
+    nodes : ndarray, shape (e + 1,)
+        Node coordinates, ``nodes[0] == 0`` (clamped).
+    alpha, beta, delta : float
+        Taper ratios and hub radius ratio.
+
+    Returns
+    -------
+    m, kb, kg : ndarray, shape (2e, 2e)
+        Mass, bending stiffness and (unit-speed) geometric stiffness; free dof ``2(j-1)`` is the
+        displacement and ``2(j-1)+1`` the slope of node ``j``.
+    """
+    n_dof = 2 * len(nodes)
+    mats = [np.zeros((n_dof, n_dof)) for _ in range(3)]
+    for e in range(len(nodes) - 1):
+        sl = slice(2 * e, 2 * e + 4)
+        for glob, loc in zip(mats, element_matrices(nodes[e], nodes[e + 1], alpha, beta, delta),
+                             strict=True):
+            glob[sl, sl] += loc
+    m, kb, kg = (a[2:, 2:] for a in mats)
+    return m, kb, kg
+
+
+# --------------------------------------------------------------------------------------------
+# System assembly
+# --------------------------------------------------------------------------------------------
+def spring_pairs(n_blades: int, n_packets: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """Blade pairs coupled by disc and by shroud springs (MODEL.md rule, applied literally).
+
+    Returns
+    -------
+    disc, shroud : list of (int, int)
+        ``disc = [(k, (k+1) % n) for all k]``; ``shroud = [(k, k+1)]`` for ``k % m != m-1``.
+    """
+    if n_blades < 1 or n_packets < 1 or n_blades % n_packets:
+        raise ValueError(f"n_blades={n_blades} must be a positive multiple of n_packets={n_packets}")
+    m = n_blades // n_packets
+    disc = [(k, (k + 1) % n_blades) for k in range(n_blades)]
+    shroud = [(k, k + 1) for k in range(n_blades - 1) if k % m != m - 1]
+    return disc, shroud
+
+
+def node_dof(nodes: FloatArray, position: float) -> int:
+    """Free-dof index (within one blade) of the displacement at the node at ``position``."""
+    j = int(np.argmin(np.abs(nodes - position)))
+    if nodes[j] != position or j == 0:
+        raise ValueError(f"spring position {position} is not a free mesh node")
+    return 2 * (j - 1)
+
+
+def spring_triplets(
+    pairs: list[tuple[int, int]], dof: int, n_blade_dof: int, stiffness: float
+) -> tuple[IntArray, IntArray, FloatArray]:
+    """COO triplets of springs ``½κ(u_j - u_i)²`` acting on local dof ``dof`` of blade pairs.
+
+    Returns
+    -------
+    rows, cols : ndarray of int, shape (4 * len(pairs),)
+    vals : ndarray, shape (4 * len(pairs),)
+    """
+    if not pairs:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    p = np.asarray(pairs, dtype=np.int64)
+    gi = p[:, 0] * n_blade_dof + dof
+    gj = p[:, 1] * n_blade_dof + dof
+    rows = np.concatenate([gi, gj, gi, gj])
+    cols = np.concatenate([gi, gj, gj, gi])
+    vals = np.concatenate([np.full(2 * len(p), stiffness), np.full(2 * len(p), -stiffness)])
+    return rows, cols, vals
+
+
+def assemble_system(
+    *, n_blades: int = 48, n_packets: int = 8, speed: float = 5.0, hub_radius: float = 0.0,
+    thickness_taper: float = 0.0, width_taper: float = 0.0, disc_stiffness: float = 2e6,
+    shroud_stiffness: float = 10.0, disc_position: float = 0.1, shroud_position: float = 1.0,
+    n_elements: int = 40,
+) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Assemble the full ``n``-blade stiffness and mass matrices.
+
+    Returns
+    -------
+    k_sys, m_sys : scipy.sparse.csr_matrix, shape (N, N)
+        ``K = diag(K^B + γ²(K^G - M)) + springs`` and ``M = diag(M)``, ``N = n · 2e``; blade
+        ``k`` owns rows ``k·2e … (k+1)·2e - 1``.
+    """
+    nodes = build_mesh(n_elements, (disc_position, shroud_position))
+    m_b, kb_b, kg_b = blade_matrices(nodes, thickness_taper, width_taper, hub_radius)
+    k_b = kb_b + speed**2 * (kg_b - m_b)
+    nb = m_b.shape[0]
+    eye = sp.identity(n_blades, format="csr")
+    k_sys = sp.kron(eye, sp.csr_matrix(k_b), format="coo")
+    m_sys = sp.kron(eye, sp.csr_matrix(m_b), format="csr")
+    disc, shroud = spring_pairs(n_blades, n_packets)
+    trip = [spring_triplets(disc, node_dof(nodes, disc_position), nb, disc_stiffness),
+            spring_triplets(shroud, node_dof(nodes, shroud_position), nb, shroud_stiffness)]
+    rows = np.concatenate([k_sys.row, *(t[0] for t in trip)])
+    cols = np.concatenate([k_sys.col, *(t[1] for t in trip)])
+    vals = np.concatenate([k_sys.data, *(t[2] for t in trip)])
+    n_dof = n_blades * nb
+    k_csr = sp.coo_matrix((vals, (rows, cols)), shape=(n_dof, n_dof)).tocsr()
+    k_csr.sum_duplicates()
+    return k_csr, m_sys
+
+
+# --------------------------------------------------------------------------------------------
+# Eigen-solution
+# --------------------------------------------------------------------------------------------
+def signed_sqrt(lam: FloatArray) -> FloatArray:
+    """``sqrt(λ)`` for ``λ ≥ 0`` and ``-sqrt(-λ)`` for ``λ < 0`` (divergent designs).
+
+    Parameters
+    ----------
+    lam : ndarray, shape (k,)
+
+    Returns
+    -------
+    ndarray, shape (k,)
+    """
+    return np.sign(lam) * np.sqrt(np.abs(lam))
+
+
+def relative_residuals(
+    k_sys: sp.spmatrix, m_sys: sp.spmatrix, lam: FloatArray, vecs: FloatArray
+) -> FloatArray:
+    """Relative residuals ``|Kφ - λMφ| / (|Kφ| + |λ||Mφ|)`` of eigenpairs.
+
+    Parameters
+    ----------
+    k_sys, m_sys : sparse matrix, shape (N, N)
+    lam : ndarray, shape (k,)
+    vecs : ndarray, shape (N, k)
+
+    Returns
+    -------
+    ndarray, shape (k,)
+    """
+    kv = k_sys @ vecs
+    mv = m_sys @ vecs
+    num = np.linalg.norm(kv - mv * lam, axis=0)
+    den = np.linalg.norm(kv, axis=0) + np.abs(lam) * np.linalg.norm(mv, axis=0)
+    return num / den
+
+
+def count_below(k_sys: sp.spmatrix, m_sys: sp.spmatrix, shift: float) -> int:
+    """Number of eigenvalues ``λ < shift`` of ``Kφ = λMφ`` (Sylvester's law of inertia).
+
+    Uses a symmetric-mode SuperLU factorisation without numerical pivoting, so that
+    ``P(K - shift·M)Pᵀ = L U`` with ``U = D Lᵀ``; the count is the number of negative pivots.
+
+    Parameters
+    ----------
+    k_sys, m_sys : sparse matrix, shape (N, N)
+    shift : float
+
+    Returns
+    -------
+    int
+    """
+    a = sp.csc_matrix(k_sys - shift * m_sys)
+    lu = spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        raise RuntimeError("SuperLU pivoted off the diagonal; inertia count is not valid")
+    return int(np.count_nonzero(lu.U.diagonal() < 0.0))
+
+
+def lower_bound(speed: float) -> float:
+    """A strict lower bound of every ω²: ``K^B + γ²K^G + springs ⪰ 0`` gives ``ω² ≥ -γ²``."""
+    return -(speed**2) - 1.0
+
+
+def sparse_lowest(
+    k_sys: sp.spmatrix, m_sys: sp.spmatrix, k: int, speed: float, pad: int = 6
+) -> FloatArray:
+    """Lowest ``k`` eigenvalues ω² by shift-invert Lanczos, verified by residuals and inertia.
+
+    The shift lies below the whole spectrum, so the eigenvalues nearest to it are the lowest.
+    ``k + pad`` pairs are computed; the inertia count at the widest relative gap among the
+    extra ones must equal the number of computed eigenvalues below it (no missed multiplicity).
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        Ascending ω².
+    """
+    n_dof = k_sys.shape[0]
+    n_eig = min(k + pad, n_dof - 1)
+    sigma = lower_bound(speed)
+    v0 = np.random.default_rng(12345).standard_normal(n_dof)
+    lam, vecs = spla.eigsh(sp.csc_matrix(k_sys), M=sp.csc_matrix(m_sys), k=n_eig, sigma=sigma,
+                           which="LM", v0=v0, ncv=min(n_dof, max(2 * n_eig + 1, 20)))
+    order = np.argsort(lam)
+    lam, vecs = lam[order], vecs[:, order]
+    res = relative_residuals(k_sys, m_sys, lam, vecs)
+    if res.max() > RESIDUAL_TOL:
+        raise RuntimeError(f"eigsh residual {res.max():.2e} exceeds {RESIDUAL_TOL:.0e}")
+    if n_eig > k:
+        gaps = (lam[k:] - lam[k - 1:-1]) / np.maximum(np.abs(lam[k:]), 1.0)
+        j = k + int(np.argmax(gaps))  # eigenvalues 0..j-1 lie below the gap
+        shift = 0.5 * (lam[j - 1] + lam[j])
+        found = count_below(k_sys, m_sys, shift)
+        if found != j:
+            raise RuntimeError(f"inertia: {found} eigenvalues below {shift:.6g}, eigsh found {j}")
+    return lam[:k]
+
+
+def fem_eigenvalues(*, k: int | None = None, **design: float) -> FloatArray:
+    """Lowest ``k`` eigenvalues ω² (all if ``k`` is None) of the FE model, ascending.
+
+    Parameters
+    ----------
+    k : int or None
+    **design
+        Keyword arguments of :func:`assemble_system`.
+
+    Returns
+    -------
+    ndarray, shape (k,) or (N,)
+    """
+    k_sys, m_sys = assemble_system(**design)  # type: ignore[arg-type]
+    n_dof = k_sys.shape[0]
+    if k is not None and not 1 <= k <= n_dof:
+        raise ValueError(f"k={k} must be in [1, {n_dof}]")
+    if k is None or n_dof < DENSE_LIMIT or k >= n_dof - 1:
+        subset = None if k is None else (0, k - 1)
+        return sla.eigh(k_sys.toarray(), m_sys.toarray(), subset_by_index=subset,
+                        eigvals_only=True)
+    return sparse_lowest(k_sys, m_sys, k, float(design.get("speed", 5.0)))
+
+
+def fem_frequencies(
+    *, n_blades: int = 48, n_packets: int = 8, speed: float = 5.0, hub_radius: float = 0.0,
+    thickness_taper: float = 0.0, width_taper: float = 0.0, disc_stiffness: float = 2e6,
+    shroud_stiffness: float = 10.0, disc_position: float = 0.1, shroud_position: float = 1.0,
+    n_elements: int = 40, k: int | None = None,
+) -> np.ndarray:
+    """Lowest k dimensionless frequencies (all if k is None) of the FE model, ascending.
+
+    Parameters
+    ----------
+    n_blades, n_packets, speed, hub_radius, thickness_taper, width_taper, disc_stiffness,
+    shroud_stiffness, disc_position, shroud_position
+        Design parameters, named as in MODEL.md.
+    n_elements : int
+        Elements per blade (distributed over the segments between spring positions).
+    k : int or None
+        Number of lowest frequencies.
+
+    Returns
+    -------
+    ndarray, shape (k,) or (N,)
+        ``ω = sqrt(ω²)``, negative ``-sqrt(-ω²)`` for a statically divergent mode.
+    """
+    lam = fem_eigenvalues(
+        k=k, n_blades=n_blades, n_packets=n_packets, speed=speed, hub_radius=hub_radius,
+        thickness_taper=thickness_taper, width_taper=width_taper, disc_stiffness=disc_stiffness,
+        shroud_stiffness=shroud_stiffness, disc_position=disc_position,
+        shroud_position=shroud_position, n_elements=n_elements,
+    )
+    return signed_sqrt(lam)
+
+
+def richardson(coarse: FloatArray, fine: FloatArray, ratio: float, order: float = 4.0) -> FloatArray:
+    """Richardson extrapolation ``fine + (fine - coarse) / (ratio^order - 1)``.
+
+    Parameters
+    ----------
+    coarse, fine : ndarray, shape (k,)
+        Values on meshes with element size ``h`` and ``h / ratio``.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+    """
+    return fine + (fine - coarse) / (ratio**order - 1.0)
+
+
+def fem_converged(
+    *, k: int, levels: tuple[int, ...] = (20, 40, 80), **design: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Richardson-extrapolated frequencies from meshes of the given element counts (Hermite cubic
+    eigenvalue error is O(h^4) in ω²) and an error estimate (abs difference between the finest
+    mesh and the extrapolation). Returns (values, error_estimate), each shape (k,).
+
+    The extrapolation uses ω² on the two finest levels with ``h``-ratio equal to the ratio of
+    their element counts; only those two levels enter the result.
+    """
+    if len(levels) < 2:
+        raise ValueError("need at least two mesh levels")
+    lv = sorted(levels)
+    lam_c = fem_eigenvalues(k=k, n_elements=lv[-2], **design)
+    lam_f = fem_eigenvalues(k=k, n_elements=lv[-1], **design)
+    values = signed_sqrt(richardson(lam_c, lam_f, lv[-1] / lv[-2]))
+    return values, np.abs(signed_sqrt(lam_f) - values)
+
+
+def observed_order(levels: tuple[int, int, int], lams: tuple[FloatArray, ...]) -> FloatArray:
+    """Observed convergence order from three meshes with a constant refinement ratio.
+
+    Parameters
+    ----------
+    levels : (int, int, int)
+        Element counts, e.g. ``(20, 40, 80)``.
+    lams : tuple of three ndarray, shape (k,)
+        Eigenvalues on those meshes.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        ``log(|λ0 - λ1| / |λ1 - λ2|) / log(ratio)``.
+    """
+    ratio = levels[1] / levels[0]
+    d01 = np.abs(lams[0] - lams[1])
+    d12 = np.abs(lams[1] - lams[2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.log(d01 / d12) / np.log(ratio)
+
+
+# --------------------------------------------------------------------------------------------
+# Reference data
+# --------------------------------------------------------------------------------------------
+def reference_case(alpha: float, beta: float, levels: tuple[int, ...] = REFERENCE_LEVELS,
+                   k: int = REFERENCE_K) -> dict[str, object]:
+    """Converged frequencies of one Table 2 case plus convergence diagnostics."""
+    design = {**TABLE2_PARAMETERS, "thickness_taper": alpha, "width_taper": beta}
+    lams = [fem_eigenvalues(k=k, n_elements=n, **design) for n in levels]
+    ratio = levels[-1] / levels[-2]
+    values = signed_sqrt(richardson(lams[-2], lams[-1], ratio))
+    err = np.abs(signed_sqrt(lams[-1]) - values)
+    case: dict[str, object] = {"thickness_taper": alpha, "width_taper": beta,
+                               "frequencies": values.tolist(), "error_estimate": err.tolist()}
+    if len(levels) >= 3:
+        prev = signed_sqrt(richardson(lams[-3], lams[-2], levels[-2] / levels[-3]))
+        case["extrapolation_change"] = np.abs(values - prev).tolist()
+        case["observed_order_min"] = float(np.nanmin(observed_order(
+            (levels[-3], levels[-2], levels[-1]), (lams[-3], lams[-2], lams[-1]))))
+    return case
+
+
+def write_reference(path: Path = REFERENCE_PATH) -> dict[str, object]:
+    """Compute all Table 2 cases and write them as JSON to ``path``."""
+    cases = []
+    for alpha, beta in TABLE2_TAPERS:
+        t0 = time.perf_counter()
+        cases.append(reference_case(alpha, beta))
+        print(f"(α, β) = ({alpha}, {beta}) done in {time.perf_counter() - t0:.1f} s",
+              file=sys.stderr)
+    data: dict[str, object] = {
+        "parameters": {**TABLE2_PARAMETERS, "k": REFERENCE_K, "levels": list(REFERENCE_LEVELS),
+                       "element_type": "Euler-Bernoulli Hermite cubic, full n-blade system",
+                       "extrapolation": "Richardson on omega^2, order 4, two finest levels",
+                       "error_estimate": "|omega(finest mesh) - omega(extrapolated)|"},
+        "cases": cases,
+        "regenerate": "python -m tests.oracle.fem",
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1) + "\n")
+    return data
+
+
+if __name__ == "__main__":
+    write_reference()
