@@ -43,8 +43,8 @@ N_GAUSS = 6
 #: Systems with fewer dofs than this are solved with dense ``scipy.linalg.eigh``.
 DENSE_LIMIT = 1500
 
-#: Largest accepted relative residual ``|Kφ - λMφ| / (|K||φ| + |λ||M||φ|)`` of a sparse solve.
-RESIDUAL_TOL = 1e-9
+#: Largest accepted normwise backward error ``|Kφ - λMφ| / ((|K| + |λ||M|)|φ|)`` (sparse solve).
+RESIDUAL_TOL = 1e-12
 
 REFERENCE_PATH = Path(__file__).resolve().parents[1] / "data" / "fem_reference.json"
 
@@ -369,10 +369,13 @@ def signed_sqrt(lam: FloatArray) -> FloatArray:
     return np.sign(lam) * np.sqrt(np.abs(lam))
 
 
-def relative_residuals(
+def backward_errors(
     k_sys: sp.spmatrix, m_sys: sp.spmatrix, lam: FloatArray, vecs: FloatArray
 ) -> FloatArray:
-    """Relative residuals ``|Kφ - λMφ| / (|Kφ| + |λ||Mφ|)`` of eigenpairs.
+    """Normwise backward errors ``|Kφ - λMφ| / ((|K| + |λ||M|)|φ|)`` of eigenpairs (1-norms).
+
+    A small value means ``(λ, φ)`` is an exact eigenpair of a pencil within that relative
+    distance of ``(K, M)``; it certifies the eigensolver, not the conditioning of the pencil.
 
     Parameters
     ----------
@@ -384,11 +387,10 @@ def relative_residuals(
     -------
     ndarray, shape (k,)
     """
-    kv = k_sys @ vecs
-    mv = m_sys @ vecs
-    num = np.linalg.norm(kv - mv * lam, axis=0)
-    den = np.linalg.norm(kv, axis=0) + np.abs(lam) * np.linalg.norm(mv, axis=0)
-    return num / den
+    res = k_sys @ vecs - (m_sys @ vecs) * lam
+    norm_k = spla.norm(k_sys, 1)
+    norm_m = spla.norm(m_sys, 1)
+    return np.abs(res).sum(axis=0) / ((norm_k + np.abs(lam) * norm_m) * np.abs(vecs).sum(axis=0))
 
 
 def count_below(k_sys: sp.spmatrix, m_sys: sp.spmatrix, shift: float) -> int:
@@ -441,9 +443,9 @@ def sparse_lowest(
                            which="LM", v0=v0, ncv=min(n_dof, max(2 * n_eig + 1, 20)))
     order = np.argsort(lam)
     lam, vecs = lam[order], vecs[:, order]
-    res = relative_residuals(k_sys, m_sys, lam, vecs)
+    res = backward_errors(k_sys, m_sys, lam, vecs)
     if res.max() > RESIDUAL_TOL:
-        raise RuntimeError(f"eigsh residual {res.max():.2e} exceeds {RESIDUAL_TOL:.0e}")
+        raise RuntimeError(f"eigsh backward error {res.max():.2e} exceeds {RESIDUAL_TOL:.0e}")
     if n_eig > k:
         gaps = (lam[k:] - lam[k - 1:-1]) / np.maximum(np.abs(lam[k:]), 1.0)
         j = k + int(np.argmax(gaps))  # eigenvalues 0..j-1 lie below the gap
@@ -454,12 +456,37 @@ def sparse_lowest(
     return lam[:k]
 
 
-def fem_eigenvalues(*, k: int | None = None, **design: float) -> FloatArray:
+def dense_lowest(
+    k_sys: sp.spmatrix, m_sys: sp.spmatrix, k: int | None, speed: float
+) -> FloatArray:
+    """Lowest ``k`` eigenvalues ω² (all if None) with dense LAPACK, in inverted form.
+
+    Solves ``Mφ = μ(K - σM)φ`` with ``σ`` below the spectrum (``K - σM`` is SPD) and returns
+    ``σ + 1/μ`` for the largest ``μ``: the low eigenvalues then carry absolute errors of order
+    ``eps·μ_max`` instead of ``eps·λ_max`` as in the direct form ``Kφ = λMφ``.
+
+    Returns
+    -------
+    ndarray, shape (k,) or (N,)
+        Ascending ω².
+    """
+    sigma = lower_bound(speed)
+    n_dof = k_sys.shape[0]
+    n_eig = n_dof if k is None else k
+    mu = sla.eigh(m_sys.toarray(), (k_sys - sigma * m_sys).toarray(), eigvals_only=True,
+                  subset_by_index=(n_dof - n_eig, n_dof - 1))
+    return np.sort(sigma + 1.0 / mu)
+
+
+def fem_eigenvalues(*, k: int | None = None, solver: str = "auto", **design: float) -> FloatArray:
     """Lowest ``k`` eigenvalues ω² (all if ``k`` is None) of the FE model, ascending.
 
     Parameters
     ----------
     k : int or None
+    solver : {"auto", "dense", "sparse"}
+        ``"auto"`` is dense below :data:`DENSE_LIMIT` dofs (or when all or nearly all
+        eigenvalues are requested), sparse shift-invert otherwise.
     **design
         Keyword arguments of :func:`assemble_system`.
 
@@ -469,13 +496,17 @@ def fem_eigenvalues(*, k: int | None = None, **design: float) -> FloatArray:
     """
     k_sys, m_sys = assemble_system(**design)  # type: ignore[arg-type]
     n_dof = k_sys.shape[0]
+    speed = float(design.get("speed", 5.0))
     if k is not None and not 1 <= k <= n_dof:
         raise ValueError(f"k={k} must be in [1, {n_dof}]")
-    if k is None or n_dof < DENSE_LIMIT or k >= n_dof - 1:
-        subset = None if k is None else (0, k - 1)
-        return sla.eigh(k_sys.toarray(), m_sys.toarray(), subset_by_index=subset,
-                        eigvals_only=True)
-    return sparse_lowest(k_sys, m_sys, k, float(design.get("speed", 5.0)))
+    if solver == "auto":
+        dense = k is None or n_dof < DENSE_LIMIT or k >= n_dof // 2
+        solver = "dense" if dense else "sparse"
+    if solver == "dense":
+        return dense_lowest(k_sys, m_sys, k, speed)
+    if solver == "sparse" and k is not None:
+        return sparse_lowest(k_sys, m_sys, k, speed)
+    raise ValueError(f"invalid solver {solver!r} for k={k}")
 
 
 def fem_frequencies(

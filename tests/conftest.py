@@ -1,0 +1,21 @@
+"""Shared test configuration.
+
+Tests say which verification tier they belong to in their docstring:
+
+- analytic: closed-form values (uniform cantilever roots, exact limits);
+- paper: the printed tables of Lim, Chung & Yoo (2009) at the digits they print;
+- oracle: the independent Hermite-cubic finite-element model in ``tests/oracle``;
+- exactness: two exact formulations that must agree to rounding (cyclic vs dense);
+- property: structural properties (symmetry, definiteness, upper bounds, convergence);
+- golden: regression files in ``tests/golden`` pinned tightly (regenerate with
+  ``python -m tests.regenerate_golden``).
+"""
+
+import os
+
+from hypothesis import HealthCheck, settings
+
+settings.register_profile(
+    "ci", max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

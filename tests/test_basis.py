@@ -1,0 +1,128 @@
+"""Clamped-free modes, attachment modes and quadrature of one blade."""
+
+import numpy as np
+import pytest
+
+from pipeline.basis import (
+    attachment_modes,
+    cantilever_modes,
+    clamped_free_roots,
+    enriched_basis,
+    gauss_legendre,
+)
+from pipeline.blade import blade_matrices, centrifugal_tension
+
+LAMBDA = np.array([1.8751041, 4.6940911, 7.8547574, 10.9955407, 14.1371684])
+
+
+def test_roots_match_tabulated_values() -> None:
+    """analytic: roots of cos λ cosh λ = −1 (MODEL.md, 7-8 digits printed)."""
+    np.testing.assert_allclose(clamped_free_roots(5), LAMBDA, rtol=0, atol=5e-8)
+    lam = clamped_free_roots(40)
+    # the well-conditioned form of the same equation: cos λ + 1/cosh λ = 0
+    np.testing.assert_allclose(np.cos(lam) + 1.0 / np.cosh(lam), 0.0, atol=1e-14)
+    assert np.all(np.diff(lam) > 2.5)  # one root per branch, none skipped
+
+
+@pytest.mark.parametrize("count", [5, 20, 30, 40])
+def test_modes_stay_orthonormal_to_high_order(count: int) -> None:
+    """property: the stable formula keeps ∫φ_iφ_j = δ_ij and ∫φ_i''φ_j'' = λ⁴δ_ij up to μ = 40.
+
+    The naive cosh − σ sinh form loses ~λ/ln 10 digits (≈ 50 at μ = 40)."""
+    x, w = gauss_legendre(2 * count + 60)
+    phi, _, ddphi = cantilever_modes(x, count)
+    lam = clamped_free_roots(count)
+    mass = phi.T @ (w[:, None] * phi)
+    stiff = ddphi.T @ (w[:, None] * ddphi) / np.outer(lam**2, lam**2)
+    np.testing.assert_allclose(mass, np.eye(count), atol=1e-11)
+    np.testing.assert_allclose(stiff, np.eye(count), atol=1e-11)
+
+
+def test_modes_satisfy_clamped_free_conditions() -> None:
+    """analytic: φ(0) = φ'(0) = 0 and φ''(1) = 0, |φ(1)| = 2 for every mode."""
+    phi0, dphi0, _ = cantilever_modes(0.0, 30)
+    phi1, _, ddphi1 = cantilever_modes(1.0, 30)
+    lam = clamped_free_roots(30)
+    np.testing.assert_allclose(phi0, 0.0, atol=1e-12)
+    np.testing.assert_allclose(dphi0, 0.0, atol=1e-12 * lam.max())
+    np.testing.assert_allclose(ddphi1 / lam**2, 0.0, atol=1e-11)
+    np.testing.assert_allclose(np.abs(phi1), 2.0, rtol=1e-12)
+
+
+def test_uniform_attachment_mode_is_the_cubic() -> None:
+    """analytic: uniform cantilever under a unit load at c: w = x²(3c − x)/6 for x ≤ c."""
+    c = 0.3
+    x = np.linspace(0.0, 1.0, 41)[None, :]
+    w, dw, ddw = attachment_modes(x, np.array([[c]]), np.zeros(1), np.zeros(1))
+    xs = x[0]
+    inside = np.where(xs <= c, xs**2 * (3 * c - xs) / 6, c**2 * (3 * xs - c) / 6)
+    np.testing.assert_allclose(w[0, :, 0], inside, atol=1e-14)
+    np.testing.assert_allclose(dw[0, :, 0], np.where(xs <= c, c * xs - xs**2 / 2, c**2 / 2),
+                               atol=1e-14)
+    np.testing.assert_allclose(ddw[0, :, 0], np.maximum(c - xs, 0.0), atol=1e-15)
+
+
+def test_tapered_attachment_mode_solves_its_ode() -> None:
+    """property: finite differences of w reproduce w' and w'' = (c − ξ)₊/EI(ξ)."""
+    alpha, beta, c = np.array([0.6]), np.array([0.4]), 0.72
+    x = np.linspace(0.05, 0.95, 19)
+    h = 1e-4
+    pts = np.concatenate([x - h, x, x + h])[None, :]
+    w, dw, ddw = attachment_modes(pts, np.array([[c]]), alpha, beta)
+    w = w[0, :, 0].reshape(3, -1)
+    fd1 = (w[2] - w[0]) / (2 * h)
+    fd2 = (w[2] - 2 * w[1] + w[0]) / h**2
+    np.testing.assert_allclose(fd1, dw[0, 19:38, 0], rtol=1e-7)
+    ei = (1 - alpha * x) ** 3 * (1 - beta * x)
+    np.testing.assert_allclose(fd2, np.maximum(c - x, 0) / ei, atol=2e-5)
+
+
+def test_enriched_basis_is_energy_orthonormal() -> None:
+    """property: the orthonormalised enriched functions have ∫EI φ_i''φ_j'' = I."""
+    a, b = np.array([0.0, 0.5, 0.3]), np.array([0.0, 0.5, 0.0])
+    xd, xs = np.array([0.1, 0.1, 0.4]), np.array([1.0, 0.7, 0.4])  # last: ξ_S = ξ_D
+    mats = blade_matrices("enriched", 8, a, b, xd, xs)
+    np.testing.assert_allclose(mats.bending, np.broadcast_to(np.eye(8), (3, 8, 8)), atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(mats.mass) > 0)
+
+
+def test_dependent_attachment_mode_is_replaced() -> None:
+    """property: with ξ_S = ξ_D the basis still spans μ independent functions."""
+    one = np.ones(1)
+    values = enriched_basis(6, 0 * one, 0 * one, 0.4 * one, 0.4 * one)
+    gram = np.einsum("bq,bqi,bqj->bij", values.weights, values.phi, values.phi)
+    assert np.linalg.cond(gram[0]) < 1e6
+
+
+def test_centrifugal_tension_is_the_integral() -> None:
+    """analytic: g(ξ) = ∫_ξ^1 (1−αs)(1−βs)(δ+s) ds (eq. 17)."""
+    alpha, beta, delta = 0.4, 0.7, 2.5
+    x, w = gauss_legendre(8)
+    for xi in np.linspace(0.0, 1.0, 11):
+        s = xi + (1 - xi) * x
+        expected = np.sum((1 - xi) * w * (1 - alpha * s) * (1 - beta * s) * (delta + s))
+        assert centrifugal_tension(np.array(xi), delta, alpha, beta) == pytest.approx(
+            expected, rel=1e-13, abs=1e-15)
+
+
+@pytest.mark.parametrize("basis,mu", [("cantilever", 20), ("enriched", 12)])
+def test_quadrature_is_converged_at_default_order(basis: str, mu: int) -> None:
+    """property: doubling the Gauss order changes no blade matrix entry by more than 1e-11."""
+    a, b = np.array([0.7, 0.0]), np.array([0.7, 0.5])
+    xd, xs = np.array([0.1, 0.2]), np.array([1.0, 0.8])
+    base = blade_matrices(basis, mu, a, b, xd, xs)
+    from pipeline.basis import default_quadrature_order
+
+    fine = blade_matrices(basis, mu, a, b, xd, xs, 2 * default_quadrature_order(mu))
+    for name in ("mass", "bending", "geometric_hub", "geometric_tip"):
+        ref = getattr(fine, name)
+        scale = np.abs(ref).max(axis=(1, 2), keepdims=True)
+        assert np.max(np.abs(getattr(base, name) - ref) / scale) < 1e-11, name
+
+
+def test_too_coarse_quadrature_is_visible() -> None:
+    """property: the quadrature check can fail: 12 points do not resolve mode 20."""
+    a = np.zeros(1)
+    coarse = blade_matrices("cantilever", 20, a, a, a + 0.1, a + 1.0, 12)
+    good = blade_matrices("cantilever", 20, a, a, a + 0.1, a + 1.0)
+    assert np.max(np.abs(coarse.mass - good.mass)) > 1e-3
