@@ -87,48 +87,54 @@ def packet_stiffness(system: BladeSystem, m: int) -> FloatArray:
 
     Returns
     -------
-    array, shape (B, m, m, μ, μ) of μ×μ blocks
+    array, shape (B, mμ, mμ); blade j occupies rows and columns jμ..(j+1)μ
     """
     a, d, s = system.stiffness, system.disc, system.shroud
     b, mu = a.shape[0], a.shape[1]
-    k0 = np.zeros((b, m, m, mu, mu))
+    k0 = np.zeros((b, m, mu, m, mu))
     idx = np.arange(m)
-    k0[:, idx, idx] = (a + 2.0 * d)[:, None]
+    k0[:, idx, :, idx, :] = (a + 2.0 * d)[None]
     if m > 1:
         inner = np.arange(m - 1)
-        k0[:, inner, inner] += s[:, None]
-        k0[:, inner + 1, inner + 1] += s[:, None]
+        k0[:, inner, :, inner, :] += s[None]
+        k0[:, inner + 1, :, inner + 1, :] += s[None]
         # neighbours inside the packet share a shroud spring and a disc spring
-        k0[:, inner, inner + 1] -= (s + d)[:, None]
-        k0[:, inner + 1, inner] -= (s + d)[:, None]
-    return k0
+        k0[:, inner, :, inner + 1, :] -= (s + d)[None]
+        k0[:, inner + 1, :, inner, :] -= (s + d)[None]
+    return k0.reshape(b, m * mu, m * mu)
 
 
-def harmonic_real(k0: FloatArray, disc: FloatArray, theta: FloatArray) -> FloatArray:
+def harmonic_real(
+    k0: FloatArray, disc: FloatArray, owner: npt.NDArray[np.int64], theta: FloatArray
+) -> FloatArray:
     """R_h of the module docstring for each problem.
 
     Parameters
     ----------
-    k0 : (P, m, m, μ, μ)
-        Packet stiffness blocks per problem.
-    disc : (P, μ, μ)
-        Whitened disc-spring block D per problem.
+    k0 : (B, mμ, mμ)
+        Packet stiffness of each design (:func:`packet_stiffness`).
+    disc : (B, μ, μ)
+        Whitened disc-spring block D of each design.
+    owner : (P,)
+        Design of each problem.
     theta : (P,)
-        2πh/n_p per problem.
+        2πh/n_p of each problem.
 
     Returns
     -------
     array, shape (P, mμ, mμ), real symmetric
     """
-    p, m, _, mu, _ = k0.shape
-    r = k0.copy()
-    c = np.cos(theta)[:, None, None] * disc
-    s = np.sin(theta)[:, None, None] * disc
-    r[:, m - 1, 0] -= c
-    r[:, 0, m - 1] -= c
-    r[:, 0, 0] -= s
-    r[:, m - 1, m - 1] += s
-    return r.transpose(0, 1, 3, 2, 4).reshape(p, m * mu, m * mu)
+    mu = disc.shape[-1]
+    r = k0[owner]
+    dp = disc[owner]
+    c = np.cos(theta)[:, None, None] * dp
+    s = np.sin(theta)[:, None, None] * dp
+    first, last = slice(0, mu), slice(r.shape[1] - mu, r.shape[1])
+    r[:, last, first] -= c
+    r[:, first, last] -= c
+    r[:, first, first] -= s
+    r[:, last, last] += s
+    return r
 
 
 def mirror_split(r: FloatArray, m: int, mu: int) -> tuple[FloatArray, FloatArray]:

@@ -19,7 +19,7 @@ Arrow list array, so design ``i`` owns ``frequency[offsets[i]:offsets[i+1]]``.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -157,36 +157,41 @@ def solve(
     for index, blade in design_blade_matrices(designs, quadrature_order).values():
         sub = designs.take(index)
         if method == "dense":
-            parts.append(_solve_dense(sub, blade, index, mode_shapes))
+            parts.extend(_solve_dense(sub, blade, index, mode_shapes))
             continue
         m_all = sub.blades_per_packet
         for m in np.unique(m_all):
             sel = np.flatnonzero(m_all == m)
             blade_sel = BladeMatrices(**{k: getattr(blade, k)[sel]
                                          for k in blade.__dataclass_fields__})
-            parts.append(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
+            parts.extend(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
                                        mode_shapes))
     return _merge(parts, len(designs), mode_shapes)
 
 
 @dataclass(frozen=True)
 class _Part:
-    """Spectra of some designs, flat and sorted per design, before merging."""
+    """Sorted spectra of b designs with equal length N, before merging."""
 
     index: IntArray  # (b,) positions in the full batch
-    counts: IntArray  # (b,) spectrum length of each
-    eigenvalue: FloatArray  # (Σ counts,)
-    harmonic: IntArray
-    set: IntArray
-    nodal_diameter: IntArray | None
-    tip_shapes: list[FloatArray] | None
+    eigenvalue: FloatArray  # (b, N) ascending per row
+    harmonic: IntArray  # (b, N)
+    set: IntArray  # (b, N)
+    stable: npt.NDArray[np.bool_]  # (b,)
+    sets_overlap: npt.NDArray[np.bool_]  # (b,)
+    nodal_diameter: IntArray | None = None  # (b, N)
+    tip_shapes: list[FloatArray] | None = None  # b arrays (N, n)
 
 
 def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool) -> Spectra:
-    """Scatter parts back into the batch order and derive the per-design flags."""
+    """Scatter parts back into the batch order."""
     counts = np.zeros(n_designs, dtype=np.int64)
+    stable = np.ones(n_designs, dtype=bool)
+    overlap = np.zeros(n_designs, dtype=bool)
     for part in parts:
-        counts[part.index] = part.counts
+        counts[part.index] = part.eigenvalue.shape[1]
+        stable[part.index] = part.stable
+        overlap[part.index] = part.sets_overlap
     offsets = np.concatenate([[0], np.cumsum(counts)])
     total = int(offsets[-1])
     eigenvalue = np.empty(total)
@@ -195,9 +200,7 @@ def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool) -> Spectra:
     nodal = np.empty(total, dtype=np.int64) if mode_shapes else None
     shapes: list[FloatArray] = [np.empty((0, 0))] * n_designs
     for part in parts:
-        starts = offsets[part.index]
-        dest = np.repeat(starts - np.cumsum(part.counts) + part.counts, part.counts) + np.arange(
-            int(part.counts.sum()))
+        dest = offsets[part.index][:, None] + np.arange(part.eigenvalue.shape[1])
         eigenvalue[dest] = part.eigenvalue
         harmonic[dest] = part.harmonic
         set_[dest] = part.set
@@ -206,34 +209,23 @@ def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool) -> Spectra:
         if part.tip_shapes is not None:
             for i, shape in zip(part.index, part.tip_shapes, strict=True):
                 shapes[int(i)] = shape
-    owner = np.repeat(np.arange(n_designs), counts)
-    stable = np.ones(n_designs, dtype=bool)
-    stable[owner[eigenvalue < 0.0]] = False
     return Spectra(
         offsets=offsets, frequency=signed_sqrt(eigenvalue), eigenvalue=eigenvalue,
-        harmonic=harmonic, set=set_, stable=stable,
-        sets_overlap=_sets_overlap(owner, eigenvalue, set_, n_designs),
+        harmonic=harmonic, set=set_, stable=stable, sets_overlap=overlap,
         nodal_diameter=nodal, tip_shapes=shapes if mode_shapes else None,
     )
 
 
-def _sets_overlap(
-    owner: IntArray, eigenvalue: FloatArray, set_: IntArray, n_designs: int
-) -> npt.NDArray[np.bool_]:
-    """Per design: does any set s reach above the lowest value of set s + 1?"""
-    n_sets = int(set_.max()) + 1 if set_.size else 1
-    key = owner * n_sets + set_
-    hi = np.full(n_designs * n_sets, -np.inf)
-    lo = np.full(n_designs * n_sets, np.inf)
-    np.maximum.at(hi, key, eigenvalue)
-    np.minimum.at(lo, key, eigenvalue)
-    hi, lo = hi.reshape(n_designs, n_sets), lo.reshape(n_designs, n_sets)
-    return np.any(hi[:, :-1] > lo[:, 1:], axis=1)
+def harmonic_copies(n_packets: int) -> IntArray:
+    """Harmonic index of each of the n_p copies of the harmonic spectra: h ∉ {0, n_p/2}
+    occurs twice (h and n_p − h give identical eigenvalues), shape (n_p,)."""
+    h = np.arange(n_packets)
+    return np.sort(np.minimum(h, n_packets - h))
 
 
 def _solve_cyclic(
     designs: DesignBatch, blade: BladeMatrices, m: int, index: IntArray, mode_shapes: bool
-) -> _Part:
+) -> list[_Part]:
     """Designs sharing m and μ (any n_p): one batched eigensolve per problem class."""
     system = whiten(blade, designs.speed, designs.hub_radius, designs.disc_stiffness,
                     designs.shroud_stiffness)
@@ -242,119 +234,122 @@ def _solve_cyclic(
     n_p = designs.n_packets
     k0 = packet_stiffness(system, m)
 
-    # problems: one per (design, h), h = 0..⌊n_p/2⌋
+    # problems: one per (design, h), h = 0..⌊n_p/2⌋, laid out design by design
     n_harm = n_p // 2 + 1
+    first_problem = np.cumsum(n_harm) - n_harm
     owner = np.repeat(np.arange(len(designs)), n_harm)
-    h = np.arange(owner.shape[0]) - np.repeat(np.cumsum(n_harm) - n_harm, n_harm)
+    h = np.arange(owner.shape[0]) - first_problem[owner]
     theta = 2.0 * np.pi * h / n_p[owner]
     real = (h == 0) | (2 * h == n_p[owner])
-    mult = np.where(real, 1, 2)
 
     values = np.empty((owner.shape[0], d))
     vectors = np.empty((owner.shape[0], d, d), dtype=np.complex128) if mode_shapes else None
     general = np.flatnonzero(~real)
     if general.size:
-        r = harmonic_real(k0[owner[general]], system.disc[owner[general]], theta[general])
-        if mode_shapes:
+        r = harmonic_real(k0, system.disc, owner[general], theta[general])
+        if vectors is not None:
             w, y = np.linalg.eigh(r)
-            assert vectors is not None
-            vectors[general] = unmirror(y.reshape(-1, m, mu, d).transpose(0, 3, 1, 2),
-                                        m).transpose(0, 2, 3, 1).reshape(-1, d, d)
+            # back to the complex harmonic vectors x = U y (assembly.unmirror)
+            x = unmirror(np.swapaxes(y, 1, 2).reshape(-1, d, m, mu), m)
+            vectors[general] = np.swapaxes(x.reshape(-1, d, d), 1, 2)
         else:
             w = np.linalg.eigvalsh(r)
         values[general] = w
     split = np.flatnonzero(real)
     if split.size:
-        r = harmonic_real(k0[owner[split]], system.disc[owner[split]], theta[split])
-        q_sym, q_anti = mirror_bases(m, mu)
-        ws, wa = [], []
-        for q, acc in ((q_sym, ws), (q_anti, wa)):
-            if q.shape[1] == 0:
-                continue
-            sub = q.T @ r @ q
-            if mode_shapes:
-                w, y = np.linalg.eigh(sub)
-                acc.append((w, q @ y))
-            else:
-                acc.append((np.linalg.eigvalsh(sub), None))
-        w_all = np.concatenate([a[0] for a in ws + wa], axis=1)
+        # θ = 0, π: R commutes with the blade reversal J; solve its two mirror halves
+        r = harmonic_real(k0, system.disc, owner[split], theta[split])
+        halves = [q for q in mirror_bases(m, mu) if q.shape[1]]
+        if vectors is not None:
+            solved = [np.linalg.eigh(q.T @ r @ q) for q in halves]
+            w_all = np.concatenate([w for w, _ in solved], axis=1)
+            y_all = np.concatenate([q @ y for q, (_, y) in zip(halves, solved, strict=True)],
+                                   axis=2)
+        else:
+            w_all = np.concatenate([np.linalg.eigvalsh(q.T @ r @ q) for q in halves], axis=1)
         order = np.argsort(w_all, axis=1)
         values[split] = np.take_along_axis(w_all, order, axis=1)
-        if mode_shapes:
-            assert vectors is not None
-            y_all = np.concatenate([a[1] for a in ws + wa], axis=2)
+        if vectors is not None:
             vectors[split] = np.take_along_axis(y_all, order[:, None, :], axis=2)
 
-    # set = family of the s-th blade mode: the s-th group of m eigenvalues of each harmonic
-    family = np.broadcast_to(np.arange(d) // m + 1, values.shape)
-    rep = np.repeat(np.arange(owner.shape[0]), mult)
-    # n_p (so the spectrum length) varies inside a part: sort per design on a flat layout
-    flat_owner = np.repeat(owner[rep], d)
-    flat_value = values[rep].reshape(-1)
-    flat_harm = np.repeat(h[rep], d)
-    flat_set = family[rep].reshape(-1)
-    order = np.lexsort((flat_value, flat_owner))
-    counts = np.bincount(flat_owner, minlength=len(designs))
-
-    nd: IntArray | None = None
-    shapes: list[FloatArray] | None = None
-    if mode_shapes:
-        assert vectors is not None
-        nd_flat, shape_flat = _tip_patterns(vectors, rep, owner, h, n_p, m, mu, blade, system)
-        nd = nd_flat[order]
-        shapes = _split_rows(shape_flat[order], counts)
-    return _Part(
-        index=index, counts=counts, eigenvalue=flat_value[order], harmonic=flat_harm[order],
-        set=flat_set[order], nodal_diameter=nd, tip_shapes=shapes,
-    )
-
-
-def _split_rows(a: np.ndarray, counts: IntArray) -> list[np.ndarray]:
-    return np.split(a, np.cumsum(counts)[:-1])
+    parts = []
+    for npk in np.unique(n_p):
+        sel = np.flatnonzero(n_p == npk)
+        problems = first_problem[sel][:, None] + np.arange(npk // 2 + 1)  # (b, H)
+        vals = values[problems]  # (b, H, d), ascending in d
+        copies = harmonic_copies(int(npk))
+        spectrum = vals[:, copies, :].reshape(sel.shape[0], -1)
+        order = np.argsort(spectrum, axis=1, kind="stable")
+        # set = family of the s-th blade mode: the s-th group of m values of each harmonic
+        harm_of = np.repeat(copies, d)
+        set_of = np.tile(np.arange(d) // m + 1, int(npk))
+        top = vals[:, :, m - 1::m].max(axis=1)  # (b, μ): highest value of each set
+        bottom = vals[:, :, 0::m].min(axis=1)  # lowest value of each set
+        nd = shapes = None
+        if vectors is not None:
+            patterns = [_tip_patterns(vectors[problems[i]], copies, m, system.back[sel[i]],
+                                      blade.at_tip[sel[i]]) for i in range(sel.shape[0])]
+            nd = np.stack([p[0] for p in patterns])
+            nd = np.take_along_axis(nd, order, axis=1)
+            shapes = [p[1][o] for p, o in zip(patterns, order, strict=True)]
+        parts.append(_Part(
+            index=index[sel], eigenvalue=np.take_along_axis(spectrum, order, axis=1),
+            harmonic=harm_of[order], set=set_of[order], stable=bottom[:, 0] >= 0.0,
+            sets_overlap=np.any(top[:, :-1] > bottom[:, 1:], axis=1),
+            nodal_diameter=nd, tip_shapes=shapes,
+        ))
+    return parts
 
 
 def _tip_patterns(
-    vectors: npt.NDArray[np.complex128], rep: IntArray, owner: IntArray, h: IntArray,
-    n_p: IntArray, m: int, mu: int, blade: BladeMatrices, system: object,
+    vectors: npt.NDArray[np.complex128], copies: IntArray, m: int, back: FloatArray,
+    at_tip: FloatArray,
 ) -> tuple[IntArray, FloatArray]:
-    """Nodal diameters and real tip-displacement patterns of every repeated mode.
+    """Nodal diameters and real tip-displacement patterns of one design's modes.
 
-    Harmonic h ∉ {0, n_p/2} appears twice (h and n_p − h): the first copy shows the real
-    part of the travelling wave z^p x_j, the second its imaginary part.
+    Parameters
+    ----------
+    vectors : (H, d, d) complex harmonic eigenvectors (columns), whitened coordinates
+    copies : (n_p,) harmonic of each copy (:func:`harmonic_copies`)
+    back : (μ, μ) L⁻ᵀ; at_tip : (μ,) φ(1)
+
+    Returns
+    -------
+    nodal diameter (n_p·d,), patterns (n_p·d, n), in the unsorted copy order; the first
+    copy of a harmonic shows the real part of the travelling wave z^p x_j, the second
+    its imaginary part.
     """
-    from pipeline.assembly import BladeSystem
-
-    assert isinstance(system, BladeSystem)
-    d = m * mu
-    nds: list[IntArray] = []
-    pats: list[FloatArray] = []
-    first = np.ones(rep.shape[0], dtype=bool)
-    first[1:] = rep[1:] != rep[:-1]
-    for k, prob in enumerate(rep):
-        b = owner[prob]
-        x = vectors[prob].T.reshape(d, m, mu)  # (modes, blade j, whitened coords)
-        eta = np.einsum("ij,mkj->mki", system.back[b], x)
-        tip = eta @ blade.at_tip[b]  # (modes, m)
-        npk = int(n_p[b])
-        z = np.exp(2j * np.pi * h[prob] / npk) ** np.arange(npk)
-        wave = (z[None, :, None] * tip[:, None, :]).reshape(d, npk * m)
-        n = npk * m
+    n_p = copies.shape[0]
+    d = vectors.shape[1]
+    mu = back.shape[0]
+    n = n_p * m
+    nds, pats = [], []
+    for c, hc in enumerate(copies):
+        x = vectors[hc].T.reshape(d, m, mu)
+        tip = (x @ back.T) @ at_tip  # (modes, m)
+        z = np.exp(2j * np.pi * hc / n_p) ** np.arange(n_p)
+        wave = (z[None, :, None] * tip[:, None, :]).reshape(d, n)
         power = np.abs(np.fft.fft(wave, axis=1)) ** 2
         kmax = np.argmax(power, axis=1)
         nds.append(np.minimum(kmax, n - kmax))
-        real_part = wave.real if first[k] else wave.imag
-        if not first[k] or np.allclose(real_part, 0):
-            real_part = wave.imag if first[k] else wave.real
-        norm = np.max(np.abs(real_part), axis=1, keepdims=True)
-        pats.append(real_part / np.where(norm > 0, norm, 1.0))
+        second = c > 0 and copies[c - 1] == hc
+        # the real part of a standing (h = 0, n_p/2) mode may vanish: take the larger part
+        re, im = wave.real, wave.imag
+        if not second:
+            part = np.where(np.abs(re).max(axis=1, keepdims=True)
+                            >= np.abs(im).max(axis=1, keepdims=True), re, im)
+        else:
+            part = im
+        norm = np.max(np.abs(part), axis=1, keepdims=True)
+        pats.append(part / np.where(norm > 0, norm, 1.0))
     return np.concatenate(nds), np.concatenate(pats)
 
 
 def _solve_dense(
     designs: DesignBatch, blade: BladeMatrices, index: IntArray, mode_shapes: bool
-) -> _Part:
+) -> list[_Part]:
     """Reference path: assemble each design's full system and call scipy.linalg.eigh."""
-    eigs, harms, sets, nds, shapes = [], [], [], [], []
+    parts = []
     for i in range(len(designs)):
         one = BladeMatrices(**{k: getattr(blade, k)[i:i + 1] for k in blade.__dataclass_fields__})
         n, n_p = int(designs.n_blades[i]), int(designs.n_packets[i])
@@ -369,19 +364,16 @@ def _solve_dense(
         x = (v.T.reshape(-1, n, mu) @ chol).reshape(-1, n_p, m * mu)
         power = np.sum(np.abs(np.fft.fft(x, axis=1)) ** 2, axis=2)
         hmax = np.argmax(power, axis=1)
-        eigs.append(w)
-        harms.append(np.minimum(hmax, n_p - hmax))
-        sets.append(np.arange(w.shape[0]) // n + 1)
+        sets = np.arange(w.shape[0]) // n + 1
+        part = _Part(index=index[i:i + 1], eigenvalue=w[None], harmonic=np.minimum(
+            hmax, n_p - hmax)[None], set=sets[None], stable=np.array([w[0] >= 0.0]),
+            sets_overlap=np.array([False]))
         if mode_shapes:
             tip = v.T.reshape(-1, n, mu) @ one.at_tip[0]
             spec = np.abs(np.fft.fft(tip, axis=1)) ** 2
             kmax = np.argmax(spec, axis=1)
-            nds.append(np.minimum(kmax, n - kmax))
             norm = np.max(np.abs(tip), axis=1, keepdims=True)
-            shapes.append(tip / np.where(norm > 0, norm, 1.0))
-    counts = np.array([e.shape[0] for e in eigs], dtype=np.int64)
-    return _Part(
-        index=index, counts=counts, eigenvalue=np.concatenate(eigs), harmonic=np.concatenate(harms),
-        set=np.concatenate(sets), nodal_diameter=np.concatenate(nds) if mode_shapes else None,
-        tip_shapes=shapes if mode_shapes else None,
-    )
+            part = replace(part, nodal_diameter=np.minimum(kmax, n - kmax)[None],
+                           tip_shapes=[tip / np.where(norm > 0, norm, 1.0)])
+        parts.append(part)
+    return parts

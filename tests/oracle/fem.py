@@ -24,9 +24,11 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import scipy
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -46,6 +48,9 @@ DENSE_LIMIT = 1500
 #: Largest accepted normwise backward error ``|Kφ - λMφ| / ((|K| + |λ||M|)|φ|)`` (sparse solve).
 RESIDUAL_TOL = 1e-12
 
+#: Largest accepted relative change of an eigenvalue by the Rayleigh-quotient refinement.
+REFINE_TOL = 1e-3
+
 REFERENCE_PATH = Path(__file__).resolve().parents[1] / "data" / "fem_reference.json"
 
 TABLE2_PARAMETERS: dict[str, float | int] = {
@@ -60,7 +65,7 @@ TABLE2_PARAMETERS: dict[str, float | int] = {
 }
 TABLE2_TAPERS: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5), (0.5, 0.5))
 REFERENCE_K = 144
-REFERENCE_LEVELS: tuple[int, ...] = (20, 40, 80)
+REFERENCE_LEVELS: tuple[int, int, int] = (40, 80, 160)
 
 
 # --------------------------------------------------------------------------------------------
@@ -213,12 +218,22 @@ def hermite_shapes(t: FloatArray, h: float) -> tuple[FloatArray, FloatArray, Flo
     n0, n1, n2 : ndarray, shape (q, 4)
         Values, first and second derivatives with respect to ξ.
     """
-    n0 = np.stack([1 - 3 * t**2 + 2 * t**3, h * (t - 2 * t**2 + t**3),
-                   3 * t**2 - 2 * t**3, h * (-(t**2) + t**3)], axis=1)
-    n1 = np.stack([(-6 * t + 6 * t**2) / h, 1 - 4 * t + 3 * t**2,
-                   (6 * t - 6 * t**2) / h, -2 * t + 3 * t**2], axis=1)
-    n2 = np.stack([(-6 + 12 * t) / h**2, (-4 + 6 * t) / h,
-                   (6 - 12 * t) / h**2, (-2 + 6 * t) / h], axis=1)
+    n0 = np.stack(
+        [
+            1 - 3 * t**2 + 2 * t**3,
+            h * (t - 2 * t**2 + t**3),
+            3 * t**2 - 2 * t**3,
+            h * (-(t**2) + t**3),
+        ],
+        axis=1,
+    )
+    n1 = np.stack(
+        [(-6 * t + 6 * t**2) / h, 1 - 4 * t + 3 * t**2, (6 * t - 6 * t**2) / h, -2 * t + 3 * t**2],
+        axis=1,
+    )
+    n2 = np.stack(
+        [(-6 + 12 * t) / h**2, (-4 + 6 * t) / h, (6 - 12 * t) / h**2, (-2 + 6 * t) / h], axis=1
+    )
     return n0, n1, n2
 
 
@@ -264,17 +279,53 @@ def blade_matrices(
     mats = [np.zeros((n_dof, n_dof)) for _ in range(3)]
     for e in range(len(nodes) - 1):
         sl = slice(2 * e, 2 * e + 4)
-        for glob, loc in zip(mats, element_matrices(nodes[e], nodes[e + 1], alpha, beta, delta),
-                             strict=True):
+        for glob, loc in zip(
+            mats, element_matrices(nodes[e], nodes[e + 1], alpha, beta, delta), strict=True
+        ):
             glob[sl, sl] += loc
     m, kb, kg = (a[2:, 2:] for a in mats)
     return m, kb, kg
 
 
 # --------------------------------------------------------------------------------------------
-# System assembly
+# Design and system assembly
 # --------------------------------------------------------------------------------------------
-def spring_pairs(n_blades: int, n_packets: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+@dataclass(frozen=True)
+class Design:
+    """One design point (MODEL.md names) plus the mesh size ``n_elements`` per blade."""
+
+    n_blades: int = 48
+    n_packets: int = 8
+    speed: float = 5.0
+    hub_radius: float = 0.0
+    thickness_taper: float = 0.0
+    width_taper: float = 0.0
+    disc_stiffness: float = 2e6
+    shroud_stiffness: float = 10.0
+    disc_position: float = 0.1
+    shroud_position: float = 1.0
+    n_elements: int = 40
+
+    def __post_init__(self) -> None:
+        if self.n_blades < 1 or self.n_packets < 1 or self.n_blades % self.n_packets:
+            raise ValueError(
+                f"n_blades={self.n_blades} must be a positive multiple of "
+                f"n_packets={self.n_packets}"
+            )
+        if not (0.0 <= self.thickness_taper < 1.0 and 0.0 <= self.width_taper < 1.0):
+            raise ValueError("tapers must lie in [0, 1)")
+        if not (0.0 < self.disc_position <= 1.0 and 0.0 < self.shroud_position <= 1.0):
+            raise ValueError("spring positions must lie in (0, 1]")
+        if min(self.hub_radius, self.disc_stiffness, self.shroud_stiffness) < 0.0:
+            raise ValueError("hub_radius and spring stiffnesses must be >= 0")
+        if self.n_elements < 1:
+            raise ValueError("n_elements must be >= 1")
+
+
+Pairs = list[tuple[int, int]]
+
+
+def spring_pairs(n_blades: int, n_packets: int) -> tuple[Pairs, Pairs]:
     """Blade pairs coupled by disc and by shroud springs (MODEL.md rule, applied literally).
 
     Returns
@@ -283,11 +334,16 @@ def spring_pairs(n_blades: int, n_packets: int) -> tuple[list[tuple[int, int]], 
         ``disc = [(k, (k+1) % n) for all k]``; ``shroud = [(k, k+1)]`` for ``k % m != m-1``.
     """
     if n_blades < 1 or n_packets < 1 or n_blades % n_packets:
-        raise ValueError(f"n_blades={n_blades} must be a positive multiple of n_packets={n_packets}")
+        raise ValueError(f"n_blades={n_blades} is not a positive multiple of {n_packets=}")
     m = n_blades // n_packets
     disc = [(k, (k + 1) % n_blades) for k in range(n_blades)]
     shroud = [(k, k + 1) for k in range(n_blades - 1) if k % m != m - 1]
     return disc, shroud
+
+
+def design_mesh(design: Design) -> FloatArray:
+    """Node coordinates of every blade, shape (e + 1,), with nodes at ξ_D and ξ_S."""
+    return build_mesh(design.n_elements, (design.disc_position, design.shroud_position))
 
 
 def node_dof(nodes: FloatArray, position: float) -> int:
@@ -298,34 +354,47 @@ def node_dof(nodes: FloatArray, position: float) -> int:
     return 2 * (j - 1)
 
 
-def spring_triplets(
-    pairs: list[tuple[int, int]], dof: int, n_blade_dof: int, stiffness: float
-) -> tuple[IntArray, IntArray, FloatArray]:
-    """COO triplets of springs ``½κ(u_j - u_i)²`` acting on local dof ``dof`` of blade pairs.
+def spring_dofs(design: Design, nodes: FloatArray) -> list[tuple[IntArray, IntArray, float]]:
+    """Global dof pairs ``(i, j)`` and stiffness of every spring group.
 
     Returns
     -------
-    rows, cols : ndarray of int, shape (4 * len(pairs),)
-    vals : ndarray, shape (4 * len(pairs),)
+    list of (gi, gj, κ)
+        ``gi``, ``gj``: int arrays, shape (p,), global displacement dofs of the two blades of
+        each pair; ``κ``: the group's stiffness. Disc group first, then shroud.
     """
-    if not pairs:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    p = np.asarray(pairs, dtype=np.int64)
-    gi = p[:, 0] * n_blade_dof + dof
-    gj = p[:, 1] * n_blade_dof + dof
-    rows = np.concatenate([gi, gj, gi, gj])
-    cols = np.concatenate([gi, gj, gj, gi])
-    vals = np.concatenate([np.full(2 * len(p), stiffness), np.full(2 * len(p), -stiffness)])
-    return rows, cols, vals
+    nb = 2 * (len(nodes) - 1)
+    groups = []
+    disc, shroud = spring_pairs(design.n_blades, design.n_packets)
+    for pairs, pos, kappa in (
+        (disc, design.disc_position, design.disc_stiffness),
+        (shroud, design.shroud_position, design.shroud_stiffness),
+    ):
+        p = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        dof = node_dof(nodes, pos)
+        groups.append((p[:, 0] * nb + dof, p[:, 1] * nb + dof, kappa))
+    return groups
 
 
-def assemble_system(
-    *, n_blades: int = 48, n_packets: int = 8, speed: float = 5.0, hub_radius: float = 0.0,
-    thickness_taper: float = 0.0, width_taper: float = 0.0, disc_stiffness: float = 2e6,
-    shroud_stiffness: float = 10.0, disc_position: float = 0.1, shroud_position: float = 1.0,
-    n_elements: int = 40,
-) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-    """Assemble the full ``n``-blade stiffness and mass matrices.
+def spring_matrix(groups: list[tuple[IntArray, IntArray, float]], n_dof: int) -> sp.csr_matrix:
+    """Sparse stiffness of springs ``½κ(u_j - u_i)²``, shape (n_dof, n_dof).
+
+    A pair ``(i, i)`` (one blade coupled to itself, ``n = 1``) contributes exactly zero.
+    """
+    rows, cols, vals = [], [], []
+    for gi, gj, kappa in groups:
+        rows += [gi, gj, gi, gj]
+        cols += [gi, gj, gj, gi]
+        vals += [np.full(len(gi), kappa)] * 2 + [np.full(len(gi), -kappa)] * 2
+    mat = sp.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_dof, n_dof)
+    ).tocsr()
+    mat.sum_duplicates()
+    return mat
+
+
+def assemble_design(design: Design) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Assemble the full ``n``-blade stiffness and mass matrices of ``design``.
 
     Returns
     -------
@@ -333,23 +402,22 @@ def assemble_system(
         ``K = diag(K^B + γ²(K^G - M)) + springs`` and ``M = diag(M)``, ``N = n · 2e``; blade
         ``k`` owns rows ``k·2e … (k+1)·2e - 1``.
     """
-    nodes = build_mesh(n_elements, (disc_position, shroud_position))
-    m_b, kb_b, kg_b = blade_matrices(nodes, thickness_taper, width_taper, hub_radius)
-    k_b = kb_b + speed**2 * (kg_b - m_b)
-    nb = m_b.shape[0]
-    eye = sp.identity(n_blades, format="csr")
-    k_sys = sp.kron(eye, sp.csr_matrix(k_b), format="coo")
+    nodes = design_mesh(design)
+    m_b, kb_b, kg_b = blade_matrices(
+        nodes, design.thickness_taper, design.width_taper, design.hub_radius
+    )
+    k_b = kb_b + design.speed**2 * (kg_b - m_b)
+    eye = sp.identity(design.n_blades, format="csr")
     m_sys = sp.kron(eye, sp.csr_matrix(m_b), format="csr")
-    disc, shroud = spring_pairs(n_blades, n_packets)
-    trip = [spring_triplets(disc, node_dof(nodes, disc_position), nb, disc_stiffness),
-            spring_triplets(shroud, node_dof(nodes, shroud_position), nb, shroud_stiffness)]
-    rows = np.concatenate([k_sys.row, *(t[0] for t in trip)])
-    cols = np.concatenate([k_sys.col, *(t[1] for t in trip)])
-    vals = np.concatenate([k_sys.data, *(t[2] for t in trip)])
-    n_dof = n_blades * nb
-    k_csr = sp.coo_matrix((vals, (rows, cols)), shape=(n_dof, n_dof)).tocsr()
-    k_csr.sum_duplicates()
-    return k_csr, m_sys
+    n_dof = m_sys.shape[0]
+    k_sys = sp.kron(eye, sp.csr_matrix(k_b), format="csr")
+    k_sys = (k_sys + spring_matrix(spring_dofs(design, nodes), n_dof)).tocsr()
+    return k_sys, m_sys
+
+
+def assemble_system(**design: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Keyword front end of :func:`assemble_design` (keywords: fields of :class:`Design`)."""
+    return assemble_design(Design(**design))  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------------------------
@@ -409,8 +477,9 @@ def count_below(k_sys: sp.spmatrix, m_sys: sp.spmatrix, shift: float) -> int:
     int
     """
     a = sp.csc_matrix(k_sys - shift * m_sys)
-    lu = spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                   options={"SymmetricMode": True})
+    lu = spla.splu(
+        a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+    )
     if not np.array_equal(lu.perm_r, lu.perm_c):
         raise RuntimeError("SuperLU pivoted off the diagonal; inertia count is not valid")
     return int(np.count_nonzero(lu.U.diagonal() < 0.0))
@@ -423,8 +492,8 @@ def lower_bound(speed: float) -> float:
 
 def sparse_lowest(
     k_sys: sp.spmatrix, m_sys: sp.spmatrix, k: int, speed: float, pad: int = 6
-) -> FloatArray:
-    """Lowest ``k`` eigenvalues ω² by shift-invert Lanczos, verified by residuals and inertia.
+) -> tuple[FloatArray, FloatArray]:
+    """Lowest ``k`` eigenpairs by shift-invert Lanczos, verified by residuals and inertia.
 
     The shift lies below the whole spectrum, so the eigenvalues nearest to it are the lowest.
     ``k + pad`` pairs are computed; the inertia count at the widest relative gap among the
@@ -432,34 +501,43 @@ def sparse_lowest(
 
     Returns
     -------
-    ndarray, shape (k,)
-        Ascending ω².
+    lam : ndarray, shape (k,)
+        Ascending ω² of the assembled pencil.
+    vecs : ndarray, shape (N, k)
+        M-orthonormal eigenvectors.
     """
     n_dof = k_sys.shape[0]
     n_eig = min(k + pad, n_dof - 1)
     sigma = lower_bound(speed)
     v0 = np.random.default_rng(12345).standard_normal(n_dof)
-    lam, vecs = spla.eigsh(sp.csc_matrix(k_sys), M=sp.csc_matrix(m_sys), k=n_eig, sigma=sigma,
-                           which="LM", v0=v0, ncv=min(n_dof, max(2 * n_eig + 1, 20)))
+    lam, vecs = spla.eigsh(
+        sp.csc_matrix(k_sys),
+        M=sp.csc_matrix(m_sys),
+        k=n_eig,
+        sigma=sigma,
+        which="LM",
+        v0=v0,
+        ncv=min(n_dof, max(2 * n_eig + 1, 20)),
+    )
     order = np.argsort(lam)
     lam, vecs = lam[order], vecs[:, order]
-    res = backward_errors(k_sys, m_sys, lam, vecs)
-    if res.max() > RESIDUAL_TOL:
-        raise RuntimeError(f"eigsh backward error {res.max():.2e} exceeds {RESIDUAL_TOL:.0e}")
+    err = backward_errors(k_sys, m_sys, lam, vecs)
+    if err.max() > RESIDUAL_TOL:
+        raise RuntimeError(f"eigsh backward error {err.max():.2e} exceeds {RESIDUAL_TOL:.0e}")
     if n_eig > k:
-        gaps = (lam[k:] - lam[k - 1:-1]) / np.maximum(np.abs(lam[k:]), 1.0)
+        gaps = (lam[k:] - lam[k - 1 : -1]) / np.maximum(np.abs(lam[k:]), 1.0)
         j = k + int(np.argmax(gaps))  # eigenvalues 0..j-1 lie below the gap
         shift = 0.5 * (lam[j - 1] + lam[j])
         found = count_below(k_sys, m_sys, shift)
         if found != j:
             raise RuntimeError(f"inertia: {found} eigenvalues below {shift:.6g}, eigsh found {j}")
-    return lam[:k]
+    return lam[:k], vecs[:, :k]
 
 
 def dense_lowest(
     k_sys: sp.spmatrix, m_sys: sp.spmatrix, k: int | None, speed: float
-) -> FloatArray:
-    """Lowest ``k`` eigenvalues ω² (all if None) with dense LAPACK, in inverted form.
+) -> tuple[FloatArray, FloatArray]:
+    """Lowest ``k`` eigenpairs (all if None) with dense LAPACK, in inverted form.
 
     Solves ``Mφ = μ(K - σM)φ`` with ``σ`` below the spectrum (``K - σM`` is SPD) and returns
     ``σ + 1/μ`` for the largest ``μ``: the low eigenvalues then carry absolute errors of order
@@ -467,53 +545,163 @@ def dense_lowest(
 
     Returns
     -------
-    ndarray, shape (k,) or (N,)
+    lam : ndarray, shape (k,) or (N,)
         Ascending ω².
+    vecs : ndarray, shape (N, k) or (N, N)
     """
     sigma = lower_bound(speed)
     n_dof = k_sys.shape[0]
     n_eig = n_dof if k is None else k
-    mu = sla.eigh(m_sys.toarray(), (k_sys - sigma * m_sys).toarray(), eigvals_only=True,
-                  subset_by_index=(n_dof - n_eig, n_dof - 1))
-    return np.sort(sigma + 1.0 / mu)
+    mu, vecs = sla.eigh(
+        m_sys.toarray(),
+        (k_sys - sigma * m_sys).toarray(),
+        subset_by_index=(n_dof - n_eig, n_dof - 1),
+    )
+    return sigma + 1.0 / mu[::-1], vecs[:, ::-1]
 
 
-def fem_eigenvalues(*, k: int | None = None, solver: str = "auto", **design: float) -> FloatArray:
-    """Lowest ``k`` eigenvalues ω² (all if ``k`` is None) of the FE model, ascending.
+def blade_energies(
+    nodes: FloatArray, vecs: FloatArray, design: Design
+) -> tuple[FloatArray, FloatArray]:
+    """Bending and unit-speed geometric energies ``φᵀK^Bφ``, ``φᵀK^Gφ`` of one blade's dofs.
+
+    Evaluated element by element from the deformational coordinates ``a = w'_0 - s``,
+    ``b = w'_1 - s`` (``s`` the chord slope), in which the curvature is
+    ``[(6t - 4)a + (6t - 2)b] / h`` and the slope ``s + (1 - 4t + 3t²)a + (3t² - 2t)b``: rigid
+    motions of an element then carry exactly zero energy. The assembled nodal stiffness loses
+    this to rounding coherently over identical elements (relative error ~ eps/h⁴ in ω², 1e-8 at
+    80 elements); here the error is ~ eps/h².
 
     Parameters
     ----------
+    nodes : ndarray, shape (e + 1,)
+    vecs : ndarray, shape (2e, k)
+        Free dofs of one blade for ``k`` vectors.
+    design : Design
+
+    Returns
+    -------
+    bend, geo : ndarray, shape (k,)
+    """
+    zero = np.zeros((1, vecs.shape[1]))
+    w = np.vstack([zero, vecs[0::2]])
+    th = np.vstack([zero, vecs[1::2]])
+    h = np.diff(nodes)[:, None]
+    s = (w[1:] - w[:-1]) / h
+    a = th[:-1] - s
+    b = th[1:] - s  # (e, k)
+    t, wq = gauss_points()
+    xi = nodes[:-1, None] + h * t[None, :]  # (e, q)
+    curv = (
+        (6 * t - 4)[None, :, None] * a[:, None, :] + (6 * t - 2)[None, :, None] * b[:, None, :]
+    ) / h[:, :, None]
+    slope = (
+        s[:, None, :]
+        + (1 - 4 * t + 3 * t**2)[None, :, None] * a[:, None, :]
+        + (3 * t**2 - 2 * t)[None, :, None] * b[:, None, :]
+    )
+    alpha, beta = design.thickness_taper, design.width_taper
+    wb = h * wq * bending_stiffness(xi, alpha, beta)
+    wg = h * wq * tension(xi, alpha, beta, design.hub_radius)
+    return np.einsum("eq,eqk->k", wb, curv**2), np.einsum("eq,eqk->k", wg, slope**2)
+
+
+def rayleigh_quotients(design: Design, m_sys: sp.spmatrix, vecs: FloatArray) -> FloatArray:
+    """Rayleigh quotients ``φᵀKφ / φᵀMφ`` with rounding-robust strain energies.
+
+    The eigenvectors of the assembled pencil are accurate; their Rayleigh quotients, with the
+    bending and geometric energies from :func:`blade_energies`, remove the coherent rounding of
+    the assembled stiffness to second order in the eigenvector error.
+
+    Parameters
+    ----------
+    design : Design
+    m_sys : sparse matrix, shape (N, N)
+    vecs : ndarray, shape (N, k)
+
+    Returns
+    -------
+    ndarray, shape (k,)
+    """
+    nodes = design_mesh(design)
+    nb = 2 * (len(nodes) - 1)
+    strain = np.zeros(vecs.shape[1])
+    for blade in range(design.n_blades):
+        bend, geo = blade_energies(nodes, vecs[blade * nb : (blade + 1) * nb], design)
+        strain += bend + design.speed**2 * geo
+    for gi, gj, kappa in spring_dofs(design, nodes):
+        strain += kappa * ((vecs[gj] - vecs[gi]) ** 2).sum(axis=0)
+    kinetic = np.einsum("ik,ik->k", vecs, m_sys @ vecs)
+    return strain / kinetic - design.speed**2
+
+
+def design_eigenvalues(
+    design: Design, k: int | None = None, solver: str = "auto", refine: bool = True
+) -> FloatArray:
+    """Lowest ``k`` eigenvalues ω² (all if ``k`` is None) of ``design``, ascending.
+
+    Parameters
+    ----------
+    design : Design
     k : int or None
     solver : {"auto", "dense", "sparse"}
-        ``"auto"`` is dense below :data:`DENSE_LIMIT` dofs (or when all or nearly all
-        eigenvalues are requested), sparse shift-invert otherwise.
-    **design
-        Keyword arguments of :func:`assemble_system`.
+        ``"auto"`` is dense below :data:`DENSE_LIMIT` dofs (or when half the spectrum or more
+        is requested), sparse shift-invert otherwise.
+    refine : bool
+        Replace the eigenvalues by rounding-robust Rayleigh quotients of their eigenvectors.
 
     Returns
     -------
     ndarray, shape (k,) or (N,)
     """
-    k_sys, m_sys = assemble_system(**design)  # type: ignore[arg-type]
+    k_sys, m_sys = assemble_design(design)
     n_dof = k_sys.shape[0]
-    speed = float(design.get("speed", 5.0))
     if k is not None and not 1 <= k <= n_dof:
         raise ValueError(f"k={k} must be in [1, {n_dof}]")
     if solver == "auto":
         dense = k is None or n_dof < DENSE_LIMIT or k >= n_dof // 2
         solver = "dense" if dense else "sparse"
     if solver == "dense":
-        return dense_lowest(k_sys, m_sys, k, speed)
-    if solver == "sparse" and k is not None:
-        return sparse_lowest(k_sys, m_sys, k, speed)
-    raise ValueError(f"invalid solver {solver!r} for k={k}")
+        lam, vecs = dense_lowest(k_sys, m_sys, k, design.speed)
+    elif solver == "sparse" and k is not None:
+        lam, vecs = sparse_lowest(k_sys, m_sys, k, design.speed)
+    else:
+        raise ValueError(f"invalid solver {solver!r} for k={k}")
+    if not refine:
+        return lam
+    rq = rayleigh_quotients(design, m_sys, vecs)
+    if np.any(np.abs(rq - lam) > REFINE_TOL * np.maximum(np.abs(lam), 1.0)):
+        raise RuntimeError("Rayleigh-quotient refinement moved an eigenvalue implausibly far")
+    return np.sort(rq)
+
+
+def fem_eigenvalues(
+    *, k: int | None = None, solver: str = "auto", refine: bool = True, **design: float
+) -> FloatArray:
+    """Keyword front end of :func:`design_eigenvalues` (``design``: fields of :class:`Design`).
+
+    Returns
+    -------
+    ndarray, shape (k,) or (N,)
+        Ascending ω².
+    """
+    return design_eigenvalues(Design(**design), k, solver, refine)  # type: ignore[arg-type]
 
 
 def fem_frequencies(
-    *, n_blades: int = 48, n_packets: int = 8, speed: float = 5.0, hub_radius: float = 0.0,
-    thickness_taper: float = 0.0, width_taper: float = 0.0, disc_stiffness: float = 2e6,
-    shroud_stiffness: float = 10.0, disc_position: float = 0.1, shroud_position: float = 1.0,
-    n_elements: int = 40, k: int | None = None,
+    *,
+    n_blades: int = 48,
+    n_packets: int = 8,
+    speed: float = 5.0,
+    hub_radius: float = 0.0,
+    thickness_taper: float = 0.0,
+    width_taper: float = 0.0,
+    disc_stiffness: float = 2e6,
+    shroud_stiffness: float = 10.0,
+    disc_position: float = 0.1,
+    shroud_position: float = 1.0,
+    n_elements: int = 40,
+    k: int | None = None,
 ) -> np.ndarray:
     """Lowest k dimensionless frequencies (all if k is None) of the FE model, ascending.
 
@@ -532,16 +720,25 @@ def fem_frequencies(
     ndarray, shape (k,) or (N,)
         ``ω = sqrt(ω²)``, negative ``-sqrt(-ω²)`` for a statically divergent mode.
     """
-    lam = fem_eigenvalues(
-        k=k, n_blades=n_blades, n_packets=n_packets, speed=speed, hub_radius=hub_radius,
-        thickness_taper=thickness_taper, width_taper=width_taper, disc_stiffness=disc_stiffness,
-        shroud_stiffness=shroud_stiffness, disc_position=disc_position,
-        shroud_position=shroud_position, n_elements=n_elements,
+    design = Design(
+        n_blades=n_blades,
+        n_packets=n_packets,
+        speed=speed,
+        hub_radius=hub_radius,
+        thickness_taper=thickness_taper,
+        width_taper=width_taper,
+        disc_stiffness=disc_stiffness,
+        shroud_stiffness=shroud_stiffness,
+        disc_position=disc_position,
+        shroud_position=shroud_position,
+        n_elements=n_elements,
     )
-    return signed_sqrt(lam)
+    return signed_sqrt(design_eigenvalues(design, k))
 
 
-def richardson(coarse: FloatArray, fine: FloatArray, ratio: float, order: float = 4.0) -> FloatArray:
+def richardson(
+    coarse: FloatArray, fine: FloatArray, ratio: float, order: float = 4.0
+) -> FloatArray:
     """Richardson extrapolation ``fine + (fine - coarse) / (ratio^order - 1)``.
 
     Parameters
@@ -556,6 +753,34 @@ def richardson(coarse: FloatArray, fine: FloatArray, ratio: float, order: float 
     return fine + (fine - coarse) / (ratio**order - 1.0)
 
 
+def mesh_sequence(
+    k: int, levels: tuple[int, ...], **design: float
+) -> tuple[list[FloatArray], FloatArray, FloatArray]:
+    """Eigenvalues on every mesh level and the Richardson result of the two finest.
+
+    Parameters
+    ----------
+    k : int
+    levels : tuple of int
+        Element counts per blade, at least two.
+    **design
+        Fields of :class:`Design` other than ``n_elements``.
+
+    Returns
+    -------
+    lams : list of ndarray, shape (k,)
+        ω² per level, in ascending level order.
+    values, error : ndarray, shape (k,)
+        Extrapolated ω and ``|ω(finest) - ω(extrapolated)|``.
+    """
+    if len(levels) < 2:
+        raise ValueError("need at least two mesh levels")
+    lv = sorted(levels)
+    lams = [fem_eigenvalues(k=k, n_elements=n, **design) for n in lv]
+    values = signed_sqrt(richardson(lams[-2], lams[-1], lv[-1] / lv[-2]))
+    return lams, values, np.abs(signed_sqrt(lams[-1]) - values)
+
+
 def fem_converged(
     *, k: int, levels: tuple[int, ...] = (20, 40, 80), **design: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -564,15 +789,11 @@ def fem_converged(
     mesh and the extrapolation). Returns (values, error_estimate), each shape (k,).
 
     The extrapolation uses ω² on the two finest levels with ``h``-ratio equal to the ratio of
-    their element counts; only those two levels enter the result.
+    their element counts (coarser levels are computed but do not enter the result; see
+    :func:`observed_order` to use them as a convergence check).
     """
-    if len(levels) < 2:
-        raise ValueError("need at least two mesh levels")
-    lv = sorted(levels)
-    lam_c = fem_eigenvalues(k=k, n_elements=lv[-2], **design)
-    lam_f = fem_eigenvalues(k=k, n_elements=lv[-1], **design)
-    values = signed_sqrt(richardson(lam_c, lam_f, lv[-1] / lv[-2]))
-    return values, np.abs(signed_sqrt(lam_f) - values)
+    _, values, error = mesh_sequence(k, levels, **design)
+    return values, error
 
 
 def observed_order(levels: tuple[int, int, int], lams: tuple[FloatArray, ...]) -> FloatArray:
@@ -600,22 +821,31 @@ def observed_order(levels: tuple[int, int, int], lams: tuple[FloatArray, ...]) -
 # --------------------------------------------------------------------------------------------
 # Reference data
 # --------------------------------------------------------------------------------------------
-def reference_case(alpha: float, beta: float, levels: tuple[int, ...] = REFERENCE_LEVELS,
-                   k: int = REFERENCE_K) -> dict[str, object]:
-    """Converged frequencies of one Table 2 case plus convergence diagnostics."""
+def reference_case(
+    alpha: float, beta: float, levels: tuple[int, int, int] = REFERENCE_LEVELS, k: int = REFERENCE_K
+) -> dict[str, object]:
+    """Converged frequencies of one Table 2 case plus convergence diagnostics.
+
+    Returns
+    -------
+    dict
+        ``frequencies`` and ``error_estimate`` (lists of ``k`` floats) as from
+        :func:`fem_converged`; ``extrapolation_change`` (``k`` floats): change of the
+        extrapolated value when the coarsest level pair is used instead; ``observed_order_min``:
+        smallest observed order in ω² over the ``k`` values.
+    """
     design = {**TABLE2_PARAMETERS, "thickness_taper": alpha, "width_taper": beta}
-    lams = [fem_eigenvalues(k=k, n_elements=n, **design) for n in levels]
-    ratio = levels[-1] / levels[-2]
-    values = signed_sqrt(richardson(lams[-2], lams[-1], ratio))
-    err = np.abs(signed_sqrt(lams[-1]) - values)
-    case: dict[str, object] = {"thickness_taper": alpha, "width_taper": beta,
-                               "frequencies": values.tolist(), "error_estimate": err.tolist()}
-    if len(levels) >= 3:
-        prev = signed_sqrt(richardson(lams[-3], lams[-2], levels[-2] / levels[-3]))
-        case["extrapolation_change"] = np.abs(values - prev).tolist()
-        case["observed_order_min"] = float(np.nanmin(observed_order(
-            (levels[-3], levels[-2], levels[-1]), (lams[-3], lams[-2], lams[-1]))))
-    return case
+    lams, values, error = mesh_sequence(k, levels, **design)
+    prev = signed_sqrt(richardson(lams[0], lams[1], levels[1] / levels[0]))
+    order = observed_order(levels, (lams[0], lams[1], lams[2]))
+    return {
+        "thickness_taper": alpha,
+        "width_taper": beta,
+        "frequencies": values.tolist(),
+        "error_estimate": error.tolist(),
+        "extrapolation_change": np.abs(values - prev).tolist(),
+        "observed_order_min": float(np.nanmin(order)),
+    }
 
 
 def write_reference(path: Path = REFERENCE_PATH) -> dict[str, object]:
@@ -624,13 +854,21 @@ def write_reference(path: Path = REFERENCE_PATH) -> dict[str, object]:
     for alpha, beta in TABLE2_TAPERS:
         t0 = time.perf_counter()
         cases.append(reference_case(alpha, beta))
-        print(f"(α, β) = ({alpha}, {beta}) done in {time.perf_counter() - t0:.1f} s",
-              file=sys.stderr)
+        print(
+            f"(α, β) = ({alpha}, {beta}) done in {time.perf_counter() - t0:.1f} s", file=sys.stderr
+        )
     data: dict[str, object] = {
-        "parameters": {**TABLE2_PARAMETERS, "k": REFERENCE_K, "levels": list(REFERENCE_LEVELS),
-                       "element_type": "Euler-Bernoulli Hermite cubic, full n-blade system",
-                       "extrapolation": "Richardson on omega^2, order 4, two finest levels",
-                       "error_estimate": "|omega(finest mesh) - omega(extrapolated)|"},
+        "parameters": {
+            **TABLE2_PARAMETERS,
+            "k": REFERENCE_K,
+            "levels": list(REFERENCE_LEVELS),
+            "model": "Euler-Bernoulli Hermite-cubic FE of the full n-blade system "
+            "(tests/oracle/fem.py), eigenvalues as rounding-robust Rayleigh quotients",
+            "extrapolation": "Richardson on omega^2, order 4, two finest levels",
+            "error_estimate": "|omega(finest level) - omega(extrapolated)|",
+            "numpy": np.__version__,
+            "scipy": scipy.__version__,
+        },
         "cases": cases,
         "regenerate": "python -m tests.oracle.fem",
     }

@@ -1,0 +1,135 @@
+"""Throughput of the batched cyclic solve against dense per-design eigh, on one core.
+
+    python benchmarks/bench_solver.py [--designs 4000] [--dense 10]
+
+Prints designs per second of
+
+- ``cyclic``: :func:`pipeline.eigensolver.solve` on a batch (whole spectrum, harmonic and
+  set labels, stability and overlap flags);
+- ``dense eigh``: :func:`scipy.linalg.eigh` (eigenvalues only) of each design's assembled
+  nμ×nμ system, assembly not timed (the most favourable baseline);
+- ``dense path``: ``solve(method="dense")``, assembly and labels included;
+
+their ratios, the scaling of both with n (m = 6 blades per packet), and where the cyclic
+time goes. BLAS is pinned to one thread before numpy is imported.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.linalg  # noqa: E402
+
+from pipeline.assembly import assemble_full, harmonic_real, packet_stiffness, whiten  # noqa: E402
+from pipeline.blade import BladeMatrices  # noqa: E402
+from pipeline.eigensolver import design_blade_matrices, solve  # noqa: E402
+from pipeline.parameters import DesignBatch, make_designs  # noqa: E402
+
+
+def best_of(fn: Callable[[], object], repeat: int = 3) -> float:
+    """Smallest wall time of ``repeat`` calls, seconds."""
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def random_designs(count: int, n: int, n_p: int, basis: str, mu: int, seed: int = 0
+                   ) -> DesignBatch:
+    """Designs varying in every continuous parameter (so nothing is shared by accident)."""
+    rng = np.random.default_rng(seed)
+    return make_designs(
+        n_blades=n, n_packets=n_p, basis=basis, n_modes=mu,
+        speed=rng.uniform(0, 10, count), hub_radius=rng.uniform(0, 5, count),
+        thickness_taper=rng.uniform(0, 0.7, count), width_taper=rng.uniform(0, 0.7, count),
+        disc_stiffness=10 ** rng.uniform(4, 7, count), shroud_stiffness=rng.uniform(1, 30, count),
+        disc_position=rng.uniform(0.05, 0.3, count), shroud_position=rng.uniform(0.5, 1, count))
+
+
+def dense_eigh_rate(designs: DesignBatch) -> float:
+    """Designs/s of scipy.linalg.eigh on pre-assembled matrices (assembly not timed)."""
+    (_, blade), = design_blade_matrices(designs).values()
+    systems = []
+    for i in range(len(designs)):
+        one = BladeMatrices(**{k: getattr(blade, k)[i:i + 1] for k in blade.__dataclass_fields__})
+        systems.append(assemble_full(one, float(designs.speed[i]), float(designs.hub_radius[i]),
+                                     float(designs.disc_stiffness[i]),
+                                     float(designs.shroud_stiffness[i]),
+                                     int(designs.n_blades[i]), int(designs.n_packets[i])))
+
+    def run() -> None:
+        for k, m in systems:
+            scipy.linalg.eigh(k, m, eigvals_only=True)
+
+    return len(designs) / best_of(run, 2)
+
+
+def compare(n: int, n_p: int, basis: str, mu: int, count: int, dense_count: int) -> None:
+    designs = random_designs(count, n, n_p, basis, mu)
+    solve(designs.take(np.arange(min(50, count))))  # warm caches
+    cyc = count / best_of(lambda: solve(designs))
+    few = designs.take(np.arange(dense_count))
+    eig = dense_eigh_rate(few)
+    path = dense_count / best_of(lambda: solve(few, method="dense"), 1)
+    print(f"n={n:4d} n_p={n_p:3d} {basis:10s} μ={mu:2d}  cyclic {cyc:9.1f}/s   "
+          f"dense eigh {eig:8.2f}/s   dense path {path:7.2f}/s   "
+          f"speed-up ×{cyc / eig:7.1f} (vs eigh)  ×{cyc / path:7.1f} (vs dense path)")
+
+
+def breakdown(count: int) -> None:
+    """Where the cyclic time goes for n = 48, n_p = 8, μ = 5 (fractions of the total)."""
+    designs = random_designs(count, 48, 8, "cantilever", 5)
+    total = best_of(lambda: solve(designs))
+    blades = best_of(lambda: design_blade_matrices(designs))
+    (_, blade), = design_blade_matrices(designs).values()
+    white = best_of(lambda: whiten(blade, designs.speed, designs.hub_radius,
+                                   designs.disc_stiffness, designs.shroud_stiffness))
+    system = whiten(blade, designs.speed, designs.hub_radius, designs.disc_stiffness,
+                    designs.shroud_stiffness)
+    k0 = packet_stiffness(system, 6)
+    owner = np.repeat(np.arange(count), 3)
+    theta = np.tile(2 * np.pi * np.arange(1, 4) / 8, count)
+    build = best_of(lambda: harmonic_real(k0[owner], system.disc[owner], theta))
+    r = harmonic_real(k0[owner], system.disc[owner], theta)
+    eig = best_of(lambda: np.linalg.eigvalsh(r))
+    half = np.linalg.eigvalsh(r[:, :15, :15])  # noqa: F841  (warm)
+    eig_half = best_of(lambda: np.linalg.eigvalsh(r[: 4 * count // 3, :15, :15]))
+    rest = total - blades - white - build - eig - eig_half
+    print(f"\nwhere the time goes ({count} designs, n=48, n_p=8, μ=5, total {total*1e3:.1f} ms, "
+          f"{total / count * 1e6:.1f} µs/design):")
+    for name, t in (("blade matrices (shared, deduplicated)", blades), ("whitening", white),
+                    ("building harmonic matrices (3 complex h)", build),
+                    ("eigvalsh 30×30 (h = 1, 2, 3)", eig),
+                    ("eigvalsh 15×15 (h = 0, 4 mirror halves)", eig_half),
+                    ("labels, sorting, flags, rest", rest)):
+        print(f"  {name:45s} {t*1e3:8.1f} ms  {100*t/total:5.1f} %")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--designs", type=int, default=4000)
+    parser.add_argument("--dense", type=int, default=10)
+    args = parser.parse_args()
+    print("one core (BLAS threads = 1); best of 3; designs/s\n")
+    compare(48, 8, "cantilever", 5, args.designs, args.dense)
+    compare(48, 8, "enriched", 7, args.designs, args.dense)
+    compare(96, 16, "cantilever", 5, args.designs, max(3, args.dense // 2))
+    print("\nscaling with n (m = 6, cantilever μ = 5):")
+    for n in (12, 24, 48, 96, 192):
+        compare(n, n // 6, "cantilever", 5, max(200, args.designs * 48 // (n * 4)),
+                max(2, args.dense * 48 // n) if n <= 96 else 2)
+    breakdown(args.designs)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,217 @@
+"""The batched modal engine: analytic limits, the paper's tables, exactness, properties."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from pipeline.assembly import assemble_full
+from pipeline.basis import clamped_free_roots
+from pipeline.blade import blade_matrices
+from pipeline.eigensolver import signed_sqrt, solve
+from pipeline.parameters import make_designs
+
+TABLE2 = {  # (α, β): lowest 12 "present" values printed in Table 2 (μ = 5 cantilever modes)
+    (0.0, 0.0): [4.074, 5.032, 5.032, 5.135, 5.135, 5.155, 5.155, 5.159,
+                 6.145, 6.145, 6.145, 6.145],
+    (0.5, 0.0): [4.525, 5.300, 5.300, 5.368, 5.368, 5.381, 5.381, 5.384,
+                 6.951, 6.951, 6.951, 6.951],
+    (0.0, 0.5): [4.845, 5.838, 5.838, 5.935, 5.935, 5.954, 5.954, 5.958,
+                 7.392, 7.392, 7.392, 7.392],
+    (0.5, 0.5): [5.305, 6.087, 6.087, 6.151, 6.151, 6.163, 6.163, 6.166,
+                 8.394, 8.394, 8.394, 8.394],
+}
+
+TABLE1_IGNORED = {  # (δ, γ): first frequency of a single blade, coupling ignored
+    (0, 2): "3.62", (0, 10): "5.05", (0, 50): "10.5",
+    (1, 2): "4.40", (1, 10): "13.3", (1, 50): "61.6",
+    (5, 2): "6.65", (5, 10): "27.7", (5, 50): "136",
+}
+
+
+def _round_like(value: float, printed: str) -> str:
+    """``value`` printed with as many significant digits as ``printed`` has."""
+    digits = len(printed.replace(".", "").lstrip("0"))
+    return f"{float(f'{value:.{digits}g}'):g}" if "." not in printed else (
+        f"{value:.{len(printed.split('.')[1])}f}")
+
+
+@pytest.mark.parametrize("basis,mu", [("cantilever", 5), ("cantilever", 12), ("enriched", 7)])
+def test_uniform_cantilever_roots(basis: str, mu: int) -> None:
+    """analytic: a non-rotating uniform blade has ωT = λ_i² to 1e-9 (exact modes in span)."""
+    s = solve(make_designs(n_blades=1, n_packets=1, speed=0.0, basis=basis, n_modes=mu))
+    count = 5 if basis == "cantilever" else mu - 2
+    expected = clamped_free_roots(count) ** 2
+    np.testing.assert_allclose(s.frequency[:count], expected, rtol=1e-9)
+    printed = ["3.5160153", "22.034492", "61.697214", "120.90192", "199.85953"]
+    assert [_round_like(v, p) for v, p in zip(expected[:5], printed, strict=True)] == printed
+
+
+@given(
+    speed=st.floats(0, 10), hub=st.floats(0, 5), alpha=st.floats(0, 0.7),
+    beta=st.floats(0, 0.7), kd=st.floats(0, 1e7), ks=st.floats(0, 1e3),
+    xd=st.floats(0.05, 1), xs=st.floats(0.05, 1), basis=st.sampled_from(["cantilever", "enriched"]),
+)
+def test_single_blade_ignores_coupling(speed: float, hub: float, alpha: float, beta: float,
+                                       kd: float, ks: float, xd: float, xs: float,
+                                       basis: str) -> None:
+    """analytic: with n = 1 every spring joins the blade to itself: the blade alone."""
+    common = dict(n_blades=1, n_packets=1, speed=speed, hub_radius=hub, thickness_taper=alpha,
+                  width_taper=beta, disc_position=xd, shroud_position=xs, basis=basis,
+                  n_modes=6)
+    coupled = solve(make_designs(disc_stiffness=kd, shroud_stiffness=ks, **common))
+    alone = solve(make_designs(disc_stiffness=0.0, shroud_stiffness=0.0, **common))
+    # the springs are added and cancelled in floating point: allow their rounding,
+    # ~u‖K^C‖ with |φ| <= 2 (backward error of the eigensolver), not a looser tolerance
+    spring_rounding = 64 * np.finfo(float).eps * 4.0 * (kd + ks)
+    np.testing.assert_allclose(coupled.eigenvalue, alone.eigenvalue, rtol=1e-11,
+                               atol=spring_rounding)
+
+
+@pytest.mark.parametrize("taper", list(TABLE2))
+def test_table2_paper_model(taper: tuple[float, float]) -> None:
+    """paper: Table 2 "present" column, μ = 5 cantilever modes, at the 3 printed decimals.
+
+    The extracted table prints 12 of the 16 values; the columns are (α, β) = (0,0), (0.5,0),
+    (0,0.5), (0.5,0.5) in MODEL.md's convention (α thickness taper, cubed in EI)."""
+    alpha, beta = taper
+    s = solve(make_designs(thickness_taper=alpha, width_taper=beta, basis="cantilever",
+                           n_modes=5))
+    got = [f"{f:.3f}" for f in s.frequency[:12]]
+    assert got == [f"{v:.3f}" for v in TABLE2[taper]]
+
+
+@pytest.mark.parametrize("key", list(TABLE1_IGNORED))
+def test_table1_coupling_ignored(key: tuple[int, int]) -> None:
+    """paper: Table 1 "coupling ignored", converged basis (enriched, μ = 24), printed digits.
+
+    The paper's 5-mode value at δ = 0, γ = 50 is 12.11, not the printed (converged) 10.5."""
+    delta, gamma = key
+    s = solve(make_designs(n_blades=1, n_packets=1, speed=gamma, hub_radius=delta,
+                           n_modes=24))
+    assert _round_like(float(s.frequency[0]), TABLE1_IGNORED[key]) == TABLE1_IGNORED[key]
+
+
+def test_table1_five_modes_is_not_converged() -> None:
+    """paper: with the paper's own 5 cantilever modes δ = 0, γ = 50 gives 12.11 (MODEL.md)."""
+    s = solve(make_designs(n_blades=1, n_packets=1, speed=50, hub_radius=0, basis="cantilever",
+                           n_modes=5))
+    assert f"{s.frequency[0]:.2f}" == "12.11"
+
+
+design_cases = st.fixed_dictionaries({
+    "n_packets": st.sampled_from([1, 2, 3, 4, 5, 6]),
+    "m": st.sampled_from([1, 2, 3, 4]),
+    "n_modes": st.integers(3, 6),
+    "basis": st.sampled_from(["cantilever", "enriched"]),
+    "speed": st.floats(0, 10),
+    "hub_radius": st.floats(0, 5),
+    "thickness_taper": st.floats(0, 0.7),
+    "width_taper": st.floats(0, 0.7),
+    "disc_stiffness": st.sampled_from([0.0, 1e-2, 3.0, 2e6, 1e7]),
+    "shroud_stiffness": st.sampled_from([0.0, 0.5, 10.0, 1e4]),
+    "disc_position": st.floats(0.05, 1.0),
+    "shroud_position": st.floats(0.05, 1.0),
+})
+
+
+@given(cases=st.lists(design_cases, min_size=1, max_size=4))
+def test_cyclic_equals_dense(cases: list[dict[str, float]]) -> None:
+    """exactness: the cyclic-symmetry reduction equals the assembled system to 1e-9."""
+    cols = {k: [c[k] for c in cases] for k in cases[0] if k != "m"}
+    cols["n_blades"] = [c["m"] * c["n_packets"] for c in cases]
+    designs = make_designs(**cols)
+    cyc, den = solve(designs), solve(designs, method="dense")
+    np.testing.assert_array_equal(cyc.offsets, den.offsets)
+    np.testing.assert_allclose(cyc.frequency, den.frequency, rtol=1e-9)
+
+
+def test_batch_equals_one_by_one() -> None:
+    """exactness: a mixed batch (n_p, m, μ, basis differ) returns each design's own spectrum,
+    in input order."""
+    designs = make_designs(n_blades=[48, 24, 7, 48, 12], n_packets=[8, 6, 7, 12, 1],
+                           n_modes=[5, 7, 4, 3, 6],
+                           basis=["cantilever", "enriched", "cantilever", "enriched",
+                                  "enriched"],
+                           speed=[5, 2, 0, 10, 3], shroud_position=[1, 0.7, 0.5, 1, 0.8])
+    batch = solve(designs)
+    for i in range(len(designs)):
+        one = solve(designs.take([i]))
+        np.testing.assert_allclose(batch.design(i)["frequency"], one.frequency, rtol=1e-12)
+        np.testing.assert_array_equal(batch.design(i)["harmonic"], one.harmonic)
+
+
+def test_labels_count_harmonics_and_sets() -> None:
+    """property: each set has n frequencies; harmonic h ∉ {0, n_p/2} labels 2mμ of them."""
+    for n, n_p in ((48, 8), (45, 9)):
+        s = solve(make_designs(n_blades=n, n_packets=n_p, basis="cantilever", n_modes=5))
+        m = n // n_p
+        assert np.all(np.bincount(s.set)[1:] == n)
+        counts = np.bincount(s.harmonic)
+        for h, c in enumerate(counts):
+            real = h == 0 or 2 * h == n_p
+            assert c == (1 if real else 2) * m * 5
+        assert not s.sets_overlap[0]
+
+
+def test_mode_shapes_nodal_diameters() -> None:
+    """property: in each set nodal diameter 0 and n/2 occur once, every other one twice
+    (paper, Figs. 5-6); cyclic and dense shapes agree on the labels."""
+    designs = make_designs(basis="cantilever", n_modes=5)
+    s = solve(designs, mode_shapes=True)
+    d = solve(designs, method="dense", mode_shapes=True)
+    one = s.design(0)
+    assert one["tip_shapes"].shape == (240, 48)
+    for k in range(1, 4):
+        nd = one["nodal_diameter"][one["set"] == k]
+        counts = np.bincount(nd, minlength=25)
+        assert counts[0] == 1 and counts[24] == 1 and np.all(counts[1:24] == 2)
+    np.testing.assert_array_equal(one["nodal_diameter"][:48], d.design(0)["nodal_diameter"][:48])
+    assert one["nodal_diameter"][0] == 0
+
+
+def test_assembled_matrices_are_symmetric_definite() -> None:
+    """property: the full stiffness is symmetric, the full mass symmetric positive definite."""
+    blade = blade_matrices("enriched", 6, np.array([0.3]), np.array([0.5]), np.array([0.1]),
+                           np.array([0.8]))
+    k, m = assemble_full(blade, 4.0, 2.0, 2e6, 10.0, 12, 3)
+    np.testing.assert_allclose(k, k.T, rtol=0, atol=1e-9 * np.abs(k).max())
+    np.testing.assert_array_equal(m, m.T)
+    assert np.linalg.eigvalsh(m).min() > 0
+    assert np.linalg.eigvalsh(k).min() > 0
+
+
+@pytest.mark.parametrize("basis,sizes", [("cantilever", [5, 8, 12, 16, 20]),
+                                         ("enriched", [3, 5, 7, 9, 12])])
+def test_ritz_values_fall_monotonically_with_basis_size(basis: str, sizes: list[int]) -> None:
+    """property: nested bases give non-increasing Ritz values (upper bounds) for the lowest
+    three sets, at the Table 2 parameters."""
+    prev = None
+    for mu in sizes:
+        f = solve(make_designs(basis=basis, n_modes=mu)).frequency[:144]
+        if prev is not None:
+            assert np.all(f <= prev * (1 + 1e-12))
+        prev = f
+
+
+def test_unstable_design_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
+    """property: ω² < 0 is reported as stable=False with a negative (signed) frequency."""
+    import pipeline.eigensolver as es
+
+    real = es.blade_matrices
+
+    def soft(*args: object, **kwargs: object) -> object:
+        mats = real(*args, **kwargs)  # type: ignore[arg-type]
+        from dataclasses import replace
+
+        return replace(mats, bending=1e-3 * mats.bending, geometric_tip=0 * mats.geometric_tip,
+                       geometric_hub=0 * mats.geometric_hub)
+
+    monkeypatch.setattr(es, "blade_matrices", soft)
+    s = solve(make_designs(n_blades=4, n_packets=2, speed=[0.0, 3.0], basis="cantilever"))
+    assert s.stable.tolist() == [True, False]
+    assert np.all(s.design(1)["frequency"][:4] < 0)
+    assert np.all(np.isfinite(s.frequency))
+    np.testing.assert_allclose(signed_sqrt(np.array([-4.0, 9.0])), [-2.0, 3.0])
