@@ -91,17 +91,18 @@ def packet_stiffness(system: BladeSystem, m: int) -> FloatArray:
     """
     a, d, s = system.stiffness, system.disc, system.shroud
     b, mu = a.shape[0], a.shape[1]
-    k0 = np.zeros((b, m, mu, m, mu))
-    idx = np.arange(m)
-    k0[:, idx, :, idx, :] = (a + 2.0 * d)[None]
-    if m > 1:
-        inner = np.arange(m - 1)
-        k0[:, inner, :, inner, :] += s[None]
-        k0[:, inner + 1, :, inner + 1, :] += s[None]
-        # neighbours inside the packet share a shroud spring and a disc spring
-        k0[:, inner, :, inner + 1, :] -= (s + d)[None]
-        k0[:, inner + 1, :, inner, :] -= (s + d)[None]
-    return k0.reshape(b, m * mu, m * mu)
+    k0 = np.zeros((b, m * mu, m * mu))
+    blk = [slice(j * mu, (j + 1) * mu) for j in range(m)]
+    end = a + 2.0 * d
+    for j in range(m):
+        k0[:, blk[j], blk[j]] = end
+    coupling = -(s + d)  # neighbours inside a packet share a shroud and a disc spring
+    for j in range(m - 1):
+        k0[:, blk[j], blk[j]] += s
+        k0[:, blk[j + 1], blk[j + 1]] += s
+        k0[:, blk[j], blk[j + 1]] = coupling
+        k0[:, blk[j + 1], blk[j]] = coupling
+    return k0
 
 
 def harmonic_real(
@@ -148,7 +149,16 @@ def mirror_split(r: FloatArray, m: int, mu: int) -> tuple[FloatArray, FloatArray
     r_sym : (P, ⌈m/2⌉μ, ⌈m/2⌉μ), r_anti : (P, ⌊m/2⌋μ, ⌊m/2⌋μ)
     """
     q_sym, q_anti = mirror_bases(m, mu)
-    return q_sym.T @ r @ q_sym, q_anti.T @ r @ q_anti
+    return project(r, q_sym), project(r, q_anti)
+
+
+def project(r: FloatArray, q: FloatArray) -> FloatArray:
+    """qᵀ r q for a stack r (P, d, d) and one q (d, k), as two large GEMMs, (P, k, k)."""
+    p, d, _ = r.shape
+    k = q.shape[1]
+    rq = (r.reshape(p * d, d) @ q).reshape(p, d, k)
+    out = (np.swapaxes(rq, 1, 2).reshape(p * k, d) @ q).reshape(p, k, k)
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
 
 
 def mirror_bases(m: int, mu: int) -> tuple[FloatArray, FloatArray]:

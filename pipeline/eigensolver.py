@@ -30,6 +30,7 @@ from pipeline.assembly import (
     harmonic_real,
     mirror_bases,
     packet_stiffness,
+    project,
     unmirror,
     whiten,
 )
@@ -261,12 +262,12 @@ def _solve_cyclic(
         r = harmonic_real(k0, system.disc, owner[split], theta[split])
         halves = [q for q in mirror_bases(m, mu) if q.shape[1]]
         if vectors is not None:
-            solved = [np.linalg.eigh(q.T @ r @ q) for q in halves]
+            solved = [np.linalg.eigh(project(r, q)) for q in halves]
             w_all = np.concatenate([w for w, _ in solved], axis=1)
             y_all = np.concatenate([q @ y for q, (_, y) in zip(halves, solved, strict=True)],
                                    axis=2)
         else:
-            w_all = np.concatenate([np.linalg.eigvalsh(q.T @ r @ q) for q in halves], axis=1)
+            w_all = np.concatenate([np.linalg.eigvalsh(project(r, q)) for q in halves], axis=1)
         order = np.argsort(w_all, axis=1)
         values[split] = np.take_along_axis(w_all, order, axis=1)
         if vectors is not None:

@@ -372,12 +372,15 @@ def resonance(
     d_high = np.abs(fm - k_high * g)
     high = d_high < d_low
     k = np.where(high, k_high, k_low)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rel = np.where(fm > 0.0, np.where(high, d_high, d_low) / fm, np.inf)
+    positive = fm > 0.0
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        rel = np.where(positive, np.where(high, d_high, d_low) / fm, np.inf)
+    # keep a positive frequency ahead of a non-positive one even if its ratio overflowed
+    rel[positive & np.isinf(rel)] = np.finfo(np.float64).max
     at = np.argmin(rel, axis=1)
     rows = np.arange(moving.size)
     best = rel[rows, at]
-    found = np.isfinite(best)
+    found = positive.any(axis=1)
     margin[moving] = np.where(found, best, np.nan)
     order[moving] = np.where(found, k[rows, at], 0).astype(np.int64)
     mode[moving] = np.where(found, at, -1)
@@ -493,8 +496,14 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
     - ``stable`` bool, ``sets_overlap`` bool (from ``spectra``), ``n_unstable`` int64
       (count of ω² < 0 in the full spectrum), ``cluster_tolerance`` float64.
 
-    List columns are pandas ``ArrowDtype`` (list<...>) columns; the rest are NumPy
-    float64 / int64 / bool.
+    List columns are object columns holding one read-only float64 / int64 NumPy array per
+    row: exactly what ``pd.read_parquet`` returns for a Parquet list column, so a stored and
+    re-read table looks like a fresh one. ``pa.Table.from_pandas`` infers list<double> /
+    list<int64> for them (:func:`metric_schema`; pass it as ``schema=`` to skip the
+    inference). They are deliberately not ``pd.ArrowDtype`` list columns: with pandas 3.1
+    and pyarrow 26 a Parquet file written from those cannot be read back by
+    ``pd.read_parquet`` (pandas-dev/pandas#57411). The other columns are NumPy float64 /
+    int64 / bool.
     """
     n_designs = len(designs)
     if len(spectra) != n_designs:
@@ -547,10 +556,10 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
     for name in columns:
         if name in list_names:
             if n_designs == 0:
-                arr = pa.array([], type=schema.field(name).type)
+                data[name] = np.empty(0, dtype=object)
             else:
                 arr = ragged[name].to_arrow(schema.field(name).type.value_type)
-            data[name] = pd.arrays.ArrowExtensionArray(arr)
+                data[name] = arr.to_numpy(zero_copy_only=False)
         elif n_designs == 0:
             data[name] = np.empty(0, dtype=schema.field(name).type.to_pandas_dtype())
         else:

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from pipeline.assembly import assemble_full
 from pipeline.basis import clamped_free_roots
 from pipeline.blade import blade_matrices
-from pipeline.eigensolver import signed_sqrt, solve
+from pipeline.eigensolver import Spectra, signed_sqrt, solve
 from pipeline.parameters import make_designs
 
 TABLE2 = {  # (α, β): lowest 12 "present" values printed in Table 2 (μ = 5 cantilever modes)
@@ -119,13 +119,28 @@ design_cases = st.fixed_dictionaries({
 
 @given(cases=st.lists(design_cases, min_size=1, max_size=4))
 def test_cyclic_equals_dense(cases: list[dict[str, float]]) -> None:
-    """exactness: the cyclic-symmetry reduction equals the assembled system to 1e-9."""
+    """exactness: the cyclic-symmetry reduction equals the assembled system to 1e-9 relative
+    (or to the rounding level u‖K‖ where stiff springs make that the larger)."""
     cols = {k: [c[k] for c in cases] for k in cases[0] if k != "m"}
     cols["n_blades"] = [c["m"] * c["n_packets"] for c in cases]
     designs = make_designs(**cols)
     cyc, den = solve(designs), solve(designs, method="dense")
     np.testing.assert_array_equal(cyc.offsets, den.offsets)
-    np.testing.assert_allclose(cyc.frequency, den.frequency, rtol=1e-9)
+    error = np.abs(cyc.frequency - den.frequency)
+    allowed = 1e-9 * np.abs(den.frequency) + _weyl_bound(den)
+    assert np.all(error <= allowed), float(np.max(error / allowed))
+
+
+def _weyl_bound(spectra: Spectra) -> np.ndarray:
+    """Absolute frequency error allowed by rounding alone, per entry.
+
+    Both paths are backward stable: each eigenvalue carries an error up to ~u‖K‖ (Weyl),
+    ‖K‖ ≈ the largest eigenvalue. With springs of 1e7 that exceeds 1e-9 relative on the
+    lowest modes; elsewhere the 1e-9 relative test is the binding one."""
+    counts = np.diff(spectra.offsets)
+    top = np.repeat(spectra.eigenvalue[spectra.offsets[1:] - 1], counts)
+    d_eig = 64 * np.finfo(float).eps * np.abs(top)
+    return d_eig / (2 * np.sqrt(np.abs(spectra.eigenvalue)))
 
 
 def test_batch_equals_one_by_one() -> None:

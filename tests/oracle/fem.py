@@ -771,14 +771,16 @@ def mesh_sequence(
     lams : list of ndarray, shape (k,)
         ω² per level, in ascending level order.
     values, error : ndarray, shape (k,)
-        Extrapolated ω and ``|ω(finest) - ω(extrapolated)|``.
+        Extrapolated ω (ascending) and ``|ω(finest) - ω(extrapolated)|``.
     """
     if len(levels) < 2:
         raise ValueError("need at least two mesh levels")
     lv = sorted(levels)
     lams = [fem_eigenvalues(k=k, n_elements=n, **design) for n in lv]
     values = signed_sqrt(richardson(lams[-2], lams[-1], lv[-1] / lv[-2]))
-    return lams, values, np.abs(signed_sqrt(lams[-1]) - values)
+    error = np.abs(signed_sqrt(lams[-1]) - values)
+    order = np.argsort(values, kind="stable")  # only swaps (near-)degenerate pairs
+    return lams, values[order], error[order]
 
 
 def fem_converged(
@@ -836,7 +838,7 @@ def reference_case(
     """
     design = {**TABLE2_PARAMETERS, "thickness_taper": alpha, "width_taper": beta}
     lams, values, error = mesh_sequence(k, levels, **design)
-    prev = signed_sqrt(richardson(lams[0], lams[1], levels[1] / levels[0]))
+    prev = np.sort(signed_sqrt(richardson(lams[0], lams[1], levels[1] / levels[0])))
     order = observed_order(levels, (lams[0], lams[1], lams[2]))
     return {
         "thickness_taper": alpha,

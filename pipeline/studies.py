@@ -1,0 +1,851 @@
+"""Study files: a TOML description of a design space, expanded lazily in chunks.
+
+A study names fixed parameter values, the axes that vary (lists, ``linspace`` /
+``logspace`` ranges, integer ranges, zipped groups, random / Sobol / Latin-hypercube
+samples), what to store and the model options. Its designs are the full-factorial
+product of its *blocks* (one block per varying axis, per ``[[zip]]`` group and per
+sample); design ``i`` is decoded from ``i`` by mixed-radix arithmetic, so a chunk of a
+million-design study is built without ever materialising the product.
+
+The file format is documented in ``docs/pipeline.md``; :func:`load_study` is the entry
+point. Every validation error is a :class:`StudyError` that names the file, the key and
+the offending value.
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import hashlib
+import json
+import math
+import re
+import tomllib
+import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+from scipy.stats import qmc
+
+from pipeline.metrics import MetricOptions
+from pipeline.parameters import (
+    BASES,
+    DEFAULT_BASIS,
+    DEFAULT_N_MODES,
+    FIELD_BY_NAME,
+    PARAMETER_NAMES,
+    DesignError,
+    make_designs,
+)
+
+FORMAT_VERSION = 1
+"""Version of the canonical definition (part of the hash)."""
+
+DEFAULT_CHUNK_SIZE = 2000
+MAX_CHUNK_SIZE = 1_000_000
+MAX_AXIS_LENGTH = 10_000_000
+MAX_LHS_POINTS = 2_000_000
+MAX_DESIGNS = 10**12
+METHODS: tuple[str, ...] = ("cyclic", "dense")
+POLICIES: tuple[str, ...] = ("reject", "skip")
+SAMPLE_METHODS: tuple[str, ...] = ("random", "sobol", "lhs")
+DERIVED = "blades_per_packet"
+STUDY_PARAMETERS: tuple[str, ...] = (*PARAMETER_NAMES, DERIVED)
+INT_PARAMETERS = frozenset({"n_blades", "n_packets", "n_modes", DERIVED})
+STR_PARAMETERS = frozenset({"basis"})
+
+TOP_KEYS = ("name", "description", "chunk_size", "indivisible", "parameters", "zip",
+            "sample", "model", "store", "search")
+MODEL_KEYS = ("basis", "n_modes", "method", "quadrature_order")
+STORE_KEYS = ("n_sets", "cluster_tolerance", "resonance_orders", "mode_shapes")
+SAMPLE_KEYS = ("method", "n", "seed", "ranges")
+RANGE_FORMS = ("values", "linspace", "logspace", "from")
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+RANDOM_PAGE = 4096
+
+IntArray = npt.NDArray[np.int64]
+
+
+class StudyError(ValueError):
+    """A study file that cannot be used: names the file, the key and the value.
+
+    Attributes
+    ----------
+    path : the study file (or ``"<string>"``)
+    key : dotted TOML key, e.g. ``parameters.speed.linspace``
+    value : the offending value (``None`` when not applicable)
+    problem : what is wrong / what is allowed
+    """
+
+    def __init__(self, path: str, key: str, value: object, problem: str):
+        self.path = path
+        self.key = key
+        self.value = value
+        self.problem = problem
+        shown = "" if value is _NO_VALUE else f" = {_show(value)}"
+        super().__init__(f"{path}: {key}{shown}: {problem}")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (StudyError, (self.path, self.key, self.value, self.problem))
+
+
+_NO_VALUE: Any = type("_NoValue", (), {"__repr__": lambda self: "<none>"})()
+
+
+def _show(value: object, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+# ---------------------------------------------------------------------------- blocks
+
+
+@dataclass(frozen=True, eq=False)
+class Block:
+    """One factor of the design product: a sequence of ``length`` points over ``names``.
+
+    ``kind`` is ``"axis"`` (one parameter), ``"zip"`` (several parameters advancing
+    together) or ``"sample"`` (random / quasi-random points in a box).
+    """
+
+    kind: str
+    key: str
+    names: tuple[str, ...]
+    length: int
+    columns: Mapping[str, np.ndarray] = field(default_factory=dict)
+    sample: SampleSpec | None = None
+
+    def values(self, index: IntArray) -> dict[str, np.ndarray]:
+        """Parameter values of the points at ``index`` (positions in ``0..length-1``)."""
+        if self.sample is None:
+            return {name: col[index] for name, col in self.columns.items()}
+        return self.sample.values(index)
+
+    def all_values(self) -> dict[str, np.ndarray]:
+        """Every point of the block (use for small blocks or single columns only)."""
+        return self.values(np.arange(self.length, dtype=np.int64))
+
+
+@dataclass(frozen=True, eq=False)
+class SampleSpec:
+    """A random / Sobol / Latin-hypercube sample of ``n`` points.
+
+    ``bounds`` maps a parameter to ``(low, high, scale)``; integer parameters take the
+    integers ``low..high`` inclusive, ``scale="log"`` samples log-uniformly.
+    """
+
+    method: str
+    n: int
+    seed: int
+    bounds: Mapping[str, tuple[float, float, str]]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.bounds)
+
+    def unit(self, index: IntArray) -> npt.NDArray[np.float64]:
+        """Points of the unit hypercube at ``index``, shape (len(index), d)."""
+        uniq, inverse = np.unique(index, return_inverse=True)
+        if uniq.size == 0:
+            return np.empty((0, len(self.bounds)))
+        if self.method == "lhs":
+            pts = _lhs_points(len(self.bounds), self.n, self.seed)[uniq]
+        else:
+            runs = np.split(uniq, np.flatnonzero(np.diff(uniq) != 1) + 1)
+            gen = self._sobol_run if self.method == "sobol" else self._random_run
+            pts = np.concatenate([gen(int(r[0]), int(r[-1]) + 1) for r in runs])
+        return pts[inverse.reshape(-1)]
+
+    def _sobol_run(self, start: int, stop: int) -> npt.NDArray[np.float64]:
+        engine = qmc.Sobol(len(self.bounds), scramble=True, rng=self.seed)
+        if start:
+            engine.fast_forward(start)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            return engine.random(stop - start)
+
+    def _random_run(self, start: int, stop: int) -> npt.NDArray[np.float64]:
+        first, last = start // RANDOM_PAGE, (stop - 1) // RANDOM_PAGE
+        pages = [_random_page(self.seed, p, len(self.bounds)) for p in range(first, last + 1)]
+        flat = np.concatenate(pages)
+        return flat[start - first * RANDOM_PAGE: stop - first * RANDOM_PAGE]
+
+    def values(self, index: IntArray) -> dict[str, np.ndarray]:
+        """Parameter values of the sample points at ``index``."""
+        u = self.unit(index)
+        return {name: _scale(name, u[:, j], *self.bounds[name])
+                for j, name in enumerate(self.bounds)}
+
+
+def _scale(name: str, u: npt.NDArray[np.float64], low: float, high: float,
+           scale: str) -> np.ndarray:
+    """Map unit-interval samples onto the parameter's range."""
+    if name in INT_PARAMETERS:
+        lo, hi = int(low), int(high)
+        return np.minimum(lo + np.floor(u * (hi - lo + 1)).astype(np.int64), hi)
+    if scale == "log":
+        return np.exp(np.log(low) + u * (np.log(high) - np.log(low)))
+    return low + u * (high - low)
+
+
+@functools.lru_cache(maxsize=64)
+def _random_page(seed: int, page: int, d: int) -> npt.NDArray[np.float64]:
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, page])))
+    return rng.random((RANDOM_PAGE, d))
+
+
+@functools.lru_cache(maxsize=2)
+def _lhs_points(d: int, n: int, seed: int) -> npt.NDArray[np.float64]:
+    return qmc.LatinHypercube(d, rng=seed).random(n)
+
+
+# ----------------------------------------------------------------------------- study
+
+
+@dataclass(frozen=True, eq=False)
+class Study:
+    """A validated study: its design enumeration, chunking and options.
+
+    Attributes
+    ----------
+    name : results go to ``results/<name>/``
+    path : the study file (``None`` for a study parsed from a string)
+    definition : canonical, JSON-serialisable definition (what is hashed)
+    definition_hash : sha256 hex digest of the canonical JSON of ``definition``
+    file_sha256 : sha256 of the study file's bytes (provenance only)
+    n_designs : designs in the study (after the ``skip`` policy)
+    n_enumerated : size of the full product (design ids run over ``0..n_enumerated-1``)
+    chunk_size : design ids per chunk
+    blocks : the factors of the product, slowest first
+    fixed : values of the parameters that do not vary
+    """
+
+    name: str
+    path: Path | None
+    definition: Mapping[str, Any]
+    definition_hash: str
+    file_sha256: str
+    n_designs: int
+    n_enumerated: int
+    chunk_size: int
+    blocks: tuple[Block, ...]
+    fixed: Mapping[str, Any]
+    options: MetricOptions
+    method: str
+    quadrature_order: int | None
+    mode_shapes: bool
+    policy: str
+
+    @property
+    def n_chunks(self) -> int:
+        """Number of chunks (some may be empty under the ``skip`` policy)."""
+        return -(-self.n_enumerated // self.chunk_size)
+
+    @property
+    def model(self) -> dict[str, Any]:
+        """Model options as stored in the provenance: basis, n_modes, method, quadrature."""
+        return dict(self.definition["model"])
+
+    @property
+    def source(self) -> str:
+        return str(self.path) if self.path is not None else "<string>"
+
+    def chunk_range(self, index: int) -> tuple[int, int]:
+        """Design ids ``[start, stop)`` covered by chunk ``index``."""
+        if not 0 <= index < self.n_chunks:
+            raise IndexError(f"chunk {index} out of range 0..{self.n_chunks - 1}")
+        start = index * self.chunk_size
+        return start, min(start + self.chunk_size, self.n_enumerated)
+
+    def chunk_design_count(self, index: int) -> int:
+        """Designs in chunk ``index`` (cheap: decodes only n_blades and n_packets)."""
+        start, stop = self.chunk_range(index)
+        if self.policy == "reject":
+            return stop - start
+        ids = np.arange(start, stop, dtype=np.int64)
+        values = self._decode(ids, ("n_blades", "n_packets", DERIVED))
+        return int(np.count_nonzero(_divisible(values, len(ids))))
+
+    def chunk(self, index: int) -> pd.DataFrame:
+        """The designs of chunk ``index``: ``design_id`` plus every parameter column.
+
+        Rows are in design-id order; under the ``skip`` policy designs whose n_packets does
+        not divide n_blades are left out (their ids are simply absent).
+        """
+        start, stop = self.chunk_range(index)
+        return self.designs(np.arange(start, stop, dtype=np.int64))
+
+    def designs(self, design_ids: npt.ArrayLike) -> pd.DataFrame:
+        """Designs at the given ids (skipped ids are dropped), as a DataFrame."""
+        ids = np.asarray(design_ids, dtype=np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.n_enumerated):
+            raise IndexError(f"design ids must lie in 0..{self.n_enumerated - 1}")
+        values = self._decode(ids, STUDY_PARAMETERS)
+        keep = _divisible(values, len(ids))
+        data: dict[str, Any] = {"design_id": ids[keep]}
+        for name in PARAMETER_NAMES:
+            col = values[name][keep]
+            data[name] = col.astype(object if name in STR_PARAMETERS else col.dtype)
+        frame = pd.DataFrame(data)
+        frame["basis"] = frame["basis"].astype(str)
+        return frame
+
+    def _decode(self, ids: IntArray, wanted: Iterable[str]) -> dict[str, np.ndarray]:
+        """Mixed-radix decoding of design ids into parameter columns."""
+        wanted = set(wanted)
+        out: dict[str, np.ndarray] = {}
+        stride = self.n_enumerated
+        for block in self.blocks:
+            stride //= block.length
+            if wanted.isdisjoint(block.names):
+                continue
+            local = (ids // stride) % block.length
+            out.update({k: v for k, v in block.values(local).items() if k in wanted})
+        for name in wanted - out.keys():
+            if name in self.fixed:
+                out[name] = np.full(ids.shape[0], self.fixed[name],
+                                    dtype=object if name in STR_PARAMETERS else None)
+        if DERIVED in out:
+            out["n_blades"] = out["n_packets"] * out[DERIVED]
+        if "n_blades" in wanted and "n_blades" not in out:
+            raise AssertionError("n_blades neither fixed, varied nor derived")
+        return out
+
+
+def _divisible(values: Mapping[str, np.ndarray], size: int) -> npt.NDArray[np.bool_]:
+    nb, npk = values.get("n_blades"), values.get("n_packets")
+    if nb is None or npk is None:
+        return np.ones(size, dtype=bool)
+    return np.asarray(nb % npk == 0)
+
+
+# ----------------------------------------------------------------------------- parsing
+
+
+def load_study(path: str | Path) -> Study:
+    """Read, validate and expand-plan the study file at ``path``.
+
+    Raises
+    ------
+    StudyError
+        Unreadable file, TOML syntax error or any invalid key / value; the message names
+        the file, the key and the value. Nothing is written.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise StudyError(str(p), "<file>", _NO_VALUE,
+                         f"cannot read study file: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StudyError(str(p), "<file>", _NO_VALUE, f"not UTF-8 text: {exc}") from None
+    return parse_study(text, path=p, default_name=p.stem)
+
+
+def parse_study(text: str, *, path: str | Path | None = None,
+                default_name: str | None = None) -> Study:
+    """Validate a study given as TOML text (``path`` is only used in messages)."""
+    source = str(path) if path is not None else "<string>"
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(source, "<toml>", _NO_VALUE, f"TOML syntax error: {exc}") from None
+    parser = _Parser(source)
+    return parser.study(doc, text.encode("utf-8"), None if path is None else Path(path),
+                        default_name)
+
+
+class _Parser:
+    """Turns a parsed TOML document into a :class:`Study`, raising :class:`StudyError`."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, value: object, problem: str) -> StudyError:
+        return StudyError(self.source, key, value, problem)
+
+    # -- top level -------------------------------------------------------------
+
+    def study(self, doc: dict[str, Any], raw: bytes, path: Path | None,
+              default_name: str | None) -> Study:
+        self.check_keys("", doc, TOP_KEYS)
+        name = self.name(doc.get("name", default_name))
+        chunk_size = self.integer("chunk_size", doc.get("chunk_size", DEFAULT_CHUNK_SIZE),
+                                  1, MAX_CHUNK_SIZE)
+        policy = doc.get("indivisible", "reject")
+        if policy not in POLICIES:
+            raise self.fail("indivisible", policy, f"must be one of {', '.join(POLICIES)}")
+        if "description" in doc and not isinstance(doc["description"], str):
+            raise self.fail("description", doc["description"], "must be a string")
+
+        blocks, fixed, canon_blocks = self.space(doc)
+        model = self.model(self.table("model", doc.get("model", {})), blocks, fixed)
+        fixed = {**fixed, **{k: v for k, v in model.items() if k in ("basis", "n_modes")
+                             and k not in _varied(blocks)}}
+        options, store = self.store(self.table("store", doc.get("store", {})), blocks, fixed)
+        for pname in PARAMETER_NAMES:
+            if pname not in fixed and pname not in _varied(blocks) and not (
+                    pname == "n_blades" and DERIVED in _varied(blocks) | fixed.keys()):
+                fixed[pname] = FIELD_BY_NAME[pname].default
+        if DERIVED in fixed:
+            fixed["n_blades"] = fixed[DERIVED] * fixed["n_packets"] if "n_packets" in fixed \
+                else fixed.pop("n_blades", None)
+        n_enumerated = math.prod(b.length for b in blocks)
+        if n_enumerated > MAX_DESIGNS:
+            raise self.fail("parameters", n_enumerated,
+                            f"the study has more than {MAX_DESIGNS} designs")
+        n_designs = self.count_designs(blocks, fixed, policy, n_enumerated)
+
+        definition: dict[str, Any] = {
+            "format": FORMAT_VERSION,
+            "name": name,
+            "chunk_size": chunk_size,
+            "indivisible": policy,
+            "fixed": {k: _plain(v) for k, v in sorted(fixed.items())
+                      if k not in _varied(blocks)},
+            "blocks": canon_blocks,
+            "model": {k: model[k] for k in MODEL_KEYS},
+            "store": store,
+        }
+        digest = hashlib.sha256(canonical_json(definition).encode()).hexdigest()
+        return Study(
+            name=name, path=path, definition=definition, definition_hash=digest,
+            file_sha256=hashlib.sha256(raw).hexdigest(), n_designs=n_designs,
+            n_enumerated=n_enumerated, chunk_size=chunk_size, blocks=tuple(blocks),
+            fixed={k: v for k, v in fixed.items() if k not in _varied(blocks)},
+            options=options, method=model["method"],
+            quadrature_order=model["quadrature_order"], mode_shapes=store["mode_shapes"],
+            policy=policy,
+        )
+
+    def name(self, value: object) -> str:
+        if not isinstance(value, str) or not NAME_RE.match(value):
+            raise self.fail("name", value, "must be 1-128 characters of letters, digits, "
+                            "'.', '_' or '-', starting with a letter or digit")
+        return value
+
+    def check_keys(self, prefix: str, table: Mapping[str, Any], allowed: Sequence[str]) -> None:
+        for key in table:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise self.fail(prefix + key, table[key],
+                                f"unknown key{hint}; allowed: {', '.join(allowed)}")
+
+    def table(self, key: str, value: object) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.fail(key, value, "must be a table")
+        return value
+
+    def integer(self, key: str, value: object, low: int, high: int | None = None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, value, "must be an integer")
+        if value < low or (high is not None and value > high):
+            rng = f">= {low}" if high is None else f"between {low} and {high}"
+            raise self.fail(key, value, f"must be an integer {rng}")
+        return value
+
+    # -- design space ------------------------------------------------------------
+
+    def space(self, doc: Mapping[str, Any]) -> tuple[list[Block], dict[str, Any], list[Any]]:
+        """Blocks (slowest first: samples, zip groups, parameter axes) and fixed values."""
+        params = self.table("parameters", doc.get("parameters", {}))
+        zips = doc.get("zip", [])
+        if isinstance(zips, dict):
+            zips = [zips]
+        if not isinstance(zips, list) or not all(isinstance(z, dict) for z in zips):
+            raise self.fail("zip", zips, "must be [[zip]] tables of equal-length lists")
+        samples = doc.get("sample", [])
+        if isinstance(samples, dict):
+            samples = [samples]
+        if not isinstance(samples, list) or not all(isinstance(s, dict) for s in samples):
+            raise self.fail("sample", samples, "must be a [sample] table")
+
+        seen: dict[str, str] = {}
+        blocks: list[Block] = []
+        canon: list[Any] = []
+        fixed: dict[str, Any] = {}
+
+        def claim(name: str, key: str) -> None:
+            self.parameter_name(name, key)
+            if name in seen:
+                raise self.fail(key, _NO_VALUE, f"{name} is already given at {seen[name]}")
+            seen[name] = key
+
+        for i, spec in enumerate(samples):
+            key = f"sample[{i}]" if len(samples) > 1 else "sample"
+            block, c = self.sample(key, spec, claim)
+            blocks.append(block)
+            canon.append(c)
+        for i, group in enumerate(zips):
+            key = f"zip[{i}]"
+            if not group:
+                raise self.fail(key, group, "an empty [[zip]] table")
+            cols: dict[str, np.ndarray] = {}
+            ccols: dict[str, Any] = {}
+            for pname, value in group.items():
+                claim(pname, f"{key}.{pname}")
+                if not isinstance(value, (list, dict)):
+                    raise self.fail(f"{key}.{pname}", value,
+                                    "a zipped column must be a list or a range table")
+                cols[pname], ccols[pname] = self.axis(f"{key}.{pname}", pname, value)
+            lengths = {k: len(v) for k, v in cols.items()}
+            if len(set(lengths.values())) != 1:
+                raise self.fail(key, lengths, "zipped columns must all have the same length")
+            length = next(iter(lengths.values()))
+            blocks.append(Block("zip", key, tuple(cols), length, cols))
+            canon.append({"zip": dict(sorted(ccols.items()))})
+        for pname, value in params.items():
+            key = f"parameters.{pname}"
+            claim(pname, key)
+            if isinstance(value, (list, dict)):
+                col, c = self.axis(key, pname, value)
+                blocks.append(Block("axis", key, (pname,), len(col), {pname: col}))
+                canon.append({"axis": pname, **c})
+            else:
+                fixed[pname] = self.scalar(key, pname, value)
+        self.check_derived(seen)
+        return blocks, fixed, canon
+
+    def parameter_name(self, name: str, key: str) -> None:
+        if name not in STUDY_PARAMETERS:
+            close = difflib.get_close_matches(name, STUDY_PARAMETERS, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise self.fail(key, _NO_VALUE, f"unknown parameter {name!r}{hint}; known: "
+                            + ", ".join(STUDY_PARAMETERS))
+
+    def check_derived(self, seen: Mapping[str, str]) -> None:
+        if DERIVED in seen and "n_blades" in seen:
+            raise self.fail(seen[DERIVED], _NO_VALUE, "give either n_blades or "
+                            f"blades_per_packet, not both (n_blades is at {seen['n_blades']})")
+
+    def scalar(self, key: str, pname: str, value: object) -> Any:
+        """A validated single value of parameter ``pname``."""
+        return self.validate(key, pname, np.array([self.coerce(key, pname, value)]))[0].item()
+
+    def coerce(self, key: str, pname: str, value: object) -> Any:
+        if pname in STR_PARAMETERS:
+            if not isinstance(value, str):
+                raise self.fail(key, value, f"must be a string: {FIELD_BY_NAME[pname].allowed}")
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, value, "must be a number")
+        if pname in INT_PARAMETERS:
+            if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
+                raise self.fail(key, value, "must be an integer")
+            return int(value)
+        return float(value)
+
+    def axis(self, key: str, pname: str, value: list[Any] | dict[str, Any]
+             ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Values of an axis (list or range table) and its canonical form."""
+        if isinstance(value, list):
+            form, spec = "values", value
+        else:
+            forms = [f for f in RANGE_FORMS if f in value]
+            allowed = [*RANGE_FORMS, "to", "step"]
+            self.check_keys(key + ".", value, allowed)
+            if len(forms) != 1:
+                raise self.fail(key, value, "a range table needs exactly one of "
+                                "values, linspace, logspace or from/to/step")
+            form = forms[0]
+            spec = value if form == "from" else value[form]
+            if form != "from" and len(value) != 1:
+                raise self.fail(key, value, f"{form} takes no other keys")
+        if form == "values":
+            if not isinstance(spec, list):
+                raise self.fail(f"{key}.values", spec, "must be a list")
+            if not spec:
+                raise self.fail(key, spec, "an empty list: give at least one value")
+            if len(spec) > MAX_AXIS_LENGTH:
+                raise self.fail(key, len(spec), f"more than {MAX_AXIS_LENGTH} values")
+            items = [self.coerce(f"{key}[{i}]", pname, v) for i, v in enumerate(spec)]
+            arr = np.array(items, dtype=object if pname in STR_PARAMETERS else None)
+            canon: dict[str, Any] = {"values": [_plain(v) for v in items]}
+        elif form in ("linspace", "logspace"):
+            arr, canon = self.space_range(f"{key}.{form}", pname, form, spec)
+        else:
+            arr, canon = self.int_range(key, pname, spec)
+        if pname not in STR_PARAMETERS and len(np.unique(arr)) != len(arr):
+            raise self.fail(key, _plain_list(arr), "values repeat: each design would appear twice")
+        return self.validate(key, pname, arr), canon
+
+    def space_range(self, key: str, pname: str, form: str, spec: object
+                    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if isinstance(spec, dict):
+            self.check_keys(key + ".", spec, ("start", "stop", "num"))
+            missing = [k for k in ("start", "stop", "num") if k not in spec]
+            if missing:
+                raise self.fail(key, spec, f"missing {', '.join(missing)}")
+            spec = [spec["start"], spec["stop"], spec["num"]]
+        if not isinstance(spec, list) or len(spec) != 3:
+            raise self.fail(key, spec, "must be [start, stop, num] or {start, stop, num}")
+        start, stop, num = spec
+        for k, v in (("start", start), ("stop", stop)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise self.fail(f"{key}.{k}", v, "must be a finite number")
+        num = self.integer(f"{key}.num", num, 1, MAX_AXIS_LENGTH)
+        if pname in STR_PARAMETERS:
+            raise self.fail(key, spec, f"{pname} is a string parameter: give a list")
+        if form == "logspace":
+            if start <= 0 or stop <= 0:
+                raise self.fail(key, spec, "logspace endpoints must be > 0 "
+                                "(they are values, not exponents)")
+            arr = np.geomspace(float(start), float(stop), num)
+        else:
+            arr = np.linspace(float(start), float(stop), num)
+        if pname in INT_PARAMETERS:
+            rounded = np.round(arr)
+            if not np.allclose(arr, rounded, rtol=0, atol=1e-9):
+                raise self.fail(key, spec, f"{pname} is an integer parameter: the range gives "
+                                f"non-integers; use from/to/step")
+            arr = rounded.astype(np.int64)
+        return arr, {form: [float(start), float(stop), num]}
+
+    def int_range(self, key: str, pname: str, spec: Mapping[str, Any]
+                  ) -> tuple[np.ndarray, dict[str, Any]]:
+        if pname not in INT_PARAMETERS:
+            raise self.fail(f"{key}.from", spec.get("from"), f"from/to/step is for integer "
+                            f"parameters; {pname} is continuous: use linspace")
+        if "to" not in spec:
+            raise self.fail(key, dict(spec), "from needs to (inclusive) and optionally step")
+        start = self.integer(f"{key}.from", spec["from"], -(2**62))
+        stop = self.integer(f"{key}.to", spec["to"], -(2**62))
+        step = self.integer(f"{key}.step", spec.get("step", 1), 1)
+        if stop < start:
+            raise self.fail(f"{key}.to", stop, f"must be >= from ({start})")
+        if (stop - start) // step + 1 > MAX_AXIS_LENGTH:
+            raise self.fail(key, dict(spec), f"more than {MAX_AXIS_LENGTH} values")
+        return (np.arange(start, stop + 1, step, dtype=np.int64),
+                {"from": start, "to": stop, "step": step})
+
+    def validate(self, key: str, pname: str, values: np.ndarray) -> np.ndarray:
+        """Check values against the parameter's allowed range (via make_designs)."""
+        try:
+            if pname == "n_packets":
+                make_designs(n_packets=values, n_blades=values)
+            elif pname == DERIVED:
+                if np.any(values < 1):
+                    bad = values[np.flatnonzero(values < 1)[0]]
+                    raise DesignError(pname, bad.item(), "integer >= 1")
+            elif pname == "n_modes":
+                make_designs(n_modes=values, basis="cantilever")
+            else:
+                make_designs(**{pname: values})
+        except DesignError as exc:
+            raise self.fail(key, exc.value, f"must be {exc.allowed}") from None
+        return values
+
+    def sample(self, key: str, spec: Mapping[str, Any],
+               claim: Callable[[str, str], None]) -> tuple[Block, dict[str, Any]]:
+        self.check_keys(key + ".", spec, SAMPLE_KEYS)
+        for k in ("method", "n", "seed", "ranges"):
+            if k not in spec:
+                raise self.fail(f"{key}.{k}", _NO_VALUE, "is required"
+                                + (" (a sample must be reproducible)" if k == "seed" else ""))
+        method = spec["method"]
+        if method not in SAMPLE_METHODS:
+            raise self.fail(f"{key}.method", method, f"must be one of {', '.join(SAMPLE_METHODS)}")
+        cap = MAX_LHS_POINTS if method == "lhs" else MAX_AXIS_LENGTH
+        n = self.integer(f"{key}.n", spec["n"], 1, cap)
+        seed = self.integer(f"{key}.seed", spec["seed"], 0, 2**63 - 1)
+        ranges = self.table(f"{key}.ranges", spec["ranges"])
+        if not ranges:
+            raise self.fail(f"{key}.ranges", ranges, "give at least one parameter range")
+        bounds: dict[str, tuple[float, float, str]] = {}
+        for pname, r in ranges.items():
+            rkey = f"{key}.ranges.{pname}"
+            claim(pname, rkey)
+            bounds[pname] = self.bounds(rkey, pname, r)
+        sample = SampleSpec(method, n, seed, bounds)
+        canon = {"sample": method, "n": n, "seed": seed,
+                 "ranges": {k: list(v) for k, v in sorted(bounds.items())}}
+        return Block("sample", key, tuple(bounds), n, sample=sample), canon
+
+    def bounds(self, key: str, pname: str, r: object) -> tuple[float, float, str]:
+        if pname in STR_PARAMETERS:
+            raise self.fail(key, r, f"{pname} cannot be sampled: use a list axis")
+        scale = "linear"
+        if isinstance(r, dict):
+            self.check_keys(key + ".", r, ("low", "high", "scale"))
+            if "low" not in r or "high" not in r:
+                raise self.fail(key, r, "needs low and high")
+            scale = r.get("scale", "linear")
+            if scale not in ("linear", "log"):
+                raise self.fail(f"{key}.scale", scale, "must be linear or log")
+            r = [r["low"], r["high"]]
+        if not isinstance(r, list) or len(r) != 2:
+            raise self.fail(key, r, "must be [low, high] or {low, high, scale}")
+        low, high = (self.coerce(f"{key}[{i}]", pname, v) for i, v in enumerate(r))
+        if not low <= high:
+            raise self.fail(key, r, "low must not exceed high")
+        if scale == "log" and (low <= 0 or pname in INT_PARAMETERS):
+            raise self.fail(key, r, "log scale needs low > 0 and a continuous parameter")
+        self.validate(key, pname, np.array([low, high]))
+        return (low, high, scale)
+
+    # -- options -----------------------------------------------------------------
+
+    def model(self, table: Mapping[str, Any], blocks: Sequence[Block],
+              fixed: Mapping[str, Any]) -> dict[str, Any]:
+        self.check_keys("model.", table, MODEL_KEYS)
+        varied = _varied(blocks)
+        for k in ("basis", "n_modes"):
+            if k in table and (k in varied or k in fixed):
+                raise self.fail(f"model.{k}", table[k], f"{k} is also given under parameters")
+        method = table.get("method", "cyclic")
+        if method not in METHODS:
+            raise self.fail("model.method", method, f"must be one of {', '.join(METHODS)}")
+        quad = table.get("quadrature_order")
+        if quad is not None:
+            quad = self.integer("model.quadrature_order", quad, 2, 400)
+        basis: Any = table.get("basis", fixed.get("basis", DEFAULT_BASIS))
+        if "basis" in table:
+            basis = self.scalar("model.basis", "basis", basis)
+        n_modes: Any = table.get("n_modes", fixed.get("n_modes"))
+        if "n_modes" in table:
+            n_modes = self.scalar("model.n_modes", "n_modes", n_modes)
+        bases = self.column_values(blocks, "basis") if "basis" in varied else [basis]
+        if "n_modes" in varied:
+            modes = self.column_values(blocks, "n_modes")
+        else:
+            modes = [n_modes] if n_modes is not None else [DEFAULT_N_MODES[b] for b in bases]
+            if n_modes is None and "basis" not in varied:
+                n_modes = DEFAULT_N_MODES[basis]
+        for b in bases:
+            for mu in modes:
+                if b == "enriched" and int(mu) < 3:
+                    key = "model.n_modes" if "n_modes" in table else "n_modes"
+                    raise self.fail(key, int(mu), "the enriched basis needs n_modes >= 3")
+        return {"basis": basis if "basis" not in varied else None,
+                "n_modes": n_modes if "n_modes" not in varied else None,
+                "method": method, "quadrature_order": quad,
+                "_min_modes": int(min(int(m) for m in modes))}
+
+    def column_values(self, blocks: Sequence[Block], pname: str) -> list[Any]:
+        for b in blocks:
+            if pname in b.names:
+                if b.sample is not None:
+                    low, high, _ = b.sample.bounds[pname]
+                    return [low, high]
+                return list(np.unique(b.columns[pname]))
+        return []
+
+    def store(self, table: Mapping[str, Any], blocks: Sequence[Block],
+              fixed: Mapping[str, Any]) -> tuple[MetricOptions, dict[str, Any]]:
+        self.check_keys("store.", table, STORE_KEYS)
+        mode_shapes = table.get("mode_shapes", False)
+        if not isinstance(mode_shapes, bool):
+            raise self.fail("store.mode_shapes", mode_shapes, "must be true or false")
+        kwargs = {k: table[k] for k in ("n_sets", "cluster_tolerance", "resonance_orders")
+                  if k in table}
+        for k, v in kwargs.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise self.fail(f"store.{k}", v, "must be a number")
+            try:
+                MetricOptions(**{k: v})
+            except (ValueError, TypeError) as exc:
+                raise self.fail(f"store.{k}", v, str(exc)) from None
+        try:
+            options = MetricOptions(**kwargs)
+        except (ValueError, TypeError) as exc:
+            raise self.fail("store", kwargs, str(exc)) from None
+        min_modes = _min_modes_hint(blocks, fixed)
+        if min_modes is not None and options.n_sets > min_modes:
+            raise self.fail("store.n_sets", options.n_sets,
+                            f"cannot exceed n_modes ({min_modes}): a design has only "
+                            f"n_modes frequency sets")
+        store = {"n_sets": options.n_sets, "cluster_tolerance": options.cluster_tolerance,
+                 "resonance_orders": options.resonance_orders, "mode_shapes": mode_shapes}
+        return options, store
+
+    # -- counting ----------------------------------------------------------------
+
+    def count_designs(self, blocks: Sequence[Block], fixed: Mapping[str, Any], policy: str,
+                      n_enumerated: int) -> int:
+        """Designs in the study; checks the n_packets | n_blades rule per ``policy``."""
+        names = ("n_blades", "n_packets")
+        varied = _varied(blocks)
+        if DERIVED in varied or DERIVED in fixed:
+            return n_enumerated
+        rel = [b for b in blocks if not set(names).isdisjoint(b.names)]
+        rest = n_enumerated // math.prod(b.length for b in rel) if rel else n_enumerated
+        tables: list[tuple[str, dict[str, np.ndarray], int]] = []
+        for b in rel:
+            cols = {k: v for k, v in b.all_values().items() if k in names}
+            tables.append((b.key, cols, b.length))
+        nb, npk, key, weight = self.pairs(tables, fixed)
+        bad = nb % npk != 0
+        if policy == "reject" and bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise self.fail(key, int(npk[i]), f"n_packets must divide n_blades, but "
+                            f"n_blades={int(nb[i])} (indivisible = \"reject\"; set "
+                            f"indivisible = \"skip\" to leave such designs out)")
+        count = int(weight[~bad].sum()) * rest
+        if count == 0:
+            raise self.fail("indivisible", policy, "no design is left: n_packets divides "
+                            "n_blades for none of the combinations")
+        return count
+
+    def pairs(self, tables: Sequence[tuple[str, dict[str, np.ndarray], int]],
+              fixed: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, str, np.ndarray]:
+        """Every (n_blades, n_packets) combination that occurs, with its multiplicity."""
+        if len(tables) == 1 and len(tables[0][1]) == 2:
+            key, cols, length = tables[0]
+            return cols["n_blades"], cols["n_packets"], key, np.ones(length, dtype=np.int64)
+        per: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        key = "parameters.n_packets"
+        for name in ("n_blades", "n_packets"):
+            src = [t for t in tables if name in t[1]]
+            if src:
+                vals, counts = np.unique(src[0][1][name], return_counts=True)
+                if name == "n_packets":
+                    key = src[0][0] + ("" if src[0][0].startswith("parameters") else
+                                       ".n_packets")
+            else:
+                vals, counts = np.array([fixed[name]]), np.array([1])
+            per[name] = (vals.astype(np.int64), counts.astype(np.int64))
+        nb = np.repeat(per["n_blades"][0], len(per["n_packets"][0]))
+        npk = np.tile(per["n_packets"][0], len(per["n_blades"][0]))
+        weight = np.outer(per["n_blades"][1], per["n_packets"][1]).reshape(-1)
+        return nb, npk, key, weight
+
+
+def _varied(blocks: Sequence[Block]) -> set[str]:
+    return {n for b in blocks for n in b.names}
+
+
+def _min_modes_hint(blocks: Sequence[Block], fixed: Mapping[str, Any]) -> int | None:
+    for b in blocks:
+        if "n_modes" in b.names:
+            vals = (b.sample.bounds["n_modes"][:2] if b.sample is not None
+                    else b.columns["n_modes"])
+            return int(min(vals))
+    if fixed.get("n_modes") is not None:
+        return int(fixed["n_modes"])
+    basis = fixed.get("basis", DEFAULT_BASIS)
+    if any("basis" in b.names for b in blocks):
+        return min(DEFAULT_N_MODES.values())
+    return DEFAULT_N_MODES.get(str(basis)) if basis in BASES else None
+
+
+def _plain(value: Any) -> Any:
+    """A numpy scalar or value as a plain JSON-able Python value."""
+    return value.item() if hasattr(value, "item") else value
+
+
+def _plain_list(arr: np.ndarray) -> list[Any]:
+    return [_plain(v) for v in arr]
+
+
+def canonical_json(obj: Any) -> str:
+    """Deterministic JSON: sorted keys, no whitespace, exact float repr, no NaN."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
+                      allow_nan=False)
