@@ -22,8 +22,18 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
-ATTACHMENT_GAUSS = 48
-"""Gauss points for the inner integrals that define the attachment modes."""
+def attachment_gauss_order(max_taper: float) -> int:
+    """Gauss points for the inner integrals of the attachment modes, to rounding.
+
+    The integrand (c − s)/[(1−αs)³(1−βs)] is analytic except for poles at 1/α, 1/β > 1.
+    Gauss-Legendre on [0, 1] converges like ρ^(−2G), ρ the Bernstein-ellipse parameter of
+    the nearest pole; G is chosen so that ρ^(−2G) < 1e-18 (16 for tapers ≤ 0.7).
+    """
+    if max_taper <= 0.0:
+        return 8
+    t = 2.0 / max_taper - 1.0
+    rho = t + np.sqrt(t * t - 1.0)
+    return int(np.clip(np.ceil(np.log(1e18) / (2.0 * np.log(rho))), 8, 96))
 
 DEPENDENT_TOL = 1e-9
 """Relative QR pivot below which an attachment mode counts as dependent."""
@@ -134,7 +144,8 @@ def panel_quadrature(breaks: FloatArray, order: int) -> tuple[FloatArray, FloatA
 
 def flexural_rigidity(xi: FloatArray, alpha: FloatArray, beta: FloatArray) -> FloatArray:
     """EI(ξ)/EI_0 = (1−αξ)³(1−βξ); ``alpha``, ``beta`` broadcast against ``xi``."""
-    return (1.0 - alpha * xi) ** 3 * (1.0 - beta * xi)
+    t = 1.0 - alpha * xi
+    return t * t * t * (1.0 - beta * xi)  # products, not np.power: this is a hot path
 
 
 def mass_density(xi: FloatArray, alpha: FloatArray, beta: FloatArray) -> FloatArray:
@@ -162,7 +173,8 @@ def attachment_modes(
     -------
     w, dw, ddw : arrays, shape (B, Q, A)
     """
-    g, gw = gauss_legendre(ATTACHMENT_GAUSS)
+    g, gw = gauss_legendre(attachment_gauss_order(float(max(np.max(alpha, initial=0.0),
+                                                            np.max(beta, initial=0.0)))))
     x = xi[:, :, None]  # (B, Q, 1)
     c = load_at[:, None, :]  # (B, 1, A)
     a = alpha[:, None, None, None]

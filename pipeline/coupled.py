@@ -94,9 +94,9 @@ BoolArray = npt.NDArray[np.bool_]
 METHODS: tuple[str, ...] = ("cyclic", "dense")
 
 DEFAULT_N_AXIAL = 6
-"""Axial modes per blade. The first bending frequency is converged in μ₁ to better than
-1e-6 (relative) with 6 modes at γ = 50, S = 70 (docs/coupled.md); the bending basis is
-the slow direction."""
+"""Axial modes per blade. At γ = 50, S = 70 (Table 1's hardest case) the first frequency
+changes by < 1e-7 (relative) from 6 to 16 axial modes, whatever the bending basis
+(docs/coupled.md); the bending basis is the slow direction."""
 
 MAX_N_AXIAL = 40
 
@@ -128,7 +128,7 @@ def axial_modes(xi: npt.ArrayLike, count: int) -> tuple[FloatArray, FloatArray]:
     """
     k = (2.0 * np.arange(1, count + 1) - 1.0) * (np.pi / 2.0)
     x = np.asarray(xi, dtype=np.float64)[..., None] * k
-    return np.sin(x), k * np.cos(x)
+    return np.asarray(np.sin(x), dtype=np.float64), np.asarray(k * np.cos(x), dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -281,9 +281,9 @@ def hermitian_gyroscopic(
     frequency : (P, N)
         The positive half of the spectrum, ascending.
     velocity : (P, N, N) complex
-        Column k: L_Mᵀ q̇ of mode k (mass-scaled velocity; |velocity_i|² is the share of
-        coordinate i in the kinetic energy when M is block diagonal over the groups
-        whose shares are wanted), unit norm per column up to a common factor 1/√2.
+        Column k: the velocity half L_Mᵀ q̇ of the unit eigenvector of mode k. Where M
+        is block diagonal over groups of coordinates, the squared norm of a group's
+        entries is proportional to that group's kinetic energy.
 
     Raises
     ------
@@ -361,7 +361,7 @@ def _cholesky_checked(a: FloatArray) -> tuple[FloatArray, BoolArray]:
     matrix is not positive definite are they factored one by one.
     """
     try:
-        return np.linalg.cholesky(a), np.ones(a.shape[0], dtype=bool)
+        return np.asarray(np.linalg.cholesky(a), dtype=np.float64), np.ones(a.shape[0], dtype=bool)
     except np.linalg.LinAlgError:
         out = np.zeros_like(a)
         ok = np.zeros(a.shape[0], dtype=bool)
@@ -452,7 +452,9 @@ def _mirror(m: int, mu: int) -> tuple[FloatArray, FloatArray]:
         anti[j, j], anti[m - 1 - j, j] = np.sqrt(0.5), -np.sqrt(0.5)
     if m % 2:
         sym[half, half] = 1.0
-    return np.kron(sym, np.eye(mu)), np.kron(anti, np.eye(mu))
+    eye = np.eye(mu)
+    return (np.asarray(np.kron(sym, eye), dtype=np.float64),
+            np.asarray(np.kron(anti, eye), dtype=np.float64))
 
 
 def _harmonic_modes(

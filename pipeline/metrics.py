@@ -54,7 +54,7 @@ DEFAULT_CLUSTER_TOLERANCE = 0.01
 
 Chosen by experiment (``tests/test_metrics.py``, tier "paper law"): with the default
 enriched basis, set 1 has exactly n/n_p + 1 clusters for every tolerance in
-(0.00826, 0.0138) over n = 48 (n_p = 6, 8, 12) and n = 24 (n_p = 4, 6), δ ∈ {0, 4},
+(0.00825, 0.0139) over n = 48 (n_p = 6, 8, 12) and n = 24 (n_p = 4, 6), δ ∈ {0, 4},
 γ ∈ {0, 1, 2.5, 5} at the paper's typical β_D, β_S, ξ_D, ξ_S; 0.01 sits inside that
 window, a factor ≈ 1.2 above its lower and ≈ 1.4 below its upper edge.
 """
@@ -365,7 +365,7 @@ def resonance(
     fm = f[moving]
     g = sp[moving][:, None]
     # nearest engine order to f/γ in 1..K is floor(f/γ) or floor(f/γ) + 1 (after clipping)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         k_low = np.clip(np.floor(fm / g), 1, k_max)
     k_high = np.minimum(k_low + 1, k_max)
     d_low = np.abs(fm - k_low * g)

@@ -394,9 +394,8 @@ class _Parser:
             if pname not in fixed and pname not in _varied(blocks) and not (
                     pname == "n_blades" and DERIVED in _varied(blocks) | fixed.keys()):
                 fixed[pname] = FIELD_BY_NAME[pname].default
-        if DERIVED in fixed:
-            fixed["n_blades"] = fixed[DERIVED] * fixed["n_packets"] if "n_packets" in fixed \
-                else fixed.pop("n_blades", None)
+        if DERIVED in fixed and "n_packets" in fixed:
+            fixed["n_blades"] = fixed[DERIVED] * fixed["n_packets"]
         n_enumerated = math.prod(b.length for b in blocks)
         if n_enumerated > MAX_DESIGNS:
             raise self.fail("parameters", n_enumerated,
@@ -495,7 +494,8 @@ class _Parser:
                 if not isinstance(value, (list, dict)):
                     raise self.fail(f"{key}.{pname}", value,
                                     "a zipped column must be a list or a range table")
-                cols[pname], ccols[pname] = self.axis(f"{key}.{pname}", pname, value)
+                cols[pname], ccols[pname] = self.axis(f"{key}.{pname}", pname, value,
+                                                      unique=False)
             lengths = {k: len(v) for k, v in cols.items()}
             if len(set(lengths.values())) != 1:
                 raise self.fail(key, lengths, "zipped columns must all have the same length")
@@ -543,9 +543,14 @@ class _Parser:
             return int(value)
         return float(value)
 
-    def axis(self, key: str, pname: str, value: list[Any] | dict[str, Any]
-             ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Values of an axis (list or range table) and its canonical form."""
+    def axis(self, key: str, pname: str, value: list[Any] | dict[str, Any], *,
+             unique: bool = True) -> tuple[np.ndarray, dict[str, Any]]:
+        """Values of an axis (list or range table) and its canonical form.
+
+        ``unique`` rejects repeated values (a factorial axis with a repeat would
+        enumerate the same design twice; a zipped column may repeat).
+        """
+        spec: Any
         if isinstance(value, list):
             form, spec = "values", value
         else:
@@ -573,7 +578,7 @@ class _Parser:
             arr, canon = self.space_range(f"{key}.{form}", pname, form, spec)
         else:
             arr, canon = self.int_range(key, pname, spec)
-        if pname not in STR_PARAMETERS and len(np.unique(arr)) != len(arr):
+        if unique and len(set(arr.tolist())) != len(arr):
             raise self.fail(key, _plain_list(arr), "values repeat: each design would appear twice")
         return self.validate(key, pname, arr), canon
 
@@ -631,6 +636,8 @@ class _Parser:
         try:
             if pname == "n_packets":
                 make_designs(n_packets=values, n_blades=values)
+            elif pname == "n_blades":
+                make_designs(n_blades=values, n_packets=1)
             elif pname == DERIVED:
                 if np.any(values < 1):
                     bad = values[np.flatnonzero(values < 1)[0]]
@@ -726,8 +733,7 @@ class _Parser:
                     raise self.fail(key, int(mu), "the enriched basis needs n_modes >= 3")
         return {"basis": basis if "basis" not in varied else None,
                 "n_modes": n_modes if "n_modes" not in varied else None,
-                "method": method, "quadrature_order": quad,
-                "_min_modes": int(min(int(m) for m in modes))}
+                "method": method, "quadrature_order": quad}
 
     def column_values(self, blocks: Sequence[Block], pname: str) -> list[Any]:
         for b in blocks:
@@ -747,7 +753,9 @@ class _Parser:
         kwargs = {k: table[k] for k in ("n_sets", "cluster_tolerance", "resonance_orders")
                   if k in table}
         for k, v in kwargs.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
+            if k in ("n_sets", "resonance_orders"):
+                self.integer(f"store.{k}", v, 1)
+            elif isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise self.fail(f"store.{k}", v, "must be a number")
             try:
                 MetricOptions(**{k: v})
@@ -770,18 +778,36 @@ class _Parser:
 
     def count_designs(self, blocks: Sequence[Block], fixed: Mapping[str, Any], policy: str,
                       n_enumerated: int) -> int:
-        """Designs in the study; checks the n_packets | n_blades rule per ``policy``."""
+        """Designs in the study; checks the n_packets | n_blades rule per ``policy``.
+
+        Works on the distinct (n_blades, n_packets) combinations and their multiplicities,
+        never on the full product.
+        """
         names = ("n_blades", "n_packets")
-        varied = _varied(blocks)
-        if DERIVED in varied or DERIVED in fixed:
+        if DERIVED in _varied(blocks) or DERIVED in fixed:
             return n_enumerated
         rel = [b for b in blocks if not set(names).isdisjoint(b.names)]
         rest = n_enumerated // math.prod(b.length for b in rel) if rel else n_enumerated
-        tables: list[tuple[str, dict[str, np.ndarray], int]] = []
-        for b in rel:
-            cols = {k: v for k, v in b.all_values().items() if k in names}
-            tables.append((b.key, cols, b.length))
-        nb, npk, key, weight = self.pairs(tables, fixed)
+        if len(rel) == 1 and set(names) <= set(rel[0].names):
+            rows, weight = _value_counts(rel[0], names)
+            nb, npk = rows[:, 0], rows[:, 1]
+            key = _param_key(rel[0], "n_packets")
+        else:
+            per: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+            key = "parameters.n_packets"
+            for name in names:
+                src = [b for b in rel if name in b.names]
+                if src:
+                    rows, counts = _value_counts(src[0], (name,))
+                    per[name] = (rows[:, 0], counts)
+                    if name == "n_packets":
+                        key = _param_key(src[0], name)
+                else:
+                    per[name] = (np.array([fixed[name]], dtype=np.int64),
+                                 np.ones(1, dtype=np.int64))
+            (vb, cb), (vp, cp) = per["n_blades"], per["n_packets"]
+            nb, npk = np.repeat(vb, len(vp)), np.tile(vp, len(vb))
+            weight = np.outer(cb, cp).reshape(-1)
         bad = nb % npk != 0
         if policy == "reject" and bad.any():
             i = int(np.flatnonzero(bad)[0])
@@ -794,28 +820,31 @@ class _Parser:
                             "n_blades for none of the combinations")
         return count
 
-    def pairs(self, tables: Sequence[tuple[str, dict[str, np.ndarray], int]],
-              fixed: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, str, np.ndarray]:
-        """Every (n_blades, n_packets) combination that occurs, with its multiplicity."""
-        if len(tables) == 1 and len(tables[0][1]) == 2:
-            key, cols, length = tables[0]
-            return cols["n_blades"], cols["n_packets"], key, np.ones(length, dtype=np.int64)
-        per: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        key = "parameters.n_packets"
-        for name in ("n_blades", "n_packets"):
-            src = [t for t in tables if name in t[1]]
-            if src:
-                vals, counts = np.unique(src[0][1][name], return_counts=True)
-                if name == "n_packets":
-                    key = src[0][0] + ("" if src[0][0].startswith("parameters") else
-                                       ".n_packets")
-            else:
-                vals, counts = np.array([fixed[name]]), np.array([1])
-            per[name] = (vals.astype(np.int64), counts.astype(np.int64))
-        nb = np.repeat(per["n_blades"][0], len(per["n_packets"][0]))
-        npk = np.tile(per["n_packets"][0], len(per["n_blades"][0]))
-        weight = np.outer(per["n_blades"][1], per["n_packets"][1]).reshape(-1)
-        return nb, npk, key, weight
+
+def _param_key(block: Block, name: str) -> str:
+    """The TOML key under which ``name`` is given in ``block``."""
+    if block.kind == "axis":
+        return block.key
+    if block.kind == "sample":
+        return f"{block.key}.ranges.{name}"
+    return f"{block.key}.{name}"
+
+
+def _value_counts(block: Block, names: Sequence[str], piece: int = 1 << 20
+                  ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Distinct rows of ``names`` over the block's points and how often each occurs."""
+    rows_all, counts_all = [], []
+    for start in range(0, block.length, piece):
+        idx = np.arange(start, min(start + piece, block.length), dtype=np.int64)
+        vals = block.values(idx)
+        table = np.stack([np.asarray(vals[n], dtype=np.int64) for n in names], axis=1)
+        rows, counts = np.unique(table, axis=0, return_counts=True)
+        rows_all.append(rows)
+        counts_all.append(counts)
+    rows = np.concatenate(rows_all)
+    counts = np.concatenate(counts_all)
+    uniq, inverse = np.unique(rows, axis=0, return_inverse=True)
+    return uniq, np.bincount(inverse.reshape(-1), weights=counts).astype(np.int64)
 
 
 def _varied(blocks: Sequence[Block]) -> set[str]:

@@ -14,6 +14,7 @@ tier in its docstring:
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -32,7 +33,7 @@ CANTILEVER_ROOTS = np.array(
 #: MODEL.md's non-rotating uniform cantilever values ωT = λ².
 MODEL_LAMBDA2 = np.array([3.5160153, 22.034492, 61.697214, 120.90192, 199.85953])
 
-SINGLE = {"n_blades": 1, "n_packets": 1}
+SINGLE: dict[str, Any] = {"n_blades": 1, "n_packets": 1}
 
 
 def test_tension_equals_centrifugal_integral() -> None:
@@ -75,10 +76,28 @@ def test_rotating_uniform_blade_table1(
     assert round(float(values[0]), decimals) == printed
 
 
+@pytest.mark.parametrize(("delta", "printed", "half_unit"), [(0.0, 10.5, 0.05), (5.0, 136.0, 0.5)])
+def test_rotating_uniform_blade_table1_high_speed(
+    delta: float, printed: float, half_unit: float
+) -> None:
+    """published: at γ = 50 the printed "coupling ignored" values sit just above the converged
+    FE values (10.447 -> "10.5", 135.45 -> "136"), as under-converged Ritz upper bounds do;
+    an independent cantilever-mode Ritz model gives 10.4528 / 135.503 with 30 modes."""
+    values, error = fem.fem_converged(k=1, levels=(80, 160), hub_radius=delta, speed=50.0, **SINGLE)
+    assert error[0] < 1e-5 * values[0]
+    assert 0.99 * printed < values[0] < printed - half_unit  # within 1 %, rounds below printed
+
+
 def test_single_blade_springs_have_no_effect() -> None:
     """structural: n = 1 (disc pair (0, 0), no shroud pair) equals the blade alone."""
-    base = {"speed": 5.0, "thickness_taper": 0.3, "width_taper": 0.2, "n_elements": 30, **SINGLE}
-    springs = {"disc_position": 0.37, "shroud_position": 0.81}
+    base: dict[str, Any] = {
+        "speed": 5.0,
+        "thickness_taper": 0.3,
+        "width_taper": 0.2,
+        "n_elements": 30,
+        **SINGLE,
+    }
+    springs: dict[str, Any] = {"disc_position": 0.37, "shroud_position": 0.81}
     loaded = fem.fem_frequencies(k=6, disc_stiffness=2e6, shroud_stiffness=50.0, **springs, **base)
     free = fem.fem_frequencies(k=6, disc_stiffness=0.0, shroud_stiffness=0.0, **springs, **base)
     np.testing.assert_allclose(loaded, free, rtol=1e-13)
@@ -111,7 +130,7 @@ def test_two_blades_follow_pair_rule_literally() -> None:
     The in-phase modes are the free blade; the anti-phase modes are one blade on ground springs
     4 β_D at ξ_D (two springs, each ½κ(2u)²) and 2 β_S at ξ_S.
     """
-    d = {
+    d: dict[str, Any] = {
         "speed": 3.0,
         "thickness_taper": 0.2,
         "disc_stiffness": 300.0,
@@ -139,7 +158,7 @@ def test_two_blades_follow_pair_rule_literally() -> None:
 def test_assembled_matrices_symmetric_positive_definite() -> None:
     """structural: n = 6, n_p = 2: K and M symmetric, M SPD, K SPD (stable design), and
     K + γ²M (bending + centrifugal + springs) SPD."""
-    d = {
+    d: dict[str, Any] = {
         "n_blades": 6,
         "n_packets": 2,
         "n_elements": 12,
@@ -195,7 +214,13 @@ def test_mesh_has_nodes_at_springs() -> None:
 
 def test_dense_sparse_and_inertia_agree() -> None:
     """structural: sparse shift-invert equals dense LAPACK; inertia counts match the spectrum."""
-    d = {"n_blades": 6, "n_packets": 2, "n_elements": 16, "speed": 5.0, "thickness_taper": 0.5}
+    d: dict[str, Any] = {
+        "n_blades": 6,
+        "n_packets": 2,
+        "n_elements": 16,
+        "speed": 5.0,
+        "thickness_taper": 0.5,
+    }
     dense = fem.fem_eigenvalues(k=40, solver="dense", **d)
     sparse = fem.fem_eigenvalues(k=40, solver="sparse", **d)
     np.testing.assert_allclose(sparse, dense, rtol=1e-10)
@@ -226,7 +251,13 @@ def test_convergence_order_uniform_cantilever() -> None:
 
 def test_convergence_order_rotating_tapered_system() -> None:
     """convergence: observed order ≈ 4 for the lowest frequencies of a stiff-spring system."""
-    d = {"n_blades": 6, "n_packets": 2, "speed": 5.0, "thickness_taper": 0.5, "width_taper": 0.5}
+    d: dict[str, Any] = {
+        "n_blades": 6,
+        "n_packets": 2,
+        "speed": 5.0,
+        "thickness_taper": 0.5,
+        "width_taper": 0.5,
+    }
     levels = (10, 20, 40)
     lams = tuple(fem.fem_eigenvalues(k=12, n_elements=n, **d) for n in levels)
     orders = fem.observed_order(levels, lams)
@@ -250,9 +281,9 @@ def test_reference_file_consistent() -> None:
         # The h = 0 in-phase mode is the lone blade. The paper's 5-cantilever-mode Ritz value
         # is an upper bound: (0, 0.5) prints 4.845 where the converged 4.84443 rounds to 4.844
         # (an independent 5-mode Ritz computation gives 4.84450).
-        assert printed - 5e-4 <= f[0] <= printed + 5e-4 or printed - 1e-3 < f[0] < printed
+        assert abs(f[0] - printed) < 1e-3 and f[0] <= printed + 5e-4
         assert f[47] < f[48] and f[95] < f[96]  # three non-overlapping sets of 48
-        design = {
+        design: dict[str, Any] = {
             **fem.TABLE2_PARAMETERS,
             "thickness_taper": case["thickness_taper"],
             "width_taper": case["width_taper"],

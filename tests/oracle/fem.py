@@ -15,8 +15,13 @@ shape functions, two dofs ``(w, w')`` per node), in the dimensionless variables 
 
 The whole ``n``-blade system is assembled as sparse matrices (no cyclic-symmetry reduction) and
 solved with a dense generalised eigensolver when small, otherwise with shift-invert Lanczos
-(``eigsh``) at a shift below the whole spectrum, followed by residual and Sylvester-inertia
-checks. Run ``python -m tests.oracle.fem`` to regenerate ``tests/data/fem_reference.json``.
+(``eigsh``) at a shift below the whole spectrum, followed by backward-error and
+Sylvester-inertia checks. The eigenvalues returned are Rayleigh quotients of the computed
+eigenvectors with element energies evaluated in deformational coordinates: the assembled nodal
+stiffness carries a coherent rounding error that grows like eps/h⁴ (1e-8 relative in ω² at 80
+elements, 1e-5 at 640), which this removes (clean h⁴ convergence to below 1e-12).
+
+Run ``python -m tests.oracle.fem`` to regenerate ``tests/data/fem_reference.json``.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy
@@ -415,9 +421,9 @@ def assemble_design(design: Design) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     return k_sys, m_sys
 
 
-def assemble_system(**design: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+def assemble_system(**design: Any) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     """Keyword front end of :func:`assemble_design` (keywords: fields of :class:`Design`)."""
-    return assemble_design(Design(**design))  # type: ignore[arg-type]
+    return assemble_design(Design(**design))
 
 
 # --------------------------------------------------------------------------------------------
@@ -676,7 +682,7 @@ def design_eigenvalues(
 
 
 def fem_eigenvalues(
-    *, k: int | None = None, solver: str = "auto", refine: bool = True, **design: float
+    *, k: int | None = None, solver: str = "auto", refine: bool = True, **design: Any
 ) -> FloatArray:
     """Keyword front end of :func:`design_eigenvalues` (``design``: fields of :class:`Design`).
 
@@ -685,7 +691,7 @@ def fem_eigenvalues(
     ndarray, shape (k,) or (N,)
         Ascending ω².
     """
-    return design_eigenvalues(Design(**design), k, solver, refine)  # type: ignore[arg-type]
+    return design_eigenvalues(Design(**design), k, solver, refine)
 
 
 def fem_frequencies(
@@ -754,7 +760,7 @@ def richardson(
 
 
 def mesh_sequence(
-    k: int, levels: tuple[int, ...], **design: float
+    k: int, levels: tuple[int, ...], **design: Any
 ) -> tuple[list[FloatArray], FloatArray, FloatArray]:
     """Eigenvalues on every mesh level and the Richardson result of the two finest.
 
@@ -784,7 +790,7 @@ def mesh_sequence(
 
 
 def fem_converged(
-    *, k: int, levels: tuple[int, ...] = (20, 40, 80), **design: float
+    *, k: int, levels: tuple[int, ...] = (20, 40, 80), **design: Any
 ) -> tuple[np.ndarray, np.ndarray]:
     """Richardson-extrapolated frequencies from meshes of the given element counts (Hermite cubic
     eigenvalue error is O(h^4) in ω²) and an error estimate (abs difference between the finest

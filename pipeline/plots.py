@@ -1,0 +1,199 @@
+"""Figures from stored results: frequency loci, the paper's figures, Campbell diagrams.
+
+Every function takes a results DataFrame (as :func:`pipeline.load` returns it) and writes
+PNG files; nothing here solves anything. Panels are inferred from the data: the x axis is
+``speed``; every other parameter that varies across the stored designs splits the figure
+into panels (the paper's (a)/(b) variants).
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import numpy.typing as npt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from pipeline.metrics import cluster_labels  # noqa: E402
+from pipeline.parameters import PARAMETER_NAMES  # noqa: E402
+
+SYMBOLS = {
+    "n_blades": "n", "n_packets": "n_p", "speed": "γ", "hub_radius": "δ",
+    "thickness_taper": "α", "width_taper": "β", "disc_stiffness": "β_D",
+    "shroud_stiffness": "β_S", "disc_position": "ξ_D", "shroud_position": "ξ_S",
+    "n_modes": "μ", "basis": "basis",
+}
+
+
+def panel_keys(frame: pd.DataFrame, x: str = "speed") -> list[str]:
+    """Parameters other than ``x`` that vary across the stored designs."""
+    return [p for p in PARAMETER_NAMES
+            if p != x and p in frame.columns and frame[p].nunique() > 1]
+
+
+def _label(keys: Sequence[str], values: Sequence[object]) -> str:
+    return ", ".join(f"{SYMBOLS.get(k, k)} = {v:g}" if isinstance(v, (int, float, np.number))
+                     else f"{SYMBOLS.get(k, k)} = {v}" for k, v in zip(keys, values, strict=True))
+
+
+def set_frequencies(frame: pd.DataFrame, s: int) -> npt.NDArray[np.float64]:
+    """Set-s frequencies of every row, ascending, shape (rows, n_blades) (equal n)."""
+    rows = [np.sort(np.asarray(f)[np.asarray(k) == s])
+            for f, k in zip(frame["frequencies"], frame["sets"], strict=True)]
+    return np.vstack(rows)
+
+
+def draw_loci(ax: plt.Axes, frame: pd.DataFrame, s: int, x: str = "speed") -> None:
+    """Frequency loci of set ``s`` against ``x``; loci of one cluster share a colour.
+
+    Clusters are taken at the middle x value with the stored tolerance, so a colour marks
+    one "densely populated location" of the paper.
+    """
+    frame = frame.sort_values(x)
+    f = set_frequencies(frame, s)
+    tol = float(frame["cluster_tolerance"].iloc[0])
+    mid = f.shape[0] // 2
+    labels = cluster_labels(f[mid:mid + 1], tol)[0]
+    cmap = plt.get_cmap("tab10")
+    xs = frame[x].to_numpy()
+    for i in range(f.shape[1]):
+        ax.plot(xs, f[:, i], color=cmap(int(labels[i]) % 10), lw=0.8)
+    ax.set_xlabel(SYMBOLS.get(x, x))
+    ax.set_ylabel(f"ωT, set {s}")
+    ax.set_title(f"{int(labels.max()) + 1} clusters at {SYMBOLS.get(x, x)} = {xs[mid]:g}",
+                 fontsize=8)
+
+
+def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path) -> Path:
+    """One panel per combination of the varying parameters; set ``s`` against speed."""
+    keys = panel_keys(frame)
+    groups = list(frame.groupby(keys, sort=True)) if keys else [((), frame)]
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.6), squeeze=False)
+    for ax, (values, group) in zip(axes[0], groups, strict=True):
+        vals = values if isinstance(values, tuple) else (values,)
+        draw_loci(ax, group, s)
+        if keys:
+            ax.set_title(_label(keys, vals) + "\n" + ax.get_title(), fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def crossings(
+    speed: npt.NDArray[np.float64], freq: npt.NDArray[np.float64], order: int
+) -> list[tuple[float, float]]:
+    """Where a locus freq(speed) crosses the engine-order line order·speed.
+
+    Parameters
+    ----------
+    speed : (S,) ascending; freq : (S,) one locus
+
+    Returns
+    -------
+    list of (speed, frequency) crossing points, linearly interpolated
+    """
+    g = freq - order * speed
+    out = []
+    for i in np.flatnonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0):
+        t = g[i] / (g[i] - g[i + 1])
+        sx = speed[i] + t * (speed[i + 1] - speed[i])
+        out.append((float(sx), float(order * sx)))
+    return out
+
+
+def campbell_figure(frame: pd.DataFrame, title: str, path: Path, orders: int = 8) -> Path:
+    """Campbell diagram: stored frequencies against speed, engine orders k·γ, crossings."""
+    frame = frame.sort_values("speed")
+    speed = frame["speed"].to_numpy(dtype=float)
+    freq = np.vstack([np.asarray(f) for f in frame["frequencies"]])  # (S, stored)
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    ax.plot(speed, freq, color="0.35", lw=0.5)
+    top = float(np.nanmax(freq)) * 1.05
+    for k in range(1, orders + 1):
+        ax.plot(speed, k * speed, ls="--", lw=0.8, color="tab:red", alpha=0.6)
+        if k * speed[-1] > 0:
+            ax.annotate(f"{k}E", (speed[-1], min(k * speed[-1], top)), fontsize=7)
+        pts = [p for i in range(freq.shape[1]) for p in crossings(speed, freq[:, i], k)]
+        if pts:
+            ax.plot(*np.array(pts).T, "o", ms=3, color="tab:red")
+    ax.set_ylim(0, top)
+    ax.set_xlabel("γ = ΩT")
+    ax.set_ylabel("ωT")
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def spectrum_figure(frame: pd.DataFrame, title: str, path: Path, count: int = 16) -> Path:
+    """Lowest ``count`` frequencies of each stored design (Table 2 style, one speed)."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    keys = panel_keys(frame, x="") or ["n_blades"]
+    for _, row in frame.iterrows():
+        f = np.sort(np.asarray(row["frequencies"]))[:count]
+        ax.plot(np.arange(1, f.shape[0] + 1), f, "o-", ms=3,
+                label=_label(keys, [row[k] for k in keys]))
+    ax.set_xlabel("mode")
+    ax.set_ylabel("ωT")
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def study_figures(frame: pd.DataFrame, name: str, out_dir: Path) -> list[Path]:
+    """All figures for a grid study's results; returns the files written."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    n_sets = int(max(max(k) for k in frame["sets"])) if len(frame) else 0
+    if frame["speed"].nunique() > 1:
+        for s in range(1, n_sets + 1):
+            written.append(loci_figure(frame, s, f"{name}: set {s} frequency loci",
+                                       out_dir / f"{name}-set{s}-loci.png"))
+        keys = panel_keys(frame)
+        groups = list(frame.groupby(keys)) if keys else [((), frame)]
+        for i, (values, group) in enumerate(groups):
+            vals = values if isinstance(values, tuple) else (values,)
+            suffix = f"-{i}" if keys else ""
+            label = _label(keys, vals) if keys else ""
+            written.append(campbell_figure(group, f"{name} Campbell diagram {label}",
+                                           out_dir / f"{name}-campbell{suffix}.png"))
+    else:
+        written.append(spectrum_figure(frame, f"{name}: lowest frequencies",
+                                       out_dir / f"{name}-spectrum.png"))
+    return written
+
+
+def plot_main(args: argparse.Namespace) -> int:
+    """``python -m pipeline plot STUDY.toml|RESULTS_DIR``."""
+    from pipeline.storage import load
+
+    target: Path = args.target
+    root = args.results or Path("results")
+    if target.suffix == ".toml":
+        from pipeline.studies import load_study
+
+        study = load_study(target)
+        if getattr(study, "kind", "grid") == "search":
+            from pipeline.search import plot_search
+
+            return plot_search(study, root)
+        results = root / study.name
+        name = study.name
+    else:
+        results, name = target, target.name
+    frame = load(results)
+    for path in study_figures(frame, name, results):
+        print(path)
+    return 0

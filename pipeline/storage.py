@@ -1,0 +1,626 @@
+"""Results on disk: one Parquet file per chunk under ``results/<study>/``.
+
+Layout of a results directory::
+
+    results/<study>/
+        _study.json                     manifest: definition, its hash, package version
+        _run.lock                       present while a run is active (pid, host)
+        chunk-000000-<chunk id>.parquet one file per chunk, written atomically
+        .chunk-...tmp                   a write in progress (hidden; removed if stale)
+
+Readers (``pd.read_parquet(dir)``, pyarrow datasets, DuckDB's ``read_parquet('dir/*.parquet')``,
+Polars) skip names starting with ``_`` or ``.``, so the directory reads as one table.
+
+Guarantees
+----------
+* A chunk file appears only complete: it is written to a hidden temporary file in the same
+  directory, fsynced, then :func:`os.replace`'d onto its final name (atomic on POSIX).
+* The chunk id is ``sha256(definition hash, chunk index, package version)``: re-running a
+  chunk rewrites the same name, so a chunk computed twice (a retried task, a worker that
+  outlived its driver) never duplicates rows.
+* A directory belongs to one study definition and package version (the manifest). A
+  changed definition is **refused** (:class:`StorageError` says to delete the directory
+  or to rename the study): old and new results never mix.
+* On resume, each chunk file's footer is read; a truncated or corrupt one, or one whose
+  row count or chunk id does not match, is removed and recomputed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import errno
+import hashlib
+import json
+import os
+import platform
+import re
+import secrets
+import socket
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+
+import pipeline
+from pipeline.studies import Study, canonical_json
+
+MANIFEST = "_study.json"
+LOCK = "_run.lock"
+METADATA_KEY = b"pipeline"
+CHUNK_RE = re.compile(r"^chunk-(\d{6,})-([0-9a-f]{20})\.parquet$")
+TMP_RE = re.compile(r"^\.chunk-\d{6,}-[0-9a-f]{20}\.parquet\..+\.tmp$")
+RESULTS_ENV = "PIPELINE_RESULTS"
+COMPRESSION = "zstd"
+
+
+class StorageError(Exception):
+    """A results directory that cannot be used or written; the message says what to do."""
+
+
+# ------------------------------------------------------------------------------ naming
+
+
+def results_root(root: str | Path | None = None) -> Path:
+    """Where results directories live: ``root``, else ``$PIPELINE_RESULTS``, else ``results``."""
+    if root is not None:
+        return Path(root)
+    return Path(os.environ.get(RESULTS_ENV, "results"))
+
+
+def results_dir(study: Study, root: str | Path | None = None) -> Path:
+    """``<root>/<study name>`` as an absolute path (workers may have another cwd)."""
+    return (results_root(root) / study.name).absolute()
+
+
+def chunk_id(study: Study, index: int) -> str:
+    """Deterministic id of chunk ``index``: hash of definition, index and package version."""
+    text = f"{study.definition_hash}\x00{index}\x00{pipeline.__version__}"
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def chunk_filename(study: Study, index: int) -> str:
+    """File name of chunk ``index``: ``chunk-<index>-<chunk id>.parquet``."""
+    return f"chunk-{index:06d}-{chunk_id(study, index)}.parquet"
+
+
+# ---------------------------------------------------------------------------- manifest
+
+
+def manifest_for(study: Study) -> dict[str, Any]:
+    """The manifest written when a results directory is first used."""
+    return {
+        "study": study.name,
+        "definition_hash": study.definition_hash,
+        "package_version": pipeline.__version__,
+        "study_file": study.source,
+        "study_file_sha256": study.file_sha256,
+        "created": _now(),
+        "n_designs": study.n_designs,
+        "n_enumerated": study.n_enumerated,
+        "n_chunks": study.n_chunks,
+        "chunk_size": study.chunk_size,
+        "complete": False,
+        "definition": study.definition,
+    }
+
+
+def read_manifest(directory: Path) -> dict[str, Any] | None:
+    """The manifest of ``directory``, ``None`` if it has none.
+
+    Raises
+    ------
+    StorageError
+        When the manifest exists but cannot be read or parsed.
+    """
+    path = directory / MANIFEST
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise StorageError(f"cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        data = json.loads(text)
+        if not isinstance(data, dict):
+            raise ValueError("not a JSON object")
+    except ValueError as exc:
+        raise StorageError(f"{path} is damaged ({exc}); delete {directory} to start the "
+                           "study afresh") from None
+    return data
+
+
+def check_manifest(study: Study, directory: Path, manifest: Mapping[str, Any]) -> None:
+    """Refuse a results directory written for another definition or package version."""
+    same_def = manifest.get("definition_hash") == study.definition_hash
+    same_ver = manifest.get("package_version") == pipeline.__version__
+    if same_def and same_ver:
+        return
+    if not same_def:
+        what = (f"a different definition of study {manifest.get('study')!r} (definition "
+                f"{str(manifest.get('definition_hash'))[:12]}, from "
+                f"{manifest.get('study_file')}, created {manifest.get('created')}); "
+                f"{study.source} now defines {study.definition_hash[:12]}")
+    else:
+        what = (f"results of package version {manifest.get('package_version')}; this is "
+                f"version {pipeline.__version__}")
+    raise StorageError(
+        f"{directory} holds {what}. Results of different definitions or model versions "
+        f"are never mixed: delete {directory} to recompute, or give the changed study a "
+        f"new name (name = \"...\" in the study file).")
+
+
+def _write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=1, sort_keys=True)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _fsync_dir(path.parent)
+
+
+def mark_complete(directory: Path, rows: int) -> None:
+    """Record in the manifest that every chunk is on disk."""
+    manifest = read_manifest(directory)
+    if manifest is None:
+        return
+    manifest.update(complete=True, rows=rows, completed=_now())
+    try:
+        _write_json_atomic(directory / MANIFEST, manifest)
+    except OSError as exc:
+        raise _storage_error(f"cannot update {directory / MANIFEST}", exc) from None
+
+
+# ------------------------------------------------------------------------------ locking
+
+
+@dataclass
+class RunLock:
+    """Exclusive ``_run.lock`` for one driver; stale locks (dead pid) are taken over."""
+
+    directory: Path
+    token: str = field(default_factory=lambda: secrets.token_hex(8))
+
+    @property
+    def path(self) -> Path:
+        return self.directory / LOCK
+
+    def acquire(self) -> None:
+        """Take the lock or raise :class:`StorageError` if another live run holds it."""
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "token": self.token,
+              "started": _now(), "started_ts": _dt.datetime.now(_dt.UTC).timestamp()}
+        for _ in range(3):
+            try:
+                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                holder = self._holder()
+                if holder is not None and _alive(holder):
+                    raise StorageError(
+                        f"another run of this study is active (pid {holder.get('pid')} on "
+                        f"{holder.get('host')}, since {holder.get('started')}); wait for it "
+                        f"or, if it is gone, delete {self.path}") from None
+                with contextlib.suppress(FileNotFoundError):
+                    self.path.unlink()
+                continue
+            except OSError as exc:
+                raise _storage_error(f"results directory {self.directory} is not writable",
+                                     exc) from None
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                json.dump(me, fh)
+            return
+        raise StorageError(f"cannot take {self.path}: it keeps reappearing")
+
+    def _holder(self) -> dict[str, Any] | None:
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+            return data if isinstance(data, dict) else None
+        except (OSError, ValueError):
+            return None
+
+    def release(self) -> None:
+        """Remove the lock if it is still ours."""
+        holder = self._holder()
+        if holder is not None and holder.get("token") == self.token:
+            with contextlib.suppress(OSError):
+                self.path.unlink()
+
+    def __enter__(self) -> RunLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _alive(holder: Mapping[str, Any]) -> bool:
+    """Is the process that wrote this lock still running (same host only)?"""
+    if holder.get("host") != socket.gethostname():
+        return True  # cannot tell: be safe
+    pid = holder.get("pid")
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        import psutil
+
+        proc = psutil.Process(pid)
+        started = holder.get("started_ts")
+        # a reused pid belongs to a process created after the lock was written
+        return not (isinstance(started, float) and proc.create_time() > started + 1.0)
+    except ImportError:  # pragma: no cover - psutil ships with distributed
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+    except Exception:  # psutil.NoSuchProcess and friends
+        return False
+
+
+# ----------------------------------------------------------------------- opening a run
+
+
+@dataclass(frozen=True)
+class ResultState:
+    """What is already on disk for a study.
+
+    Attributes
+    ----------
+    directory : the results directory
+    done : chunk index -> rows, for every verified chunk file
+    removed : chunk files found damaged (truncated, corrupt, wrong rows) and removed
+    stale_temporaries : leftover temporary files removed
+    """
+
+    directory: Path
+    done: Mapping[int, int]
+    removed: tuple[Path, ...]
+    stale_temporaries: int
+
+    @property
+    def rows(self) -> int:
+        return int(sum(self.done.values()))
+
+
+def open_results(study: Study, directory: Path) -> ResultState:
+    """Prepare ``directory`` for ``study``: create it, check or write the manifest, clean up
+    temporaries, verify existing chunk files (damaged ones are removed).
+
+    Call it while holding the :class:`RunLock`.
+
+    Raises
+    ------
+    StorageError
+        Unwritable or foreign directory, or results of a different definition.
+    """
+    ensure_directory(directory)
+    manifest = read_manifest(directory)
+    existing = sorted(p for p in directory.iterdir() if p.suffix == ".parquet"
+                      and not p.name.startswith((".", "_")))
+    if manifest is None:
+        if existing:
+            raise StorageError(
+                f"{directory} contains Parquet files but no {MANIFEST}: it was not written "
+                f"by this pipeline (or its manifest was deleted). Move or delete it, or give "
+                f"the study a new name.")
+        try:
+            _write_json_atomic(directory / MANIFEST, manifest_for(study))
+        except OSError as exc:
+            raise _storage_error(f"results directory {directory} is not writable",
+                                 exc) from None
+    else:
+        check_manifest(study, directory, manifest)
+
+    stale = 0
+    for p in directory.iterdir():
+        if TMP_RE.match(p.name):
+            with contextlib.suppress(OSError):
+                p.unlink()
+                stale += 1
+
+    done: dict[int, int] = {}
+    removed: list[Path] = []
+    for path in existing:
+        m = CHUNK_RE.match(path.name)
+        index = int(m.group(1)) if m else -1
+        if m is None or index >= study.n_chunks or path.name != chunk_filename(study, index):
+            raise StorageError(
+                f"{path} does not belong to this definition of study {study.name!r}; "
+                f"delete {directory} to recompute, or move the file away")
+        rows = verify_chunk(path, study, index)
+        if rows is None:
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+            removed.append(path)
+        else:
+            done[index] = rows
+    if removed:
+        _fsync_dir(directory)
+    return ResultState(directory, done, tuple(removed), stale)
+
+
+def ensure_directory(directory: Path) -> None:
+    """Create ``directory`` (and parents) or raise a :class:`StorageError` saying why not."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _storage_error(f"cannot create results directory {directory}", exc) from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise StorageError(f"results directory {directory} is not writable (permission "
+                           f"denied); choose another results root or fix its permissions")
+
+
+def verify_chunk(path: Path, study: Study, index: int) -> int | None:
+    """Rows in a chunk file whose footer is sound and matches the study, else ``None``.
+
+    Reads only the footer (file metadata): a truncated file has no valid footer; a file
+    whose row count or chunk id disagrees with the study is also rejected.
+    """
+    try:
+        meta = pq.read_metadata(path)
+        prov = json.loads(meta.metadata[METADATA_KEY]) if meta.metadata else {}
+    except (OSError, ValueError, KeyError, pa.ArrowException):
+        return None
+    if prov.get("chunk_id") != chunk_id(study, index):
+        return None
+    if meta.num_rows != study.chunk_design_count(index):
+        return None
+    return int(meta.num_rows)
+
+
+# ------------------------------------------------------------------------------ writing
+
+
+@dataclass(frozen=True)
+class ChunkWrite:
+    """A chunk file on disk: index, rows, bytes and where."""
+
+    index: int
+    rows: int
+    bytes: int
+    path: Path
+
+
+def provenance(study: Study, index: int, rows: int) -> dict[str, Any]:
+    """Provenance stored in each chunk file's Parquet metadata under key ``pipeline``."""
+    start, stop = study.chunk_range(index)
+    return {
+        "package": "packet-blades",
+        "package_version": pipeline.__version__,
+        "study": study.name,
+        "study_file": study.source,
+        "study_file_sha256": study.file_sha256,
+        "study_hash": study.definition_hash,
+        "model": study.model,
+        "store": dict(study.definition["store"]),
+        "chunk_index": index,
+        "chunk_id": chunk_id(study, index),
+        "design_id_range": [start, stop],
+        "rows": rows,
+        "created": _now(),
+        "host": socket.gethostname(),
+        "versions": _versions(),
+        "definition": study.definition,
+    }
+
+
+def to_table(frame: pd.DataFrame, reference: pa.Schema | None = None) -> pa.Table:
+    """Arrow table of a result frame, conformed to ``reference`` (types of the first chunk).
+
+    Raises
+    ------
+    StorageError
+        If the columns differ from the reference or a column cannot be cast to its type.
+    """
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    return table if reference is None else conform(table, reference)
+
+
+def conform(table: pa.Table, reference: pa.Schema) -> pa.Table:
+    """Cast ``table`` to the reference column order and types (null-typed columns widen)."""
+    have, want = set(table.column_names), set(reference.names)
+    if have != want:
+        raise StorageError(f"result columns changed between chunks: missing "
+                           f"{sorted(want - have)}, unexpected {sorted(have - want)}")
+    arrays, fields = [], []
+    for f in reference:
+        col = table.column(f.name)
+        if col.type != f.type and not pa.types.is_null(f.type):
+            try:
+                col = col.cast(f.type)
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+                raise StorageError(f"column {f.name!r} is {col.type} in this chunk but "
+                                   f"{f.type} in the first: {exc}") from None
+        arrays.append(col)
+        fields.append(pa.field(f.name, col.type))
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=table.schema.metadata))
+
+
+def write_chunk(frame: pd.DataFrame, study: Study, index: int, directory: Path,
+                reference: pa.Schema | None = None) -> ChunkWrite:
+    """Write chunk ``index`` atomically (temporary file, fsync, rename) with provenance.
+
+    Raises
+    ------
+    StorageError
+        On any OS error (disk full, permission, ...); no partial file is left behind.
+    """
+    table = to_table(frame, reference)
+    meta = dict(table.schema.metadata or {})
+    meta[METADATA_KEY] = json.dumps(provenance(study, index, table.num_rows)).encode()
+    table = table.replace_schema_metadata(meta)
+    final = directory / chunk_filename(study, index)
+    try:
+        size = _atomic_write(table, final)
+    except OSError as exc:
+        raise _storage_error(f"cannot write results chunk {final}", exc) from None
+    return ChunkWrite(index, table.num_rows, size, final)
+
+
+def _write_parquet(table: pa.Table, fh: BinaryIO) -> None:
+    """Serialise ``table`` into an open binary file (patched in tests to simulate ENOSPC)."""
+    pq.write_table(table, fh, compression=COMPRESSION, write_page_checksum=True)
+
+
+def _atomic_write(table: pa.Table, final: Path) -> int:
+    tmp = final.with_name(f".{final.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            _write_parquet(table, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+            size = fh.tell()
+        os.replace(tmp, final)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _fsync_dir(final.parent)
+    return size
+
+
+def _fsync_dir(directory: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _storage_error(what: str, exc: OSError) -> StorageError:
+    reason = exc.strerror or str(exc)
+    code = errno.errorcode.get(exc.errno, "") if exc.errno else ""
+    hint = {
+        "ENOSPC": "free disk space, then re-run the same command: finished chunks are kept",
+        "EDQUOT": "free quota, then re-run the same command: finished chunks are kept",
+        "EACCES": "fix the permissions or choose another results root",
+        "EPERM": "fix the permissions or choose another results root",
+        "EROFS": "the file system is read-only: choose another results root",
+        "ENOTDIR": "a path component is a file, not a directory",
+        "EEXIST": "a file is in the way of the results directory",
+    }.get(code, "re-run the same command once the cause is fixed: finished chunks are kept")
+    return StorageError(f"{what}: {reason}{f' ({code})' if code else ''}; no partial file "
+                        f"was kept; {hint}")
+
+
+# ------------------------------------------------------------------------------ reading
+
+
+def chunk_files(path: str | Path) -> list[Path]:
+    """The result files of a results directory (sorted), or ``[path]`` for one file."""
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    if not p.is_dir():
+        raise StorageError(f"no results at {p}: run the study first")
+    return sorted(f for f in p.iterdir() if f.suffix == ".parquet"
+                  and not f.name.startswith((".", "_")))
+
+
+def load(path: str | Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
+    """Results of a study as one DataFrame, one row per design, sorted by ``design_id``.
+
+    Parameters
+    ----------
+    path : a results directory (``results/<study>``) or one chunk file
+    columns : only these columns (``design_id`` is always included)
+
+    Returns
+    -------
+    DataFrame with numpy dtypes for scalars (int64, float64, bool), ``str`` for strings
+    and object columns holding 1-D numpy arrays for the list columns (``frequencies``,
+    ``harmonics``, ...). The index is a fresh RangeIndex.
+
+    Raises
+    ------
+    StorageError
+        No results there, unreadable files, or a design id stored twice.
+    """
+    files = chunk_files(path)
+    if not files:
+        raise StorageError(f"no result files in {path}: run the study first")
+    cols = None if columns is None else list(dict.fromkeys(["design_id", *columns]))
+    try:
+        dataset = ds.dataset([str(f) for f in files], format="parquet")
+        if cols is not None:
+            cols = [c for c in cols if c in dataset.schema.names]
+        table = dataset.to_table(columns=cols)
+    except (OSError, pa.ArrowException) as exc:
+        raise StorageError(f"cannot read results in {path}: {exc}") from None
+    frame = _clean(table)
+    if "design_id" in frame.columns:
+        if frame["design_id"].duplicated().any():
+            dup = frame.loc[frame["design_id"].duplicated(), "design_id"].iloc[0]
+            raise StorageError(f"design_id {dup} is stored twice in {path}: the directory "
+                               f"mixes result sets; delete it and re-run")
+        frame = frame.sort_values("design_id", kind="stable").reset_index(drop=True)
+    return frame
+
+
+def _clean(table: pa.Table) -> pd.DataFrame:
+    """Arrow -> pandas with plain dtypes: list columns as object arrays of numpy arrays."""
+    data: dict[str, Any] = {}
+    for name, col in zip(table.column_names, table.columns, strict=True):
+        if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+            values = col.to_numpy(zero_copy_only=False)
+            data[name] = pd.Series(values, dtype=object)
+        else:
+            data[name] = col.to_pandas()
+    return pd.DataFrame(data, columns=table.column_names)
+
+
+def read_provenance(path: str | Path) -> dict[str, Any]:
+    """Provenance of a chunk file, or of the first chunk file of a results directory."""
+    files = chunk_files(path)
+    if not files:
+        raise StorageError(f"no result files in {path}")
+    try:
+        meta = pq.read_metadata(files[0]).metadata or {}
+        return dict(json.loads(meta[METADATA_KEY]))
+    except (OSError, KeyError, ValueError, pa.ArrowException) as exc:
+        raise StorageError(f"{files[0]} has no readable provenance: {exc}") from None
+
+
+def stored_rows(directory: Path) -> int:
+    """Rows on disk according to the chunk footers (cheap)."""
+    return sum(pq.read_metadata(f).num_rows for f in chunk_files(directory))
+
+
+def iter_chunks(path: str | Path, columns: Sequence[str] | None = None
+                ) -> Iterator[pd.DataFrame]:
+    """Chunk files one at a time (bounded memory for large studies)."""
+    for f in chunk_files(path):
+        yield _clean(pq.read_table(f, columns=None if columns is None else list(columns)))
+
+
+# ------------------------------------------------------------------------------- misc
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def _versions() -> dict[str, str]:
+    import scipy
+
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "pandas": pd.__version__, "pyarrow": pa.__version__}
+
+
+def definition_json(study: Study) -> str:
+    """The canonical JSON whose sha256 is the study's definition hash."""
+    return canonical_json(study.definition)

@@ -1,0 +1,115 @@
+"""The command line contract of PIPELINE.md: ``python -m pipeline solve``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.cli import main
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_solve_json_one_design() -> None:
+    """unit: --json prints all nμ frequencies ascending with harmonic and set labels."""
+    proc = run_cli("solve", "--basis", "cantilever", "--n-modes", "5", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    f = np.asarray(out["frequencies"])
+    assert f.shape == (240,) and np.all(np.diff(f) >= 0)
+    assert len(out["harmonic"]) == 240 and len(out["set"]) == 240
+    assert f"{f[0]:.3f}" == "4.074"  # Table 2, first value
+    assert out["stable"] is True
+    assert "set1_clusters" in out["metrics"] and "resonance_margin" in out["metrics"]
+
+
+def test_solve_mode_shapes_json(capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: --mode-shapes adds nodal diameters and tip shapes (paper's m-n(k) labels)."""
+    assert main(["solve", "--n-blades", "12", "--n-packets", "3", "--mode-shapes",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["nodal_diameter"]) == 12 * 7
+    assert np.asarray(out["tip_shapes"]).shape == (84, 12)
+    assert out["nodal_diameter"][0] == 0
+
+
+def test_solve_dense_method_agrees(capsys: pytest.CaptureFixture[str]) -> None:
+    """exactness: --method dense gives the cyclic frequencies."""
+    args = ["solve", "--n-blades", "12", "--n-packets", "4", "--json"]
+    assert main(args) == 0
+    cyc = json.loads(capsys.readouterr().out)["frequencies"]
+    assert main([*args, "--method", "dense"]) == 0
+    den = json.loads(capsys.readouterr().out)["frequencies"]
+    np.testing.assert_allclose(cyc, den, rtol=1e-9)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_solve_designs_file(tmp_path: Path, suffix: str) -> None:
+    """unit: one output row per input row, same order, input columns kept, defaults filled."""
+    designs = pd.DataFrame({"label": ["a", "b", "c"], "n_blades": [24, 48, 12],
+                            "n_packets": [4, 8, 12], "speed": [0.0, 5.0, 2.0]})
+    src = tmp_path / f"designs{suffix}"
+    designs.to_csv(src, index=False) if suffix == ".csv" else designs.to_parquet(src)
+    out = tmp_path / "out.parquet"
+    proc = run_cli("solve", "--designs", str(src), "--output", str(out))
+    assert proc.returncode == 0, proc.stderr
+    result = pd.read_parquet(out)
+    assert result["label"].tolist() == ["a", "b", "c"]
+    assert result["n_blades"].tolist() == [24, 48, 12]
+    assert result["shroud_stiffness"].tolist() == [10.0, 10.0, 10.0]
+    assert [len(f) for f in result["frequencies"]] == [24 * 3, 48 * 3, 12 * 3]
+    assert all(np.all(np.diff(f) >= 0) for f in result["frequencies"])
+
+
+@pytest.mark.parametrize("column,value,field", [
+    ("n_packets", 5, "n_packets"),
+    ("thickness_taper", 1.0, "thickness_taper"),
+    ("shroud_position", 0.0, "shroud_position"),
+    ("disc_stiffness", -1.0, "disc_stiffness"),
+    ("speed", float("nan"), "speed"),
+    ("basis", "legendre", "basis"),
+    ("n_modes", 0, "n_modes"),
+])
+def test_bad_design_file_exits_2_and_writes_nothing(tmp_path: Path, column: str,
+                                                    value: object, field: str) -> None:
+    """unit: bad input: exit status 2, message naming field and value, no output file."""
+    frame = pd.DataFrame({"n_blades": [48, 48], "n_packets": [8, 8]})
+    frame[column] = [frame[column].iloc[0] if column in frame else None, value] \
+        if column in frame else [value, value]
+    src = tmp_path / "bad.csv"
+    frame.to_csv(src, index=False)
+    out = tmp_path / "out.parquet"
+    proc = run_cli("solve", "--designs", str(src), "--output", str(out))
+    assert proc.returncode == 2
+    assert field in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [src]
+
+
+@pytest.mark.parametrize("args,field", [
+    (["--n-packets", "7"], "n_packets"), (["--speed", "-1"], "speed"),
+    (["--width-taper", "1"], "width_taper"), (["--n-blades", "4.5"], "n_blades"),
+    (["--hub-radius", "inf"], "hub_radius"), (["--basis", "x"], "basis"),
+])
+def test_bad_options_exit_2(args: list[str], field: str) -> None:
+    """unit: bad design options exit 2 naming the option, without a traceback."""
+    proc = run_cli("solve", *args)
+    assert proc.returncode == 2
+    assert field.replace("_", "-") in proc.stderr or field in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_missing_designs_file_exits_2(tmp_path: Path) -> None:
+    """unit: an unreadable designs file is bad input (exit 2), nothing written."""
+    out = tmp_path / "o.parquet"
+    proc = run_cli("solve", "--designs", str(tmp_path / "none.csv"), "--output", str(out))
+    assert proc.returncode == 2 and not out.exists()
