@@ -6,10 +6,13 @@ derivatives. Arrays of values have shape ``(..., Q, μ)``: ``Q`` points, ``μ`` 
 ``cantilever``
     the first μ clamped-free modes of the uniform beam (the paper's basis).
 ``enriched``
-    μ - 2 clamped-free modes plus the static deflections of the tapered cantilever under a
-    unit point load at ξ_D and at ξ_S (attachment modes), orthonormalised by a Householder
-    QR in the bending-energy inner product. Where ξ_S = ξ_D the second attachment mode
-    is dependent and the next clamped-free mode takes its place.
+    the first μ - 2 modes of the rotating tapered blade alone (Ritz vectors in 24 uniform
+    clamped-free modes) plus the static deflections of the rotating tapered cantilever
+    under a unit point load at ξ_D and at ξ_S (attachment modes: the exact non-rotating
+    deflection, whose curvature has the kink, plus a smooth rotating correction),
+    orthonormalised by a Householder QR in the bending-energy inner product. Where
+    ξ_S = ξ_D the second attachment mode is dependent and the next blade mode takes its
+    place. Its functions depend on taper, spring positions, speed and hub radius.
 """
 
 from __future__ import annotations
@@ -243,9 +246,16 @@ def cantilever_basis(
 def enriched_basis(
     n_modes: int, thickness_taper: FloatArray, width_taper: FloatArray,
     disc_position: FloatArray, shroud_position: FloatArray,
-    quadrature_order: int | None = None,
+    quadrature_order: int | None = None, *, speed: FloatArray | None = None,
+    hub_radius: FloatArray | None = None,
 ) -> BasisValues:
-    """μ − 2 clamped-free modes plus attachment modes at ξ_D and ξ_S, orthonormalised.
+    """μ − 2 modes of the rotating tapered blade alone plus rotating attachment modes at
+    ξ_D and ξ_S, orthonormalised.
+
+    The blade's own modes (:func:`blade_modes`) make each frequency set exact for an
+    uncoupled blade; the attachment modes (:func:`rotating_attachment`) let the blade bend
+    sharply at the springs. Together they converge to 2e-5 in the lowest three sets with
+    μ = 8 across the paper's parameter ranges (README, tests/test_convergence.py).
 
     Quadrature is split at ξ_D and ξ_S, where the attachment modes' curvature has a kink.
     The functions are orthonormalised in the bending-energy inner product
@@ -259,11 +269,14 @@ def enriched_basis(
     n_modes : μ >= 3 (total functions per blade)
     thickness_taper, width_taper, disc_position, shroud_position : arrays, shape (B,)
     quadrature_order : Gauss points per panel (three panels)
+    speed, hub_radius : arrays, shape (B,), default 0: the rotation of the blade modes
     """
     if n_modes < 3:
         raise ValueError("the enriched basis needs n_modes >= 3")
     n_cant = n_modes - 2
-    order = quadrature_order or default_quadrature_order(n_modes)
+    size = max(TAPERED_MODES_FROM, 2 * n_cant + 2)
+    # the rule must resolve the uniform basis the blade modes are built from
+    order = quadrature_order or default_quadrature_order(size)
     alpha, beta = thickness_taper, width_taper
     b = alpha.shape[0]
     springs = np.stack([disc_position, shroud_position], axis=1)  # (B, 2)
@@ -271,14 +284,18 @@ def enriched_basis(
 
     # pool of candidate functions at the points, the springs and the tip: (B, Q+3, μ+1)
     at = np.concatenate([points, springs, np.ones((b, 1))], axis=1)
-    cphi, cdphi, cddphi = cantilever_modes(at, n_cant + 1)
-    aphi, adphi, addphi = attachment_modes(at, springs, alpha, beta)
+    q = points.shape[1]
+    zero = np.zeros_like(alpha)
+    ritz = _uniform_ritz(at, q, weights, alpha, beta, zero if speed is None else speed,
+                         zero if hub_radius is None else hub_radius, size)
+    cphi, cdphi, cddphi = blade_modes(ritz, n_cant + 1, rotating=True)
+    aphi, adphi, addphi = rotating_attachment(
+        ritz, q, *attachment_modes(at, springs, alpha, beta))
     take = [
         np.concatenate([c[..., :n_cant], a, c[..., n_cant:]], axis=-1)
         for c, a in ((cphi, aphi), (cdphi, adphi), (cddphi, addphi))
     ]
     pool_phi, pool_dphi, pool_ddphi = take
-    q = points.shape[1]
     root_weight = np.sqrt(weights * flexural_rigidity(points, alpha[:, None], beta[:, None]))
 
     # columns used: cantilever 1..μ-2, attachment D, attachment S (or cantilever μ-1)
@@ -306,6 +323,80 @@ def enriched_basis(
         phi=phi[:, :q], dphi=dphi[:, :q], ddphi=ddphi[:, :q],
         at_disc=phi[:, q], at_shroud=phi[:, q + 1], at_tip=phi[:, q + 2],
     )
+
+
+TAPERED_MODES_FROM = 24
+"""Clamped-free modes of the uniform beam used to compute the tapered blade's own modes."""
+
+
+@dataclass(frozen=True)
+class _UniformRitz:
+    """A large uniform clamped-free basis at the points and the blade's matrices in it."""
+
+    phi: FloatArray  # (B, Q', P) values at all points (quadrature first)
+    dphi: FloatArray
+    ddphi: FloatArray
+    mass: FloatArray  # (B, P, P)
+    bending: FloatArray
+    rotating: FloatArray  # K^B + γ²(K^G − M)
+    tension_weights: FloatArray  # (B, q): quadrature weight × γ² g(ξ)
+    mass_weights: FloatArray  # (B, q): quadrature weight × γ² ρA(ξ)
+
+
+def _uniform_ritz(
+    at: FloatArray, q: int, weights: FloatArray, alpha: FloatArray, beta: FloatArray,
+    speed: FloatArray, hub_radius: FloatArray, size: int,
+) -> _UniformRitz:
+    phi, dphi, ddphi = cantilever_modes(at, size)
+    x = at[:, :q]
+    a, b = alpha[:, None], beta[:, None]
+    g2 = (speed**2)[:, None]
+    tension = hub_radius[:, None] * ((1 - x) - 0.5 * (a + b) * (1 - x**2)
+                                     + a * b * (1 - x**3) / 3.0)
+    tension += 0.5 * (1 - x**2) - (a + b) * (1 - x**3) / 3.0 + 0.25 * a * b * (1 - x**4)
+    wm = weights * mass_density(x, a, b)
+    mass = np.einsum("bq,bqi,bqj->bij", wm, phi[:, :q], phi[:, :q], optimize=True)
+    bending = np.einsum("bq,bqi,bqj->bij", weights * flexural_rigidity(x, a, b),
+                        ddphi[:, :q], ddphi[:, :q], optimize=True)
+    tw = g2 * weights * tension
+    rotating = bending + np.einsum("bq,bqi,bqj->bij", tw, dphi[:, :q], dphi[:, :q],
+                                   optimize=True) - g2[:, :, None] * mass
+    return _UniformRitz(phi, dphi, ddphi, mass, bending, rotating, tw, g2 * wm)
+
+
+def blade_modes(ritz: _UniformRitz, count: int, rotating: bool
+                ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The first ``count`` modes of the tapered blade alone (rotating or at rest).
+
+    Ritz vectors of K v = ω² M v in the uniform clamped-free basis (eq. 15); for
+    α = β = 0 at rest they are the uniform modes themselves.
+
+    Returns
+    -------
+    phi, dphi, ddphi : (B, Q', count)
+    """
+    stiff = ritz.rotating if rotating else ritz.bending
+    inv = np.linalg.inv(np.linalg.cholesky(ritz.mass))
+    _, vec = np.linalg.eigh(inv @ stiff @ np.swapaxes(inv, 1, 2))
+    coef = np.swapaxes(inv, 1, 2) @ vec[:, :, :count]  # (B, size, count)
+    return ritz.phi @ coef, ritz.dphi @ coef, ritz.ddphi @ coef
+
+
+def rotating_attachment(
+    ritz: _UniformRitz, q: int, w: FloatArray, dw: FloatArray, ddw: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Static response of the ROTATING blade to the unit loads: w + v.
+
+    w solves the non-rotating problem exactly, so the rotating response is w + v with
+    K_rot v = −γ²(K^G − M) w, whose right side is smooth: v is well represented in the
+    uniform basis (Galerkin), the kink stays in w.
+    """
+    rhs = -(np.einsum("bq,bqi,bqa->bia", ritz.tension_weights, ritz.dphi[:, :q], dw[:, :q],
+                      optimize=True)
+            - np.einsum("bq,bqi,bqa->bia", ritz.mass_weights, ritz.phi[:, :q], w[:, :q],
+                        optimize=True))
+    coef = np.linalg.solve(ritz.rotating, rhs)  # (B, P, A)
+    return w + ritz.phi @ coef, dw + ritz.dphi @ coef, ddw + ritz.ddphi @ coef
 
 
 def _qr_r(weighted: FloatArray, cols: npt.NDArray[np.int64]) -> FloatArray:

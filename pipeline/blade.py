@@ -106,6 +106,7 @@ def blade_matrices_from_basis(
 def blade_matrices(
     basis: str, n_modes: int, thickness_taper: FloatArray, width_taper: FloatArray,
     disc_position: FloatArray, shroud_position: FloatArray,
+    speed: FloatArray | None = None, hub_radius: FloatArray | None = None,
     quadrature_order: int | None = None,
 ) -> BladeMatrices:
     """Single-blade matrices for B blades sharing one basis kind and μ.
@@ -115,6 +116,8 @@ def blade_matrices(
     basis : "cantilever" or "enriched"
     n_modes : μ, functions per blade
     thickness_taper, width_taper, disc_position, shroud_position : arrays, shape (B,)
+    speed, hub_radius : arrays, shape (B,), default 0; used by ``enriched`` only, whose
+        functions include the rotating blade's own modes
     quadrature_order : Gauss points (per panel for ``enriched``); default resolves mode μ
 
     Returns
@@ -128,7 +131,10 @@ def blade_matrices(
     if basis == "cantilever":
         values = cantilever_basis(n_modes, xd, xs, quadrature_order)
     elif basis == "enriched":
-        values = enriched_basis(n_modes, alpha, beta, xd, xs, quadrature_order)
+        values = enriched_basis(
+            n_modes, alpha, beta, xd, xs, quadrature_order,
+            speed=None if speed is None else np.asarray(speed, dtype=np.float64),
+            hub_radius=None if hub_radius is None else np.asarray(hub_radius, dtype=np.float64))
     else:
         raise ValueError(f"unknown basis {basis!r}")
     return blade_matrices_from_basis(values, alpha, beta)

@@ -125,14 +125,17 @@ def design_blade_matrices(
     dict mapping (basis, μ) to (design positions (b,), matrices with leading dim b)
     """
     out: dict[tuple[str, int], tuple[IntArray, BladeMatrices]] = {}
-    keys = np.stack([designs.thickness_taper, designs.width_taper,
-                     designs.disc_position, designs.shroud_position], axis=1)
+    keys = np.stack([designs.thickness_taper, designs.width_taper, designs.disc_position,
+                     designs.shroud_position, designs.speed, designs.hub_radius], axis=1)
     for basis in np.unique(designs.basis):
+        # the enriched functions depend on the rotation too (the blade's own modes)
+        width = 6 if basis == "enriched" else 4
         for mu in np.unique(designs.n_modes[designs.basis == basis]):
             index = np.flatnonzero((designs.basis == basis) & (designs.n_modes == mu))
-            uniq, inverse = np.unique(keys[index], axis=0, return_inverse=True)
+            uniq, inverse = np.unique(keys[index, :width], axis=0, return_inverse=True)
+            rotation = (uniq[:, 4], uniq[:, 5]) if width == 6 else (None, None)
             mats = blade_matrices(str(basis), int(mu), uniq[:, 0], uniq[:, 1], uniq[:, 2],
-                                  uniq[:, 3], quadrature_order)
+                                  uniq[:, 3], *rotation, quadrature_order=quadrature_order)
             inverse = inverse.reshape(-1)
             out[(str(basis), int(mu))] = (index, BladeMatrices(
                 **{k: getattr(mats, k)[inverse] for k in mats.__dataclass_fields__}))

@@ -22,7 +22,7 @@ BASES: tuple[str, ...] = ("cantilever", "enriched")
 
 DEFAULT_BASIS = "enriched"
 
-DEFAULT_N_MODES: Mapping[str, int] = {"cantilever": 5, "enriched": 7}
+DEFAULT_N_MODES: Mapping[str, int] = {"cantilever": 5, "enriched": 8}
 """Functions per blade when ``n_modes`` is not given: the paper's 5 for ``cantilever``;
 for ``enriched`` the count converged to 1e-4 for the lowest three sets (README)."""
 

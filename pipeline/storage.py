@@ -99,7 +99,7 @@ def manifest_for(study: Study) -> dict[str, Any]:
         "study": study.name,
         "definition_hash": study.definition_hash,
         "package_version": pipeline.__version__,
-        "study_file": study.source,
+        "study_file": _absolute(study),
         "study_file_sha256": study.file_sha256,
         "created": _now(),
         "n_designs": study.n_designs,
@@ -401,7 +401,7 @@ def provenance(study: Study, index: int, rows: int) -> dict[str, Any]:
         "package": "packet-blades",
         "package_version": pipeline.__version__,
         "study": study.name,
-        "study_file": study.source,
+        "study_file": _absolute(study),
         "study_file_sha256": study.file_sha256,
         "study_hash": study.definition_hash,
         "model": study.model,
@@ -425,6 +425,12 @@ def to_table(frame: pd.DataFrame, reference: pa.Schema | None = None) -> pa.Tabl
     StorageError
         If the columns differ from the reference or a column cannot be cast to its type.
     """
+    if reference is not None:
+        try:  # the reference schema spares the type inference of the list columns
+            return conform(pa.Table.from_pandas(frame, schema=reference, preserve_index=False),
+                           reference)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, KeyError):
+            pass  # columns or types differ: let conform() say how
     table = pa.Table.from_pandas(frame, preserve_index=False)
     return table if reference is None else conform(table, reference)
 
@@ -472,7 +478,12 @@ def write_chunk(frame: pd.DataFrame, study: Study, index: int, directory: Path,
 
 def _write_parquet(table: pa.Table, fh: BinaryIO) -> None:
     """Serialise ``table`` into an open binary file (patched in tests to simulate ENOSPC)."""
-    pq.write_table(table, fh, compression=COMPRESSION, write_page_checksum=True)
+    # dictionary encoding only pays for the few string columns: trying it on the float
+    # columns costs a third of the write time for nothing
+    strings = [f.name for f in table.schema
+               if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)]
+    pq.write_table(table, fh, compression=COMPRESSION, use_dictionary=strings,
+                   write_page_checksum=True)
 
 
 def _atomic_write(table: pa.Table, final: Path) -> int:
@@ -608,6 +619,10 @@ def iter_chunks(path: str | Path, columns: Sequence[str] | None = None
 
 
 # ------------------------------------------------------------------------------- misc
+
+
+def _absolute(study: Study) -> str:
+    return str(study.path.absolute()) if study.path is not None else study.source
 
 
 def _now() -> str:

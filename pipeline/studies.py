@@ -94,7 +94,17 @@ class StudyError(ValueError):
         return (StudyError, (self.path, self.key, self.value, self.problem))
 
 
-_NO_VALUE: Any = type("_NoValue", (), {"__repr__": lambda self: "<none>"})()
+class _NoValue:
+    """Marks a StudyError that has no single offending value (pickles by name)."""
+
+    def __repr__(self) -> str:
+        return "<none>"
+
+    def __reduce__(self) -> str:
+        return "_NO_VALUE"
+
+
+_NO_VALUE: Any = _NoValue()
 
 
 def _show(value: object, limit: int = 80) -> str:
@@ -357,6 +367,8 @@ def parse_study(text: str, *, path: str | Path | None = None,
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(source, "<toml>", _NO_VALUE, f"TOML syntax error: {exc}") from None
+    if default_name is None and path is not None:
+        default_name = Path(path).stem
     parser = _Parser(source)
     return parser.study(doc, text.encode("utf-8"), None if path is None else Path(path),
                         default_name)

@@ -113,7 +113,8 @@ def test_quadrature_is_converged_at_default_order(basis: str, mu: int) -> None:
     base = blade_matrices(basis, mu, a, b, xd, xs)
     from pipeline.basis import default_quadrature_order
 
-    fine = blade_matrices(basis, mu, a, b, xd, xs, 2 * default_quadrature_order(mu))
+    fine = blade_matrices(basis, mu, a, b, xd, xs,
+                          quadrature_order=2 * default_quadrature_order(mu))
     for name in ("mass", "bending", "geometric_hub", "geometric_tip"):
         ref = getattr(fine, name)
         scale = np.abs(ref).max(axis=(1, 2), keepdims=True)
@@ -123,6 +124,6 @@ def test_quadrature_is_converged_at_default_order(basis: str, mu: int) -> None:
 def test_too_coarse_quadrature_is_visible() -> None:
     """property: the quadrature check can fail: 12 points do not resolve mode 20."""
     a = np.zeros(1)
-    coarse = blade_matrices("cantilever", 20, a, a, a + 0.1, a + 1.0, 12)
+    coarse = blade_matrices("cantilever", 20, a, a, a + 0.1, a + 1.0, quadrature_order=12)
     good = blade_matrices("cantilever", 20, a, a, a + 0.1, a + 1.0)
     assert np.max(np.abs(coarse.mass - good.mass)) > 1e-3

@@ -37,8 +37,8 @@ def test_solve_mode_shapes_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["solve", "--n-blades", "12", "--n-packets", "3", "--mode-shapes",
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert len(out["nodal_diameter"]) == 12 * 7
-    assert np.asarray(out["tip_shapes"]).shape == (84, 12)
+    assert len(out["nodal_diameter"]) == 12 * 8
+    assert np.asarray(out["tip_shapes"]).shape == (96, 12)
     assert out["nodal_diameter"][0] == 0
 
 

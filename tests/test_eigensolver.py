@@ -83,15 +83,27 @@ def test_table2_paper_model(taper: tuple[float, float]) -> None:
     assert got == [f"{v:.3f}" for v in TABLE2[taper]]
 
 
-@pytest.mark.parametrize("key", list(TABLE1_IGNORED))
+@pytest.mark.parametrize("key", [k for k in TABLE1_IGNORED if k[1] <= 10])
 def test_table1_coupling_ignored(key: tuple[int, int]) -> None:
-    """paper: Table 1 "coupling ignored", converged basis (enriched, μ = 24), printed digits.
-
-    The paper's 5-mode value at δ = 0, γ = 50 is 12.11, not the printed (converged) 10.5."""
+    """paper: Table 1 "coupling ignored" for γ ≤ 10 with the default (converged) basis, at
+    the printed digits."""
     delta, gamma = key
-    s = solve(make_designs(n_blades=1, n_packets=1, speed=gamma, hub_radius=delta,
-                           n_modes=24))
+    s = solve(make_designs(n_blades=1, n_packets=1, speed=gamma, hub_radius=delta))
     assert _round_like(float(s.frequency[0]), TABLE1_IGNORED[key]) == TABLE1_IGNORED[key]
+
+
+@pytest.mark.parametrize("delta,converged", [(0, 10.447358), (1, 61.589825), (5, 135.448401)])
+def test_table1_high_speed_is_above_converged(delta: int, converged: float) -> None:
+    """oracle: at γ = 50 the converged first frequency (FE oracle, Richardson-extrapolated,
+    ±1e-6) lies below the printed 10.5 / 61.6 / 136: the printed values come from an
+    unconverged basis (only 61.6 survives rounding). Ritz values are upper bounds that
+    approach it slowly: 40 cantilever modes are within 3e-4."""
+    printed = float(TABLE1_IGNORED[(delta, 50)])
+    assert converged < printed
+    s = solve(make_designs(n_blades=1, n_packets=1, speed=50, hub_radius=delta,
+                           basis="cantilever", n_modes=40))
+    f = float(s.frequency[0])
+    assert converged * (1 - 1e-7) <= f <= converged * (1 + 3e-4)
 
 
 def test_table1_five_modes_is_not_converged() -> None:
@@ -205,9 +217,10 @@ def test_ritz_values_fall_monotonically_with_basis_size(basis: str, sizes: list[
     three sets, at the Table 2 parameters."""
     prev = None
     for mu in sizes:
-        f = solve(make_designs(basis=basis, n_modes=mu)).frequency[:144]
+        s = solve(make_designs(basis=basis, n_modes=mu))
+        f, rounding = s.frequency[:144], _weyl_bound(s)[:144]
         if prev is not None:
-            assert np.all(f <= prev * (1 + 1e-12))
+            assert np.all(f <= prev + rounding)
         prev = f
 
 

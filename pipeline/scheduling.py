@@ -1,0 +1,498 @@
+"""Running a study on Dask: only the missing chunks, bounded in flight, resumable.
+
+:func:`run_study` is the entry point (``python -m pipeline run STUDY.toml``). Each Dask
+task builds one chunk's designs from the study definition, evaluates them
+(:func:`pipeline.evaluate.evaluate_frame`) and writes the chunk's Parquet file itself, on
+the worker; only a few numbers travel back. The driver keeps at most ``max_in_flight``
+futures, so its memory does not grow with the grid.
+
+Cluster
+-------
+``scheduler`` (or ``$DASK_SCHEDULER_ADDRESS``) connects to an existing cluster; otherwise a
+:class:`distributed.LocalCluster` of ``workers`` single-threaded processes (default: one
+per core) is started, with ``OMP_NUM_THREADS``, ``OPENBLAS_NUM_THREADS`` and
+``MKL_NUM_THREADS`` set to 1 before the worker processes are spawned (dask's
+``distributed.nanny.pre-spawn-environ``, plus the nanny ``env``), so one worker = one
+core. Workers of an existing cluster should be started with the same variables; the run
+warns when they are not.
+
+Failures
+--------
+A worker that dies mid-task is replaced by its nanny and the scheduler reruns the task
+elsewhere; a task lost more often than dask allows (``KilledWorker``) or to a broken
+connection is resubmitted up to ``max_attempts`` times. A deterministic failure (bad
+design, disk full, unwritable directory) stops the run with a :class:`StorageError` or
+:class:`RunError` whose message says what to do; finished chunks stay on disk and the
+same command resumes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import secrets
+import sys
+import time
+import warnings
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pyarrow as pa
+
+from pipeline import storage
+from pipeline.storage import StorageError
+from pipeline.studies import Study, StudyError
+
+SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
+BLAS_ENV: Mapping[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                               "MKL_NUM_THREADS": "1"}
+PROBE_DESIGNS = 4
+FATAL = (StudyError, StorageError, ValueError, TypeError, KeyError, IndexError,
+         AttributeError, AssertionError, ArithmeticError, NotImplementedError, ImportError,
+         MemoryError)
+"""Exceptions that would fail again on a retry: they stop the run."""
+
+log = logging.getLogger(__name__)
+
+
+class RunError(RuntimeError):
+    """A run that could not finish (scheduler unreachable, a chunk failing repeatedly)."""
+
+
+# --------------------------------------------------------------------------- the task
+
+
+@dataclass(frozen=True)
+class ChunkStats:
+    """What a chunk task sends back: a few numbers, never the results themselves."""
+
+    index: int
+    rows: int
+    compute_seconds: float
+    write_seconds: float
+    bytes: int
+    worker: str
+
+
+def evaluate_chunk(study: Study, index: int, frame: pd.DataFrame | None = None
+                   ) -> pd.DataFrame:
+    """Results of chunk ``index`` (no I/O): design_id, parameters and metrics columns.
+
+    ``frame`` overrides the chunk's designs (used to probe the schema on a few rows).
+    """
+    from pipeline.evaluate import evaluate_frame
+
+    designs = study.chunk(index) if frame is None else frame
+    if study.mode_shapes:
+        return _evaluate_with_shapes(designs, study)
+    return evaluate_frame(designs, study.options, method=study.method,
+                          quadrature_order=study.quadrature_order)
+
+
+def _evaluate_with_shapes(frame: pd.DataFrame, study: Study) -> pd.DataFrame:
+    """As :func:`evaluate_frame`, plus per stored mode its blade-level nodal diameter and
+    the tip displacement of every blade (``mode_nodal_diameter``, ``mode_tip_shapes``)."""
+    import numpy as np
+
+    from pipeline.eigensolver import solve
+    from pipeline.metrics import design_metrics
+    from pipeline.parameters import PARAMETER_NAMES, designs_from_frame
+
+    designs = designs_from_frame(frame)
+    spectra = solve(designs, method=study.method, mode_shapes=True,
+                    quadrature_order=study.quadrature_order)
+    params = designs.to_frame()
+    params.index = frame.index
+    extra = frame[[c for c in frame.columns
+                   if c not in PARAMETER_NAMES and c != "blades_per_packet"]]
+    metrics = design_metrics(spectra, designs, study.options)
+    metrics.index = frame.index
+    nodal, shapes = [], []
+    for i in range(len(designs)):
+        d = spectra.design(i)
+        keep = np.asarray(d["set"]) <= study.options.n_sets
+        nodal.append(np.asarray(d["nodal_diameter"])[keep])
+        tips = np.asarray(d["tip_shapes"])[keep].astype(np.float32)
+        shapes.append(list(tips))
+    out = pd.concat([extra, params, metrics], axis=1)
+    out["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)
+    out["mode_tip_shapes"] = pd.Series(shapes, index=frame.index, dtype=object)
+    return out
+
+
+def compute_chunk(study: Study, index: int, directory: str,
+                  reference: pa.Schema | None = None) -> ChunkStats:
+    """The Dask task: build chunk ``index``, evaluate it, write its Parquet file."""
+    t0 = time.perf_counter()
+    result = evaluate_chunk(study, index)
+    t1 = time.perf_counter()
+    written = storage.write_chunk(result, study, index, Path(directory), reference)
+    t2 = time.perf_counter()
+    return ChunkStats(index, written.rows, t1 - t0, t2 - t1, written.bytes, _worker_name())
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return f"pid {os.getpid()}"
+
+
+def probe_schema(study: Study) -> pa.Schema | None:
+    """Arrow schema of a few evaluated designs: every chunk file is cast to it, so the
+    dataset has one schema even when a column happens to be all-null in some chunk."""
+    for index in range(study.n_chunks):
+        start, stop = study.chunk_range(index)
+        head = study.designs(range(start, min(stop, start + PROBE_DESIGNS * 50)))
+        if len(head):
+            result = evaluate_chunk(study, index, head.head(PROBE_DESIGNS))
+            schema = storage.to_table(result).schema.remove_metadata()
+            return _declared_types(schema, study.options.n_sets)
+    return None
+
+
+def _declared_types(schema: pa.Schema, n_sets: int) -> pa.Schema:
+    """Replace probed metric types by those the metrics module declares (a list column
+    that is empty in every probed row would otherwise be inferred as list<null>)."""
+    from pipeline import metrics
+
+    declared = getattr(metrics, "metric_schema", None)
+    if declared is None:
+        return schema
+    types = {f.name: f.type for f in declared(n_sets)}
+    return pa.schema([pa.field(f.name, types.get(f.name, f.type)) for f in schema])
+
+
+# ----------------------------------------------------------------------------- summary
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """The outcome of :func:`run_study`.
+
+    ``designs_per_second`` counts the designs computed in this run over the compute phase
+    (first submission to last result); ``seconds`` is the whole call.
+    """
+
+    study: str
+    directory: Path
+    n_designs: int
+    n_chunks: int
+    chunks_computed: int
+    chunks_reused: int
+    chunks_repaired: int
+    designs_computed: int
+    rows_written: int
+    rows_total: int
+    bytes_written: int
+    seconds: float
+    startup_seconds: float
+    compute_seconds: float
+    scheduler: str
+    workers: int
+    resubmitted: int
+    worker_compute_seconds: float
+
+    @property
+    def designs_per_second(self) -> float:
+        return self.designs_computed / self.compute_seconds if self.compute_seconds else 0.0
+
+    @property
+    def complete(self) -> bool:
+        return self.rows_total == self.n_designs
+
+    def __str__(self) -> str:
+        lines = [
+            f"study {self.study}: {self.n_designs} designs in {self.n_chunks} chunks; "
+            f"{self.designs_computed} computed now ({self.chunks_computed} chunks), "
+            f"{self.chunks_reused} chunks already on disk"
+            + (f", {self.chunks_repaired} damaged chunks redone" if self.chunks_repaired
+               else ""),
+            f"time {self.seconds:.1f} s (cluster start {self.startup_seconds:.1f} s, compute "
+            f"{self.compute_seconds:.1f} s): {self.designs_per_second:,.0f} designs/s",
+            f"rows written {self.rows_written} ({self.bytes_written / 2**20:.1f} MiB); "
+            f"{self.rows_total} of {self.n_designs} rows in {self.directory}"
+            + ("" if self.complete else " (incomplete)"),
+            f"scheduler {self.scheduler}, {self.workers} worker threads"
+            + (f", {self.resubmitted} tasks resubmitted" if self.resubmitted else ""),
+        ]
+        return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ cluster
+
+
+@contextlib.contextmanager
+def _pinned_blas() -> Iterator[None]:
+    """BLAS threads = 1 in processes spawned inside the block (restored afterwards)."""
+    import dask
+
+    saved = {k: os.environ.get(k) for k in BLAS_ENV}
+    os.environ.update(BLAS_ENV)
+    try:
+        with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v
+                              for k, v in BLAS_ENV.items()}):
+            yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextlib.contextmanager
+def connect(scheduler: str | None, workers: int | None, processes: bool = True,
+            timeout: float = 20.0) -> Iterator[tuple[Any, str]]:
+    """A Dask client: to ``scheduler`` / ``$DASK_SCHEDULER_ADDRESS``, else a LocalCluster.
+
+    Yields
+    ------
+    (client, description of the scheduler)
+    """
+    from distributed import Client, LocalCluster
+
+    address = scheduler or os.environ.get(SCHEDULER_ENV) or None
+    if address:
+        try:
+            client = Client(address, timeout=timeout, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise RunError(f"cannot connect to the Dask scheduler at {address}: {exc}") from None
+        try:
+            if workers:
+                try:
+                    client.wait_for_workers(workers, timeout=120)
+                except TimeoutError:
+                    raise RunError(f"the scheduler at {address} has fewer than {workers} "
+                                   f"workers after 120 s") from None
+            _check_worker_env(client)
+            yield client, address
+        finally:
+            client.close()
+        return
+    n = workers or _cpu_count()
+    if n < 1:
+        raise RunError(f"workers must be >= 1, got {n}")
+    kwargs: dict[str, Any] = {"env": dict(BLAS_ENV)} if processes else {}
+    with _pinned_blas():
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
+                               dashboard_address=None, silence_logs=logging.ERROR, **kwargs)
+    try:
+        client = Client(cluster, set_as_default=False)
+        try:
+            yield client, f"LocalCluster {cluster.scheduler_address}"
+        finally:
+            client.close()
+    finally:
+        with _pinned_blas():
+            cluster.close()
+
+
+def _import_engine() -> str:
+    import pyarrow.parquet  # noqa: F401
+
+    import pipeline.evaluate  # noqa: F401
+
+    return os.environ.get("OMP_NUM_THREADS", "")
+
+
+def warm_up(client: Any) -> None:
+    """Import the engine on every worker now (so the first chunks are not slow, and a
+    worker that cannot import :mod:`pipeline` is reported before any work is sent)."""
+    try:
+        client.run(_import_engine)
+    except ImportError as exc:
+        raise RunError(f"the Dask workers cannot import the pipeline package ({exc}); "
+                       f"install it in the workers' environment") from None
+
+
+def _cpu_count() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _check_worker_env(client: Any) -> None:
+    try:
+        seen = client.run(lambda: {k: os.environ.get(k) for k in BLAS_ENV})
+    except Exception:  # pragma: no cover - diagnostics only
+        return
+    loose = sorted(w for w, env in seen.items() if any(env.get(k) != "1" for k in BLAS_ENV))
+    if loose:
+        warnings.warn(f"{len(loose)} Dask workers do not pin BLAS threads to 1 (start them "
+                      f"with OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1): "
+                      f"they may oversubscribe the cores", RuntimeWarning, stacklevel=3)
+
+
+# -------------------------------------------------------------------------------- run
+
+
+def run_study(study: Study, scheduler: str | None = None, workers: int | None = None,
+              progress: bool = True, *, results_root: str | Path | None = None,
+              processes: bool = True, max_in_flight: int | None = None,
+              max_attempts: int = 3, connect_timeout: float = 20.0) -> RunSummary:
+    """Compute every missing chunk of ``study`` and store it under ``results/<name>/``.
+
+    Parameters
+    ----------
+    study : from :func:`pipeline.studies.load_study`
+    scheduler : address of an existing Dask scheduler (default ``$DASK_SCHEDULER_ADDRESS``,
+        else a LocalCluster on this machine)
+    workers : LocalCluster processes (default: one per core); with an existing cluster,
+        wait until it has this many workers
+    progress : show a tqdm bar (designs done, rate, ETA) on stderr
+    results_root : parent of the study's results directory (default ``$PIPELINE_RESULTS``
+        or ``results``)
+    processes : LocalCluster of processes (default) or of threads in this process
+    max_in_flight : futures outstanding at once (default 2 per worker thread)
+    max_attempts : submissions of one chunk before giving up on lost workers
+    connect_timeout : seconds to wait for an existing scheduler
+
+    Returns
+    -------
+    RunSummary (its ``str`` is the end-of-run report)
+
+    Raises
+    ------
+    StorageError
+        Results directory unusable, of another definition, or a write failed (disk full).
+    RunError
+        Scheduler unreachable, or a chunk failed ``max_attempts`` times.
+    KeyboardInterrupt
+        Passed on after the cluster is shut down; finished chunks are kept.
+    """
+    t_start = time.perf_counter()
+    directory = storage.results_dir(study, results_root)
+    lock = storage.RunLock(directory)
+    storage.ensure_directory(directory)
+    with lock:
+        state = storage.open_results(study, directory)
+        missing = _missing_chunks(study, state.done)
+        first = next(missing, None)
+        if first is None:
+            storage.mark_complete(directory, state.rows)
+            return _summary(study, state, [], t_start, 0.0, 0.0, "none (nothing to do)", 0, 0)
+        reference = probe_schema(study)
+        t_connect = time.perf_counter()
+        with connect(scheduler, workers, processes, connect_timeout) as (client, where):
+            warm_up(client)
+            threads = max(1, sum(client.nthreads().values()))
+            startup = time.perf_counter() - t_connect
+            limit = max_in_flight or 2 * threads
+            t_compute = time.perf_counter()
+            stats, resubmitted = _drive(client, study, directory, reference,
+                                        _chain(first, missing), limit, max_attempts,
+                                        progress, state.rows)
+            compute = time.perf_counter() - t_compute
+        summary = _summary(study, state, stats, t_start, startup, compute, where, threads,
+                           resubmitted)
+        if summary.complete:
+            storage.mark_complete(directory, summary.rows_total)
+    return summary
+
+
+def _chain(first: int, rest: Iterator[int]) -> Iterator[int]:
+    yield first
+    yield from rest
+
+
+def _missing_chunks(study: Study, done: Mapping[int, int]) -> Iterator[int]:
+    """Chunk indices still to compute (lazily; empty chunks of a skip study are passed)."""
+    for index in range(study.n_chunks):
+        if index not in done and study.chunk_design_count(index) > 0:
+            yield index
+
+
+def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | None,
+           todo: Iterator[int], limit: int, max_attempts: int, progress: bool,
+           initial: int) -> tuple[list[ChunkStats], int]:
+    """Submit chunks with at most ``limit`` in flight; resubmit lost ones; stop on fatal."""
+    from distributed import as_completed
+    from tqdm.auto import tqdm
+
+    token = secrets.token_hex(4)
+    attempts: dict[int, int] = {}
+    owner: dict[str, int] = {}
+    stats: list[ChunkStats] = []
+    resubmitted = 0
+    queue = as_completed(loop=client.loop)
+    bar = tqdm(total=study.n_designs, initial=initial, unit="design", unit_scale=True,
+               smoothing=0.05, dynamic_ncols=True, disable=not progress, file=sys.stderr,
+               desc=study.name)
+
+    def submit(index: int) -> None:
+        attempts[index] = attempts.get(index, 0) + 1
+        fut = client.submit(compute_chunk, study, index, str(directory), reference,
+                            key=f"chunk-{index:06d}-{token}-{attempts[index]}")
+        owner[fut.key] = index
+        queue.add(fut)
+
+    def top_up() -> None:
+        while queue.count() < limit:
+            index = next(todo, None)
+            if index is None:
+                return
+            submit(index)
+
+    try:
+        top_up()
+        for fut in queue:
+            index = owner.pop(fut.key)
+            if fut.status == "finished":
+                result: ChunkStats = fut.result()
+                stats.append(result)
+                bar.update(result.rows)
+            else:
+                exc = _exception(fut)
+                if isinstance(exc, (StudyError, StorageError)):
+                    raise exc
+                if isinstance(exc, FATAL):
+                    raise RunError(f"chunk {index} of study {study.name} failed: "
+                                   f"{type(exc).__name__}: {exc}") from exc
+                if attempts[index] >= max_attempts:
+                    raise RunError(f"chunk {index} of study {study.name} was lost "
+                                   f"{attempts[index]} times ({type(exc).__name__}: {exc}); "
+                                   f"finished chunks are kept: re-run to resume") from exc
+                log.warning("chunk %d lost (%s); resubmitting", index, exc)
+                resubmitted += 1
+                submit(index)
+            fut.release()
+            top_up()
+    except BaseException:
+        with contextlib.suppress(Exception):
+            client.cancel(list(queue.futures))
+        raise
+    finally:
+        bar.close()
+    return stats, resubmitted
+
+
+def _exception(fut: Any) -> BaseException:
+    try:
+        exc = fut.exception(timeout=30)
+    except BaseException as err:  # cancelled futures raise here
+        return err
+    return exc if exc is not None else RunError(f"task ended with status {fut.status}")
+
+
+def _summary(study: Study, state: storage.ResultState, stats: list[ChunkStats],
+             t_start: float, startup: float, compute: float, where: str, threads: int,
+             resubmitted: int) -> RunSummary:
+    rows = sum(s.rows for s in stats)
+    return RunSummary(
+        study=study.name, directory=state.directory, n_designs=study.n_designs,
+        n_chunks=study.n_chunks, chunks_computed=len(stats),
+        chunks_reused=len(state.done), chunks_repaired=len(state.removed),
+        designs_computed=rows, rows_written=rows, rows_total=state.rows + rows,
+        bytes_written=sum(s.bytes for s in stats), seconds=time.perf_counter() - t_start,
+        startup_seconds=startup, compute_seconds=compute, scheduler=where, workers=threads,
+        resubmitted=resubmitted,
+        worker_compute_seconds=sum(s.compute_seconds + s.write_seconds for s in stats),
+    )

@@ -1,0 +1,85 @@
+"""Convergence against the independent finite-element oracle (tests/oracle/fem.py).
+
+``tests/data/fem_reference.json`` holds the lowest 144 frequencies (three sets) of the FE
+model at the Table 2 parameters, Richardson-extrapolated from 40/80/160 Hermite-cubic
+elements per blade, with error estimates below 1.1e-8 relative
+(regenerate: ``python -m tests.oracle.fem``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.eigensolver import solve
+from pipeline.parameters import make_designs
+from tests.oracle.fem import fem_converged
+
+REFERENCE = json.loads((Path(__file__).parent / "data" / "fem_reference.json").read_text())
+CASES = REFERENCE["cases"]
+
+
+def _ritz(case: dict[str, float], **options: object) -> np.ndarray:
+    s = solve(make_designs(thickness_taper=case["thickness_taper"],
+                           width_taper=case["width_taper"], **options))
+    return s.frequency[:144]
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"a{c['thickness_taper']}b{c['width_taper']}")
+def test_enriched_default_matches_fem(case: dict[str, float]) -> None:
+    """oracle: the default basis (enriched, μ = 8) agrees with the FE model to 1e-4 in the
+    lowest three sets (measured: ≤ 8e-6), and every Ritz value is an upper bound."""
+    fem = np.asarray(case["frequencies"])
+    err = np.asarray(case["error_estimate"])
+    ritz = _ritz(case)
+    assert np.all(ritz >= fem - err - 1e-9 * fem)
+    assert np.max(ritz / fem - 1) < 1e-4
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"a{c['thickness_taper']}b{c['width_taper']}")
+def test_paper_basis_is_not_converged(case: dict[str, float]) -> None:
+    """oracle: the paper's 5 cantilever modes put modes 2-16 1-5 % high (MODEL.md says about
+    3 %; measured 3.1-4.0 % untapered, 1.2-2.2 % tapered); the h = 0 mode 1 (disc spring
+    inactive) is accurate. Still an upper bound everywhere."""
+    fem = np.asarray(case["frequencies"])
+    ritz = _ritz(case, basis="cantilever", n_modes=5)
+    excess = ritz / fem - 1
+    assert np.all(excess >= -1e-9)
+    assert excess[0] < 1e-4
+    assert np.all((excess[1:16] > 0.01) & (excess[1:16] < 0.05))
+
+
+def test_error_falls_as_basis_grows() -> None:
+    """property: the worst error over the three sets falls as μ grows, for both bases; the
+    cantilever basis needs μ ≈ 30 for 1e-4, the enriched one μ = 7."""
+    case = CASES[3]  # α = β = 0.5
+    fem = np.asarray(case["frequencies"])
+    worst = {}
+    for basis, sizes in (("cantilever", (5, 10, 20, 30)), ("enriched", (4, 5, 6, 7, 8, 10))):
+        errors = [float(np.max(_ritz(case, basis=basis, n_modes=mu) / fem - 1)) for mu in sizes]
+        assert all(b < a for a, b in zip(errors, errors[1:], strict=False)), errors
+        worst[basis] = dict(zip(sizes, errors, strict=True))
+    assert worst["cantilever"][20] > 1e-4 and worst["enriched"][7] < 1e-4
+
+
+OFF_TABLE = [  # (α, β, δ, γ, ξ_S): corners of the paper's parameter ranges
+    (0.7, 0.0, 4.0, 5.0, 1.0), (0.0, 0.7, 4.0, 10.0, 0.7), (0.7, 0.7, 5.0, 10.0, 0.5),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("alpha,beta,delta,gamma,xs", OFF_TABLE)
+def test_enriched_converged_across_ranges(alpha: float, beta: float, delta: float,
+                                          gamma: float, xs: float) -> None:
+    """oracle: at the corners of the paper's ranges (tapers 0.7, δ up to 5, γ up to 10,
+    ξ_S down to 0.5) the default basis is within 1e-4 of the FE model (measured ≤ 2e-5)
+    and above it."""
+    params = dict(thickness_taper=alpha, width_taper=beta, hub_radius=delta, speed=gamma,
+                  shroud_position=xs)
+    fem, err = fem_converged(k=144, **params)
+    ritz = solve(make_designs(**params)).frequency[:144]
+    assert np.all(ritz >= fem - err - 1e-9 * fem)
+    assert np.max(ritz / fem - 1) < 1e-4

@@ -1,0 +1,205 @@
+"""Running studies on real Dask clusters: local processes, resume after kill -9 of the
+driver, a worker killed mid-run, and separate ``dask scheduler`` / ``dask worker``
+processes on loopback."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from pipeline import storage
+from pipeline.scheduling import RunError, run_study
+from pipeline.studies import Study, load_study
+
+# 48 blades, 8 packets, 5 cantilever modes: ~0.1-0.2 s per 400-design chunk on one core
+MEDIUM = """
+    name = "{name}"
+    chunk_size = 400
+    [model]
+    basis = "cantilever"
+    n_modes = 5
+    [store]
+    n_sets = 2
+    [parameters]
+    hub_radius = 4.0
+    n_packets = [4, 6, 8, 12]
+    speed = {{ linspace = [0.0, 10.0, {n_speed}] }}
+"""
+DASK = Path(sys.executable).with_name("dask")
+BLAS1 = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def make_study(tmp_path: Path, name: str, n_speed: int) -> Study:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(textwrap.dedent(MEDIUM.format(name=name, n_speed=n_speed)))
+    return load_study(path)
+
+
+def check_complete(study: Study, directory: Path) -> pd.DataFrame:
+    frame = storage.load(directory)
+    assert len(frame) == study.n_designs
+    assert frame["design_id"].is_unique
+    assert sorted(frame["design_id"]) == list(range(study.n_designs))
+    assert not [p for p in directory.iterdir() if p.name.endswith(".tmp")]
+    return frame
+
+
+def wait_for_files(directory: Path, count: int, timeout: float = 120.0) -> int:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        n = len(list(directory.glob("chunk-*.parquet"))) if directory.exists() else 0
+        if n >= count:
+            return n
+        time.sleep(0.05)
+    raise AssertionError(f"fewer than {count} chunk files after {timeout} s")
+
+
+def test_local_cluster_end_to_end(tmp_path: Path) -> None:
+    study = make_study(tmp_path, "e2e", 250)  # 1000 designs in 3 chunks
+    summary = run_study(study, workers=2, progress=False, results_root=tmp_path / "results")
+    assert summary.complete and summary.workers == 2
+    assert summary.chunks_computed == study.n_chunks == 3
+    assert summary.rows_written == study.n_designs == 1000
+    text = str(summary)
+    assert "designs/s" in text and str(summary.directory) in text and "LocalCluster" in text
+    frame = check_complete(study, summary.directory)
+    assert set(frame["n_packets"]) == {4, 6, 8, 12}
+    assert (frame["set1_clusters"] >= 1).all()
+
+
+def test_workers_pin_blas_threads(tmp_path: Path) -> None:
+    from pipeline.scheduling import connect
+
+    with connect(None, 1) as (client, _):
+        env = next(iter(client.run(lambda: dict(os.environ)).values()))
+    assert all(env.get(k) == "1" for k in BLAS1)
+
+
+@pytest.mark.slow
+def test_resume_after_driver_sigkill(tmp_path: Path) -> None:
+    study = make_study(tmp_path, "killed", 2500)  # 10,000 designs in 25 chunks
+    root = tmp_path / "results"
+    script = textwrap.dedent("""
+        import sys
+        from pipeline.scheduling import run_study
+        from pipeline.studies import load_study
+        run_study(load_study(sys.argv[1]), workers=2, progress=False, results_root=sys.argv[2])
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script, str(study.path), str(root)],
+                            start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    directory = storage.results_dir(study, root)
+    try:
+        wait_for_files(directory, 3)
+        os.kill(proc.pid, signal.SIGKILL)  # the driver, mid-run
+        proc.wait(timeout=30)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # its orphaned worker processes
+    done = len(list(directory.glob("chunk-*.parquet")))
+    assert done < study.n_chunks, "the run finished before it was killed"
+    assert (directory / storage.LOCK).exists()  # left behind by the dead driver
+    summary = run_study(study, workers=2, progress=False, results_root=root)
+    assert summary.complete
+    assert summary.chunks_reused >= 3
+    assert summary.chunks_reused + summary.chunks_computed == study.n_chunks
+    check_complete(study, directory)
+    assert not (directory / storage.LOCK).exists()
+
+
+@pytest.mark.slow
+def test_worker_killed_mid_run(tmp_path: Path) -> None:
+    from distributed import Client, LocalCluster
+
+    study = make_study(tmp_path, "lost-worker", 2500)
+    root = tmp_path / "results"
+    directory = storage.results_dir(study, root)
+    killed: dict[str, int] = {}
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None, env=BLAS1) as cluster, Client(cluster) as client:
+        pids = client.run(os.getpid)
+
+        def kill_one() -> None:
+            killed["files"] = wait_for_files(directory, 2)
+            pid = sorted(pids.values())[0]
+            os.kill(pid, signal.SIGKILL)
+            killed["pid"] = pid
+
+        killer = threading.Thread(target=kill_one, daemon=True)
+        killer.start()
+        summary = run_study(study, scheduler=cluster.scheduler_address, progress=False,
+                            results_root=root)
+        killer.join(timeout=5)
+    assert "pid" in killed and killed["files"] < study.n_chunks
+    assert summary.complete and summary.chunks_computed == study.n_chunks
+    check_complete(study, directory)
+
+
+@contextlib.contextmanager
+def dask_processes(tmp_path: Path, n_workers: int) -> Iterator[str]:
+    """A real ``dask scheduler`` and ``dask worker`` on loopback; yields the address."""
+    sched_file = tmp_path / "scheduler.json"
+    env = {**os.environ, **BLAS1}
+    log = open(tmp_path / "dask.log", "wb")  # noqa: SIM115
+    procs = [subprocess.Popen([str(DASK), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              env=env, stdout=log, stderr=log)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        procs.append(subprocess.Popen(
+            [str(DASK), "worker", "--scheduler-file", str(sched_file), "--nworkers",
+             str(n_workers), "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1",
+             "--memory-limit", "4GiB"], env=env, stdout=log, stderr=log))
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        log.close()
+
+
+@pytest.mark.slow
+def test_real_scheduler_and_worker_processes(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    study = make_study(tmp_path, "external", 500)
+    root = tmp_path / "results"
+    with dask_processes(tmp_path, 2) as address:
+        summary = run_study(study, scheduler=address, workers=2, progress=False,
+                            results_root=root)
+        assert summary.complete and summary.scheduler == address and summary.workers == 2
+        check_complete(study, summary.directory)
+        # the same cluster found through DASK_SCHEDULER_ADDRESS; the rerun has nothing to do
+        other = make_study(tmp_path, "external-env", 300)
+        monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", address)
+        again = run_study(other, progress=False, results_root=root)
+        assert again.complete and again.scheduler == address
+        check_complete(other, again.directory)
+
+
+def test_unreachable_scheduler_is_a_run_error(tmp_path: Path) -> None:
+    study = make_study(tmp_path, "nowhere", 10)
+    with pytest.raises(RunError, match="cannot connect to the Dask scheduler"):
+        run_study(study, scheduler="tcp://127.0.0.1:9", progress=False,
+                  results_root=tmp_path / "results", connect_timeout=2.0)

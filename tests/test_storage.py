@@ -1,0 +1,293 @@
+"""Results storage: atomic chunk files, provenance, resume checks, refusal, disk errors."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import textwrap
+from pathlib import Path
+
+import duckdb
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+import pipeline
+from pipeline import storage
+from pipeline.scheduling import evaluate_chunk, probe_schema, run_study
+from pipeline.storage import StorageError
+from pipeline.studies import Study, load_study
+
+SMALL = """
+    name = "small"
+    chunk_size = 20
+    [model]
+    basis = "cantilever"
+    n_modes = 3
+    [store]
+    n_sets = 2
+    [parameters]
+    n_blades = 12
+    n_packets = [2, 3, 4, 6]
+    speed = { linspace = [0.0, 10.0, 25] }
+"""
+
+
+def make_study(tmp_path: Path, text: str = SMALL, name: str = "small.toml") -> Study:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text), encoding="utf-8")
+    return load_study(path)
+
+
+def run(study: Study, root: Path, **kwargs: object) -> object:
+    """A run on an in-process cluster (threads), so monkeypatches reach the workers."""
+    return run_study(study, workers=1, progress=False, results_root=root, processes=False,
+                     **kwargs)  # type: ignore[arg-type]
+
+
+def chunk_paths(directory: Path) -> list[Path]:
+    return sorted(directory.glob("chunk-*.parquet"))
+
+
+def hidden(directory: Path) -> list[Path]:
+    return sorted(p for p in directory.iterdir() if p.name.startswith(".") or "tmp" in p.name)
+
+
+def assert_one_row_per_design(study: Study, directory: Path) -> pd.DataFrame:
+    frame = storage.load(directory)
+    assert len(frame) == study.n_designs
+    assert frame["design_id"].is_unique
+    assert frame["design_id"].tolist() == sorted(frame["design_id"])
+    return frame
+
+
+# ---------------------------------------------------------------------------- writing
+
+
+def test_write_is_atomic_and_leaves_nothing_on_failure(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    study = make_study(tmp_path)
+    directory = tmp_path / "out"
+    directory.mkdir()
+    result = evaluate_chunk(study, 0)
+
+    def boom(src: object, dst: object) -> None:
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(storage.os, "replace", boom)
+    with pytest.raises(StorageError, match="Input/output error"):
+        storage.write_chunk(result, study, 0, directory)
+    assert list(directory.iterdir()) == []  # neither the final file nor the temporary
+    monkeypatch.undo()
+    written = storage.write_chunk(result, study, 0, directory)
+    assert written.path.name == storage.chunk_filename(study, 0)
+    assert [p.name for p in directory.iterdir()] == [written.path.name]
+    # rewriting a chunk replaces the file: same name, same rows, no duplicate
+    again = storage.write_chunk(result, study, 0, directory)
+    assert again.path == written.path and len(list(directory.iterdir())) == 1
+    assert pq.read_metadata(written.path).num_rows == len(result) == 20
+
+
+def test_chunk_ids_are_deterministic(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    study = make_study(tmp_path)
+    again = make_study(tmp_path, name="copy.toml")
+    assert study.definition_hash == again.definition_hash  # the path is not hashed
+    ids = [storage.chunk_id(study, i) for i in range(study.n_chunks)]
+    assert len(set(ids)) == study.n_chunks
+    assert ids == [storage.chunk_id(study, i) for i in range(study.n_chunks)]
+    monkeypatch.setattr(pipeline, "__version__", "99.0")
+    assert storage.chunk_id(study, 0) != ids[0]  # model version is part of the id
+
+
+def test_provenance_metadata(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    summary = run(study, tmp_path / "results")
+    directory = summary.directory  # type: ignore[attr-defined]
+    files = chunk_paths(directory)
+    assert len(files) == study.n_chunks == 5
+    prov = json.loads(pq.read_metadata(files[2]).metadata[b"pipeline"])
+    assert prov["package_version"] == pipeline.__version__
+    assert prov["study"] == "small"
+    assert prov["study_file"] == str((tmp_path / "small.toml").absolute())
+    assert prov["study_hash"] == study.definition_hash
+    assert prov["study_file_sha256"] == study.file_sha256
+    assert prov["model"] == {"basis": "cantilever", "n_modes": 3, "method": "cyclic",
+                             "quadrature_order": None}
+    assert prov["store"]["n_sets"] == 2
+    assert prov["chunk_index"] == 2 and prov["design_id_range"] == [40, 60]
+    assert prov["definition"] == json.loads(json.dumps(study.definition))
+    assert prov["created"].endswith("+00:00")
+    assert storage.read_provenance(directory)["chunk_index"] == 0
+    manifest = json.loads((directory / storage.MANIFEST).read_text())
+    assert manifest["definition_hash"] == study.definition_hash and manifest["complete"]
+
+
+def test_load_clean_dtypes_and_other_readers(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    directory = run(study, tmp_path / "results").directory  # type: ignore[attr-defined]
+    frame = assert_one_row_per_design(study, directory)
+    assert frame["n_packets"].dtype == np.int64 and frame["speed"].dtype == np.float64
+    assert frame["stable"].dtype == bool and frame["basis"].iloc[0] == "cantilever"
+    freq = frame["frequencies"].iloc[0]
+    assert isinstance(freq, np.ndarray) and freq.dtype == np.float64
+    assert len(freq) == 2 * 12 and np.all(np.diff(freq) >= 0)
+    plain = pd.read_parquet(directory)
+    assert len(plain) == study.n_designs and set(plain.columns) == set(frame.columns)
+    sub = storage.load(directory, columns=["speed"])
+    assert list(sub.columns) == ["design_id", "speed"]
+    count = duckdb.sql(f"select count(distinct design_id) from "
+                       f"read_parquet('{directory}/*.parquet')").fetchall()
+    assert count == [(study.n_designs,)]
+
+
+# --------------------------------------------------------------------------- resuming
+
+
+def test_truncated_and_corrupt_chunks_are_redone(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    root = tmp_path / "results"
+    directory = run(study, root).directory  # type: ignore[attr-defined]
+    files = chunk_paths(directory)
+    reference = storage.load(directory)
+    data = files[1].read_bytes()
+    files[1].write_bytes(data[: len(data) // 2])  # truncated by a crash
+    files[3].write_bytes(b"PAR1" + b"\0" * 64)  # garbage
+    (directory / f".{files[0].name}.123-dead.tmp").write_bytes(b"partial")  # stale temp
+    summary = run(study, root)
+    assert summary.chunks_repaired == 2 and summary.chunks_computed == 2  # type: ignore[attr-defined]
+    assert summary.chunks_reused == 3  # type: ignore[attr-defined]
+    again = assert_one_row_per_design(study, directory)
+    pd.testing.assert_frame_equal(again, reference)
+    assert hidden(directory) == []
+
+
+def test_nothing_to_do_is_fast_and_idempotent(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    root = tmp_path / "results"
+    run(study, root)
+    summary = run(study, root)
+    assert summary.chunks_computed == 0 and summary.rows_total == study.n_designs  # type: ignore[attr-defined]
+    assert "100 of 100 rows" in str(summary)
+
+
+def test_changed_study_is_refused(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    root = tmp_path / "results"
+    directory = run(study, root).directory  # type: ignore[attr-defined]
+    before = sorted(p.name for p in directory.iterdir())
+    changed = make_study(tmp_path, SMALL.replace("25]", "26]"))
+    with pytest.raises(StorageError) as info:
+        run(changed, root)
+    message = str(info.value)
+    assert "different definition" in message and "delete" in message and "new name" in message
+    assert str(directory) in message
+    assert sorted(p.name for p in directory.iterdir()) == before
+    assert_one_row_per_design(study, directory)
+
+
+def test_new_package_version_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    study = make_study(tmp_path)
+    root = tmp_path / "results"
+    run(study, root)
+    monkeypatch.setattr(pipeline, "__version__", "99.0")
+    with pytest.raises(StorageError, match="package version"):
+        run(study, root)
+
+
+def test_foreign_directory_is_refused(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    directory = tmp_path / "results" / "small"
+    directory.mkdir(parents=True)
+    pd.DataFrame({"a": [1]}).to_parquet(directory / "other.parquet")
+    with pytest.raises(StorageError, match="not written by this pipeline"):
+        run(study, tmp_path / "results")
+
+
+def test_live_lock_refuses_stale_lock_is_taken_over(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    root = tmp_path / "results"
+    directory = storage.results_dir(study, root)
+    directory.mkdir(parents=True)
+    lock = storage.RunLock(directory)
+    lock.acquire()  # this (live) process holds it
+    with pytest.raises(StorageError, match="another run of this study is active"):
+        run(study, root)
+    data = json.loads(lock.path.read_text())
+    data["pid"] = 2**22 + 12345  # a pid that does not exist: a driver killed with -9
+    lock.path.write_text(json.dumps(data))
+    run(study, root)
+    assert not lock.path.exists()
+    assert_one_row_per_design(study, directory)
+
+
+# ------------------------------------------------------------------------ disk errors
+
+
+def test_unwritable_results_root(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    blocker = tmp_path / "results"
+    blocker.write_text("a file where the results directory should be")
+    with pytest.raises(StorageError) as info:
+        run(study, blocker)
+    assert "cannot create results directory" in str(info.value)
+    assert blocker.read_text().startswith("a file")
+
+
+def test_read_only_results_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    study = make_study(tmp_path)
+    real_access = os.access
+    monkeypatch.setattr(storage.os, "access", lambda p, mode: False if str(p).endswith(
+        "small") else real_access(p, mode))
+    with pytest.raises(StorageError, match="not writable"):
+        run(study, tmp_path / "results")
+
+
+def test_disk_full_mid_run_then_resume(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    study = make_study(tmp_path)
+    root = tmp_path / "results"
+    real = storage._write_parquet
+    calls = {"n": 0}
+
+    def fill_up(table: object, fh: object) -> None:
+        calls["n"] += 1
+        if calls["n"] >= 3:  # the third chunk finds the disk full half-way
+            fh.write(b"PAR1 half a file")  # type: ignore[attr-defined]
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(table, fh)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(storage, "_write_parquet", fill_up)
+    with pytest.raises(StorageError) as info:
+        run(study, root)
+    message = str(info.value)
+    assert "No space left on device" in message and "ENOSPC" in message
+    assert "re-run the same command" in message
+    directory = storage.results_dir(study, root)
+    assert hidden(directory) == []  # no partial temporary
+    kept = chunk_paths(directory)
+    assert 2 <= len(kept) < study.n_chunks
+    for f in kept:  # every file left is whole
+        assert pq.read_metadata(f).num_rows == 20
+    monkeypatch.undo()
+    summary = run(study, root)
+    assert summary.chunks_reused == len(kept)  # type: ignore[attr-defined]
+    assert_one_row_per_design(study, directory)
+
+
+def test_duplicate_rows_are_reported(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    directory = run(study, tmp_path / "results").directory  # type: ignore[attr-defined]
+    first = chunk_paths(directory)[0]
+    (directory / "copy.parquet").write_bytes(first.read_bytes())
+    with pytest.raises(StorageError, match="stored twice"):
+        storage.load(directory)
+
+
+def test_schema_is_consistent_across_chunks(tmp_path: Path) -> None:
+    study = make_study(tmp_path)
+    reference = probe_schema(study)
+    assert reference is not None
+    directory = run(study, tmp_path / "results").directory  # type: ignore[attr-defined]
+    schemas = {str(pq.read_schema(f).remove_metadata()) for f in chunk_paths(directory)}
+    assert len(schemas) == 1
