@@ -1,6 +1,6 @@
 """Throughput of the stretch-bending coupled solve against the uncoupled one, one core.
 
-    python benchmarks/bench_coupled.py [--designs 2000] [--dense 4]
+    python benchmarks/bench_coupled.py [--designs 1000] [--dense 2]
 
 Same random designs (n = 48, n_p = 8, every continuous parameter varied), same run,
 BLAS pinned to one thread before numpy is imported. Prints designs per second of
@@ -82,7 +82,8 @@ def kernel_ablation(count: int, mu: int = 7, n_axial: int = DEFAULT_N_AXIAL) -> 
     designs = random_designs(count, "enriched", mu)
     mats = coupled.coupled_blade_matrices("enriched", mu, n_axial, designs.thickness_taper,
                                           designs.width_taper, designs.disc_position,
-                                          designs.shroud_position)
+                                          designs.shroud_position, designs.speed,
+                                          designs.hub_radius)
     w = coupled._whiten(mats, designs, np.full(count, SLENDERNESS))  # internal, benchmark only
     owner = np.repeat(np.arange(count), 3)
     theta = np.tile(2 * np.pi * np.arange(1, 4) / 8, count)
@@ -105,14 +106,14 @@ def kernel_ablation(count: int, mu: int = 7, n_axial: int = DEFAULT_N_AXIAL) -> 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--designs", type=int, default=2000)
-    parser.add_argument("--dense", type=int, default=4)
+    parser.add_argument("--designs", type=int, default=1000)
+    parser.add_argument("--dense", type=int, default=2)
     args = parser.parse_args()
     print(f"one core (BLAS threads = 1); best of 3; designs/s; n = 48, n_p = 8, S = "
           f"{SLENDERNESS:g}; * = default μ₁\n")
     compare("enriched", 7, args.designs, args.dense)
     compare("cantilever", 5, args.designs, args.dense)
-    kernel_ablation(max(200, args.designs // 4))
+    kernel_ablation(max(50, args.designs // 10))
 
 
 if __name__ == "__main__":

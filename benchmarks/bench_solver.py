@@ -122,7 +122,7 @@ def main() -> None:
     args = parser.parse_args()
     print("one core (BLAS threads = 1); best of 3; designs/s\n")
     compare(48, 8, "cantilever", 5, args.designs, args.dense)
-    compare(48, 8, "enriched", 7, args.designs, args.dense)
+    compare(48, 8, "enriched", 8, args.designs, args.dense)
     compare(96, 16, "cantilever", 5, args.designs, max(3, args.dense // 2))
     print("\nscaling with n (m = 6, cantilever μ = 5):")
     for n in (12, 24, 48, 96, 192):

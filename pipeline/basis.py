@@ -6,7 +6,7 @@ derivatives. Arrays of values have shape ``(..., Q, μ)``: ``Q`` points, ``μ`` 
 ``cantilever``
     the first μ clamped-free modes of the uniform beam (the paper's basis).
 ``enriched``
-    the first μ - 2 modes of the rotating tapered blade alone (Ritz vectors in 24 uniform
+    the first μ - 2 modes of the rotating tapered blade alone (Ritz vectors in 16 uniform
     clamped-free modes) plus the static deflections of the rotating tapered cantilever
     under a unit point load at ξ_D and at ξ_S (attachment modes: the exact non-rotating
     deflection, whose curvature has the kink, plus a smooth rotating correction),
@@ -90,8 +90,9 @@ def cantilever_modes(xi: npt.ArrayLike, count: int) -> tuple[FloatArray, FloatAr
     """
     lam, sigma, scaled = _mode_constants(count)
     x = np.asarray(xi, dtype=np.float64)[..., None] * lam
-    grow = 0.5 * scaled * np.exp(x - lam)  # ½(1−σ)e^{λξ}, bounded by ~1
-    decay = 0.5 * (1.0 + sigma) * np.exp(-x)
+    e = np.exp(-x)  # one exponential: e^{λ(ξ−1)} = e^{−λ} / e^{−λξ}, λ ≤ 130 cannot underflow
+    grow = (0.5 * scaled * np.exp(-lam)) / e  # ½(1−σ)e^{λξ}, bounded by ~1
+    decay = 0.5 * (1.0 + sigma) * e
     cos, sin = np.cos(x), np.sin(x)
     phi = grow + decay - cos + sigma * sin
     dphi = lam * (grow - decay + sin + sigma * cos)
@@ -325,8 +326,9 @@ def enriched_basis(
     )
 
 
-TAPERED_MODES_FROM = 24
-"""Clamped-free modes of the uniform beam used to compute the tapered blade's own modes."""
+TAPERED_MODES_FROM = 16
+"""Uniform clamped-free modes the blade's own modes are built from (24 changes the
+converged frequencies by < 3e-5 at the corners of the paper's ranges)."""
 
 
 @dataclass(frozen=True)

@@ -58,8 +58,10 @@ packet rotation and with the blade reversal J. Harmonic h of the cyclic reductio
 U = (I + iJ)/√2 of :mod:`pipeline.assembly` leaves the per-blade parts unchanged (they
 commute with J) and maps K_h to the real R_h, so each harmonic problem is real and exact.
 For h = 0 and n_p/2 the problem also commutes with J and splits into mirror halves.
-Harmonics h and n_p − h are complex conjugates with the same frequencies (λ → −λ maps
-one to the other's spectrum because the T-symmetry keeps the harmonic).
+Harmonics h and n_p − h have the same frequencies: complex conjugation maps a mode
+(h, λ) to (n_p − h, λ̄ = −λ), and the T-symmetry maps (h, −λ) to (h, λ) inside a harmonic.
+So, as in the uncoupled model, h ∉ {0, n_p/2} counts twice and only h = 0..⌊n_p/2⌋ are
+solved.
 
 Classification. Each mode's kinetic energy splits into axial |v_s|² and bending |v_θ|²
 parts (mass-whitened velocity). In each harmonic problem of m blades the mμ modes with the
@@ -195,9 +197,13 @@ def coupled_matrices_from_basis(
 def coupled_blade_matrices(
     basis: str, n_modes: int, n_axial: int, thickness_taper: npt.ArrayLike,
     width_taper: npt.ArrayLike, disc_position: npt.ArrayLike, shroud_position: npt.ArrayLike,
+    speed: npt.ArrayLike | None = None, hub_radius: npt.ArrayLike | None = None,
     quadrature_order: int | None = None,
 ) -> CoupledBladeMatrices:
     """Coupled single-blade matrices for B blades sharing one basis kind, μ and μ₁.
+
+    The bending basis is exactly the one :func:`pipeline.blade.blade_matrices` builds
+    (so S → ∞ gives the uncoupled model); the axial integrals use its quadrature points.
 
     Parameters
     ----------
@@ -205,19 +211,28 @@ def coupled_blade_matrices(
     n_modes : μ, bending functions per blade
     n_axial : μ₁, axial functions per blade
     thickness_taper, width_taper, disc_position, shroud_position : arrays, shape (B,)
-    quadrature_order : Gauss points (per panel for ``enriched``); the default resolves
-        the highest of bending mode μ and axial mode μ₁ (their wavenumbers are both
-        ≈ (i − ½)π, so :func:`pipeline.basis.default_quadrature_order` applies).
+    speed, hub_radius : arrays, shape (B,), default 0; used by ``enriched`` only (its
+        functions include the rotating blade's own modes)
+    quadrature_order : Gauss points (per panel for ``enriched``). By default the basis's
+        own rule, raised where needed to resolve axial mode μ₁ (ψ_i has wavenumber
+        (i − ½)π like the clamped-free mode i, so
+        :func:`pipeline.basis.default_quadrature_order` applies to it too).
     """
     alpha = np.atleast_1d(np.asarray(thickness_taper, dtype=np.float64))
     beta = np.atleast_1d(np.asarray(width_taper, dtype=np.float64))
     xd = np.atleast_1d(np.asarray(disc_position, dtype=np.float64))
     xs = np.atleast_1d(np.asarray(shroud_position, dtype=np.float64))
-    order = quadrature_order or default_quadrature_order(max(n_modes, n_axial))
+    axial_order = default_quadrature_order(n_axial)
     if basis == "cantilever":
+        order = quadrature_order or max(default_quadrature_order(n_modes), axial_order)
         values = cantilever_basis(n_modes, xd, xs, order)
     elif basis == "enriched":
-        values = enriched_basis(n_modes, alpha, beta, xd, xs, order)
+        rotation = {k: None if v is None else np.atleast_1d(np.asarray(v, dtype=np.float64))
+                    for k, v in (("speed", speed), ("hub_radius", hub_radius))}
+        values = enriched_basis(n_modes, alpha, beta, xd, xs, quadrature_order, **rotation)
+        per_panel = values.points.shape[1] // 3  # three panels (split at ξ_D, ξ_S)
+        if quadrature_order is None and per_panel < axial_order:
+            values = enriched_basis(n_modes, alpha, beta, xd, xs, axial_order, **rotation)
     else:
         raise ValueError(f"unknown basis {basis!r}")
     return coupled_matrices_from_basis(values, n_axial, alpha, beta)
@@ -501,8 +516,8 @@ def _harmonic_modes(
         y[:, :nb, na:] = -f_theta[good]
         u, sv, vh = np.linalg.svd(y)
         # mode k: z = (u_k, i v_k); kinetic shares |v_θ|² = |u_k[:nb]|², |v_s|² = |v_k[:na]|²
-        kin_b = np.sum(np.abs(u[:, :nb, :]) ** 2, axis=1)
-        kin_a = np.sum(np.abs(vh[:, :, :na]) ** 2, axis=2)
+        kin_b = np.einsum("pik,pik->pk", u[:, :nb, :], u[:, :nb, :])
+        kin_a = np.einsum("pki,pki->pk", vh[:, :, :na], vh[:, :, :na])
         freq[good] = sv[:, ::-1]
         frac[good] = (kin_a / (kin_a + kin_b))[:, ::-1]
     bad = np.flatnonzero(~definite)
@@ -672,19 +687,25 @@ def solve_coupled(
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
-    if not (isinstance(n_axial, int | np.integer) and 1 <= int(n_axial) <= MAX_N_AXIAL):
+    if (isinstance(n_axial, bool) or not isinstance(n_axial, int | np.integer)
+            or not 1 <= int(n_axial) <= MAX_N_AXIAL):
         raise DesignError("n_axial", n_axial, f"an integer, 1 <= n_axial <= {MAX_N_AXIAL}")
     n_axial = int(n_axial)
     slender = validate_slenderness(slenderness, len(designs))
     parts: list[_Part] = []
-    keys = np.stack([designs.thickness_taper, designs.width_taper,
-                     designs.disc_position, designs.shroud_position], axis=1)
+    keys = np.stack([designs.thickness_taper, designs.width_taper, designs.disc_position,
+                     designs.shroud_position, designs.speed, designs.hub_radius], axis=1)
     for basis in np.unique(designs.basis):
+        # the enriched functions depend on the rotation too (as in eigensolver)
+        width = 6 if basis == "enriched" else 4
         for mu in np.unique(designs.n_modes[designs.basis == basis]):
             index = np.flatnonzero((designs.basis == basis) & (designs.n_modes == mu))
-            uniq, inverse = np.unique(keys[index], axis=0, return_inverse=True)
-            mats = coupled_blade_matrices(str(basis), int(mu), n_axial, uniq[:, 0], uniq[:, 1],
-                                          uniq[:, 2], uniq[:, 3], quadrature_order)
+            uniq, inverse = np.unique(keys[index, :width], axis=0, return_inverse=True)
+            rotating = width == 6
+            mats = coupled_blade_matrices(
+                str(basis), int(mu), n_axial, uniq[:, 0], uniq[:, 1], uniq[:, 2], uniq[:, 3],
+                speed=uniq[:, 4] if rotating else None,
+                hub_radius=uniq[:, 5] if rotating else None, quadrature_order=quadrature_order)
             blade = mats.take(inverse.reshape(-1))
             sub = designs.take(index)
             if method == "dense":

@@ -326,14 +326,14 @@ def test_axial_matrices_analytic_and_quadrature() -> None:
     for basis in ("cantilever", "enriched"):
         args = (basis, 8, 10, [0.4], [0.6], [0.15], [0.8])
         lo, hi = coupled_blade_matrices(*args), coupled_blade_matrices(*args,
-                                                                       quadrature_order=120)
+                                                                       quadrature_order=160)
         for name in ("axial_mass", "axial_stiffness", "coupling"):
             np.testing.assert_allclose(getattr(lo, name), getattr(hi, name), atol=1e-12)
 
 
 def test_operators_structure() -> None:
     """property: M, K symmetric, G skew; G carries −2γM^12 in the axial rows (eq. 8)."""
-    mats = coupled_blade_matrices("enriched", 6, 3, [0.3], [0.2], [0.1], [0.9])
+    mats = coupled_blade_matrices("enriched", 6, 3, [0.3], [0.2], [0.1], [0.9], [4.0], [1.5])
     m, g, k = blade_operators(mats, np.array([4.0]), np.array([1.5]), np.array([50.0]))
     np.testing.assert_allclose(m, np.swapaxes(m, 1, 2), atol=1e-15)
     np.testing.assert_allclose(k, np.swapaxes(k, 1, 2), atol=1e-12)

@@ -152,7 +152,7 @@ def dask_processes(tmp_path: Path, n_workers: int) -> Iterator[str]:
     """A real ``dask scheduler`` and ``dask worker`` on loopback; yields the address."""
     sched_file = tmp_path / "scheduler.json"
     env = {**os.environ, **BLAS1}
-    log = open(tmp_path / "dask.log", "wb")  # noqa: SIM115
+    log = open(tmp_path / "dask.log", "wb")
     procs = [subprocess.Popen([str(DASK), "scheduler", "--host", "127.0.0.1", "--port", "0",
                                "--no-dashboard", "--scheduler-file", str(sched_file)],
                               env=env, stdout=log, stderr=log)]

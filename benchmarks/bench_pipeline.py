@@ -1,0 +1,165 @@
+"""End-to-end pipeline throughput against the bare solver, and the grid-million demo.
+
+    python benchmarks/bench_pipeline.py                   # throughput, 1 and 2 workers
+    python benchmarks/bench_pipeline.py --designs 20000 --basis cantilever
+    python benchmarks/bench_pipeline.py --grid-million    # wall time and peak memory
+
+Throughput mode
+    Bare solver: on one worker of a LocalCluster (the same BLAS pinning as a run), the
+    study's chunks are rebuilt and solved (``designs_from_frame`` + ``solve``, nothing
+    else). End to end: ``run_study`` on 1 and 2 workers into a fresh results directory
+    (grid expansion, solve, metrics, Parquet write). Rates count the compute phase (first
+    submission to last result); the cluster start-up is printed separately. The ratio
+    per core is ``end-to-end rate / (workers x bare rate)``; target >= 0.70.
+
+Grid-million mode
+    Runs ``studies/grid-million.toml`` (one million designs) on a LocalCluster of all
+    cores and samples the resident memory of the driver and of every worker process
+    (psutil, every 0.25 s); prints the wall time and the peak of the summed RSS.
+    Targets: within 10 minutes and under 2 GiB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import psutil
+
+from pipeline.scheduling import connect, run_study
+from pipeline.studies import Study, load_study, parse_study
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = """
+    name = "bench-throughput"
+    chunk_size = {chunk}
+    [model]
+    basis = "{basis}"
+    [store]
+    n_sets = 3
+    [parameters]
+    n_blades = 48
+    hub_radius = 4.0
+    n_packets = [4, 6, 8, 12]
+    speed = {{ linspace = [0.0, 10.0, {n_speed}] }}
+"""
+
+
+def bare_solve(study: Study, chunks: list[int]) -> tuple[int, float]:
+    """Designs solved and seconds: chunk designs -> DesignBatch -> solve, nothing more."""
+    from pipeline.eigensolver import solve
+    from pipeline.parameters import designs_from_frame
+
+    frames = [study.chunk(i) for i in chunks]
+    solve(designs_from_frame(frames[0].head(50)))  # warm caches
+    t0 = time.perf_counter()
+    n = 0
+    for frame in frames:
+        solve(designs_from_frame(frame), method=study.method)
+        n += len(frame)
+    return n, time.perf_counter() - t0
+
+
+def throughput(args: argparse.Namespace) -> None:
+    n_speed = max(1, args.designs // 4)
+    study = parse_study(textwrap.dedent(BENCH.format(chunk=args.chunk, basis=args.basis,
+                                                     n_speed=n_speed)),
+                        path="bench-throughput.toml")
+    print(f"study: {study.n_designs} designs (n = 48, n_p in 4/6/8/12, delta = 4, gamma "
+          f"0..10), basis {study.model['basis']} mu = {study.model['n_modes']}, "
+          f"chunks of {study.chunk_size}, n_sets 3")
+    with connect(None, 1) as (client, _):
+        n, seconds = client.submit(bare_solve, study, list(range(study.n_chunks)),
+                                   pure=False).result()
+    bare = n / seconds
+    print(f"bare solver (1 worker, BLAS 1 thread): {bare:,.0f} designs/s")
+    for workers in args.workers:
+        root = Path(tempfile.mkdtemp(prefix="bench-pipeline-"))
+        try:
+            summary = run_study(study, workers=workers, progress=False, results_root=root)
+        finally:
+            shutil.rmtree(root, ignore_errors=True)
+        rate = summary.designs_per_second
+        ratio = rate / (workers * bare)
+        print(f"end to end, {workers} worker(s): {rate:,.0f} designs/s "
+              f"(start-up {summary.startup_seconds:.1f} s, compute {summary.compute_seconds:.1f}"
+              f" s, {summary.bytes_written / 2**20:.1f} MiB) -> {ratio:.0%} of bare per core"
+              f"{'' if ratio >= 0.70 else '  (below the 70 % target)'}")
+
+
+class MemorySampler(threading.Thread):
+    """Peak of the summed RSS of this process and all its descendants."""
+
+    def __init__(self, interval: float = 0.25):
+        super().__init__(daemon=True)
+        self.interval = interval
+        self.peak = 0
+        self.peak_processes = 0
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        me = psutil.Process()
+        while not self._stop_event.is_set():
+            total, count = 0, 0
+            for proc in [me, *me.children(recursive=True)]:
+                try:
+                    total += proc.memory_info().rss
+                    count += 1
+                except psutil.Error:
+                    pass
+            if total > self.peak:
+                self.peak, self.peak_processes = total, count
+            self._stop_event.wait(self.interval)
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join()
+
+
+def grid_million(args: argparse.Namespace) -> None:
+    study = load_study(ROOT / "studies" / "grid-million.toml")
+    root = Path(args.results) if args.results else Path(tempfile.mkdtemp(prefix="grid-"))
+    sampler = MemorySampler()
+    sampler.start()
+    t0 = time.perf_counter()
+    try:
+        summary = run_study(study, workers=args.workers[-1] if args.workers else None,
+                            progress=not args.quiet, results_root=root)
+    finally:
+        sampler.stop()
+    wall = time.perf_counter() - t0
+    print(summary)
+    size = sum(f.stat().st_size for f in summary.directory.glob("*.parquet"))
+    print(f"grid-million: wall {wall:.0f} s ({wall / 60:.1f} min, target 10 min), "
+          f"peak memory {sampler.peak / 2**30:.2f} GiB over {sampler.peak_processes} "
+          f"processes (driver + nannies + workers; target 2 GiB), results "
+          f"{size / 2**30:.2f} GiB on disk")
+    if not args.results:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--designs", type=int, default=16000, help="throughput study size")
+    parser.add_argument("--chunk", type=int, default=2000, help="designs per chunk")
+    parser.add_argument("--basis", default="enriched", choices=("cantilever", "enriched"))
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--grid-million", action="store_true")
+    parser.add_argument("--results", default=None, help="keep grid-million results here")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args()
+    print(f"machine: {os.cpu_count()} cores, {psutil.virtual_memory().total / 2**30:.0f} GiB")
+    if args.grid_million:
+        grid_million(args)
+    else:
+        throughput(args)
+
+
+if __name__ == "__main__":
+    main()
