@@ -172,7 +172,9 @@ def mirror_bases(m: int, mu: int) -> tuple[FloatArray, FloatArray]:
     if m % 2:
         sym[half, half] = 1.0
     eye = np.eye(mu)
-    return np.kron(sym, eye), np.kron(anti, eye)
+    q_sym = np.asarray(np.kron(sym, eye), dtype=np.float64)
+    q_anti = np.asarray(np.kron(anti, eye), dtype=np.float64)
+    return q_sym, q_anti
 
 
 def unmirror(y: FloatArray, m: int) -> npt.NDArray[np.complex128]:

@@ -23,6 +23,8 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.section import flexural_rigidity, mass_density, tension_hub, tension_tip
+
 FloatArray = npt.NDArray[np.float64]
 
 def attachment_gauss_order(max_taper: float) -> int:
@@ -57,8 +59,9 @@ def clamped_free_roots(count: int) -> FloatArray:
         lam = lam - step
         if np.all(np.abs(step) < 1e-15 * lam):
             break
-    lam.setflags(write=False)
-    return lam
+    out: FloatArray = np.asarray(lam, dtype=np.float64)
+    out.setflags(write=False)
+    return out
 
 
 @lru_cache(maxsize=8)
@@ -144,17 +147,6 @@ def panel_quadrature(breaks: FloatArray, order: int) -> tuple[FloatArray, FloatA
     points = lo[:, :, None] + length[:, :, None] * x  # (B, P, order)
     weights = length[:, :, None] * w
     return points.reshape(b, -1), weights.reshape(b, -1)
-
-
-def flexural_rigidity(xi: FloatArray, alpha: FloatArray, beta: FloatArray) -> FloatArray:
-    """EI(ξ)/EI_0 = (1−αξ)³(1−βξ); ``alpha``, ``beta`` broadcast against ``xi``."""
-    t = 1.0 - alpha * xi
-    return t * t * t * (1.0 - beta * xi)  # products, not np.power: this is a hot path
-
-
-def mass_density(xi: FloatArray, alpha: FloatArray, beta: FloatArray) -> FloatArray:
-    """ρA(ξ)/ρA_0 = (1−αξ)(1−βξ)."""
-    return (1.0 - alpha * xi) * (1.0 - beta * xi)
 
 
 def attachment_modes(
@@ -353,9 +345,7 @@ def _uniform_ritz(
     x = at[:, :q]
     a, b = alpha[:, None], beta[:, None]
     g2 = (speed**2)[:, None]
-    tension = hub_radius[:, None] * ((1 - x) - 0.5 * (a + b) * (1 - x**2)
-                                     + a * b * (1 - x**3) / 3.0)
-    tension += 0.5 * (1 - x**2) - (a + b) * (1 - x**3) / 3.0 + 0.25 * a * b * (1 - x**4)
+    tension = hub_radius[:, None] * tension_hub(x, a, b) + tension_tip(x, a, b)
     wm = weights * mass_density(x, a, b)
     mass = np.einsum("bq,bqi,bqj->bij", wm, phi[:, :q], phi[:, :q], optimize=True)
     bending = np.einsum("bq,bqi,bqj->bij", weights * flexural_rigidity(x, a, b),

@@ -18,32 +18,19 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.basis import (
-    BasisValues,
-    cantilever_basis,
-    enriched_basis,
+from pipeline.basis import BasisValues, cantilever_basis, enriched_basis
+from pipeline.section import (
+    centrifugal_tension,
     flexural_rigidity,
     mass_density,
+    tension_hub,
+    tension_tip,
 )
 
+__all__ = ["BladeMatrices", "blade_matrices", "blade_matrices_from_basis",
+           "centrifugal_tension"]
+
 FloatArray = npt.NDArray[np.float64]
-
-
-def tension_hub(xi: FloatArray, alpha: FloatArray, beta: FloatArray) -> FloatArray:
-    """Coefficient of δ in g(ξ): (1−ξ) − ½(α+β)(1−ξ²) + ⅓αβ(1−ξ³)."""
-    return (1 - xi) - 0.5 * (alpha + beta) * (1 - xi**2) + alpha * beta * (1 - xi**3) / 3.0
-
-
-def tension_tip(xi: FloatArray, alpha: FloatArray, beta: FloatArray) -> FloatArray:
-    """δ-free part of g(ξ): ½(1−ξ²) − ⅓(α+β)(1−ξ³) + ¼αβ(1−ξ⁴)."""
-    return 0.5 * (1 - xi**2) - (alpha + beta) * (1 - xi**3) / 3.0 + 0.25 * alpha * beta * (1 - xi**4)
-
-
-def centrifugal_tension(
-    xi: FloatArray, hub_radius: FloatArray, alpha: FloatArray, beta: FloatArray
-) -> FloatArray:
-    """g(ξ) of eq. (17), broadcasting over its arguments."""
-    return hub_radius * tension_hub(xi, alpha, beta) + tension_tip(xi, alpha, beta)
 
 
 @dataclass(frozen=True)

@@ -15,13 +15,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import numpy.typing as npt  # noqa: E402
-import pandas as pd  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
 
-from pipeline.metrics import cluster_labels  # noqa: E402
-from pipeline.parameters import PARAMETER_NAMES  # noqa: E402
+from pipeline.metrics import cluster_labels
+from pipeline.parameters import PARAMETER_NAMES
 
 SYMBOLS = {
     "n_blades": "n", "n_packets": "n_p", "speed": "γ", "hub_radius": "δ",

@@ -68,7 +68,7 @@ def test_tapered_attachment_mode_solves_its_ode() -> None:
     x = np.linspace(0.05, 0.95, 19)
     h = 1e-4
     pts = np.concatenate([x - h, x, x + h])[None, :]
-    w, dw, ddw = attachment_modes(pts, np.array([[c]]), alpha, beta)
+    w, dw, _ddw = attachment_modes(pts, np.array([[c]]), alpha, beta)
     w = w[0, :, 0].reshape(3, -1)
     fd1 = (w[2] - w[0]) / (2 * h)
     fd2 = (w[2] - 2 * w[1] + w[0]) / h**2

@@ -8,6 +8,7 @@ elements per blade, with error estimates below 1.1e-8 relative
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -60,7 +61,7 @@ def test_error_falls_as_basis_grows() -> None:
     worst = {}
     for basis, sizes in (("cantilever", (5, 10, 20, 30)), ("enriched", (4, 5, 6, 7, 8, 10))):
         errors = [float(np.max(_ritz(case, basis=basis, n_modes=mu) / fem - 1)) for mu in sizes]
-        assert all(b < a for a, b in zip(errors, errors[1:], strict=False)), errors
+        assert all(b < a for a, b in itertools.pairwise(errors)), errors
         worst[basis] = dict(zip(sizes, errors, strict=True))
     assert worst["cantilever"][20] > 1e-4 and worst["enriched"][7] < 1e-4
 
