@@ -23,6 +23,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
+import functools  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
@@ -65,8 +66,8 @@ def compare(basis: str, mu: int, count: int, dense_count: int) -> None:
     t_unc = best_of(lambda: solve(designs))
     line = f"{basis:10s} μ={mu:2d}  uncoupled {count / t_unc:8.1f}/s"
     for n_axial in (2, 4, DEFAULT_N_AXIAL, 10):
-        t_c = best_of(lambda n_axial=n_axial: solve_coupled(designs, SLENDERNESS,
-                                                             n_axial=n_axial))
+        t_c = best_of(functools.partial(solve_coupled, designs, SLENDERNESS,
+                                        n_axial=n_axial))
         tag = "*" if n_axial == DEFAULT_N_AXIAL else " "
         line += f" | μ₁={n_axial:2d}{tag} {count / t_c:7.1f}/s (×{t_c / t_unc:4.2f} slower)"
     few = designs.take(np.arange(dense_count))

@@ -5,12 +5,13 @@
     python benchmarks/bench_pipeline.py --grid-million    # wall time and peak memory
 
 Throughput mode
-    Bare solver: on one worker of a LocalCluster (the same BLAS pinning as a run), the
-    study's chunks are rebuilt and solved (``designs_from_frame`` + ``solve``, nothing
-    else). End to end: ``run_study`` on 1 and 2 workers into a fresh results directory
-    (grid expansion, solve, metrics, Parquet write). Rates count the compute phase (first
-    submission to last result); the cluster start-up is printed separately. The ratio
-    per core is ``end-to-end rate / (workers x bare rate)``; target >= 0.70.
+    Bare solver: on N workers of a LocalCluster (the same BLAS pinning as a run), each
+    worker rebuilds and solves its share of the study's chunks (``designs_from_frame`` +
+    ``solve``, nothing else) at the same time. End to end: ``run_study`` on N workers into
+    a fresh results directory (grid expansion, solve, metrics, Parquet write). Rates count
+    the compute phase (first submission to last result); the cluster start-up is printed
+    separately. Printed for N = 1 and 2: end-to-end / bare at equal N (target >= 0.70),
+    and the end-to-end rate per core against the 1-worker bare rate.
 
 Grid-million mode
     Runs ``studies/grid-million.toml`` (one million designs) on a LocalCluster of all
@@ -66,6 +67,17 @@ def bare_solve(study: Study, chunks: list[int]) -> tuple[int, float]:
     return n, time.perf_counter() - t0
 
 
+def bare_rate(study: Study, workers: int) -> float:
+    """Bare-solver designs/s on ``workers`` single-threaded workers running at once."""
+    chunks = list(range(study.n_chunks))
+    with connect(None, workers) as (client, _):
+        addresses = sorted(client.nthreads())
+        futures = [client.submit(bare_solve, study, chunks[w::workers], pure=False,
+                                 workers=[addresses[w]]) for w in range(workers)]
+        results = client.gather(futures)
+    return sum(n for n, _ in results) / max(sec for _, sec in results)
+
+
 def throughput(args: argparse.Namespace) -> None:
     n_speed = max(1, args.designs // 4)
     study = parse_study(textwrap.dedent(BENCH.format(chunk=args.chunk, basis=args.basis,
@@ -73,24 +85,34 @@ def throughput(args: argparse.Namespace) -> None:
                         path="bench-throughput.toml")
     print(f"study: {study.n_designs} designs (n = 48, n_p in 4/6/8/12, delta = 4, gamma "
           f"0..10), basis {study.model['basis']} mu = {study.model['n_modes']}, "
-          f"chunks of {study.chunk_size}, n_sets 3")
-    with connect(None, 1) as (client, _):
-        n, seconds = client.submit(bare_solve, study, list(range(study.n_chunks)),
-                                   pure=False).result()
-    bare = n / seconds
-    print(f"bare solver (1 worker, BLAS 1 thread): {bare:,.0f} designs/s")
+          f"chunks of {study.chunk_size}, n_sets 3; best of {args.repeat}")
+    load = os.getloadavg()[0]
+    bare1 = 0.0
     for workers in args.workers:
-        root = Path(tempfile.mkdtemp(prefix="bench-pipeline-"))
-        try:
-            summary = run_study(study, workers=workers, progress=False, results_root=root)
-        finally:
-            shutil.rmtree(root, ignore_errors=True)
-        rate = summary.designs_per_second
-        ratio = rate / (workers * bare)
-        print(f"end to end, {workers} worker(s): {rate:,.0f} designs/s "
-              f"(start-up {summary.startup_seconds:.1f} s, compute {summary.compute_seconds:.1f}"
-              f" s, {summary.bytes_written / 2**20:.1f} MiB) -> {ratio:.0%} of bare per core"
+        bare, e2e, best = 0.0, 0.0, None
+        for _ in range(args.repeat):
+            bare = max(bare, bare_rate(study, workers))
+            root = Path(tempfile.mkdtemp(prefix="bench-pipeline-"))
+            try:
+                summary = run_study(study, workers=workers, progress=False, results_root=root)
+            finally:
+                shutil.rmtree(root, ignore_errors=True)
+            if summary.designs_per_second > e2e:
+                e2e, best = summary.designs_per_second, summary
+        assert best is not None
+        if workers == 1:
+            bare1 = bare
+        print(f"{workers} worker(s): bare solver {bare:,.0f} designs/s, end to end {e2e:,.0f} "
+              f"designs/s (start-up {best.startup_seconds:.1f} s, compute "
+              f"{best.compute_seconds:.1f} s, {best.bytes_written / 2**20:.1f} MiB written)")
+        ratio = e2e / bare
+        print(f"    end to end / bare on {workers} worker(s): {ratio:.0%}"
               f"{'' if ratio >= 0.70 else '  (below the 70 % target)'}")
+        if bare1 and workers > 1:
+            print(f"    end to end per core / 1-worker bare: {e2e / workers / bare1:.0%}; "
+                  f"bare scaling {bare / bare1:.2f}x on {workers} workers")
+    print(f"load average before / after: {load:.1f} / {os.getloadavg()[0]:.1f} "
+          f"(other processes on the machine distort the figures)")
 
 
 class MemorySampler(threading.Thread):
@@ -150,6 +172,7 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=2000, help="designs per chunk")
     parser.add_argument("--basis", default="enriched", choices=("cantilever", "enriched"))
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--repeat", type=int, default=2, help="best of this many runs")
     parser.add_argument("--grid-million", action="store_true")
     parser.add_argument("--results", default=None, help="keep grid-million results here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__
-from pipeline.parameters import BASES, FIELDS, DesignError
+from pipeline.parameters import BASES, COUPLINGS, FIELDS, DesignError
 
 EXIT_BAD_INPUT = 2
 
@@ -37,6 +37,8 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
                                   "help": f"{f.symbol} {f.meaning} (default {default})"}
         if f.name == "basis":
             kwargs["choices"] = BASES
+        if f.name == "coupling":
+            kwargs["choices"] = COUPLINGS
         group.add_argument(flag, metavar=f.kind.upper(), **kwargs)
 
 
@@ -146,6 +148,7 @@ def _solve_one(args: argparse.Namespace) -> int:
         out["nodal_diameter"] = one["nodal_diameter"]
         out["tip_shapes"] = one["tip_shapes"]
     out["metrics"] = {k: v for k, v in row.items() if k not in ("frequencies", "harmonics", "sets")}
+    out["axial_frequencies"] = spectra.axial(0)
     out["stable"] = bool(spectra.stable[0])
     out["sets_overlap"] = bool(spectra.sets_overlap[0])
     out["method"] = args.method

@@ -82,11 +82,11 @@ from pipeline.basis import (
     cantilever_basis,
     default_quadrature_order,
     enriched_basis,
-    mass_density,
 )
 from pipeline.blade import BladeMatrices, blade_matrices_from_basis
 from pipeline.eigensolver import Spectra
 from pipeline.parameters import DesignBatch, DesignError
+from pipeline.section import mass_density
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -96,9 +96,11 @@ BoolArray = npt.NDArray[np.bool_]
 METHODS: tuple[str, ...] = ("cyclic", "dense")
 
 DEFAULT_N_AXIAL = 6
-"""Axial modes per blade. At γ = 50, S = 70 (Table 1's hardest case) the first frequency
-changes by < 1e-7 (relative) from 6 to 16 axial modes, whatever the bending basis
-(docs/coupled.md); the bending basis is the slow direction."""
+"""Axial modes per blade (docs/coupled.md). Single blade at γ = 50, S = 70 (Table 1's
+hardest case): the first frequency moves < 1e-7 (relative) from 6 to 16 axial modes.
+48-blade ring (β_D = 2e6 at ξ_D = 0.1, S = 70) at γ ≤ 10: the lowest three sets are
+within 2e-6 of the μ₁ = 20 values, below the default enriched bending basis's own error;
+higher sets and γ ≫ 10 need more (the stiff disc spring bends the blades sharply)."""
 
 MAX_N_AXIAL = 40
 

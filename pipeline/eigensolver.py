@@ -68,6 +68,9 @@ class Spectra:
         to 0..⌊n/2⌋), when mode shapes were requested.
     tip_shapes : list of B arrays (N_i, n_i) or None
         Tip displacement of every blade in each mode (real, max |u| = 1).
+    axial_offsets, axial_frequency : (B+1,), (T_a,) or None
+        Axial-dominated frequencies of stretch-coupled designs (none for the others),
+        kept apart from the bending sets (:mod:`pipeline.coupled`).
     """
 
     offsets: IntArray
@@ -79,9 +82,17 @@ class Spectra:
     sets_overlap: npt.NDArray[np.bool_]
     nodal_diameter: IntArray | None = None
     tip_shapes: list[FloatArray] | None = None
+    axial_offsets: IntArray | None = None
+    axial_frequency: FloatArray | None = None
 
     def __len__(self) -> int:
         return int(self.offsets.shape[0] - 1)
+
+    def axial(self, i: int) -> FloatArray:
+        """Axial-dominated frequencies of design ``i`` (empty for bending-only designs)."""
+        if self.axial_offsets is None or self.axial_frequency is None:
+            return np.empty(0)
+        return self.axial_frequency[int(self.axial_offsets[i]):int(self.axial_offsets[i + 1])]
 
     def design(self, i: int) -> dict[str, FloatArray | IntArray]:
         """Arrays of design ``i``: frequency, eigenvalue, harmonic, set (+ shapes)."""
@@ -159,6 +170,9 @@ def solve(
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
+    stretch = designs.coupling == "stretch"
+    if np.any(stretch):
+        return _solve_mixed(designs, stretch, method, mode_shapes, quadrature_order)
     parts: list[_Part] = []
     for index, blade in design_blade_matrices(designs, quadrature_order).values():
         sub = designs.take(index)
@@ -173,6 +187,64 @@ def solve(
             parts.extend(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
                                        mode_shapes))
     return _merge(parts, len(designs), mode_shapes)
+
+
+def _solve_mixed(
+    designs: DesignBatch, stretch: npt.NDArray[np.bool_], method: str, mode_shapes: bool,
+    quadrature_order: int | None,
+) -> Spectra:
+    """Bending-only designs here, stretch-coupled ones by :func:`pipeline.coupled.solve_coupled`;
+    the bending spectra merged in batch order, the axial ones kept apart."""
+    from pipeline.coupled import solve_coupled
+    from pipeline.parameters import DesignError
+
+    if mode_shapes:
+        raise DesignError("coupling", "stretch", "none when mode shapes are requested "
+                          "(mode shapes of the coupled model are not implemented)")
+    pieces: list[tuple[IntArray, Spectra, list[FloatArray]]] = []
+    plain = np.flatnonzero(~stretch)
+    if plain.size:
+        sub = solve(designs.take(plain), method=method, quadrature_order=quadrature_order)
+        pieces.append((plain, sub, [np.empty(0)] * plain.size))
+    coupled_at = np.flatnonzero(stretch)
+    c = solve_coupled(designs.take(coupled_at), designs.slenderness[coupled_at], method=method,
+                      quadrature_order=quadrature_order)
+    axial = [c.axial_frequency[c.axial_offsets[i]:c.axial_offsets[i + 1]]
+             for i in range(coupled_at.size)]
+    pieces.append((coupled_at, c.bending, axial))
+    return _concat_spectra(pieces, len(designs))
+
+
+def _concat_spectra(
+    pieces: list[tuple[IntArray, Spectra, list[FloatArray]]], n_designs: int
+) -> Spectra:
+    """Spectra of sub-batches (positions, spectra, axial frequencies) in batch order."""
+    counts = np.zeros(n_designs, dtype=np.int64)
+    axial_counts = np.zeros(n_designs, dtype=np.int64)
+    for index, spec, axial in pieces:
+        counts[index] = np.diff(spec.offsets)
+        axial_counts[index] = [a.size for a in axial]
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    axial_offsets = np.concatenate([[0], np.cumsum(axial_counts)])
+    total = int(offsets[-1])
+    out = {"eigenvalue": np.empty(total), "harmonic": np.empty(total, dtype=np.int64),
+           "set": np.empty(total, dtype=np.int64)}
+    axial_frequency = np.empty(int(axial_offsets[-1]))
+    stable = np.ones(n_designs, dtype=bool)
+    overlap = np.zeros(n_designs, dtype=bool)
+    for index, spec, axial in pieces:
+        dest = np.repeat(offsets[index], counts[index]) + (
+            np.arange(int(counts[index].sum())) - np.repeat(spec.offsets[:-1], counts[index]))
+        for name, arr in out.items():
+            arr[dest] = getattr(spec, name)
+        stable[index] = spec.stable
+        overlap[index] = spec.sets_overlap
+        for i, a in zip(index, axial, strict=True):
+            axial_frequency[axial_offsets[i]:axial_offsets[i + 1]] = a
+    return Spectra(offsets=offsets, frequency=signed_sqrt(out["eigenvalue"]),
+                   eigenvalue=out["eigenvalue"], harmonic=out["harmonic"], set=out["set"],
+                   stable=stable, sets_overlap=overlap, axial_offsets=axial_offsets,
+                   axial_frequency=axial_frequency)
 
 
 @dataclass(frozen=True)

@@ -45,5 +45,7 @@ def evaluate_frame(
     extra = frame[[c for c in frame.columns
                    if c not in PARAMETER_NAMES and c != "blades_per_packet"]]
     metrics = design_metrics(spectra, designs, options)
+    # axial frequencies of stretch-coupled designs, apart from the bending metrics
+    metrics["axial_frequencies"] = [spectra.axial(i) for i in range(len(designs))]
     metrics.index = frame.index
     return pd.concat([extra, params, metrics], axis=1)

@@ -135,13 +135,17 @@ class Expression:
         """True when the expression is a bare column name."""
         return isinstance(self._tree.body, ast.Name)
 
-    def evaluate(self, columns: Mapping[str, npt.ArrayLike]) -> FloatArray:
+    def evaluate(self, columns: Mapping[str, npt.ArrayLike], size: int | None = None
+                 ) -> FloatArray:
         """Value for every row.
 
         Parameters
         ----------
-        columns : column name -> 1-D array (all of one length ``n``); must hold every name
-            in :attr:`names`. Booleans become 1.0 / 0.0, missing values (None) NaN.
+        columns : column name -> 1-D array (all of one length ``n``), e.g. a DataFrame;
+            must hold every name in :attr:`names`. Booleans become 1.0 / 0.0, missing
+            values (None) NaN.
+        size : ``n``, needed only when the expression reads no column (a constant);
+            default 1
 
         Returns
         -------
@@ -157,10 +161,7 @@ class Expression:
         sizes = {a.shape[0] for a in arrays.values()}
         if len(sizes) > 1:
             raise ValueError(f"columns of {self.text!r} differ in length")
-        if sizes:
-            n = sizes.pop()
-        else:
-            n = len(next(iter(columns.values()))) if columns else 1
+        n = sizes.pop() if sizes else (1 if size is None else size)
         with np.errstate(all="ignore"):
             value = _Evaluator(arrays).visit(self._tree.body)
         out = np.asarray(value, dtype=np.float64)

@@ -20,6 +20,10 @@ import pandas as pd
 BASES: tuple[str, ...] = ("cantilever", "enriched")
 """Known assumed-mode bases (see :mod:`pipeline.basis`)."""
 
+COUPLINGS: tuple[str, ...] = ("none", "stretch")
+"""Blade models: bending only (the paper's eq. 12) or stretch-bending with Coriolis terms
+(eq. 8, :mod:`pipeline.coupled`)."""
+
 DEFAULT_BASIS = "enriched"
 
 DEFAULT_N_MODES: Mapping[str, int] = {"cantilever": 5, "enriched": 8}
@@ -60,6 +64,10 @@ FIELDS: tuple[Field, ...] = (
     Field("n_modes", "μ", "assumed functions per blade (default depends on basis)", None,
           "int", f"integer, 1 <= μ <= {MAX_N_MODES} (>= 3 for enriched)"),
     Field("basis", "", "assumed-mode basis", DEFAULT_BASIS, "str", " | ".join(BASES)),
+    Field("coupling", "", "blade model: bending only or stretch-bending (eq. 8)", "none",
+          "str", " | ".join(COUPLINGS)),
+    Field("slenderness", "S = sqrt(A0 l²/I0)", "slenderness ratio (coupling = stretch)", 70.0,
+          "float", "finite, > 0"),
 )
 
 FIELD_BY_NAME: Mapping[str, Field] = {f.name: f for f in FIELDS}
@@ -99,6 +107,8 @@ class DesignBatch:
     shroud_position: npt.NDArray[np.float64]
     n_modes: npt.NDArray[np.int64]
     basis: npt.NDArray[np.str_]
+    coupling: npt.NDArray[np.str_]
+    slenderness: npt.NDArray[np.float64]
 
     def __len__(self) -> int:
         return int(self.n_blades.shape[0])
@@ -215,10 +225,13 @@ def make_designs(**columns: Any) -> DesignBatch:
             arr = np.repeat(arr, size)
         return arr
 
-    basis_raw = full("basis")
-    basis_ok = np.array([isinstance(b, str) and b in BASES for b in basis_raw])
-    _check("basis", basis_raw, basis_ok, FIELD_BY_NAME["basis"].allowed)
-    basis = basis_raw.astype(str)
+    choices: dict[str, np.ndarray] = {}
+    for name, known in (("basis", BASES), ("coupling", COUPLINGS)):
+        raw = full(name)
+        ok = np.array([isinstance(v, str) and v in known for v in raw])
+        _check(name, raw, ok, FIELD_BY_NAME[name].allowed)
+        choices[name] = raw.astype(str)
+    basis = choices["basis"]
 
     modes_raw = full("n_modes")
     missing = np.array([m is None or (isinstance(m, float) and math.isnan(m)) for m in modes_raw])
@@ -249,12 +262,15 @@ def make_designs(**columns: Any) -> DesignBatch:
             ok = finite & (arr >= 0.0) & (arr < 1.0)
         elif name in ("disc_position", "shroud_position"):
             ok = finite & (arr > 0.0) & (arr <= 1.0)
+        elif name == "slenderness":
+            ok = finite & (arr > 0.0)
         else:
             ok = finite & (arr >= 0.0)
         _check(name, arr, ok, f.allowed)
 
     return DesignBatch(
         n_blades=nb, n_packets=npk, n_modes=n_modes, basis=basis,
+        coupling=choices["coupling"], slenderness=floats["slenderness"],
         speed=floats["speed"], hub_radius=floats["hub_radius"],
         thickness_taper=floats["thickness_taper"], width_taper=floats["width_taper"],
         disc_stiffness=floats["disc_stiffness"], shroud_stiffness=floats["shroud_stiffness"],
@@ -273,7 +289,7 @@ def designs_from_frame(frame: pd.DataFrame) -> DesignBatch:
     for name in PARAMETER_NAMES:
         if name in frame.columns:
             col = frame[name]
-            if name == "n_modes" or name == "basis":
+            if name in ("n_modes", "basis", "coupling"):
                 columns[name] = col.astype(object).where(col.notna(), None).to_numpy()
             else:
                 columns[name] = col.to_numpy()

@@ -135,6 +135,23 @@ def compute_chunk(study: Study, index: int, directory: str,
     return ChunkStats(index, written.rows, t1 - t0, t2 - t1, written.bytes, _worker_name())
 
 
+@dataclass
+class _Totals:
+    """Running totals of finished chunks (constant memory, whatever the study size)."""
+
+    chunks: int = 0
+    rows: int = 0
+    bytes: int = 0
+    worker_seconds: float = 0.0
+    resubmitted: int = 0
+
+    def add(self, stats: ChunkStats) -> None:
+        self.chunks += 1
+        self.rows += stats.rows
+        self.bytes += stats.bytes
+        self.worker_seconds += stats.compute_seconds + stats.write_seconds
+
+
 def _worker_name() -> str:
     try:
         from distributed import get_worker
@@ -378,7 +395,8 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
         first = next(missing, None)
         if first is None:
             storage.mark_complete(directory, state.rows)
-            return _summary(study, state, [], t_start, 0.0, 0.0, "none (nothing to do)", 0, 0)
+            return _summary(study, state, _Totals(), t_start, 0.0, 0.0,
+                            "none (nothing to do)", 0)
         reference = probe_schema(study)
         t_connect = time.perf_counter()
         with connect(scheduler, workers, processes, connect_timeout) as (client, where):
@@ -387,12 +405,12 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
             startup = time.perf_counter() - t_connect
             limit = max_in_flight or 2 * threads
             t_compute = time.perf_counter()
-            stats, resubmitted = _drive(client, study, directory, reference,
+            totals = _drive(client, study, directory, reference,
                                         _chain(first, missing), limit, max_attempts,
                                         progress, state.rows)
             compute = time.perf_counter() - t_compute
-        summary = _summary(study, state, stats, t_start, startup, compute, where, threads,
-                           resubmitted)
+        storage.remove_temporaries(directory)  # left by a worker killed mid-write
+        summary = _summary(study, state, totals, t_start, startup, compute, where, threads)
         if summary.complete:
             storage.mark_complete(directory, summary.rows_total)
     return summary
@@ -412,7 +430,7 @@ def _missing_chunks(study: Study, done: Mapping[int, int]) -> Iterator[int]:
 
 def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | None,
            todo: Iterator[int], limit: int, max_attempts: int, progress: bool,
-           initial: int) -> tuple[list[ChunkStats], int]:
+           initial: int) -> _Totals:
     """Submit chunks with at most ``limit`` in flight; resubmit lost ones; stop on fatal."""
     from distributed import as_completed
     from tqdm.auto import tqdm
@@ -420,8 +438,7 @@ def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | No
     token = secrets.token_hex(4)
     attempts: dict[int, int] = {}
     owner: dict[str, int] = {}
-    stats: list[ChunkStats] = []
-    resubmitted = 0
+    totals = _Totals()
     queue = as_completed(loop=client.loop)
     bar = tqdm(total=study.n_designs, initial=initial, unit="design", unit_scale=True,
                smoothing=0.05, dynamic_ncols=True, disable=not progress, file=sys.stderr,
@@ -447,7 +464,8 @@ def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | No
             index = owner.pop(fut.key)
             if fut.status == "finished":
                 result: ChunkStats = fut.result()
-                stats.append(result)
+                totals.add(result)
+                attempts.pop(index, None)
                 bar.update(result.rows)
             else:
                 exc = _exception(fut)
@@ -461,7 +479,7 @@ def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | No
                                    f"{attempts[index]} times ({type(exc).__name__}: {exc}); "
                                    f"finished chunks are kept: re-run to resume") from exc
                 log.warning("chunk %d lost (%s); resubmitting", index, exc)
-                resubmitted += 1
+                totals.resubmitted += 1
                 submit(index)
             fut.release()
             top_up()
@@ -471,7 +489,7 @@ def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | No
         raise
     finally:
         bar.close()
-    return stats, resubmitted
+    return totals
 
 
 def _exception(fut: Any) -> BaseException:
@@ -482,17 +500,15 @@ def _exception(fut: Any) -> BaseException:
     return exc if exc is not None else RunError(f"task ended with status {fut.status}")
 
 
-def _summary(study: Study, state: storage.ResultState, stats: list[ChunkStats],
-             t_start: float, startup: float, compute: float, where: str, threads: int,
-             resubmitted: int) -> RunSummary:
-    rows = sum(s.rows for s in stats)
+def _summary(study: Study, state: storage.ResultState, totals: _Totals, t_start: float,
+             startup: float, compute: float, where: str, threads: int) -> RunSummary:
     return RunSummary(
         study=study.name, directory=state.directory, n_designs=study.n_designs,
-        n_chunks=study.n_chunks, chunks_computed=len(stats),
+        n_chunks=study.n_chunks, chunks_computed=totals.chunks,
         chunks_reused=len(state.done), chunks_repaired=len(state.removed),
-        designs_computed=rows, rows_written=rows, rows_total=state.rows + rows,
-        bytes_written=sum(s.bytes for s in stats), seconds=time.perf_counter() - t_start,
-        startup_seconds=startup, compute_seconds=compute, scheduler=where, workers=threads,
-        resubmitted=resubmitted,
-        worker_compute_seconds=sum(s.compute_seconds + s.write_seconds for s in stats),
+        designs_computed=totals.rows, rows_written=totals.rows,
+        rows_total=state.rows + totals.rows, bytes_written=totals.bytes,
+        seconds=time.perf_counter() - t_start, startup_seconds=startup,
+        compute_seconds=compute, scheduler=where, workers=threads,
+        resubmitted=totals.resubmitted, worker_compute_seconds=totals.worker_seconds,
     )

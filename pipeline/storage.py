@@ -324,12 +324,7 @@ def open_results(study: Study, directory: Path) -> ResultState:
     else:
         check_manifest(study, directory, manifest)
 
-    stale = 0
-    for p in directory.iterdir():
-        if TMP_RE.match(p.name):
-            with contextlib.suppress(OSError):
-                p.unlink()
-                stale += 1
+    stale = remove_temporaries(directory)
 
     done: dict[int, int] = {}
     removed: list[Path] = []
@@ -350,6 +345,20 @@ def open_results(study: Study, directory: Path) -> ResultState:
     if removed:
         _fsync_dir(directory)
     return ResultState(directory, done, tuple(removed), stale)
+
+
+def remove_temporaries(directory: Path) -> int:
+    """Delete leftover temporary chunk files (from a killed writer); returns how many.
+
+    Only call it when no writer of this study is active (start and end of a run).
+    """
+    removed = 0
+    for p in directory.iterdir():
+        if TMP_RE.match(p.name):
+            with contextlib.suppress(OSError):
+                p.unlink()
+                removed += 1
+    return removed
 
 
 def ensure_directory(directory: Path) -> None:

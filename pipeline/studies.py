@@ -233,6 +233,11 @@ class Study:
     chunk_size : design ids per chunk
     blocks : the factors of the product, slowest first
     fixed : values of the parameters that do not vary
+    options : metric options built from ``[store]``
+    method, quadrature_order : solver options from ``[model]``
+    mode_shapes : store nodal diameters and tip shapes too
+    policy : ``"reject"`` or ``"skip"`` (designs whose n_packets does not divide n_blades)
+    search : the raw ``[search]`` table, if any (not validated here; not hashed)
     """
 
     name: str
@@ -250,6 +255,13 @@ class Study:
     quadrature_order: int | None
     mode_shapes: bool
     policy: str
+    search: Any = None
+
+    @property
+    def kind(self) -> str:
+        """``"search"`` when the file has a ``[search]`` table (parsed by the search
+        front end, not here), else ``"grid"``."""
+        return "grid" if self.search is None else "search"
 
     @property
     def n_chunks(self) -> int:
@@ -433,7 +445,7 @@ class _Parser:
             fixed={k: v for k, v in fixed.items() if k not in _varied(blocks)},
             options=options, method=model["method"],
             quadrature_order=model["quadrature_order"], mode_shapes=store["mode_shapes"],
-            policy=policy,
+            policy=policy, search=doc.get("search"),
         )
 
     def name(self, value: object) -> str:

@@ -113,3 +113,26 @@ def test_missing_designs_file_exits_2(tmp_path: Path) -> None:
     out = tmp_path / "o.parquet"
     proc = run_cli("solve", "--designs", str(tmp_path / "none.csv"), "--output", str(out))
     assert proc.returncode == 2 and not out.exists()
+
+
+def test_stretch_coupling_option(tmp_path: Path) -> None:
+    """unit: --coupling stretch: nμ bending frequencies with labels, axial ones apart;
+    a design file mixing both models equals solving each alone."""
+    proc = run_cli("solve", "--n-blades", "6", "--n-packets", "2", "--coupling", "stretch",
+                   "--speed", "10", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert len(out["frequencies"]) == 6 * 8 and len(out["set"]) == 6 * 8
+    assert len(out["axial_frequencies"]) == 6 * 6
+    assert out["parameters"]["coupling"] == "stretch"
+    src = tmp_path / "mixed.csv"
+    pd.DataFrame({"n_blades": [6, 6, 6], "n_packets": [2, 2, 2], "speed": [10.0, 10.0, 3.0],
+                  "coupling": ["stretch", "none", "stretch"],
+                  "slenderness": [70.0, 70.0, 40.0]}).to_csv(src, index=False)
+    dst = tmp_path / "mixed.parquet"
+    assert main(["solve", "--designs", str(src), "--output", str(dst)]) == 0
+    mixed = pd.read_parquet(dst)
+    assert mixed["coupling"].tolist() == ["stretch", "none", "stretch"]
+    assert [len(a) for a in mixed["axial_frequencies"]] == [36, 0, 36]
+    np.testing.assert_allclose(mixed["frequencies"][0], out["frequencies"][:18], rtol=1e-12)
+    assert mixed["frequencies"][0][0] < mixed["frequencies"][1][0]  # Coriolis coupling softens

@@ -8,6 +8,8 @@ the equations in MODEL.md without any code from ``pipeline``.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -174,6 +176,24 @@ def test_convergence_table_gamma50(capsys: pytest.CaptureFixture[str]) -> None:
         print("\n" + "\n".join(lines))
 
 
+def test_convergence_in_axial_modes_multi_packet() -> None:
+    """property: a 48-blade ring (enriched μ = 7, β_D = 2e6, γ = 10, S = 70): every entry
+    of the whole sorted spectrum decreases as μ₁ grows (nested axial bases, Ritz upper
+    bounds), and at the default μ₁ = 6 the lowest three bending sets are within 5e-6 of
+    μ₁ = 16 (higher sets converge more slowly: docs/coupled.md)."""
+    designs = make_designs(n_blades=48, n_packets=8, speed=10.0, hub_radius=2.0,
+                           thickness_taper=0.3, width_taper=0.3, n_modes=7)
+    runs = {na: solve_coupled(designs, S_TABLE1, n_axial=na) for na in (2, 4, 6, 8, 16)}
+    keep = 48 * (7 + 2)
+    spectra = [np.sort(np.concatenate([r.bending.frequency, r.axial_frequency]))[:keep]
+               for r in runs.values()]
+    for coarse, fine in itertools.pairwise(spectra):
+        assert np.all(fine <= coarse * (1 + 1e-10))
+    low = runs[DEFAULT_N_AXIAL].bending.set <= 3
+    rel = runs[DEFAULT_N_AXIAL].bending.frequency / runs[16].bending.frequency - 1
+    assert np.all(rel[low] >= -1e-12) and np.max(rel[low]) < 5e-6
+
+
 def test_uncoupled_limit_large_slenderness() -> None:
     """analytic: S → ∞ recovers pipeline.eigensolver.solve (frequencies, harmonics, sets)
     on multi-packet designs; the coupling correction decays like S⁻²."""
@@ -189,7 +209,7 @@ def test_uncoupled_limit_large_slenderness() -> None:
         np.testing.assert_array_equal(c.bending.harmonic, ref.harmonic)
         np.testing.assert_array_equal(c.bending.set, ref.set)
         errors.append(np.max(np.abs(c.bending.frequency / ref.frequency - 1)))
-    assert errors[1] < 1e-7
+    assert errors[1] < 1e-8
     assert 50 < errors[0] / errors[1] < 200  # ∝ S⁻²
 
 

@@ -291,3 +291,17 @@ def test_schema_is_consistent_across_chunks(tmp_path: Path) -> None:
     directory = run(study, tmp_path / "results").directory  # type: ignore[attr-defined]
     schemas = {str(pq.read_schema(f).remove_metadata()) for f in chunk_paths(directory)}
     assert len(schemas) == 1
+
+
+def test_mode_shapes_are_stored_aligned(tmp_path: Path) -> None:
+    study = make_study(tmp_path, SMALL.replace("n_sets = 2", "n_sets = 2\n    mode_shapes = true")
+                       .replace("speed = { linspace = [0.0, 10.0, 25] }", "speed = [0.0, 5.0]"))
+    directory = run(study, tmp_path / "results").directory  # type: ignore[attr-defined]
+    frame = assert_one_row_per_design(study, directory)
+    for _, row in frame.iterrows():
+        n_modes = len(row["frequencies"])
+        assert n_modes == 2 * row["n_blades"]
+        assert len(row["mode_nodal_diameter"]) == n_modes
+        shapes = np.stack(list(row["mode_tip_shapes"]))
+        assert shapes.shape == (n_modes, row["n_blades"])
+        assert np.allclose(np.abs(shapes).max(axis=1), 1.0, atol=1e-5)

@@ -266,3 +266,18 @@ def test_study_error_without_value_pickles() -> None:
         parse_study("[parameters]\nsped = 1.0", path="x.toml")
     again = pickle.loads(pickle.dumps(info.value))
     assert str(again) == str(info.value)
+
+
+def test_search_table_is_kept_not_parsed(tmp_path: Path) -> None:
+    study = load_study(write(tmp_path, """
+        [parameters]
+        speed = [1.0, 2.0]
+        [search]
+        trials = 10
+        [search.objectives]
+        anything = "goes"
+    """))
+    assert study.kind == "search" and study.search["trials"] == 10
+    assert "search" not in study.definition
+    plain = load_study(write(tmp_path, "[parameters]\nspeed = [1.0, 2.0]\n", "plain.toml"))
+    assert plain.kind == "grid" and plain.definition_hash != "" and plain.search is None
