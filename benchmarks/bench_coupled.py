@@ -17,15 +17,12 @@ Hermitian i·W of twice the size.
 
 from __future__ import annotations
 
-import os
+from _timing import best_of, pin_blas_threads
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+pin_blas_threads()
 
 import argparse  # noqa: E402
 import functools  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -35,16 +32,6 @@ from pipeline.eigensolver import solve  # noqa: E402
 from pipeline.parameters import DesignBatch, make_designs  # noqa: E402
 
 SLENDERNESS = 70.0
-
-
-def best_of(fn: Callable[[], object], repeat: int = 3) -> float:
-    """Smallest wall time of ``repeat`` calls, seconds."""
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
 
 
 def random_designs(count: int, basis: str, mu: int, seed: int = 0) -> DesignBatch:

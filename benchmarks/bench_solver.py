@@ -16,14 +16,11 @@ time goes. BLAS is pinned to one thread before numpy is imported.
 
 from __future__ import annotations
 
-import os
+from _timing import best_of, pin_blas_threads
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+pin_blas_threads()
 
 import argparse  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
@@ -32,16 +29,6 @@ from pipeline.assembly import assemble_full, harmonic_real, packet_stiffness, wh
 from pipeline.blade import BladeMatrices  # noqa: E402
 from pipeline.eigensolver import design_blade_matrices, solve  # noqa: E402
 from pipeline.parameters import DesignBatch, make_designs  # noqa: E402
-
-
-def best_of(fn: Callable[[], object], repeat: int = 3) -> float:
-    """Smallest wall time of ``repeat`` calls, seconds."""
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
 
 
 def random_designs(count: int, n: int, n_p: int, basis: str, mu: int, seed: int = 0

@@ -77,6 +77,14 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.assembly import (
+    BladeSystem,
+    harmonic_real,
+    mirror_bases,
+    packet_stiffness,
+    project,
+    whiten,
+)
 from pipeline.basis import (
     BasisValues,
     cantilever_basis,
@@ -398,80 +406,33 @@ def _cholesky_checked(a: FloatArray) -> tuple[FloatArray, BoolArray]:
 class _Whitened:
     """Per-design ingredients in mass-whitened coordinates (M^11 = I, M = I).
 
-    bending (B, μ, μ): L⁻¹[K^B + γ²(K^G − M)]L⁻ᵀ; disc, shroud (B, μ, μ): spring blocks;
+    bending : the bending blade and springs, as in :func:`pipeline.assembly.whiten`;
     axial (B, μ₁, μ₁): S² K̂^S − γ² I; coupling (B, μ₁, μ): P = L₁₁⁻¹ M^12 L⁻ᵀ.
     """
 
-    bending: FloatArray
-    disc: FloatArray
-    shroud: FloatArray
+    bending: BladeSystem
     axial: FloatArray
     coupling: FloatArray
 
 
 def _whiten(blade: CoupledBladeMatrices, designs: DesignBatch, slenderness: FloatArray
             ) -> _Whitened:
-    bend = blade.bending
-    inv = np.linalg.inv(np.linalg.cholesky(bend.mass))
-    inv_t = np.swapaxes(inv, 1, 2)
+    system = whiten(blade.bending, designs.speed, designs.hub_radius,
+                    designs.disc_stiffness, designs.shroud_stiffness)
     inv1 = np.linalg.inv(np.linalg.cholesky(blade.axial_mass))
-    disc_vec = np.einsum("bij,bj->bi", inv, bend.at_disc)
-    shroud_vec = np.einsum("bij,bj->bi", inv, bend.at_shroud)
     ks_hat = _symmetrised(inv1 @ blade.axial_stiffness @ np.swapaxes(inv1, 1, 2))
     mu1 = blade.axial_mass.shape[-1]
     g2 = (designs.speed**2)[:, None, None]
     return _Whitened(
-        bending=_symmetrised(inv @ bend.rotating_stiffness(designs.speed, designs.hub_radius)
-                             @ inv_t),
-        disc=designs.disc_stiffness[:, None, None] * disc_vec[:, :, None] * disc_vec[:, None, :],
-        shroud=(designs.shroud_stiffness[:, None, None] * shroud_vec[:, :, None]
-                * shroud_vec[:, None, :]),
+        bending=system,
         axial=(slenderness**2)[:, None, None] * ks_hat - g2 * np.eye(mu1),
-        coupling=inv1 @ blade.coupling @ inv_t,
+        coupling=inv1 @ blade.coupling @ system.back,
     )
 
 
 def _harmonic_bending(w: _Whitened, owner: IntArray, theta: FloatArray, m: int) -> FloatArray:
-    """Real harmonic bending stiffness R_h (P, mμ, mμ) (MODEL.md; pipeline.assembly).
-
-    K_0 (one packet, its shroud and disc springs, plus the two disc springs to the
-    neighbouring packets on the end blades' diagonals) minus cos θ·D on the blocks
-    (m−1, 0), (0, m−1) and sin θ·D on (0, 0), −sin θ·D on (m−1, m−1): the real form
-    Uᴴ K_h U of K_h = K_0 + z K_1 + z̄ K_1ᵀ, U = (I + iJ)/√2.
-    """
-    a, d, s = w.bending[owner], w.disc[owner], w.shroud[owner]
-    p, mu = a.shape[0], a.shape[1]
-    r = np.zeros((p, m, mu, m, mu))
-    for j in range(m):
-        r[:, j, :, j, :] = a + 2.0 * d
-    for j in range(m - 1):  # neighbours inside the packet: shroud and disc springs
-        r[:, j, :, j, :] += s
-        r[:, j + 1, :, j + 1, :] += s
-        r[:, j, :, j + 1, :] -= s + d
-        r[:, j + 1, :, j, :] -= s + d
-    c = np.cos(theta)[:, None, None] * d
-    sn = np.sin(theta)[:, None, None] * d
-    r[:, m - 1, :, 0, :] -= c
-    r[:, 0, :, m - 1, :] -= c
-    r[:, 0, :, 0, :] -= sn
-    r[:, m - 1, :, m - 1, :] += sn
-    return r.reshape(p, m * mu, m * mu)
-
-
-def _mirror(m: int, mu: int) -> tuple[FloatArray, FloatArray]:
-    """Orthonormal bases of the blade-reversal-symmetric and antisymmetric subspaces of
-    m blades with μ coordinates each: (mμ, ⌈m/2⌉μ) and (mμ, ⌊m/2⌋μ)."""
-    half = m // 2
-    sym = np.zeros((m, m - half))
-    anti = np.zeros((m, half))
-    for j in range(half):
-        sym[j, j] = sym[m - 1 - j, j] = np.sqrt(0.5)
-        anti[j, j], anti[m - 1 - j, j] = np.sqrt(0.5), -np.sqrt(0.5)
-    if m % 2:
-        sym[half, half] = 1.0
-    eye = np.eye(mu)
-    return (np.asarray(np.kron(sym, eye), dtype=np.float64),
-            np.asarray(np.kron(anti, eye), dtype=np.float64))
+    """Real harmonic bending stiffness R_h (P, mμ, mμ) of :mod:`pipeline.assembly`."""
+    return harmonic_real(packet_stiffness(w.bending, m), w.bending.disc, owner, theta)
 
 
 def _harmonic_modes(
@@ -725,7 +686,7 @@ def _solve_cyclic(designs: DesignBatch, blade: CoupledBladeMatrices, slender: Fl
                   m: int, index: IntArray) -> _Part:
     """Designs sharing m, μ and μ₁: batched harmonic problems h = 0..⌊n_p/2⌋."""
     w = _whiten(blade, designs, slender)
-    mu = w.bending.shape[-1]
+    mu = w.bending.stiffness.shape[-1]
     mu1 = w.axial.shape[-1]
     n_p = designs.n_packets
     n_harm = n_p // 2 + 1
@@ -753,9 +714,9 @@ def _solve_cyclic(designs: DesignBatch, blade: CoupledBladeMatrices, slender: Fl
     if split.size:
         r = _harmonic_bending(w, owner[split], theta[split], m)
         outs = []
-        for q in _mirror(m, mu):
+        for q in mirror_bases(m, mu):
             if q.shape[1]:
-                outs.append(run(split, q.T @ r @ q, q.shape[1] // mu))
+                outs.append(run(split, project(r, q), q.shape[1] // mu))
         f = np.concatenate([o[0] for o in outs], axis=1)
         order = np.argsort(f, axis=1)
         freq[split] = np.take_along_axis(f, order, axis=1)

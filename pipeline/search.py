@@ -146,6 +146,8 @@ class SearchError(StudyError):
 
     def __init__(self, path: str, key: str, value: object, problem: str):
         super().__init__(path, key, value, problem)
+        if value is _NO_VALUE:  # our own "no value" marker: say nothing about a value
+            ValueError.__init__(self, f"{path}: {key}: {problem}")
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (SearchError, (self.path, self.key, self.value, self.problem))
@@ -1722,7 +1724,9 @@ class _Dask:
 
         self.stack = contextlib.ExitStack()
         try:
-            self.client, self.where = self.stack.enter_context(connect(scheduler, workers))
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+                self.client, self.where = self.stack.enter_context(connect(scheduler, workers))
             warm_up(self.client)
         except RunError as exc:
             self.stack.close()

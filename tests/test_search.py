@@ -1,0 +1,468 @@
+"""Optuna searches (``python -m pipeline search``): file format, batching, storage, resume.
+
+Every search here runs on a tiny design (12 blades, 3 cantilever modes, 2 stored sets) so
+that one trial costs well under a millisecond of solver time.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pandas as pd
+import pytest
+
+from pipeline.cli import main
+from pipeline.evaluate import evaluate_frame
+from pipeline.objectives import ExpressionError, expression_names, parse_expression
+from pipeline.search import (
+    SearchError,
+    evaluate_trials,
+    load_search,
+    open_storage,
+    pareto_mask,
+    parse_search,
+    plot_search,
+    run_search,
+)
+from pipeline.storage import StorageError, load
+
+BASE = """
+name = "{name}"
+[parameters]
+n_blades = 12
+[model]
+basis = "cantilever"
+n_modes = 3
+[store]
+n_sets = 2
+resonance_orders = 4
+"""
+
+TINY = BASE + """
+[search]
+trials = {trials}
+seed = {seed}
+batch_size = {batch}
+[search.space]
+n_packets = {{ divisors = true }}
+shroud_position = {{ low = 0.3, high = 1.0 }}
+shroud_stiffness = {{ low = 0.1, high = 1000.0, log = true }}
+[search.operating]
+speed = {{ low = 1.5, high = 2.5, num = 3 }}
+[[search.objectives]]
+metric = "resonance_margin"
+direction = "maximize"
+"""
+
+
+def tiny(tmp_path: Path, name: str = "tiny", trials: int = 20, seed: int = 1,
+         batch: int = 5, extra: str = "") -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(TINY.format(name=name, trials=trials, seed=seed, batch=batch) + extra)
+    return path
+
+
+def quiet_run(path: Path, root: Path, **kwargs: object) -> object:
+    return run_search(load_search(path), results_root=root, workers=1, progress=False,
+                      out=io.StringIO(), **kwargs)  # type: ignore[arg-type]
+
+
+def cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def journal_trials(directory: Path, name: str) -> list[optuna.trial.FrozenTrial]:
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.load_study(study_name=name, storage=open_storage(None, directory))
+    return study.trials
+
+
+# ------------------------------------------------------------------------ expressions
+
+
+def test_expression_values() -> None:
+    """unit: arithmetic, functions, comparisons and booleans, vectorised over rows."""
+    names = expression_names(2)
+    e = parse_expression("min(resonance_margin, 0.2) - 1e-3 * log(shroud_stiffness) "
+                         "+ (set1_clusters >= 3) + stable", names)
+    assert e.names == ("resonance_margin", "set1_clusters", "shroud_stiffness", "stable")
+    cols = {"resonance_margin": [0.1, 0.5], "shroud_stiffness": [10.0, 100.0],
+            "set1_clusters": [2, 4], "stable": [True, False]}
+    want = np.minimum([0.1, 0.5], 0.2) - 1e-3 * np.log([10.0, 100.0]) + [0, 1] + [1, 0]
+    np.testing.assert_allclose(e.evaluate(cols), want)
+    assert np.isnan(parse_expression("log(0 - set1_min)", names).evaluate({"set1_min": [1.0]})[0])
+    np.testing.assert_allclose(parse_expression("-2 ** 2", names).evaluate({}, 3), [-4.0] * 3)
+    assert "set2_cluster_centres" not in names and "frequencies" not in names
+
+
+@pytest.mark.parametrize("text", [
+    "__import__('os').system('touch PWNED')", "open('x')", "resonance_margin.real",
+    "(1).__class__", "set1_min[0]", "lambda: 1", "1 if stable else 0", "stable and 1",
+    "[1, 2]", "'text'", "2 % 3", "eval('1')", "exec('1')", "globals()", "log(x=1)",
+    "min(*[1, 2])", "(x := 1)", "f'{1}'", "1 << 2", "not stable", "abs", "min(1)",
+    "sqrt(1, 2)", "basis", "frequencies", "resonance_margn", "1 +", "",
+])
+def test_expression_rejects_unsafe_or_unknown(text: str, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """unit: only the whitelist parses; nothing is executed."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ExpressionError):
+        parse_expression(text, expression_names(2))
+    assert not (tmp_path / "PWNED").exists()
+
+
+def test_expression_unknown_name_suggests() -> None:
+    """unit: the message names the unknown column and the closest known one."""
+    with pytest.raises(ExpressionError, match="resonance_margn.*did you mean 'resonance_margin'"):
+        parse_expression("resonance_margn", expression_names(3))
+
+
+# --------------------------------------------------------------------- file validation
+
+
+BAD_FILES = [
+    ("[serch]\ntrials = 3\n", "serch", "did you mean 'search'"),
+    ("[search]\ntrials = 0\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.trials", "= 0"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.9, high = 0.3 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.space.shroud_position.high", "0.3"),
+    ("[search]\n[search.space]\nshroud_stiffness = { low = 0.0, high = 10.0, log = true }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.space.shroud_stiffness.low", "log scale"),
+    ("[search]\n[search.space]\nn_packets = { low = 1, high = 6 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.space.n_packets", "5"),
+    ("[search]\n[search.space]\nthickness_taper = { low = 0.0, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.space.thickness_taper", "1.0"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margn'\ndirection = 'maximize'\n",
+     "search.objectives[0].metric", "resonance_margn"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nexpr = \"__import__('os').getcwd()\"\ndirection = 'maximize'\n",
+     "search.objectives[0].expr", "__import__"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'up'\n",
+     "search.objectives[0].direction", "'up'"),
+    ("[search]\nsampler = 'tpee'\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler", "did you mean 'tpe'"),
+    ("[search]\nsampler = { name = 'tpe', n_startup = 3 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler.n_startup", "n_startup_trials"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
+     "[[search.enqueue]]\nshroud_position = 0.1\n", "search.enqueue[0].shroud_position", "0.1"),
+    ("[search]\non_failure = 'penalise'\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.penalty", "one value per objective"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[search.operating]\nspeed = [1.0, -2.0]\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.operating.speed", "-2.0"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n",
+     "search.objectives", "is required"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
+     "[[search.constraints]]\nexpr = 'shroud_position.real'\n",
+     "search.constraints[0].expr", "attribute access"),
+]
+
+
+@pytest.mark.parametrize(("body", "key", "shown"), BAD_FILES,
+                         ids=[b[1] for b in BAD_FILES])
+def test_bad_search_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                 body: str, key: str, shown: str) -> None:
+    """unit: exit 2, one message naming the file, the key and the value; nothing written."""
+    path = tmp_path / "bad.toml"
+    path.write_text(BASE.format(name="bad") + body)
+    root = tmp_path / "results"
+    assert main(["search", str(path), "--workers", "1", "--results", str(root)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and key in err and shown in err, err
+    assert not root.exists()
+
+
+def test_bad_search_file_other_kinds(tmp_path: Path) -> None:
+    """unit: TOML syntax, a list under [parameters], a grid-only key: SearchError, key named."""
+    cases = {
+        "[search\n": "<toml>",
+        "[parameters]\nshroud_position = [0.5, 1.0]\n[search]\n": "parameters.shroud_position",
+        "[[zip]]\nspeed = [1, 2]\n[search]\n": "zip",
+    }
+    for body, key in cases.items():
+        with pytest.raises(SearchError) as info:
+            parse_search(body, path=tmp_path / "x.toml")
+        assert info.value.key == key and "x.toml" in str(info.value)
+
+
+def test_cli_bad_search_subprocess(tmp_path: Path) -> None:
+    """unit: the real command line exits 2 with the message on stderr."""
+    path = tiny(tmp_path, extra="")
+    path.write_text(path.read_text().replace("num = 3", "num = 0"))
+    proc = cli("search", str(path), "--workers", "1", "--results", str(tmp_path / "r"))
+    assert proc.returncode == 2
+    assert "search.operating.speed.num" in proc.stderr and "= 0" in proc.stderr
+
+
+# -------------------------------------------------------------------------- searching
+
+
+OPT = BASE.replace("[parameters]", "[parameters]\nspeed = 2.0") + """
+[search]
+trials = 50
+seed = 3
+batch_size = 4
+[search.space]
+n_packets = { divisors = true }
+shroud_position = { low = 0.25, high = 1.0, step = 0.25 }
+thickness_taper = { low = 0.0, high = 0.6, step = 0.1 }
+[[search.objectives]]
+metric = "set1_width"
+direction = "maximize"
+"""
+
+
+def test_finds_known_optimum_of_small_grid(tmp_path: Path) -> None:
+    """property: TPE finds the exact optimum of a 168-design grid within 50 trials.
+
+    The optimum (widest set 1: one packet, shroud at the tip, thickness taper 0.3, an
+    interior value) is computed here by evaluating the whole grid; it is unique (the runner
+    up is 0.2 % lower). Offline, seeds 0-7 all found it within 50 trials.
+    """
+    search = parse_search(OPT.format(name="opt"), path=tmp_path / "opt.toml")
+    grid = [dict(zip(("n_packets", "shroud_position", "thickness_taper"), v, strict=True))
+            for v in itertools.product(search.space[0].choices, [0.25, 0.5, 0.75, 1.0],
+                                       [round(0.1 * i, 10) for i in range(7)])]
+    rows = evaluate_trials(search, list(enumerate(grid)))
+    values = rows["objective_set1_width"].to_numpy(dtype=float)
+    best = values.max()
+    assert np.isclose(values, best, rtol=1e-9).sum() == 1
+    summary = run_search(search, results_root=tmp_path / "r", workers=1, progress=False,
+                         out=io.StringIO())
+    found = summary.best.iloc[0]
+    assert found["objective_set1_width"] == pytest.approx(best, rel=1e-9)
+    assert (int(found["n_packets"]), found["shroud_position"],
+            found["thickness_taper"]) == (1, 1.0, pytest.approx(0.3))
+
+
+def test_same_seed_same_trials(tmp_path: Path) -> None:
+    """property: a sequential run is reproducible from its seed; another seed differs."""
+    path = tiny(tmp_path, trials=16, batch=4)
+    cols = ["trial", "n_packets", "shroud_position", "shroud_stiffness"]
+    runs = []
+    for root in ("a", "b"):
+        quiet_run(path, tmp_path / root)
+        runs.append(load(tmp_path / root / "tiny")[cols])
+    pd.testing.assert_frame_equal(runs[0], runs[1])
+    other = tiny(tmp_path, name="tiny", trials=16, batch=4, seed=2)
+    quiet_run(other, tmp_path / "c")
+    assert not load(tmp_path / "c" / "tiny")[cols].equals(runs[0])
+
+
+def test_operating_points_take_the_worst(tmp_path: Path) -> None:
+    """exactness: a trial's objective is the minimum margin over its operating speeds and its
+    stored row is the governing speed."""
+    search = load_search(tiny(tmp_path))
+    params = {"n_packets": 3, "shroud_position": 0.7, "shroud_stiffness": 5.0}
+    row = evaluate_trials(search, [(0, params)]).iloc[0]
+    per_speed = evaluate_frame(pd.DataFrame([{"n_blades": 12, "basis": "cantilever",
+                                              "n_modes": 3, **params, "speed": s}
+                                             for s in (1.5, 2.0, 2.5)]), search.options)
+    margins = per_speed["resonance_margin"].to_numpy()
+    assert row["objective_resonance_margin"] == pytest.approx(margins.min(), rel=1e-12)
+    assert row["speed"] == (1.5, 2.0, 2.5)[int(np.argmin(margins))]
+    assert row["operating_points"] == 3 and row["trial_state"] == "COMPLETE"
+
+
+def test_resume_runs_remaining_budget_and_enqueue_first(tmp_path: Path) -> None:
+    """unit: re-running resumes (no new study), --trials raises the budget; enqueued
+    designs are the first trials; Parquet has one row per trial in the grid schema."""
+    path = tiny(tmp_path, trials=10, extra="[[search.enqueue]]\nn_packets = 4\n"
+                "shroud_position = 1.0\nshroud_stiffness = 10.0\n")
+    s1 = quiet_run(path, tmp_path / "r")
+    s2 = quiet_run(path, tmp_path / "r")
+    s3 = quiet_run(path, tmp_path / "r", trials=15)
+    assert (s1.ran, s2.ran, s3.ran) == (10, 0, 5)  # type: ignore[attr-defined]
+    frame = load(tmp_path / "r" / "tiny")
+    assert list(frame["design_id"]) == list(range(15)) and frame["trial"].equals(
+        frame["design_id"])
+    first = frame.iloc[0]
+    assert (first["n_packets"], first["shroud_position"], first["shroud_stiffness"]) == (
+        4, 1.0, 10.0)
+    grid_cols = evaluate_frame(pd.DataFrame({"n_blades": [12], "n_packets": [3]})).columns
+    assert set(grid_cols) <= set(frame.columns)
+    assert pd.read_parquet(tmp_path / "r" / "tiny").shape == frame.shape
+
+
+def test_changed_definition_is_refused(tmp_path: Path) -> None:
+    """unit: a changed search never mixes with the stored one (exit 2, says what to do)."""
+    path = tiny(tmp_path, trials=4, batch=4)
+    quiet_run(path, tmp_path / "r")
+    path.write_text(path.read_text().replace("high = 1000.0", "high = 100.0"))
+    with pytest.raises(StorageError, match="different definition"):
+        quiet_run(path, tmp_path / "r")
+
+
+def test_failed_and_penalised_trials(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """unit: a non-finite objective or a solver error fails the trial (reason recorded in
+    Parquet and in optuna's user attrs), never the search; penalise completes it."""
+    import pipeline.evaluate
+
+    real = pipeline.evaluate.evaluate_frame
+
+    def flaky(frame: pd.DataFrame, *args: object, **kwargs: object) -> pd.DataFrame:
+        if (frame["n_packets"] == 6).any():
+            raise np.linalg.LinAlgError("synthetic solver failure")
+        return real(frame, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(pipeline.evaluate, "evaluate_frame", flaky)
+    extra = "".join(f"[[search.enqueue]]\nn_packets = {n}\nshroud_position = {p}\n"
+                    for n, p in ((6, 0.9), (4, 0.4), (4, 0.9)))
+    body = tiny(tmp_path, trials=6, batch=3, extra=extra).read_text().replace(
+        'metric = "resonance_margin"', 'expr = "log(shroud_position - 0.5)"')
+    path = tmp_path / "fail.toml"
+    path.write_text(body.replace('name = "tiny"', 'name = "fail"'))
+    quiet_run(path, tmp_path / "r")
+    frame = load(tmp_path / "r" / "fail")
+    assert frame.loc[0, "trial_state"] == "FAIL"
+    assert "LinAlgError: synthetic solver failure" in frame.loc[0, "fail_reason"]
+    assert frame.loc[1, "trial_state"] == "FAIL" and "is nan" in frame.loc[1, "fail_reason"]
+    assert frame.loc[2, "trial_state"] == "COMPLETE" and frame.loc[2, "fail_reason"] == ""
+    trials = journal_trials(tmp_path / "r" / "fail", "fail")
+    assert trials[0].state == optuna.trial.TrialState.FAIL
+    assert "synthetic" in trials[0].user_attrs["fail_reason"]
+
+    pen = tmp_path / "pen.toml"
+    pen.write_text(path.read_text().replace('name = "fail"', 'name = "pen"').replace(
+        "[search]\n", '[search]\non_failure = "penalise"\npenalty = -10.0\n'))
+    quiet_run(pen, tmp_path / "r")
+    frame = load(tmp_path / "r" / "pen")
+    assert list(frame.loc[:1, "trial_state"]) == ["COMPLETE", "COMPLETE"]
+    assert list(frame.loc[:1, "objective_objective_0"]) == [-10.0, -10.0]
+    assert frame.loc[:1, "penalised"].all() and not frame.loc[:1, "feasible"].any()
+
+
+def test_multi_objective_constraints_pareto(tmp_path: Path) -> None:
+    """unit: two objectives and a constraint through optuna's constraint API; the summary
+    front is feasible and non-dominated."""
+    body = tiny(tmp_path, trials=24, batch=6).read_text() + (
+        "[[search.objectives]]\nname = 'cost'\nexpr = 'log(shroud_stiffness)'\n"
+        "direction = 'minimize'\n[[search.constraints]]\nname = 'pos'\n"
+        "expr = '0.5 - shroud_position'\n")
+    path = tmp_path / "mo.toml"
+    path.write_text(body.replace('name = "tiny"', 'name = "mo"'))
+    summary = quiet_run(path, tmp_path / "r")
+    best = summary.best  # type: ignore[attr-defined]
+    assert len(best) >= 1 and best["feasible"].all() and (best["shroud_position"] >= 0.5).all()
+    frame = load(tmp_path / "r" / "mo")
+    ok = frame[frame["feasible"]]
+    vals = ok[["objective_resonance_margin", "objective_cost"]].to_numpy()
+    front = ok[pareto_mask(vals, [True, False])]
+    assert set(front["trial"]) == set(best["trial"])
+    trials = journal_trials(tmp_path / "r" / "mo", "mo")
+    assert all(set(t.constraints) == {"pos"} for t in trials)
+
+
+def test_pareto_mask() -> None:
+    """analytic: non-dominated points for mixed directions."""
+    v = np.array([[1.0, 1.0], [2.0, 2.0], [2.0, 1.0], [0.5, 0.5]])
+    assert list(pareto_mask(v, [True, False])) == [False, False, True, False]
+    assert list(pareto_mask(v, [False, False])) == [False, False, False, True]
+
+
+def test_plot_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: history, importances, slices, Pareto front and the best design's loci; the
+    figures do not break ``pd.read_parquet`` of the results directory."""
+    body = tiny(tmp_path, trials=12, batch=6).read_text() + (
+        "[[search.objectives]]\nname = 'cost'\nmetric = 'shroud_stiffness'\n"
+        "direction = 'minimize'\n")
+    path = tmp_path / "pl.toml"
+    path.write_text(body.replace('name = "tiny"', 'name = "pl"'))
+    quiet_run(path, tmp_path / "r")
+    assert plot_search(path, tmp_path / "r") == 0
+    names = {Path(p).name for p in capsys.readouterr().out.split()}
+    for want in ("pl-history.png", "pl-slices.png", "pl-pareto.png", "pl-best-set1-loci.png",
+                 "pl-best-campbell.png", "pl-best-margin.png"):
+        assert want in names
+        assert (tmp_path / "r" / "pl" / "_figures" / want).stat().st_size > 1000
+    assert len(pd.read_parquet(tmp_path / "r" / "pl")) == 12
+
+
+# ------------------------------------------------------------ processes, kill, Dask
+
+
+@pytest.mark.slow
+def test_parallel_processes_exact_budget(tmp_path: Path) -> None:
+    """property: three driver processes on one journal storage stop at exactly the budget
+    and every trial is in Parquet exactly once."""
+    path = tiny(tmp_path, trials=45, batch=3)
+    root = tmp_path / "r"
+    procs = [subprocess.Popen([sys.executable, "-m", "pipeline", "search", str(path),
+                               "--workers", "1", "--results", str(root), "--no-progress"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    outs = [p.communicate(timeout=180) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    ran = [int(o[0].split(";")[1].split()[0]) for o in outs]
+    assert sum(ran) == 45 and sum(r > 0 for r in ran) >= 2, ran
+    trials = journal_trials(root / "tiny", "tiny")
+    assert len(trials) == 45 and all(t.state.is_finished() for t in trials)
+    frame = load(root / "tiny")
+    assert list(frame["design_id"]) == list(range(45))
+    params = {tuple(sorted(t.params.items())) for t in trials}
+    assert len(params) == 45  # the drivers did not replay each other's draws
+
+
+@pytest.mark.slow
+def test_kill_and_resume(tmp_path: Path) -> None:
+    """property: SIGKILL mid-search, re-run the same command: the remaining budget runs,
+    interrupted trials are finished once, Parquet ends with one row per trial."""
+    path = tiny(tmp_path, trials=120, batch=4)
+    root = tmp_path / "r"
+    args = [sys.executable, "-m", "pipeline", "search", str(path), "--workers", "1",
+            "--results", str(root), "--no-progress"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while len(list((root / "tiny").glob("chunk-*.parquet"))) < 5:
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = journal_trials(root / "tiny", "tiny")
+    assert 0 < len(before) < 120
+    again = subprocess.run(args, capture_output=True, text=True, timeout=180)
+    assert again.returncode == 0, again.stderr
+    ran = int(again.stdout.split(";")[1].split()[0])
+    finished_before = sum(t.state.is_finished() for t in before)
+    assert 120 - len(before) <= ran <= 120 - finished_before
+    trials = journal_trials(root / "tiny", "tiny")
+    assert len(trials) == 120 and all(t.state.is_finished() for t in trials)
+    assert list(load(root / "tiny")["design_id"]) == list(range(120))
+
+
+@pytest.mark.slow
+def test_dask_local_cluster(tmp_path: Path) -> None:
+    """unit: batches on a two-process local Dask cluster (no lost or duplicated trials)."""
+    path = tiny(tmp_path, trials=24, batch=3)
+    proc = cli("search", str(path), "--workers", "2", "--results", str(tmp_path / "r"),
+               "--no-progress", timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    assert "24 trials (24 complete" in proc.stdout
+    frame = load(tmp_path / "r" / "tiny")
+    assert list(frame["design_id"]) == list(range(24))
+    assert len(journal_trials(tmp_path / "r" / "tiny", "tiny")) == 24
