@@ -227,19 +227,20 @@ def _solve_many(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pipeline.scheduling import run_study
+    from pipeline.scheduling import RunError, run_study
     from pipeline.storage import StorageError
     from pipeline.studies import StudyError, load_study
 
     try:
         study = load_study(args.study)
-        kwargs: dict[str, Any] = {"scheduler": args.scheduler, "workers": args.workers,
-                                  "progress": not args.no_progress}
-        if args.results is not None:
-            kwargs["results_root"] = args.results
-        run_study(study, **kwargs)
+        summary = run_study(study, scheduler=args.scheduler, workers=args.workers,
+                            progress=not args.no_progress, results_root=args.results)
     except (StudyError, StorageError) as exc:
         raise UsageError(str(exc)) from None
+    except RunError as exc:  # the cluster, not the input: no traceback, status 1
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(summary)
     return 0
 
 

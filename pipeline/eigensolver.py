@@ -227,8 +227,9 @@ def _concat_spectra(
     offsets = np.concatenate([[0], np.cumsum(counts)])
     axial_offsets = np.concatenate([[0], np.cumsum(axial_counts)])
     total = int(offsets[-1])
-    out = {"eigenvalue": np.empty(total), "harmonic": np.empty(total, dtype=np.int64),
-           "set": np.empty(total, dtype=np.int64)}
+    out: dict[str, np.ndarray] = {"eigenvalue": np.empty(total),
+                                  "harmonic": np.empty(total, dtype=np.int64),
+                                  "set": np.empty(total, dtype=np.int64)}
     axial_frequency = np.empty(int(axial_offsets[-1]))
     stable = np.ones(n_designs, dtype=bool)
     overlap = np.zeros(n_designs, dtype=bool)

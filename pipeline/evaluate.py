@@ -6,16 +6,17 @@ Dask worker and a batch of optuna trials all call :func:`evaluate_frame`.
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 
-from pipeline.eigensolver import solve
+from pipeline.eigensolver import Spectra, solve
 from pipeline.metrics import MetricOptions, design_metrics
-from pipeline.parameters import PARAMETER_NAMES, designs_from_frame
+from pipeline.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
 
 
 def evaluate_frame(
     frame: pd.DataFrame, options: MetricOptions | None = None, *, method: str = "cyclic",
-    quadrature_order: int | None = None,
+    quadrature_order: int | None = None, mode_shapes: bool = False,
 ) -> pd.DataFrame:
     """Solve every design (row) of ``frame`` and return its input columns plus results.
 
@@ -25,12 +26,17 @@ def evaluate_frame(
         other columns (ids, labels) are passed through unchanged
     options : what to store and measure (sets, cluster tolerance, engine orders)
     method : "cyclic" or "dense"
+    quadrature_order : Gauss points for the blade integrals (default: resolved)
+    mode_shapes : also store, per stored mode, its blade-level nodal diameter
+        (``mode_nodal_diameter``) and the tip displacement of every blade
+        (``mode_tip_shapes``, float32)
 
     Returns
     -------
     DataFrame with the same index and row order: every parameter column (defaults filled
     in, ``blades_per_packet`` derived), the passed-through columns, then the metrics of
-    :func:`pipeline.metrics.design_metrics` (``frequencies`` list column included).
+    :func:`pipeline.metrics.design_metrics` (``frequencies`` list column included) and
+    ``axial_frequencies`` (empty unless ``coupling = "stretch"``).
 
     Raises
     ------
@@ -39,13 +45,32 @@ def evaluate_frame(
     """
     options = options or MetricOptions()
     designs = designs_from_frame(frame)
-    spectra = solve(designs, method=method, quadrature_order=quadrature_order)
+    spectra = solve(designs, method=method, mode_shapes=mode_shapes,
+                    quadrature_order=quadrature_order)
     params = designs.to_frame()
     params.index = frame.index
     extra = frame[[c for c in frame.columns
                    if c not in PARAMETER_NAMES and c != "blades_per_packet"]]
     metrics = design_metrics(spectra, designs, options)
-    # axial frequencies of stretch-coupled designs, apart from the bending metrics
-    metrics["axial_frequencies"] = [spectra.axial(i) for i in range(len(designs))]
     metrics.index = frame.index
+    # axial frequencies of stretch-coupled designs, apart from the bending metrics
+    metrics["axial_frequencies"] = pd.Series(
+        [spectra.axial(i) for i in range(len(designs))], index=frame.index, dtype=object)
+    if mode_shapes:
+        nodal, tips = stored_mode_shapes(spectra, designs, options.n_sets)
+        metrics["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)
+        metrics["mode_tip_shapes"] = pd.Series(tips, index=frame.index, dtype=object)
     return pd.concat([extra, params, metrics], axis=1)
+
+
+def stored_mode_shapes(
+    spectra: Spectra, designs: DesignBatch, n_sets: int
+) -> tuple[list[np.ndarray], list[list[np.ndarray]]]:
+    """Nodal diameters (N_s,) and tip shapes (N_s rows of n) of the stored sets' modes."""
+    nodal, shapes = [], []
+    for i in range(len(designs)):
+        d = spectra.design(i)
+        keep = np.asarray(d["set"]) <= n_sets
+        nodal.append(np.asarray(d["nodal_diameter"])[keep])
+        shapes.append(list(np.asarray(d["tip_shapes"])[keep].astype(np.float32)))
+    return nodal, shapes

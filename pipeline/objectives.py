@@ -22,9 +22,11 @@ import ast
 import difflib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
 from pipeline.metrics import LIST_SET_METRICS, metric_columns
 from pipeline.parameters import PARAMETER_NAMES
@@ -135,7 +137,7 @@ class Expression:
         """True when the expression is a bare column name."""
         return isinstance(self._tree.body, ast.Name)
 
-    def evaluate(self, columns: Mapping[str, npt.ArrayLike], size: int | None = None
+    def evaluate(self, columns: Mapping[str, Any] | pd.DataFrame, size: int | None = None
                  ) -> FloatArray:
         """Value for every row.
 
@@ -313,6 +315,7 @@ class _Evaluator:
 
     def visit(self, node: ast.expr) -> FloatArray | float:
         if isinstance(node, ast.Constant):
+            assert isinstance(node.value, (int, float))
             return float(node.value)
         if isinstance(node, ast.Name):
             return self.arrays[node.id]

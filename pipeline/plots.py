@@ -23,6 +23,9 @@ import pandas as pd
 from pipeline.metrics import cluster_labels
 from pipeline.parameters import PARAMETER_NAMES
 
+PLOTS_DIR = "_plots"
+"""Figures go to results/<study>/_plots/ (ignored by Parquet readers)."""
+
 SYMBOLS = {
     "n_blades": "n", "n_packets": "n_p", "speed": "γ", "hub_radius": "δ",
     "thickness_taper": "α", "width_taper": "β", "disc_stiffness": "β_D",
@@ -101,12 +104,12 @@ def crossings(
     list of (speed, frequency) crossing points, linearly interpolated
     """
     g = freq - order * speed
-    out = []
+    out = [(float(speed[i]), float(freq[i])) for i in np.flatnonzero(g == 0)]
     for i in np.flatnonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0):
         t = g[i] / (g[i] - g[i + 1])
         sx = speed[i] + t * (speed[i + 1] - speed[i])
         out.append((float(sx), float(order * sx)))
-    return out
+    return sorted(out)
 
 
 def campbell_figure(frame: pd.DataFrame, title: str, path: Path, orders: int = 8) -> Path:
@@ -194,6 +197,8 @@ def plot_main(args: argparse.Namespace) -> int:
     else:
         results, name = target, target.name
     frame = load(results)
-    for path in study_figures(frame, name, results):
+    # a sub-directory starting with "_" is skipped by Parquet dataset readers, so
+    # pd.read_parquet(results) keeps working with the figures next to the data
+    for path in study_figures(frame, name, results / PLOTS_DIR):
         print(path)
     return 0

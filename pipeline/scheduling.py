@@ -87,41 +87,9 @@ def evaluate_chunk(study: Study, index: int, frame: pd.DataFrame | None = None
     from pipeline.evaluate import evaluate_frame
 
     designs = study.chunk(index) if frame is None else frame
-    if study.mode_shapes:
-        return _evaluate_with_shapes(designs, study)
     return evaluate_frame(designs, study.options, method=study.method,
-                          quadrature_order=study.quadrature_order)
-
-
-def _evaluate_with_shapes(frame: pd.DataFrame, study: Study) -> pd.DataFrame:
-    """As :func:`evaluate_frame`, plus per stored mode its blade-level nodal diameter and
-    the tip displacement of every blade (``mode_nodal_diameter``, ``mode_tip_shapes``)."""
-    import numpy as np
-
-    from pipeline.eigensolver import solve
-    from pipeline.metrics import design_metrics
-    from pipeline.parameters import PARAMETER_NAMES, designs_from_frame
-
-    designs = designs_from_frame(frame)
-    spectra = solve(designs, method=study.method, mode_shapes=True,
-                    quadrature_order=study.quadrature_order)
-    params = designs.to_frame()
-    params.index = frame.index
-    extra = frame[[c for c in frame.columns
-                   if c not in PARAMETER_NAMES and c != "blades_per_packet"]]
-    metrics = design_metrics(spectra, designs, study.options)
-    metrics.index = frame.index
-    nodal, shapes = [], []
-    for i in range(len(designs)):
-        d = spectra.design(i)
-        keep = np.asarray(d["set"]) <= study.options.n_sets
-        nodal.append(np.asarray(d["nodal_diameter"])[keep])
-        tips = np.asarray(d["tip_shapes"])[keep].astype(np.float32)
-        shapes.append(list(tips))
-    out = pd.concat([extra, params, metrics], axis=1)
-    out["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)
-    out["mode_tip_shapes"] = pd.Series(shapes, index=frame.index, dtype=object)
-    return out
+                          quadrature_order=study.quadrature_order,
+                          mode_shapes=study.mode_shapes)
 
 
 def compute_chunk(study: Study, index: int, directory: str,
@@ -180,10 +148,16 @@ def _declared_types(schema: pa.Schema, n_sets: int) -> pa.Schema:
     from pipeline import metrics
 
     declared = getattr(metrics, "metric_schema", None)
-    if declared is None:
-        return schema
-    types = {f.name: f.type for f in declared(n_sets)}
-    return pa.schema([pa.field(f.name, types.get(f.name, f.type)) for f in schema])
+    types = {} if declared is None else {f.name: f.type for f in declared(n_sets)}
+
+    def widen(t: pa.DataType) -> pa.DataType:
+        # a list column empty in every probed row (e.g. axial frequencies of bending-only
+        # designs) is inferred as list<null>: every list column here is numeric
+        if pa.types.is_list(t) and pa.types.is_null(t.value_type):
+            return pa.list_(pa.float64())
+        return t
+
+    return pa.schema([pa.field(f.name, types.get(f.name, widen(f.type))) for f in schema])
 
 
 # ----------------------------------------------------------------------------- summary

@@ -127,6 +127,10 @@ METHODS = ("cyclic", "dense")
 DERIVED = "blades_per_packet"
 SEARCH_PARAMETERS: tuple[str, ...] = (*PARAMETER_NAMES, DERIVED)
 INT_PARAMETERS = frozenset({"n_blades", "n_packets", "n_modes", DERIVED})
+OPERATING_MARGIN = "operating_margin"
+"""Extra objective column with operating speeds: the resonance margin, 0 at a speed next
+to an engine-order crossing between samples (see :func:`operating_margin`)."""
+
 LABEL_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 
 TRIAL_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
@@ -534,6 +538,8 @@ class _Parser:
         self.check_template(space, fixed, derive, explicit, speeds)
 
         names = expression_names(options.n_sets)
+        if speeds is not None and len(speeds) > 1:
+            names = names | {OPERATING_MARGIN}
         objectives = self.objectives(s.get("objectives"), names)
         constraints = self.constraints(s.get("constraints", []), names)
         trials = self.integer("search.trials", s.get("trials", DEFAULT_TRIALS), 1)
@@ -877,9 +883,14 @@ class _Parser:
             make_designs(**row)
         except DesignError as exc:
             f = exc.field
-            key = (f"search.space.{f}" if any(p.name == f for p in space)
-                   else f"parameters.{f}" if f in explicit else "parameters")
-            raise self.fail(key, exc.value, f"the design {row} is invalid: {exc}") from None
+            if any(p.name == f for p in space):
+                key, what = f"search.space.{f}", f"the search space's first value {f}"
+            else:
+                key = f"parameters.{f}"
+                what = f"{f}" if f in explicit else f"the default {f}"
+            raise self.fail(key, exc.value, f"{what} = {exc.value!r} makes an invalid design:"
+                            f" must be {exc.allowed} (set parameters.{f} or search it)"
+                            ) from None
 
     # -- objectives, constraints ---------------------------------------------------
 
@@ -1175,30 +1186,56 @@ def _design_row(fixed: Mapping[str, Any], params: Mapping[str, Any], derive: str
     return {k: v for k, v in row.items() if v is not None}
 
 
+_SCHEMAS: dict[str, pa.Schema] = {}
+
+
 def result_schema(search: SearchStudy) -> pa.Schema:
     """Arrow schema of a search's Parquet rows (one row per trial).
 
-    ``design_id`` (= trial number), ``trial``, the design parameters and
-    ``blades_per_packet``, every metric column of a grid study
-    (:func:`pipeline.metrics.metric_schema`), then ``trial_state`` (COMPLETE / FAIL),
+    ``design_id`` (= trial number), ``trial``, then exactly the columns of a grid study's
+    rows (what :func:`pipeline.evaluate.evaluate_frame` returns: the design parameters,
+    ``blades_per_packet`` and every metric; probed once on the space's first design, so
+    that new model columns follow automatically), then ``trial_state`` (COMPLETE / FAIL),
     ``objective_<name>`` per objective, ``constraint_<name>`` per constraint,
     ``feasible``, ``penalised``, ``fail_reason`` and ``operating_points``.
     """
+    cached = _SCHEMAS.get(search.definition_hash)
+    if cached is not None:
+        return cached
+    declared = metric_schema(search.options.n_sets)
     fields = [pa.field("design_id", pa.int64()), pa.field("trial", pa.int64())]
-    for name in (*PARAMETER_NAMES[:2], DERIVED, *PARAMETER_NAMES[2:]):
-        f = FIELD_BY_NAME.get(name)
-        if name == DERIVED or (f is not None and f.kind == "int"):
-            fields.append(pa.field(name, pa.int64()))
-        elif f is not None and f.kind == "str":
-            fields.append(pa.field(name, pa.large_string()))
-        else:
-            fields.append(pa.field(name, pa.float64()))
-    fields.extend(metric_schema(search.options.n_sets))
+    try:
+        from pipeline.evaluate import evaluate_frame
+
+        params = {p.name: (p.candidates() or [p.low])[0] for p in search.space}
+        frame = design_frame(search, [(0, params)]).iloc[:1].drop(columns=["_point"])
+        out = evaluate_frame(frame, search.options, method=search.method,
+                             quadrature_order=search.quadrature_order)
+        probed = pa.Table.from_pandas(out, preserve_index=False).schema
+        for f in probed:
+            if f.name == "design_id":
+                continue
+            kind = declared.field(f.name).type if f.name in declared.names else f.type
+            fields.append(pa.field(f.name, pa.float64() if pa.types.is_null(kind) else kind))
+    except Exception:  # fall back to the declared columns (and say nothing: best effort)
+        for name in (*PARAMETER_NAMES[:2], DERIVED, *PARAMETER_NAMES[2:]):
+            f = FIELD_BY_NAME.get(name)
+            if name == DERIVED or (f is not None and f.kind == "int"):
+                fields.append(pa.field(name, pa.int64()))
+            elif f is not None and f.kind == "str":
+                fields.append(pa.field(name, pa.large_string()))
+            else:
+                fields.append(pa.field(name, pa.float64()))
+        fields.extend(declared)
+    if search.speeds is not None and len(search.speeds) > 1:
+        fields.append(pa.field(OPERATING_MARGIN, pa.float64()))
     fields.append(pa.field("trial_state", pa.large_string()))
     fields.extend(pa.field(f"objective_{o.name}", pa.float64()) for o in search.objectives)
     fields.extend(pa.field(f"constraint_{c.name}", pa.float64()) for c in search.constraints)
     fields.extend(pa.field(n, t) for n, t in TRIAL_COLUMNS if n != "trial_state")
-    return pa.schema(fields)
+    schema = pa.schema(fields)
+    _SCHEMAS[search.definition_hash] = schema
+    return schema
 
 
 def design_frame(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str, Any]]]
@@ -1234,12 +1271,45 @@ def _evaluate(search: SearchStudy, frame: pd.DataFrame) -> tuple[pd.DataFrame | 
     except Exception:  # isolate the failing trial(s) below
         pass
     parts, errors = [], {}
-    for number, sub in frame.groupby("design_id", sort=False):
+    for _, sub in frame.groupby("design_id", sort=False):
         try:
             parts.append(evaluate_frame(sub, search.options, **kwargs))
         except Exception as exc:  # a failed design is a failed trial, never a crash
-            errors[int(number)] = f"{type(exc).__name__}: {exc}"
+            errors[int(sub["design_id"].iloc[0])] = f"{type(exc).__name__}: {exc}"
     return (pd.concat(parts) if parts else None), errors
+
+
+def operating_margin(out: pd.DataFrame, n_trials: int, n_points: int, orders: int
+                     ) -> np.ndarray:
+    """``resonance_margin`` per row, but 0 where a locus crosses an engine order between
+    this operating speed and a neighbouring one.
+
+    ``out`` holds ``n_trials`` blocks of ``n_points`` rows (speeds ascending within a
+    block, as :func:`design_frame` builds them). The stored frequencies of a row, sorted,
+    give continuous rank curves f_j(γ); if f_j - k·γ changes sign between two consecutive
+    speeds, some locus meets the order-k line in between, where the margin is 0, though
+    both samples may show a comfortable margin.
+    """
+    margin = out["resonance_margin"].to_numpy(dtype=float).reshape(n_trials, n_points).copy()
+    speed = out["speed"].to_numpy(dtype=float).reshape(n_trials, n_points)
+    order = np.argsort(speed, axis=1)
+    freqs = out["frequencies"].to_numpy()
+    k = np.arange(1, orders + 1, dtype=float)
+    for t in range(n_trials):
+        rows = [np.sort(np.asarray(freqs[t * n_points + i], dtype=float)) for i in order[t]]
+        width = min(len(r) for r in rows)
+        if width == 0:
+            continue
+        f = np.stack([r[:width] for r in rows])  # (P, S), speeds ascending
+        g = f[:, :, None] - k[None, None, :] * speed[t, order[t]][:, None, None]
+        valid = (f[:-1] > 0) & (f[1:] > 0)
+        cross = (np.sign(g[:-1]) != np.sign(g[1:])) & valid[:, :, None]
+        hit = cross.any(axis=(1, 2))  # (P-1,): a crossing between point i and i+1
+        zero = np.zeros(n_points, dtype=bool)
+        zero[:-1] |= hit
+        zero[1:] |= hit
+        margin[t, order[t][zero]] = 0.0
+    return margin.reshape(-1)
 
 
 def _aggregate(values: np.ndarray, how: str, maximize: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -1285,6 +1355,9 @@ def evaluate_trials(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str
     governing: dict[int, int] = {}
     if out is not None and ok:
         out = out.reset_index(drop=True)
+        if P > 1:
+            out[OPERATING_MARGIN] = operating_margin(out, len(ok), P,
+                                                     search.options.resonance_orders)
         speeds = out["speed"].to_numpy(dtype=float).reshape(len(ok), P)
         stable = out["stable"].to_numpy(dtype=bool).reshape(len(ok), P)
         n_unstable = out["n_unstable"].to_numpy().reshape(len(ok), P)
@@ -1309,14 +1382,17 @@ def evaluate_trials(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str
                 reason = (f"unstable at speed {speeds[t, point]:g}: "
                           f"{int(n_unstable[t, point])} mode(s) with ω² < 0")
             else:
-                for kind, items, raw in (("objective", search.objectives, obj_raw),
-                                         ("constraint", search.constraints, con_raw)):
-                    for item, v in zip(items, raw, strict=True):
-                        nonfinite = np.flatnonzero(~np.isfinite(v[t]))
-                        if nonfinite.size and not reason:
-                            point = int(nonfinite[0])
-                            reason = (f"{kind} {item.name} = {item.expression.text} is "
-                                      f"{v[t, point]} at speed {speeds[t, point]:g}")
+                labelled: list[tuple[str, str, str, np.ndarray]] = [
+                    *(("objective", o.name, o.expression.text, v)
+                      for o, v in zip(search.objectives, obj_raw, strict=True)),
+                    *(("constraint", c.name, c.expression.text, v)
+                      for c, v in zip(search.constraints, con_raw, strict=True))]
+                for kind, label, text, v in labelled:
+                    nonfinite = np.flatnonzero(~np.isfinite(v[t]))
+                    if nonfinite.size and not reason:
+                        point = int(nonfinite[0])
+                        reason = (f"{kind} {label} = {text} is {v[t, point]} at speed "
+                                  f"{speeds[t, point]:g}")
             governing[number] = t * P + point
             records[number] = {
                 "reason": reason,
@@ -1331,9 +1407,10 @@ def evaluate_trials(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str
     for number in numbers:
         rec = records[number]
         if number in governing and out is not None:
-            row: dict[str, Any] = out.iloc[governing[number]].to_dict()
+            row: dict[str, Any] = {str(k): v for k, v in
+                                   out.iloc[governing[number]].to_dict().items()}
         else:
-            row = {k: v for k, v in design_rows.loc[number].to_dict().items()
+            row = {str(k): v for k, v in design_rows.loc[number].to_dict().items()
                    if not (isinstance(v, float) and math.isnan(v))}
             with contextlib.suppress(Exception):
                 row[DERIVED] = int(row["n_blades"]) // int(row["n_packets"])
@@ -1343,9 +1420,11 @@ def evaluate_trials(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str
         reason = rec["reason"]
         failed = bool(reason)
         penalise = failed and search.on_failure == "penalise"
+        values: list[float | None]
+        cons: list[float | None]
         if failed and not penalise:
-            values: list[float | None] = [None] * len(search.objectives)
-            cons: list[float | None] = [None] * len(search.constraints)
+            values = [None] * len(search.objectives)
+            cons = [None] * len(search.constraints)
         elif penalise:
             assert search.penalty is not None
             values = list(search.penalty)
@@ -1353,12 +1432,12 @@ def evaluate_trials(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str
         else:
             values = list(rec["values"])
             cons = list(rec["constraints"])
-        for o, v in zip(search.objectives, values, strict=True):
-            row[f"objective_{o.name}"] = v
-        for c, v in zip(search.constraints, cons, strict=True):
-            row[f"constraint_{c.name}"] = v
+        for o, val in zip(search.objectives, values, strict=True):
+            row[f"objective_{o.name}"] = val
+        for c, val in zip(search.constraints, cons, strict=True):
+            row[f"constraint_{c.name}"] = val
         row["trial_state"] = "FAIL" if failed and not penalise else "COMPLETE"
-        row["feasible"] = (not failed) and all(v is not None and v <= 0.0 for v in cons)
+        row["feasible"] = (not failed) and all(x is not None and x <= 0.0 for x in cons)
         row["penalised"] = penalise
         row["fail_reason"] = reason
         row["operating_points"] = P
@@ -1545,11 +1624,22 @@ def open_storage(url: str | None, directory: Path) -> Any:
     return optuna.storages.RDBStorage(url)
 
 
-def _clear_stale_journal_lock(directory: Path) -> None:
-    """Remove a journal lock left by a killed process (only when no driver is alive)."""
+def _clear_stale_journal_lock(directory: Path, hold: float = 1.0) -> None:
+    """Remove the journal's lock file left by a killed driver (call when none is alive).
+
+    optuna's symlink lock is held only while one log line is appended (milliseconds); a
+    killed holder leaves it behind and every later writer would wait its 30 s grace
+    period. A lock that is still the same file after ``hold`` seconds is stale (another
+    reader of the journal, e.g. optuna-dashboard, would have released it by then).
+    """
     lock = directory / (JOURNAL + ".lock")
     with contextlib.suppress(OSError):
-        if os.path.lexists(lock) and time.time() - os.lstat(lock).st_mtime > 2.0:
+        if not os.path.lexists(lock):
+            return
+        before = os.lstat(lock)
+        time.sleep(max(0.0, hold - (time.time() - before.st_mtime)))
+        after = os.lstat(lock)
+        if (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns):
             lock.unlink()
 
 
@@ -1846,8 +1936,9 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     search : from :func:`load_search`
     trials : total trial budget (default: the file's ``trials``); trials of earlier runs,
         any state, count towards it
-    storage : optuna storage URL (default: the journal file ``results/<name>/_optuna.journal``;
-        see :func:`open_storage`)
+    storage : optuna storage URL (default: the one recorded by the first run if it has no
+        password, else the journal file ``results/<name>/_optuna.journal``; see
+        :func:`open_storage`)
     scheduler : Dask scheduler address (default ``$DASK_SCHEDULER_ADDRESS``)
     workers : local cluster processes (default: all cores); ``1`` evaluates in this
         process without Dask (a sequential, reproducible run)
@@ -1879,6 +1970,11 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     out = sys.stdout if out is None else out
     directory = results_dir(search, results_root)  # type: ignore[arg-type]
     ensure_directory(directory)
+    if storage is None:  # a re-run without --storage uses the storage of the first run
+        recorded = (_read_json(directory / MANIFEST) or {}).get("storage")
+        if isinstance(recorded, str) and recorded != _storage_label(None, directory) \
+                and "***" not in recorded and recorded != ":memory:":
+            storage = recorded
     label = _storage_label(storage, directory)
     verbosity = optuna.logging.get_verbosity()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -1894,7 +1990,8 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
                     _clear_stale_journal_lock(directory)
             store = open_storage(storage, directory)
             study = optuna.create_study(study_name=search.name, storage=store,
-                                        directions=search.directions, load_if_exists=True)
+                                        directions=search.directions,  # type: ignore[arg-type]
+                                        load_if_exists=True)
             _check_study(search, study)
             existing = study.get_trials(deepcopy=False)
             if not existing and not study.user_attrs.get("enqueued"):
@@ -2153,11 +2250,17 @@ def _loop(search: SearchStudy, study: Any, directory: Path, driver: _Driver,
 
 def _repair_missing_rows(search: SearchStudy, study: Any, directory: Path,
                          names: Sequence[str]) -> None:
-    """Write rows for finished trials that have none (e.g. deleted chunk files)."""
+    """Write rows for finished trials that have none (e.g. deleted chunk files).
+
+    The finished trials are listed *before* the rows are read: a trial is told only after
+    its row is on disk, so every trial finished at the first moment has its row visible at
+    the second, and a batch that another driver tells in between is not mistaken for a
+    missing one (and written twice).
+    """
+    finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
     stored = stored_trials(directory, ["design_id"])
     have = set(stored["design_id"].astype(int)) if not stored.empty else set()
-    missing = [t for t in study.get_trials(deepcopy=False)
-               if t.state.is_finished() and t.number not in have]
+    missing = [t for t in finished if t.number not in have]
     items = [(t.number, p) for t in missing if (p := _trial_params(t, names)) is not None]
     for i in range(0, len(items), 256):
         write_trials(search, evaluate_trials(search, items[i:i + 256]), directory)
@@ -2295,6 +2398,7 @@ __all__ = [
     "Constraint", "Objective", "ParamSpec", "SearchError", "SearchStudy", "SearchSummary",
     "best_rows", "build_sampler", "default_batch_size", "design_frame", "evaluate_trials",
     "failed_trials", "is_search_file", "is_search_results", "load_search", "open_storage",
+    "operating_margin",
     "pareto_mask", "parse_search", "plot_search", "resolve_sampler", "result_schema",
     "run_search", "search_main", "stored_trials", "summarize", "write_trials",
 ]

@@ -21,7 +21,7 @@ trial rows):
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -118,7 +118,7 @@ def memory_study(search: SearchStudy, frame: pd.DataFrame) -> Any:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(directions=search.directions)
+    study = optuna.create_study(directions=search.directions)  # type: ignore[arg-type]
     dists = search.distributions
     trials = []
     for _, row in frame[_good(frame)].iterrows():
@@ -133,6 +133,15 @@ def memory_study(search: SearchStudy, frame: pd.DataFrame) -> Any:
             continue
     study.add_trials(trials)
     return study
+
+
+def _target(i: int) -> Callable[[Any], float]:
+    """Importance target: the i-th objective value of a trial."""
+
+    def value(trial: Any) -> float:
+        return float(trial.values[i])
+
+    return value
 
 
 def _py(v: Any) -> Any:
@@ -153,9 +162,10 @@ def importance_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> P
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
+                target = _target(i) if len(search.objectives) > 1 else None
                 imp = optuna.importance.get_param_importances(
                     study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(),
-                    target=(lambda t, i=i: t.values[i]) if len(search.objectives) > 1 else None)
+                    target=target)
         except (ValueError, RuntimeError, ZeroDivisionError):
             continue
         results.append((o.name, dict(imp)))

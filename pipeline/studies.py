@@ -38,6 +38,7 @@ from pipeline.parameters import (
     DEFAULT_BASIS,
     DEFAULT_N_MODES,
     FIELD_BY_NAME,
+    FIELDS,
     PARAMETER_NAMES,
     DesignError,
     make_designs,
@@ -56,8 +57,8 @@ POLICIES: tuple[str, ...] = ("reject", "skip")
 SAMPLE_METHODS: tuple[str, ...] = ("random", "sobol", "lhs")
 DERIVED = "blades_per_packet"
 STUDY_PARAMETERS: tuple[str, ...] = (*PARAMETER_NAMES, DERIVED)
-INT_PARAMETERS = frozenset({"n_blades", "n_packets", "n_modes", DERIVED})
-STR_PARAMETERS = frozenset({"basis"})
+INT_PARAMETERS = frozenset({f.name for f in FIELDS if f.kind == "int"} | {DERIVED})
+STR_PARAMETERS = frozenset(f.name for f in FIELDS if f.kind == "str")
 
 TOP_KEYS = ("name", "description", "chunk_size", "indivisible", "parameters", "zip",
             "sample", "model", "store", "search")
@@ -314,7 +315,8 @@ class Study:
             col = values[name][keep]
             data[name] = col.astype(object if name in STR_PARAMETERS else col.dtype)
         frame = pd.DataFrame(data)
-        frame["basis"] = frame["basis"].astype(str)
+        for name in STR_PARAMETERS:
+            frame[name] = frame[name].astype(str)
         return frame
 
     def _decode(self, ids: IntArray, wanted: Iterable[str]) -> dict[str, np.ndarray]:

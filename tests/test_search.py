@@ -28,6 +28,7 @@ from pipeline.search import (
     evaluate_trials,
     load_search,
     open_storage,
+    operating_margin,
     pareto_mask,
     parse_search,
     plot_search,
@@ -123,7 +124,7 @@ def test_expression_rejects_unsafe_or_unknown(text: str, tmp_path: Path,
 
 def test_expression_unknown_name_suggests() -> None:
     """unit: the message names the unknown column and the closest known one."""
-    with pytest.raises(ExpressionError, match="resonance_margn.*did you mean 'resonance_margin'"):
+    with pytest.raises(ExpressionError, match=r"resonance_margn.*did you mean 'resonance_margin'"):
         parse_expression("resonance_margn", expression_names(3))
 
 
@@ -189,7 +190,9 @@ def test_bad_search_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[s
                                  body: str, key: str, shown: str) -> None:
     """unit: exit 2, one message naming the file, the key and the value; nothing written."""
     path = tmp_path / "bad.toml"
-    path.write_text(BASE.format(name="bad") + body)
+    base = BASE if "n_packets =" in body else BASE.replace("n_blades = 12",
+                                                           "n_blades = 12\nn_packets = 4")
+    path.write_text(base.format(name="bad") + body)
     root = tmp_path / "results"
     assert main(["search", str(path), "--workers", "1", "--results", str(root)]) == 2
     err = capsys.readouterr().err
@@ -203,6 +206,11 @@ def test_bad_search_file_other_kinds(tmp_path: Path) -> None:
         "[search\n": "<toml>",
         "[parameters]\nshroud_position = [0.5, 1.0]\n[search]\n": "parameters.shroud_position",
         "[[zip]]\nspeed = [1, 2]\n[search]\n": "zip",
+        "[search]\n[search.space]\nshroud_position = [0.5, 1.0]\n[[search.objectives]]\n"
+        "metric = 'resonance_margin'\ndirection = 'max'\n": "search.objectives[0].direction",
+        "[search]\n[search.space]\nshroud_position = [0.5, 1.0]\n[[search.objectives]]\n"
+        "metric = 'set1_min'\ndirection = 'minimize'\n[parameters]\nn_blades = 12\n":
+        "parameters.n_packets",
     }
     for body, key in cases.items():
         with pytest.raises(SearchError) as info:
@@ -244,7 +252,7 @@ def test_finds_known_optimum_of_small_grid(tmp_path: Path) -> None:
     interior value) is computed here by evaluating the whole grid; it is unique (the runner
     up is 0.2 % lower). Offline, seeds 0-7 all found it within 50 trials.
     """
-    search = parse_search(OPT.format(name="opt"), path=tmp_path / "opt.toml")
+    search = parse_search(OPT.replace("{name}", "opt"), path=tmp_path / "opt.toml")
     grid = [dict(zip(("n_packets", "shroud_position", "thickness_taper"), v, strict=True))
             for v in itertools.product(search.space[0].choices, [0.25, 0.5, 0.75, 1.0],
                                        [round(0.1 * i, 10) for i in range(7)])]
@@ -289,6 +297,22 @@ def test_operating_points_take_the_worst(tmp_path: Path) -> None:
     assert row["operating_points"] == 3 and row["trial_state"] == "COMPLETE"
 
 
+def test_operating_margin_sees_crossings_between_speeds(tmp_path: Path) -> None:
+    """analytic: f = 3 at speeds 1 and 2 has margins 1/3 (k = 2, 4) and 1/3 (k = 1, 2) at
+    the samples, but the 2E line passes f = 3 at speed 1.5: operating_margin is 0."""
+    out = pd.DataFrame({"resonance_margin": [1 / 3, 1 / 3], "speed": [1.0, 2.0],
+                        "frequencies": [np.array([3.0]), np.array([3.0])]})
+    np.testing.assert_allclose(operating_margin(out, 1, 2, 2), [0.0, 0.0])
+    np.testing.assert_allclose(operating_margin(out, 1, 2, 1), [1 / 3, 1 / 3])
+    path = tiny(tmp_path, name="om")
+    path.write_text(path.read_text().replace('metric = "resonance_margin"',
+                                             'metric = "operating_margin"'))
+    search = load_search(path)
+    row = evaluate_trials(search, [(0, {"n_packets": 3, "shroud_position": 0.7,
+                                        "shroud_stiffness": 5.0})]).iloc[0]
+    assert row["objective_operating_margin"] <= row["resonance_margin"]
+
+
 def test_resume_runs_remaining_budget_and_enqueue_first(tmp_path: Path) -> None:
     """unit: re-running resumes (no new study), --trials raises the budget; enqueued
     designs are the first trials; Parquet has one row per trial in the grid schema."""
@@ -304,9 +328,24 @@ def test_resume_runs_remaining_budget_and_enqueue_first(tmp_path: Path) -> None:
     first = frame.iloc[0]
     assert (first["n_packets"], first["shroud_position"], first["shroud_stiffness"]) == (
         4, 1.0, 10.0)
-    grid_cols = evaluate_frame(pd.DataFrame({"n_blades": [12], "n_packets": [3]})).columns
+    grid_cols = evaluate_frame(pd.DataFrame({"n_blades": [12], "n_packets": [3]}),
+                               load_search(path).options).columns
     assert set(grid_cols) <= set(frame.columns)
     assert pd.read_parquet(tmp_path / "r" / "tiny").shape == frame.shape
+
+
+def test_missing_rows_are_rewritten(tmp_path: Path) -> None:
+    """unit: a finished trial whose Parquet file was lost gets its row back on re-run."""
+    path = tiny(tmp_path, trials=10, batch=5)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    before = load(root / "tiny")
+    sorted((root / "tiny").glob("chunk-*.parquet"))[1].unlink()
+    assert quiet_run(path, root).ran == 0  # type: ignore[attr-defined]
+    after = load(root / "tiny")
+    assert list(after["design_id"]) == list(range(10))
+    pd.testing.assert_series_equal(after["objective_resonance_margin"],
+                                   before["objective_resonance_margin"])
 
 
 def test_changed_definition_is_refused(tmp_path: Path) -> None:
@@ -381,7 +420,7 @@ def test_multi_objective_constraints_pareto(tmp_path: Path) -> None:
 def test_pareto_mask() -> None:
     """analytic: non-dominated points for mixed directions."""
     v = np.array([[1.0, 1.0], [2.0, 2.0], [2.0, 1.0], [0.5, 0.5]])
-    assert list(pareto_mask(v, [True, False])) == [False, False, True, False]
+    assert list(pareto_mask(v, [True, False])) == [False, False, True, True]
     assert list(pareto_mask(v, [False, False])) == [False, False, False, True]
 
 
@@ -410,7 +449,7 @@ def test_plot_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 def test_parallel_processes_exact_budget(tmp_path: Path) -> None:
     """property: three driver processes on one journal storage stop at exactly the budget
     and every trial is in Parquet exactly once."""
-    path = tiny(tmp_path, trials=45, batch=3)
+    path = tiny(tmp_path, trials=90, batch=2)
     root = tmp_path / "r"
     procs = [subprocess.Popen([sys.executable, "-m", "pipeline", "search", str(path),
                                "--workers", "1", "--results", str(root), "--no-progress"],
@@ -419,13 +458,13 @@ def test_parallel_processes_exact_budget(tmp_path: Path) -> None:
     outs = [p.communicate(timeout=180) for p in procs]
     assert all(p.returncode == 0 for p in procs), outs
     ran = [int(o[0].split(";")[1].split()[0]) for o in outs]
-    assert sum(ran) == 45 and sum(r > 0 for r in ran) >= 2, ran
+    assert sum(ran) == 90 and sum(r > 0 for r in ran) >= 2, ran
     trials = journal_trials(root / "tiny", "tiny")
-    assert len(trials) == 45 and all(t.state.is_finished() for t in trials)
+    assert len(trials) == 90 and all(t.state.is_finished() for t in trials)
     frame = load(root / "tiny")
-    assert list(frame["design_id"]) == list(range(45))
+    assert list(frame["design_id"]) == list(range(90))
     params = {tuple(sorted(t.params.items())) for t in trials}
-    assert len(params) == 45  # the drivers did not replay each other's draws
+    assert len(params) == 90  # the drivers did not replay each other's draws
 
 
 @pytest.mark.slow

@@ -1,0 +1,39 @@
+"""Figures from stored results (pipeline.plots)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.cli import main
+from pipeline.evaluate import evaluate_frame
+from pipeline.plots import PLOTS_DIR, crossings
+
+
+def test_crossings_of_engine_order_lines() -> None:
+    """analytic: a flat locus f = 6 meets the order-3 line 3γ at γ = 2, f = 6."""
+    speed = np.linspace(0.0, 4.0, 9)
+    pts = crossings(speed, np.full(9, 6.0), 3)
+    assert len(pts) == 1
+    np.testing.assert_allclose(pts[0], (2.0, 6.0))
+    assert crossings(speed, np.full(9, 100.0), 3) == []
+
+
+def test_plot_results_directory(tmp_path: Path) -> None:
+    """unit: `plot DIR` draws loci per set and a Campbell diagram per panel into
+    DIR/_plots, and the directory still reads as one Parquet dataset."""
+    frame = pd.DataFrame({"speed": np.repeat(np.linspace(0, 8, 9), 2),
+                          "shroud_stiffness": np.tile([10.0, 20.0], 9),
+                          "n_blades": 12, "n_packets": 3})
+    result = evaluate_frame(frame)
+    out = tmp_path / "fig"
+    out.mkdir()
+    result.to_parquet(out / "part-0.parquet")
+    assert main(["plot", str(out)]) == 0
+    pngs = sorted(p.name for p in (out / PLOTS_DIR).glob("*.png"))
+    assert pngs == ["fig-campbell-0.png", "fig-campbell-1.png", "fig-set1-loci.png",
+                    "fig-set2-loci.png", "fig-set3-loci.png"]
+    assert all((out / PLOTS_DIR / p).stat().st_size > 10_000 for p in pngs)
+    assert len(pd.read_parquet(out)) == len(frame)
