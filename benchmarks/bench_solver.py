@@ -86,11 +86,11 @@ def breakdown(count: int) -> None:
     k0 = packet_stiffness(system, 6)
     owner = np.repeat(np.arange(count), 3)
     theta = np.tile(2 * np.pi * np.arange(1, 4) / 8, count)
-    build = best_of(lambda: harmonic_real(k0[owner], system.disc[owner], theta))
-    r = harmonic_real(k0[owner], system.disc[owner], theta)
+    build = best_of(lambda: harmonic_real(k0, system.disc, owner, theta))
+    r = harmonic_real(k0, system.disc, owner, theta)
     eig = best_of(lambda: np.linalg.eigvalsh(r))
-    half = np.linalg.eigvalsh(r[:, :15, :15])  # noqa: F841  (warm)
-    eig_half = best_of(lambda: np.linalg.eigvalsh(r[: 4 * count // 3, :15, :15]))
+    halves = np.ascontiguousarray(r[: 4 * count // 3, :15, :15])
+    eig_half = best_of(lambda: np.linalg.eigvalsh(halves))
     rest = total - blades - white - build - eig - eig_half
     print(f"\nwhere the time goes ({count} designs, n=48, n_p=8, μ=5, total {total*1e3:.1f} ms, "
           f"{total / count * 1e6:.1f} µs/design):")

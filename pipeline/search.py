@@ -26,7 +26,7 @@ Results directory layout (``_``-prefixed names are ignored by Parquet readers)::
         _optuna.journal       default optuna storage (JournalStorage, file backend)
         _search.lock          flock taken to ask / recover trials
         _drivers/<token>.json live drivers and the trials they are running
-        _figures/*.png        ``python -m pipeline plot STUDY.toml``
+        _plots/*.png          ``python -m pipeline plot STUDY.toml``
         chunk-<first trial>-<id>.parquet  one file per evaluated batch
 """
 
@@ -87,7 +87,8 @@ MANIFEST = "_search.json"
 JOURNAL = "_optuna.journal"
 LOCK = "_search.lock"
 DRIVERS = "_drivers"
-FIGURES = "_figures"
+FIGURES = "_plots"
+"""Figure folder, the same as :data:`pipeline.plots.PLOTS_DIR` of grid studies."""
 
 DEFAULT_TRIALS = 100
 DEFAULT_SEED = 0
@@ -2351,7 +2352,7 @@ def search_main(args: Any) -> int:
 
 
 def plot_search(study: Any, results_root: str | Path | None = None) -> int:
-    """``python -m pipeline plot`` for a search: figures into ``results/<name>/_figures/``.
+    """``python -m pipeline plot`` for a search: figures into ``results/<name>/_plots/``.
 
     ``study`` is a :class:`SearchStudy`, a search-file path, a results directory of a
     search, or any object with a ``path`` attribute naming the search file (a

@@ -1,6 +1,6 @@
 """Figures of a search, drawn from its Parquet rows (no optuna storage needed).
 
-``python -m pipeline plot SEARCH.toml`` writes into ``results/<name>/_figures/`` (a
+``python -m pipeline plot SEARCH.toml`` writes into ``results/<name>/_plots/`` (a
 ``_``-prefixed folder, so that ``pd.read_parquet("results/<name>")`` still reads only the
 trial rows):
 

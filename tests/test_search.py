@@ -334,6 +334,27 @@ def test_resume_runs_remaining_budget_and_enqueue_first(tmp_path: Path) -> None:
     assert pd.read_parquet(tmp_path / "r" / "tiny").shape == frame.shape
 
 
+def test_recovers_trials_a_dead_driver_left_running(tmp_path: Path) -> None:
+    """unit: RUNNING trials owned by no live driver are finished once: from their Parquet
+    row when it was written before the crash, else by evaluating them."""
+    from pipeline.search import write_trials
+
+    path = tiny(tmp_path, trials=6, batch=3)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    search = load_search(path)
+    study = optuna.load_study(study_name="tiny", storage=open_storage(None, root / "tiny"))
+    orphans = [study.ask(search.distributions) for _ in range(3)]  # a driver that died
+    written = evaluate_trials(search, [(t.number, t.params) for t in orphans[:1]])
+    write_trials(search, written, root / "tiny")  # it had stored its first row
+    summary = quiet_run(path, root, trials=10)
+    assert summary.ran == 3  # type: ignore[attr-defined]  # two orphans + one new trial
+    trials = journal_trials(root / "tiny", "tiny")
+    assert len(trials) == 10 and all(t.state.is_finished() for t in trials)
+    assert trials[6].values[0] == pytest.approx(written["objective_resonance_margin"].iloc[0])
+    assert list(load(root / "tiny")["design_id"]) == list(range(10))
+
+
 def test_missing_rows_are_rewritten(tmp_path: Path) -> None:
     """unit: a finished trial whose Parquet file was lost gets its row back on re-run."""
     path = tiny(tmp_path, trials=10, batch=5)
@@ -438,7 +459,7 @@ def test_plot_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     for want in ("pl-history.png", "pl-slices.png", "pl-pareto.png", "pl-best-set1-loci.png",
                  "pl-best-campbell.png", "pl-best-margin.png"):
         assert want in names
-        assert (tmp_path / "r" / "pl" / "_figures" / want).stat().st_size > 1000
+        assert (tmp_path / "r" / "pl" / "_plots" / want).stat().st_size > 1000
     assert len(pd.read_parquet(tmp_path / "r" / "pl")) == 12
 
 
