@@ -20,6 +20,8 @@ import pandas as pd
 
 from pipeline import __version__
 from pipeline.parameters import BASES, COUPLINGS, FIELDS, DesignError
+from pipeline.storage import StorageError
+from pipeline.studies import StudyError
 
 EXIT_BAD_INPUT = 2
 
@@ -228,15 +230,16 @@ def _solve_many(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from pipeline.scheduling import RunError, run_study
-    from pipeline.storage import StorageError
-    from pipeline.studies import StudyError, load_study
+    from pipeline.search import is_search_file
+    from pipeline.studies import load_study
 
+    if is_search_file(args.study):
+        raise UsageError(f"{args.study} is a search study: use `python -m pipeline search "
+                         f"{args.study}`")
     try:
         study = load_study(args.study)
         summary = run_study(study, scheduler=args.scheduler, workers=args.workers,
                             progress=not args.no_progress, results_root=args.results)
-    except (StudyError, StorageError) as exc:
-        raise UsageError(str(exc)) from None
     except RunError as exc:  # the cluster, not the input: no traceback, status 1
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -280,7 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from pipeline.plots import plot_main
 
             return plot_main(args)
-    except (DesignError, UsageError) as exc:
+    except (DesignError, UsageError, StudyError, StorageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

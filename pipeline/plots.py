@@ -180,18 +180,17 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path) -> list[Path]:
 
 def plot_main(args: argparse.Namespace) -> int:
     """``python -m pipeline plot STUDY.toml|RESULTS_DIR``."""
+    from pipeline.search import is_search_file, is_search_results, plot_search
     from pipeline.storage import load
 
     target: Path = args.target
     root = args.results or Path("results")
+    if is_search_file(target) or is_search_results(target):
+        return plot_search(target, root)
     if target.suffix == ".toml":
         from pipeline.studies import load_study
 
         study = load_study(target)
-        if getattr(study, "kind", "grid") == "search":
-            from pipeline.search import plot_search
-
-            return plot_search(study, root)
         results = root / study.name
         name = study.name
     else:
