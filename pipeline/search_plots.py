@@ -20,6 +20,7 @@ trial rows):
 
 from __future__ import annotations
 
+import textwrap
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -269,7 +270,7 @@ def best_design_figures(search: SearchStudy, row: pd.Series, out: Path) -> list[
                             quadrature_order=search.quadrature_order)
     name = search.name
     trial = int(row["trial"])
-    label = ", ".join(f"{k}={_short(v)}" for k, v in params.items())
+    label = textwrap.fill(", ".join(f"{k}={_short(v)}" for k, v in params.items()), 80)
     written = []
     for s in range(1, search.options.n_sets + 1):
         written.append(loci_figure(result, s, f"{name} best (trial {trial}): set {s}\n{label}",

@@ -156,7 +156,8 @@ def check_manifest(study: Study, directory: Path, manifest: Mapping[str, Any]) -
         f"new name (name = \"...\" in the study file).")
 
 
-def _write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
+def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (temporary file, fsync, replace)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
     try:
         with open(tmp, "w", encoding="utf-8") as fh:
@@ -169,6 +170,9 @@ def _write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
             tmp.unlink()
         raise
     _fsync_dir(path.parent)
+
+
+_write_json_atomic = write_json_atomic
 
 
 def mark_complete(directory: Path, rows: int) -> None:
@@ -634,8 +638,12 @@ def _absolute(study: Study) -> str:
     return str(study.path.absolute()) if study.path is not None else study.source
 
 
-def _now() -> str:
+def utc_now() -> str:
+    """The current UTC time in ISO 8601, to the second (as stored in manifests)."""
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+_now = utc_now
 
 
 def _versions() -> dict[str, str]:

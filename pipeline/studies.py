@@ -7,7 +7,7 @@ product of its *blocks* (one block per varying axis, per ``[[zip]]`` group and p
 sample); design ``i`` is decoded from ``i`` by mixed-radix arithmetic, so a chunk of a
 million-design study is built without ever materialising the product.
 
-The file format is documented in ``docs/pipeline.md``; :func:`load_study` is the entry
+The file format is documented in the README ("Parameter studies"); :func:`load_study` is the entry
 point. Every validation error is a :class:`StudyError` that names the file, the key and
 the offending value.
 """
@@ -106,6 +106,8 @@ class _NoValue:
 
 
 _NO_VALUE: Any = _NoValue()
+NO_VALUE: Any = _NO_VALUE
+"""Public name of the marker: the ``value`` of an error about no single value."""
 
 
 def _show(value: object, limit: int = 80) -> str:
@@ -388,14 +390,58 @@ def parse_study(text: str, *, path: str | Path | None = None,
                         default_name)
 
 
-class _Parser:
-    """Turns a parsed TOML document into a :class:`Study`, raising :class:`StudyError`."""
+class TomlChecks:
+    """Checks of parsed TOML tables shared by the study parser and the search parser.
+
+    Every failure is an :attr:`error` (a :class:`StudyError` class) naming ``source``, the
+    dotted key and the offending value.
+    """
+
+    error: type[StudyError] = StudyError
 
     def __init__(self, source: str):
         self.source = source
 
     def fail(self, key: str, value: object, problem: str) -> StudyError:
-        return StudyError(self.source, key, value, problem)
+        return self.error(self.source, key, value, problem)
+
+    def name(self, value: object) -> str:
+        if not isinstance(value, str) or not NAME_RE.match(value):
+            raise self.fail("name", value, "must be 1-128 characters of letters, digits, "
+                            "'.', '_' or '-', starting with a letter or digit")
+        return value
+
+    def check_keys(self, prefix: str, table: Mapping[str, Any], allowed: Sequence[str]) -> None:
+        for key in table:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise self.fail(prefix + key, table[key],
+                                f"unknown key{hint}; allowed: {', '.join(allowed)}")
+
+    def table(self, key: str, value: object) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.fail(key, value, "must be a table")
+        return value
+
+    def integer(self, key: str, value: object, low: int, high: int | None = None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, value, "must be an integer")
+        if value < low or (high is not None and value > high):
+            rng = f">= {low}" if high is None else f"between {low} and {high}"
+            raise self.fail(key, value, f"must be an integer {rng}")
+        return value
+
+    def parameter_name(self, name: str, key: str) -> None:
+        if name not in STUDY_PARAMETERS:
+            close = difflib.get_close_matches(name, STUDY_PARAMETERS, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise self.fail(key, _NO_VALUE, f"unknown parameter {name!r}{hint}; known: "
+                            + ", ".join(STUDY_PARAMETERS))
+
+
+class _Parser(TomlChecks):
+    """Turns a parsed TOML document into a :class:`Study`, raising :class:`StudyError`."""
 
     # -- top level -------------------------------------------------------------
 
@@ -449,33 +495,6 @@ class _Parser:
             quadrature_order=model["quadrature_order"], mode_shapes=store["mode_shapes"],
             policy=policy, search=doc.get("search"),
         )
-
-    def name(self, value: object) -> str:
-        if not isinstance(value, str) or not NAME_RE.match(value):
-            raise self.fail("name", value, "must be 1-128 characters of letters, digits, "
-                            "'.', '_' or '-', starting with a letter or digit")
-        return value
-
-    def check_keys(self, prefix: str, table: Mapping[str, Any], allowed: Sequence[str]) -> None:
-        for key in table:
-            if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise self.fail(prefix + key, table[key],
-                                f"unknown key{hint}; allowed: {', '.join(allowed)}")
-
-    def table(self, key: str, value: object) -> dict[str, Any]:
-        if not isinstance(value, dict):
-            raise self.fail(key, value, "must be a table")
-        return value
-
-    def integer(self, key: str, value: object, low: int, high: int | None = None) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, value, "must be an integer")
-        if value < low or (high is not None and value > high):
-            rng = f">= {low}" if high is None else f"between {low} and {high}"
-            raise self.fail(key, value, f"must be an integer {rng}")
-        return value
 
     # -- design space ------------------------------------------------------------
 
@@ -539,13 +558,6 @@ class _Parser:
                 fixed[pname] = self.scalar(key, pname, value)
         self.check_derived(seen)
         return blocks, fixed, canon
-
-    def parameter_name(self, name: str, key: str) -> None:
-        if name not in STUDY_PARAMETERS:
-            close = difflib.get_close_matches(name, STUDY_PARAMETERS, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise self.fail(key, _NO_VALUE, f"unknown parameter {name!r}{hint}; known: "
-                            + ", ".join(STUDY_PARAMETERS))
 
     def check_derived(self, seen: Mapping[str, str]) -> None:
         if DERIVED in seen and "n_blades" in seen:
@@ -891,9 +903,12 @@ def _min_modes_hint(blocks: Sequence[Block], fixed: Mapping[str, Any]) -> int | 
     return DEFAULT_N_MODES.get(str(basis)) if basis in BASES else None
 
 
-def _plain(value: Any) -> Any:
+def plain_value(value: Any) -> Any:
     """A numpy scalar or value as a plain JSON-able Python value."""
     return value.item() if hasattr(value, "item") else value
+
+
+_plain = plain_value
 
 
 def _plain_list(arr: np.ndarray) -> list[Any]:

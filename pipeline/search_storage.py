@@ -1,0 +1,343 @@
+"""Where a search keeps its state: the results directory, the optuna storage, the lock
+and the registry of live drivers.
+
+Results directory layout (``_``-prefixed names are ignored by Parquet readers)::
+
+    results/<study>/
+        _search.json          manifest: definition and hash, storage, resolved sampler
+        _optuna.journal       default optuna storage (JournalStorage, file backend)
+        _search.lock          flock taken to ask / recover trials
+        _drivers/<token>.json live drivers and the trials they are running
+        _plots/*.png          ``python -m pipeline plot STUDY.toml``
+        chunk-<first trial>-<id>.parquet  one file per evaluated batch
+
+Trial rows are written with :func:`pipeline.storage.write_chunk` (atomic, one file per
+batch) and read back with :func:`stored_trials`; :func:`check_manifest` refuses a
+directory of another definition, package version or storage; :func:`open_storage` opens
+the optuna storage; :func:`locked` serialises drivers; :class:`Driver` and
+:func:`live_drivers` tell which RUNNING trials still have a live driver.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import re
+import secrets
+import socket
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow.dataset as ds
+
+import pipeline
+from pipeline.search_evaluate import result_schema
+from pipeline.search_sampler import resolve_sampler
+from pipeline.search_study import SearchStudy
+from pipeline.storage import StorageError, chunk_files, utc_now, write_chunk, write_json_atomic
+
+MANIFEST = "_search.json"
+JOURNAL = "_optuna.journal"
+LOCK = "_search.lock"
+DRIVERS = "_drivers"
+FIGURES = "_plots"
+"""Figure folder, the same as :data:`pipeline.plots.PLOTS_DIR` of grid studies."""
+
+STALE_SECONDS = 600.0
+"""A driver on another host is presumed dead when its registry file is this old."""
+
+DRIVER_HEARTBEAT = 30.0
+"""Seconds between two rewrites of a running driver's registry file (and the longest
+wait for a batch before the driver checks in again)."""
+
+
+# ----------------------------------------------------------------------- trial rows
+
+
+@dataclass(frozen=True)
+class _ChunkView:
+    """What :func:`pipeline.storage.write_chunk` needs to know about a search batch."""
+
+    search: SearchStudy
+    first: int
+    stop: int
+
+    @property
+    def name(self) -> str:
+        return self.search.name
+
+    @property
+    def source(self) -> str:
+        return self.search.source
+
+    @property
+    def path(self) -> Path | None:
+        return self.search.path
+
+    @property
+    def file_sha256(self) -> str:
+        return self.search.file_sha256
+
+    @property
+    def definition_hash(self) -> str:
+        return self.search.definition_hash
+
+    @property
+    def model(self) -> dict[str, Any]:
+        return self.search.model
+
+    @property
+    def definition(self) -> Mapping[str, Any]:
+        return self.search.definition
+
+    def chunk_range(self, index: int) -> tuple[int, int]:
+        return self.first, self.stop
+
+
+def write_trials(search: SearchStudy, rows: pd.DataFrame, directory: Path) -> Path | None:
+    """Write one batch of trial rows atomically; the file is named after its first trial.
+
+    A trial belongs to exactly one batch and a batch's file index is its smallest trial
+    number, so two batches never share a file name, and re-writing a batch (a recovered
+    one) replaces its file instead of adding rows.
+    """
+    if rows.empty:
+        return None
+    numbers = rows["design_id"].to_numpy(dtype=np.int64)
+    first, last = int(numbers.min()), int(numbers.max())
+    view = _ChunkView(search, first, last + 1)
+    written = write_chunk(rows, view, first, directory,  # type: ignore[arg-type]
+                          reference=result_schema(search))
+    return written.path
+
+
+def stored_trials(directory: Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
+    """The trial rows on disk (only ``columns`` if given), or an empty frame."""
+    try:
+        files = chunk_files(directory)
+    except StorageError:
+        return pd.DataFrame(columns=list(columns or ["design_id"]))
+    if not files:
+        return pd.DataFrame(columns=list(columns or ["design_id"]))
+    dataset = ds.dataset([str(f) for f in files], format="parquet")
+    cols = None if columns is None else [c for c in columns if c in dataset.schema.names]
+    return dataset.to_table(columns=cols).to_pandas()
+
+
+
+# ------------------------------------------------------------ manifest and storage
+
+
+def read_json(path: Path) -> dict[str, Any] | None:
+    """The JSON object in ``path``; ``None`` if there is no such file (or not an object).
+
+    Raises
+    ------
+    pipeline.storage.StorageError
+        When the file cannot be read or parsed.
+    """
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise StorageError(f"{path} is damaged ({exc}); delete {path.parent} to start the "
+                           "search afresh") from None
+    return data if isinstance(data, dict) else None
+
+
+@contextlib.contextmanager
+def locked(directory: Path) -> Iterator[None]:
+    """Exclusive ``flock`` on ``_search.lock`` (released by the kernel if we die)."""
+    path = directory / LOCK
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise StorageError(f"cannot open {path}: {exc.strerror or exc}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def storage_label(url: str | None, directory: Path) -> str:
+    """How the storage is recorded and shown: ``journal:PATH`` or the URL, password masked."""
+    if url is None:
+        return f"journal:{directory / JOURNAL}"
+    return re.sub(r"://([^:/@]+):[^@/]*@", r"://\1:***@", url)
+
+
+def open_storage(url: str | None, directory: Path) -> Any:
+    """The optuna storage: the journal file under ``directory`` by default.
+
+    ``url`` may be any optuna RDB URL (``sqlite:///...``, ``postgresql://...``), a
+    journal file (``journal:PATH`` or a path ending in ``.journal`` / ``.log``), or
+    ``:memory:`` (in-process only: no resume, no parallel drivers; for benchmarks).
+    """
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    if url is None:
+        return JournalStorage(JournalFileBackend(str(directory / JOURNAL)))
+    if url == ":memory:":
+        return optuna.storages.InMemoryStorage()
+    if url.startswith("journal:") or url.endswith((".journal", ".log")):
+        path = url.removeprefix("journal:")
+        return JournalStorage(JournalFileBackend(str(Path(path).absolute())))
+    return optuna.storages.RDBStorage(url)
+
+
+def clear_stale_journal_lock(directory: Path, hold: float = 1.0) -> None:
+    """Remove the journal's lock file left by a killed driver (call when none is alive).
+
+    optuna's symlink lock is held only while one log line is appended (milliseconds); a
+    killed holder leaves it behind and every later writer would wait its 30 s grace
+    period. A lock that is still the same file after ``hold`` seconds is stale (another
+    reader of the journal, e.g. optuna-dashboard, would have released it by then).
+    """
+    lock = directory / (JOURNAL + ".lock")
+    with contextlib.suppress(OSError):
+        if not os.path.lexists(lock):
+            return
+        before = os.lstat(lock)
+        time.sleep(max(0.0, hold - (time.time() - before.st_mtime)))
+        after = os.lstat(lock)
+        if (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns):
+            lock.unlink()
+
+
+def check_manifest(search: SearchStudy, directory: Path, label: str,
+                    budget: int) -> dict[str, Any]:
+    """Create the manifest, or check that the directory holds this search (under lock)."""
+    path = directory / MANIFEST
+    manifest = read_json(path)
+    if manifest is None:
+        if chunk_files(directory):
+            raise StorageError(f"{directory} holds Parquet files but no {MANIFEST}: it is not "
+                               "this search's results directory (a grid study of the same "
+                               "name?). Move it away or rename the search.")
+        name, options, why = resolve_sampler(search, budget)
+        manifest = {
+            "kind": "search", "study": search.name,
+            "definition_hash": search.definition_hash,
+            "package_version": pipeline.__version__,
+            "study_file": search.source if search.path is None
+            else str(Path(search.source).absolute()),
+            "study_file_sha256": search.file_sha256, "created": utc_now(),
+            "storage": label,
+            "sampler": {"name": name, "options": options, "why": why},
+            "objectives": search.objective_names, "directions": search.directions,
+            "constraints": [c.name for c in search.constraints],
+            "definition": search.definition,
+        }
+        write_json_atomic(path, manifest)
+        return manifest
+    problems = []
+    if manifest.get("definition_hash") != search.definition_hash:
+        problems.append(f"a different definition of search {manifest.get('study')!r} "
+                        f"(from {manifest.get('study_file')}, created "
+                        f"{manifest.get('created')})")
+    if manifest.get("package_version") != pipeline.__version__:
+        problems.append(f"results of package version {manifest.get('package_version')} "
+                        f"(this is {pipeline.__version__})")
+    if manifest.get("storage") != label:
+        problems.append(f"a search stored in {manifest.get('storage')} (this run would use "
+                        f"{label}; pass the same --storage)")
+    if problems:
+        raise StorageError(f"{directory} holds {'; '.join(problems)}. Searches of different "
+                           f"definitions never mix: delete {directory} to start afresh, or "
+                           "give the changed search a new name (name = \"...\").")
+    return manifest
+
+
+
+def is_search_results(directory: str | Path) -> bool:
+    """True when ``directory`` is a search's results directory (has ``_search.json``)."""
+    return (Path(directory) / MANIFEST).is_file()
+
+
+# --------------------------------------------------------------------------- drivers
+
+
+def _process_start(pid: int) -> float | None:
+    try:
+        import psutil
+
+        return float(psutil.Process(pid).create_time())
+    except Exception:
+        return None
+
+
+@dataclass
+class Driver:
+    """This process's entry in ``_drivers/``: who it is and which trials it is running."""
+
+    directory: Path
+    token: str = field(default_factory=lambda: secrets.token_hex(8))
+    running: set[int] = field(default_factory=set)
+    last_write: float = 0.0
+
+    @property
+    def path(self) -> Path:
+        return self.directory / DRIVERS / f"{self.token}.json"
+
+    def write(self) -> None:
+        (self.directory / DRIVERS).mkdir(exist_ok=True)
+        write_json_atomic(self.path, {"host": socket.gethostname(), "pid": os.getpid(),
+                                "start": _process_start(os.getpid()),
+                                "updated": time.time(), "running": sorted(self.running)})
+        self.last_write = time.monotonic()
+
+    def heartbeat(self) -> None:
+        if time.monotonic() - self.last_write > DRIVER_HEARTBEAT:
+            self.write()
+
+    def remove(self) -> None:
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+
+
+def _alive(info: Mapping[str, Any]) -> bool:
+    if info.get("host") != socket.gethostname():
+        return bool(time.time() - float(info.get("updated", 0.0)) < STALE_SECONDS)
+    pid = info.get("pid")
+    if not isinstance(pid, int):
+        return False
+    start = _process_start(pid)
+    recorded = info.get("start")
+    if start is None:
+        return False
+    return not (isinstance(recorded, (int, float)) and abs(start - recorded) > 1.0)
+
+
+def live_drivers(directory: Path, me: str) -> dict[str, dict[str, Any]]:
+    """Live drivers other than ``me``; removes the entries of dead ones (call under lock)."""
+    live: dict[str, dict[str, Any]] = {}
+    folder = directory / DRIVERS
+    if not folder.is_dir():
+        return live
+    for path in folder.glob("*.json"):
+        token = path.stem
+        if token == me:
+            continue
+        try:
+            info = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            info = {}
+        if isinstance(info, dict) and _alive(info):
+            live[token] = info
+        else:
+            with contextlib.suppress(OSError):
+                path.unlink()
+    return live

@@ -1,0 +1,171 @@
+"""The optuna side of a search: asking, telling, and mending trials left behind.
+
+:func:`ask` draws new trials under the search lock, never beyond the budget; :func:`tell`
+records an evaluated trial from its result row (values, constraints, failure reason);
+:func:`recover_trials` finishes the RUNNING trials of a dead driver (from their stored
+rows, or by handing them back for evaluation); :func:`repair_missing_rows` writes rows for
+finished trials that have none. :func:`check_study` ties an optuna study to one search
+definition and :func:`driver_seed` gives each driver its sampler seed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+import pipeline
+from pipeline.search_evaluate import evaluate_trials, failed_trials
+from pipeline.search_sampler import HAS_SET_CONSTRAINT
+from pipeline.search_storage import Driver, locked, stored_trials, write_trials
+from pipeline.search_study import SearchStudy
+from pipeline.storage import StorageError
+
+
+def trial_params(frozen: Any, names: Sequence[str]) -> dict[str, Any] | None:
+    """A trial's parameters, or ``None`` if it was interrupted before all were sampled."""
+    params = dict(frozen.params)
+    return params if all(n in params for n in names) else None
+
+
+def check_study(search: SearchStudy, study: Any) -> None:
+    """Record the search definition in a new optuna study; refuse one of another search."""
+    attrs = study.user_attrs
+    if "definition_hash" not in attrs:
+        study.set_user_attr("definition_hash", search.definition_hash)
+        study.set_user_attr("objectives", search.objective_names)
+        study.set_user_attr("constraints", [c.name for c in search.constraints])
+        study.set_user_attr("package_version", pipeline.__version__)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            study.set_metric_names(search.objective_names)
+    elif attrs["definition_hash"] != search.definition_hash:
+        raise StorageError(f"the optuna storage already holds a study named "
+                           f"{search.name!r} for a different search definition: give this "
+                           "search another name or use another storage")
+
+
+def driver_seed(seed: int, sampler: str, n_existing: int, others: bool, token: str) -> int:
+    """The seed itself for a fresh sequential run; otherwise one derived from it.
+
+    A resumed run must not replay the random draws of the first one (its first trials
+    would repeat), and parallel drivers must not all draw the same points. QMC keeps the
+    seed: its sequence position is shared through the storage.
+    """
+    if sampler == "qmc" or (n_existing == 0 and not others):
+        return seed
+    text = f"{seed}:{n_existing}:{token if others else ''}"
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
+
+
+def recover_trials(search: SearchStudy, study: Any, directory: Path, stale: Sequence[Any],
+                   names: Sequence[str], driver: Driver, batch: int
+                   ) -> list[list[tuple[int, dict[str, Any]]]]:
+    """Finish trials a dead driver left RUNNING: from their Parquet rows if stored, else
+    return them (in batches) for evaluation."""
+    if not stale:
+        return []
+    stored = stored_trials(directory)
+    have = set(stored["design_id"].astype(int)) if "design_id" in stored else set()
+    todo: list[tuple[int, dict[str, Any]]] = []
+    from optuna.trial import TrialState
+
+    for frozen in stale:
+        if frozen.number in have:
+            row = stored[stored["design_id"] == frozen.number].iloc[0]
+            tell(search, study, trial_of(study, frozen), row)
+            driver.running.discard(frozen.number)
+            continue
+        params = trial_params(frozen, names)
+        if params is None:
+            reason = "interrupted before all its parameters were sampled"
+            rows = failed_trials(search, [(frozen.number, dict(frozen.params))], reason,
+                                 penalise=False)
+            write_trials(search, rows, directory)
+            trial = trial_of(study, frozen)
+            trial.set_user_attr("fail_reason", reason)
+            study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+            driver.running.discard(frozen.number)
+            continue
+        todo.append((frozen.number, params))
+    driver.write()
+    return [todo[i:i + batch] for i in range(0, len(todo), batch)]
+
+
+def trial_of(study: Any, frozen: Any) -> Any:
+    """The live :class:`optuna.trial.Trial` of a RUNNING frozen trial (to tell it)."""
+    import optuna
+
+    # optuna has no public way to re-open a RUNNING trial by number; Trial(study, id) is
+    # what Study.ask builds.
+    return optuna.trial.Trial(study, frozen._trial_id)
+
+
+def tell(search: SearchStudy, study: Any, trial: Any, row: Mapping[str, Any] | pd.Series
+         ) -> None:
+    """Record one evaluated trial in optuna: reason, constraints, values, state."""
+    from optuna.trial import TrialState
+
+    reason = row["fail_reason"]
+    if isinstance(reason, str) and reason:
+        trial.set_user_attr("fail_reason", reason)
+        if bool(row["penalised"]):
+            trial.set_user_attr("penalised", True)
+    if row["trial_state"] == "COMPLETE":
+        cons = [float(row[f"constraint_{c.name}"]) for c in search.constraints]
+        if search.constraints:
+            if HAS_SET_CONSTRAINT:
+                for c, v in zip(search.constraints, cons, strict=True):
+                    trial.set_constraint(c.name, v)
+            else:  # pragma: no cover - optuna < 5
+                trial.set_user_attr("constraints", cons)
+        values = [float(row[f"objective_{o.name}"]) for o in search.objectives]
+        study.tell(trial, values, state=TrialState.COMPLETE, skip_if_finished=True)
+    else:
+        study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+
+
+def ask(search: SearchStudy, study: Any, directory: Path, driver: Driver, budget: int,
+        k: int) -> list[Any]:
+    """Up to ``k`` new trials, never more than the budget allows (under the lock)."""
+    from optuna.trial import TrialState
+
+    distributions = search.distributions
+    with locked(directory):
+        trials = study.get_trials(deepcopy=False)
+        waiting = sum(t.state == TrialState.WAITING for t in trials)
+        room = budget - len(trials) + waiting
+        k = min(k, room)
+        if k <= 0:
+            return []
+        asked = []
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for _ in range(k):
+                asked.append(study.ask(distributions))
+        driver.running |= {t.number for t in asked}
+        driver.write()
+    return asked
+
+
+
+def repair_missing_rows(search: SearchStudy, study: Any, directory: Path,
+                        names: Sequence[str]) -> None:
+    """Write rows for finished trials that have none (e.g. deleted chunk files).
+
+    The finished trials are listed *before* the rows are read: a trial is told only after
+    its row is on disk, so every trial finished at the first moment has its row visible at
+    the second, and a batch that another driver tells in between is not mistaken for a
+    missing one (and written twice).
+    """
+    finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
+    stored = stored_trials(directory, ["design_id"])
+    have = set(stored["design_id"].astype(int)) if not stored.empty else set()
+    missing = [t for t in finished if t.number not in have]
+    items = [(t.number, p) for t in missing if (p := trial_params(t, names)) is not None]
+    for i in range(0, len(items), 256):
+        write_trials(search, evaluate_trials(search, items[i:i + 256]), directory)
