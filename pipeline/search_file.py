@@ -124,7 +124,6 @@ def parse_search(text: str, *, path: str | Path | None = None,
                                   None if path is None else Path(path), default_name)
 
 
-
 class _Parser(SpaceParser):
     """Turns a parsed TOML document into a :class:`SearchStudy`, raising
     :class:`SearchError`."""

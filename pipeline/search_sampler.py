@@ -103,4 +103,3 @@ def default_batch_size(sampler: str, options: Mapping[str, Any], budget: int,
     if sampler == "cmaes":
         return int(options.get("popsize", 4 + math.floor(3 * math.log(max(dimension, 1)))))
     return int(min(128, max(4, budget // 50)))
-

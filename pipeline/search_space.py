@@ -31,9 +31,6 @@ SEARCH_PARAMETERS: tuple[str, ...] = STUDY_PARAMETERS
 """What can be searched or fixed: the design parameters and ``blades_per_packet``."""
 SPACE_KEYS = ("low", "high", "log", "step", "choices", "divisors")
 
-__all__ = ["DERIVED", "INT_PARAMETERS", "SEARCH_PARAMETERS", "ParamSpec", "SpaceParser",
-           "design_row", "divisors_of"]
-
 
 @dataclass(frozen=True)
 class ParamSpec:
@@ -113,7 +110,6 @@ class ParamSpec:
                 "step": self.step}
 
 
-
 def divisors_of(n: int) -> list[int]:
     """The divisors of ``n`` (ascending)."""
     return [d for d in range(1, n + 1) if n % d == 0]
@@ -150,9 +146,10 @@ class SpaceParser(TomlChecks):
 
     def coerce(self, key: str, pname: str, value: object) -> Any:
         """A parameter value of the right type (range checks come later)."""
-        if pname == "basis":
+        field = FIELD_BY_NAME.get(pname)
+        if field is not None and field.kind == "str":  # basis, coupling
             if not isinstance(value, str):
-                raise self.fail(key, value, f"must be a string: {' | '.join(BASES)}")
+                raise self.fail(key, value, f"must be a string: {field.allowed}")
             return value
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(key, value, "must be a number")

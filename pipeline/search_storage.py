@@ -131,7 +131,6 @@ def stored_trials(directory: Path, columns: Sequence[str] | None = None) -> pd.D
     return dataset.to_table(columns=cols).to_pandas()
 
 
-
 # ------------------------------------------------------------ manifest and storage
 
 
@@ -261,7 +260,6 @@ def check_manifest(search: SearchStudy, directory: Path, label: str,
     return manifest
 
 
-
 def is_search_results(directory: str | Path) -> bool:
     """True when ``directory`` is a search's results directory (has ``_search.json``)."""
     return (Path(directory) / MANIFEST).is_file()
@@ -295,8 +293,8 @@ class Driver:
     def write(self) -> None:
         (self.directory / DRIVERS).mkdir(exist_ok=True)
         write_json_atomic(self.path, {"host": socket.gethostname(), "pid": os.getpid(),
-                                "start": _process_start(os.getpid()),
-                                "updated": time.time(), "running": sorted(self.running)})
+                                      "start": _process_start(os.getpid()),
+                                      "updated": time.time(), "running": sorted(self.running)})
         self.last_write = time.monotonic()
 
     def heartbeat(self) -> None:

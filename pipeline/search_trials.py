@@ -152,7 +152,6 @@ def ask(search: SearchStudy, study: Any, directory: Path, driver: Driver, budget
     return asked
 
 
-
 def repair_missing_rows(search: SearchStudy, study: Any, directory: Path,
                         names: Sequence[str]) -> None:
     """Write rows for finished trials that have none (e.g. deleted chunk files).

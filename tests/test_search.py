@@ -526,3 +526,14 @@ def test_dask_local_cluster(tmp_path: Path) -> None:
     frame = load(tmp_path / "r" / "tiny")
     assert list(frame["design_id"]) == list(range(24))
     assert len(journal_trials(tmp_path / "r" / "tiny", "tiny")) == 24
+
+
+def test_search_file_can_fix_the_coupled_model(tmp_path: Path) -> None:
+    """unit: string parameters other than basis (coupling) are accepted as fixed values."""
+    text = TINY.format(name="coupled", trials=4, seed=0, batch=2).replace(
+        "n_blades = 12", 'n_blades = 12\ncoupling = "stretch"\nslenderness = 50.0')
+    search = parse_search(text, path=tmp_path / "coupled.toml")
+    assert search is not None
+    bad = text.replace('coupling = "stretch"', "coupling = 3")
+    with pytest.raises(SearchError, match="coupling"):
+        parse_search(bad, path=tmp_path / "bad.toml")

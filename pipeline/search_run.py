@@ -1,0 +1,356 @@
+"""Running a search: the batched ask / evaluate / store / tell loop and its executors.
+
+:func:`run_search` opens (or resumes) the optuna study of a search under the search lock,
+recovers the trials a dead driver left RUNNING, then keeps batches in flight until the
+trial budget is asked and told:
+
+1. **ask** a batch of trials (:func:`pipeline.search_trials.ask`, under the file lock, so
+   that several drivers on one storage never exceed the budget);
+2. **evaluate** it with :func:`pipeline.search_evaluate.evaluate_trials`, in this process
+   (``--workers 1``) or as a Dask task (the cluster of :func:`pipeline.scheduling.connect`);
+3. **store** its rows in one Parquet file (:func:`pipeline.search_storage.write_trials`);
+4. **tell** optuna the values, constraints and failure reasons
+   (:func:`pipeline.search_trials.tell`).
+
+Rows are written before the tell, so a killed driver loses no evaluated trial. The run
+ends with the summary of :mod:`pipeline.search_summary`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+import warnings
+from collections.abc import Sequence
+from concurrent.futures import Future
+from pathlib import Path
+from typing import IO, Any, Protocol
+
+import pandas as pd
+
+from pipeline.search_evaluate import evaluate_trials, failed_trials
+from pipeline.search_sampler import build_sampler, default_batch_size
+from pipeline.search_storage import (
+    DRIVER_HEARTBEAT,
+    MANIFEST,
+    Driver,
+    check_manifest,
+    clear_stale_journal_lock,
+    live_drivers,
+    locked,
+    open_storage,
+    read_json,
+    storage_label,
+    write_trials,
+)
+from pipeline.search_study import SearchError, SearchStudy
+from pipeline.search_summary import SearchSummary, print_summary, summarize
+from pipeline.search_trials import (
+    ask,
+    check_study,
+    driver_seed,
+    recover_trials,
+    repair_missing_rows,
+    tell,
+    trial_of,
+)
+from pipeline.storage import StorageError, ensure_directory, remove_temporaries, results_dir
+
+
+def run_search(search: SearchStudy, *, trials: int | None = None, storage: str | None = None,
+               scheduler: str | None = None, workers: int | None = None,
+               results_root: str | Path | None = None, progress: bool = True,
+               batch_size: int | None = None, out: IO[str] | None = None) -> SearchSummary:
+    """Run (or resume) a search to its trial budget and print a summary.
+
+    Parameters
+    ----------
+    search : from :func:`load_search`
+    trials : total trial budget (default: the file's ``trials``); trials of earlier runs,
+        any state, count towards it
+    storage : optuna storage URL (default: the one recorded by the first run if it has no
+        password, else the journal file ``results/<name>/_optuna.journal``; see
+        :func:`open_storage`)
+    scheduler : Dask scheduler address (default ``$DASK_SCHEDULER_ADDRESS``)
+    workers : local cluster processes (default: all cores); ``1`` evaluates in this
+        process without Dask (a sequential, reproducible run)
+    results_root : default ``$PIPELINE_RESULTS`` or ``results``
+    progress : show a tqdm progress bar on stderr
+    batch_size : trials per evaluation batch (default: the file's, else
+        :func:`default_batch_size`)
+    out : where the summary goes (default: stdout)
+
+    Returns
+    -------
+    SearchSummary
+
+    Raises
+    ------
+    SearchError
+        Bad ``trials`` / ``workers`` / ``batch_size``.
+    pipeline.storage.StorageError
+        Results directory of another definition or storage, unwritable directory.
+    """
+    import optuna
+
+    budget = search.trials if trials is None else trials
+    for key, value, low in (("--trials", budget, 1), ("--workers", workers, 1),
+                            ("batch_size", batch_size, 1)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                  or value < low):
+            raise SearchError(search.source, key, value, f"must be an integer >= {low}")
+    out = sys.stdout if out is None else out
+    directory = results_dir(search, results_root)  # type: ignore[arg-type]
+    ensure_directory(directory)
+    if storage is None:  # a re-run without --storage uses the storage of the first run
+        recorded = (read_json(directory / MANIFEST) or {}).get("storage")
+        if isinstance(recorded, str) and recorded != storage_label(None, directory) \
+                and "***" not in recorded and recorded != ":memory:":
+            storage = recorded
+    label = storage_label(storage, directory)
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    driver = Driver(directory)
+    executor: _Executor | None = None
+    try:
+        with locked(directory):
+            manifest = check_manifest(search, directory, label, budget)
+            live = live_drivers(directory, driver.token)
+            if not live:
+                remove_temporaries(directory)
+                if storage is None:
+                    clear_stale_journal_lock(directory)
+            store = open_storage(storage, directory)
+            study = optuna.create_study(study_name=search.name, storage=store,
+                                        directions=search.directions,  # type: ignore[arg-type]
+                                        load_if_exists=True)
+            check_study(search, study)
+            existing = study.get_trials(deepcopy=False)
+            if not existing and not study.user_attrs.get("enqueued"):
+                for params in search.enqueue:
+                    study.enqueue_trial(dict(params), user_attrs={"enqueued": True})
+                study.set_user_attr("enqueued", True)
+            sampler_name = manifest["sampler"]["name"]
+            sampler_options = manifest["sampler"]["options"]
+            study.sampler = build_sampler(
+                sampler_name, sampler_options,
+                driver_seed(search.seed, sampler_name, len(existing), bool(live),
+                            driver.token),
+                len(search.objectives), bool(search.constraints))
+            owned = {n for info in live.values() for n in info.get("running", [])}
+            stale = [t for t in existing
+                     if t.state == optuna.trial.TrialState.RUNNING and t.number not in owned]
+            driver.running |= {t.number for t in stale}
+            driver.write()
+        dims = len(search.space)
+        batch = batch_size or search.batch_size or default_batch_size(
+            sampler_name, sampler_options, budget, dims)
+        names = [p.name for p in search.space]
+        pending = recover_trials(search, study, directory, stale, names, driver, batch)
+        executor = _executor(search, scheduler, workers)
+        ran = _loop(search, study, directory, driver, executor, budget, batch, pending,
+                    progress)
+        repair_missing_rows(search, study, directory, names)
+    finally:
+        if executor is not None:
+            executor.close()
+        driver.remove()
+        optuna.logging.set_verbosity(verbosity)
+    summary = summarize(search, directory, study, label, ran,
+                        f"{sampler_name} ({manifest['sampler'].get('why', '')})")
+    print_summary(search, summary, out)
+    return summary
+
+
+class _Progress:
+    """tqdm bar: trials done, best so far, rate."""
+
+    def __init__(self, search: SearchStudy, study: Any, budget: int, enabled: bool):
+        from tqdm.auto import tqdm
+
+        done = sum(t.state.is_finished() for t in study.get_trials(deepcopy=False))
+        self.search = search
+        self.single = len(search.objectives) == 1
+        self.maximize = search.objectives[0].direction == "maximize"
+        self.best: float | None = None
+        self.front = 0
+        self.bar = tqdm(total=budget, initial=min(done, budget), unit="trial",
+                        desc=search.name, disable=not enabled, dynamic_ncols=True,
+                        file=sys.stderr, smoothing=0.1)
+        if self.single:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    self.best = float(study.best_value)
+            except (ValueError, RuntimeError):
+                self.best = None
+        self._postfix()
+
+    def _postfix(self) -> None:
+        if self.single:
+            shown = "-" if self.best is None else f"{self.best:.6g}"
+            self.bar.set_postfix_str(f"best {self.search.objectives[0].name}={shown}")
+        else:
+            self.bar.set_postfix_str(f"feasible={self.front}")
+
+    def update(self, rows: pd.DataFrame) -> None:
+        good = rows[(rows["trial_state"] == "COMPLETE") & rows["feasible"].astype(bool)]
+        if self.single and not good.empty:
+            col = good[f"objective_{self.search.objectives[0].name}"].astype(float)
+            v = float(col.max() if self.maximize else col.min())
+            if self.best is None or (v > self.best if self.maximize else v < self.best):
+                self.best = v
+        else:
+            self.front += len(good)
+        self._postfix()
+        self.bar.update(len(rows))
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _loop(search: SearchStudy, study: Any, directory: Path, driver: Driver,
+          executor: _Executor, budget: int, batch: int,
+          pending: list[list[tuple[int, dict[str, Any]]]], progress: bool) -> int:
+    """Keep ``executor.slots`` batches in flight until the budget is asked and told."""
+    bar = _Progress(search, study, budget, progress)
+    in_flight: dict[Any, tuple[list[tuple[int, dict[str, Any]]], dict[int, Any]]] = {}
+    ran = 0
+    exhausted = False
+    try:
+        while True:
+            while len(in_flight) < executor.slots and (pending or not exhausted):
+                if pending:
+                    items = pending.pop(0)
+                    handles = {n: None for n, _ in items}
+                else:
+                    asked = ask(search, study, directory, driver, budget, batch)
+                    if not asked:
+                        exhausted = True
+                        break
+                    items = [(t.number, dict(t.params)) for t in asked]
+                    handles = {t.number: t for t in asked}
+                fut = executor.submit(search, items)
+                in_flight[fut] = (items, handles)
+            if not in_flight:
+                break
+            done = executor.wait(list(in_flight), timeout=DRIVER_HEARTBEAT)
+            driver.heartbeat()
+            for fut in done:
+                items, handles = in_flight.pop(fut)
+                try:
+                    rows = executor.result(fut)
+                except Exception as exc:  # a lost task: its trials fail, the search goes on
+                    rows = failed_trials(search, items, f"evaluation task failed: "
+                                         f"{type(exc).__name__}: {exc}")
+                write_trials(search, rows, directory)
+                frozen = None
+                for _, row in rows.iterrows():
+                    number = int(row["design_id"])
+                    trial = handles.get(number)
+                    if trial is None:
+                        if frozen is None:
+                            frozen = {t.number: t for t in study.get_trials(deepcopy=False)}
+                        trial = trial_of(study, frozen[number])
+                    tell(search, study, trial, row)
+                driver.running -= set(handles)
+                driver.write()
+                ran += len(rows)
+                bar.update(rows)
+    finally:
+        bar.close()
+    return ran
+
+
+# --------------------------------------------------------------------------- executors
+
+
+class _Executor(Protocol):
+    slots: int
+
+    def submit(self, search: Any, items: list[tuple[int, dict[str, Any]]]) -> Any: ...
+
+    def wait(self, futures: Sequence[Any], timeout: float) -> list[Any]: ...
+
+    def result(self, future: Any) -> pd.DataFrame: ...
+
+    def close(self) -> None: ...
+
+
+class _InProcess:
+    """Evaluates each batch at once in this process (``--workers 1``)."""
+
+    slots = 1
+
+    def __init__(self, search: SearchStudy):
+        self.search = search
+
+    def submit(self, search: Any, items: list[tuple[int, dict[str, Any]]]) -> Future[Any]:
+        fut: Future[Any] = Future()
+        try:
+            fut.set_result(evaluate_trials(self.search, items))
+        except Exception as exc:  # evaluate_trials does not raise for designs
+            fut.set_exception(exc)
+        return fut
+
+    def wait(self, futures: Sequence[Any], timeout: float) -> list[Any]:
+        return [f for f in futures if f.done()]
+
+    def result(self, future: Any) -> pd.DataFrame:
+        return future.result()
+
+    def close(self) -> None:
+        pass
+
+
+class _Dask:
+    """Batches as Dask tasks on the cluster of :func:`pipeline.scheduling.connect`
+    (``--scheduler`` / ``$DASK_SCHEDULER_ADDRESS``, else a LocalCluster of ``workers``
+    single-threaded processes with BLAS pinned to one thread), as ``run`` does."""
+
+    def __init__(self, search: SearchStudy, scheduler: str | None, workers: int | None):
+        from pipeline.scheduling import RunError, connect, warm_up
+
+        self.stack = contextlib.ExitStack()
+        try:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+                self.client, self.where = self.stack.enter_context(connect(scheduler, workers))
+            warm_up(self.client)
+        except RunError as exc:
+            self.stack.close()
+            raise StorageError(str(exc)) from None
+        threads = self.client.nthreads()
+        self.slots = max(1, sum(threads.values()))
+        self.search_future = self.client.scatter(search, broadcast=True)
+
+    def submit(self, search: Any, items: list[tuple[int, dict[str, Any]]]) -> Any:
+        return self.client.submit(evaluate_trials, self.search_future, items, pure=False,
+                                  retries=1)
+
+    def wait(self, futures: Sequence[Any], timeout: float) -> list[Any]:
+        # distributed.wait needs a default client; poll the futures of ours instead
+        deadline = time.monotonic() + timeout
+        pause = 0.001
+        while True:
+            done = [f for f in futures if f.done()]
+            if done or time.monotonic() > deadline:
+                return done
+            time.sleep(pause)
+            pause = min(2 * pause, 0.02)
+
+    def result(self, future: Any) -> pd.DataFrame:
+        return future.result()
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.stack.close()
+
+
+def _executor(search: SearchStudy, scheduler: str | None, workers: int | None) -> _Executor:
+    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    if address is None and workers == 1:
+        return _InProcess(search)
+    return _Dask(search, address, workers)
