@@ -44,6 +44,7 @@ from pipeline.studies import (
     STORE_KEYS,
     canonical_json,
     plain_value,
+    read_text,
 )
 
 SEARCH_FORMAT = 1
@@ -92,16 +93,7 @@ def load_search(path: str | Path) -> SearchStudy:
         is written.
     """
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise SearchError(str(p), "<file>", NO_VALUE,
-                          f"cannot read search file: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise SearchError(str(p), "<file>", NO_VALUE, f"not UTF-8 text: {exc}") from None
-    return parse_search(text, path=p)
+    return parse_search(read_text(p, SearchError, "search"), path=p)
 
 
 def parse_search(text: str, *, path: str | Path | None = None,

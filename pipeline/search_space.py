@@ -144,21 +144,6 @@ class SpaceParser(TomlChecks):
             raise self.fail(key, value, "must be a finite number")
         return float(value)
 
-    def coerce(self, key: str, pname: str, value: object) -> Any:
-        """A parameter value of the right type (range checks come later)."""
-        field = FIELD_BY_NAME.get(pname)
-        if field is not None and field.kind == "str":  # basis, coupling
-            if not isinstance(value, str):
-                raise self.fail(key, value, f"must be a string: {field.allowed}")
-            return value
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, value, "must be a number")
-        if pname in INT_PARAMETERS:
-            if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
-                raise self.fail(key, value, "must be an integer")
-            return int(value)
-        return float(value)
-
     def validate_values(self, key: str, pname: str, values: Sequence[Any]) -> None:
         """Check values against the parameter's allowed range (via make_designs)."""
         try:

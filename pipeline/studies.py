@@ -363,16 +363,20 @@ def load_study(path: str | Path) -> Study:
         the file, the key and the value. Nothing is written.
     """
     p = Path(path)
+    return parse_study(read_text(p, StudyError, "study"), path=p, default_name=p.stem)
+
+
+def read_text(path: Path, error: type[StudyError], what: str) -> str:
+    """The UTF-8 text of a study or search file, or ``error`` naming the file."""
     try:
-        raw = p.read_bytes()
+        raw = path.read_bytes()
     except OSError as exc:
-        raise StudyError(str(p), "<file>", _NO_VALUE,
-                         f"cannot read study file: {exc.strerror or exc}") from None
+        raise error(str(path), "<file>", _NO_VALUE,
+                    f"cannot read {what} file: {exc.strerror or exc}") from None
     try:
-        text = raw.decode("utf-8")
+        return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise StudyError(str(p), "<file>", _NO_VALUE, f"not UTF-8 text: {exc}") from None
-    return parse_study(text, path=p, default_name=p.stem)
+        raise error(str(path), "<file>", _NO_VALUE, f"not UTF-8 text: {exc}") from None
 
 
 def parse_study(text: str, *, path: str | Path | None = None,
@@ -405,6 +409,20 @@ class TomlChecks:
     def fail(self, key: str, value: object, problem: str) -> StudyError:
         return self.error(self.source, key, value, problem)
 
+
+    def coerce(self, key: str, pname: str, value: object) -> Any:
+        """A parameter value of the right type (range checks come later)."""
+        if pname in STR_PARAMETERS:
+            if not isinstance(value, str):
+                raise self.fail(key, value, f"must be a string: {FIELD_BY_NAME[pname].allowed}")
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, value, "must be a number")
+        if pname in INT_PARAMETERS:
+            if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
+                raise self.fail(key, value, "must be an integer")
+            return int(value)
+        return float(value)
     def name(self, value: object) -> str:
         if not isinstance(value, str) or not NAME_RE.match(value):
             raise self.fail("name", value, "must be 1-128 characters of letters, digits, "
@@ -567,19 +585,6 @@ class _Parser(TomlChecks):
     def scalar(self, key: str, pname: str, value: object) -> Any:
         """A validated single value of parameter ``pname``."""
         return self.validate(key, pname, np.array([self.coerce(key, pname, value)]))[0].item()
-
-    def coerce(self, key: str, pname: str, value: object) -> Any:
-        if pname in STR_PARAMETERS:
-            if not isinstance(value, str):
-                raise self.fail(key, value, f"must be a string: {FIELD_BY_NAME[pname].allowed}")
-            return value
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, value, "must be a number")
-        if pname in INT_PARAMETERS:
-            if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
-                raise self.fail(key, value, "must be an integer")
-            return int(value)
-        return float(value)
 
     def axis(self, key: str, pname: str, value: list[Any] | dict[str, Any], *,
              unique: bool = True) -> tuple[np.ndarray, dict[str, Any]]:
