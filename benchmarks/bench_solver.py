@@ -8,6 +8,8 @@ Prints designs per second of
   set labels, stability and overlap flags);
 - ``dense eigh``: :func:`scipy.linalg.eigh` (eigenvalues only) of each design's assembled
   nμ×nμ system, assembly not timed (the most favourable baseline);
+- ``whitened evr``: the stronger dense baseline: the standard problem L⁻¹KL⁻ᵀ (block-diagonal
+  mass whitened, not timed) with the MRRR driver;
 - ``dense path``: ``solve(method="dense")``, assembly and labels included;
 
 their ratios, the scaling of both with n (m = 6 blades per packet), and where the cyclic
@@ -25,7 +27,14 @@ import argparse  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
 
-from pipeline.assembly import assemble_full, harmonic_real, packet_stiffness, whiten  # noqa: E402
+from pipeline.assembly import (  # noqa: E402
+    assemble_full,
+    harmonic_real,
+    mirror_bases,
+    packet_stiffness,
+    project,
+    whiten,
+)
 from pipeline.blade import BladeMatrices  # noqa: E402
 from pipeline.eigensolver import design_blade_matrices, solve  # noqa: E402
 from pipeline.parameters import DesignBatch, make_designs  # noqa: E402
@@ -43,8 +52,12 @@ def random_designs(count: int, n: int, n_p: int, basis: str, mu: int, seed: int 
         disc_position=rng.uniform(0.05, 0.3, count), shroud_position=rng.uniform(0.5, 1, count))
 
 
-def dense_eigh_rate(designs: DesignBatch) -> float:
-    """Designs/s of scipy.linalg.eigh on pre-assembled matrices (assembly not timed)."""
+def dense_eigh_rate(designs: DesignBatch, whitened: bool = False) -> float:
+    """Designs/s of scipy.linalg.eigh on pre-assembled matrices (assembly not timed).
+
+    ``whitened``: the stronger dense baseline, the standard problem L⁻¹ K L⁻ᵀ (the mass is
+    block diagonal, whitening it is cheap and not timed) with the MRRR driver ``evr``.
+    """
     (_, blade), = design_blade_matrices(designs).values()
     systems = []
     for i in range(len(designs)):
@@ -54,9 +67,20 @@ def dense_eigh_rate(designs: DesignBatch) -> float:
                                      float(designs.shroud_stiffness[i]),
                                      int(designs.n_blades[i]), int(designs.n_packets[i])))
 
-    def run() -> None:
+    if whitened:
+        standard = []
         for k, m in systems:
-            scipy.linalg.eigh(k, m, eigvals_only=True)
+            inv = np.linalg.inv(np.linalg.cholesky(m))
+            a = inv @ k @ inv.T
+            standard.append(0.5 * (a + a.T))
+
+        def run() -> None:
+            for a in standard:
+                scipy.linalg.eigh(a, eigvals_only=True, driver="evr")
+    else:
+        def run() -> None:
+            for k, m in systems:
+                scipy.linalg.eigh(k, m, eigvals_only=True)
 
     return len(designs) / best_of(run, 2)
 
@@ -67,10 +91,12 @@ def compare(n: int, n_p: int, basis: str, mu: int, count: int, dense_count: int)
     cyc = count / best_of(lambda: solve(designs))
     few = designs.take(np.arange(dense_count))
     eig = dense_eigh_rate(few)
+    white = dense_eigh_rate(few, whitened=True)
     path = dense_count / best_of(lambda: solve(few, method="dense"), 1)
     print(f"n={n:4d} n_p={n_p:3d} {basis:10s} μ={mu:2d}  cyclic {cyc:9.1f}/s   "
-          f"dense eigh {eig:8.2f}/s   dense path {path:7.2f}/s   "
-          f"speed-up ×{cyc / eig:7.1f} (vs eigh)  ×{cyc / path:7.1f} (vs dense path)")
+          f"dense eigh {eig:8.2f}/s   whitened evr {white:8.2f}/s   dense path {path:7.2f}/s"
+          f"   ×{cyc / eig:6.1f} (eigh)  ×{cyc / white:6.1f} (whitened evr)"
+          f"  ×{cyc / path:6.1f} (dense path)")
 
 
 def breakdown(count: int) -> None:
@@ -89,15 +115,18 @@ def breakdown(count: int) -> None:
     build = best_of(lambda: harmonic_real(k0, system.disc, owner, theta))
     r = harmonic_real(k0, system.disc, owner, theta)
     eig = best_of(lambda: np.linalg.eigvalsh(r))
-    halves = np.ascontiguousarray(r[: 4 * count // 3, :15, :15])
-    eig_half = best_of(lambda: np.linalg.eigvalsh(halves))
+    real_owner = np.repeat(np.arange(count), 2)
+    real_theta = np.tile([0.0, np.pi], count)
+    r_real = harmonic_real(k0, system.disc, real_owner, real_theta)
+    halves = mirror_bases(6, 5)
+    eig_half = best_of(lambda: [np.linalg.eigvalsh(project(r_real, q)) for q in halves])
     rest = total - blades - white - build - eig - eig_half
     print(f"\nwhere the time goes ({count} designs, n=48, n_p=8, μ=5, total {total*1e3:.1f} ms, "
           f"{total / count * 1e6:.1f} µs/design):")
     for name, t in (("blade matrices (shared, deduplicated)", blades), ("whitening", white),
                     ("building harmonic matrices (3 complex h)", build),
                     ("eigvalsh 30×30 (h = 1, 2, 3)", eig),
-                    ("eigvalsh 15×15 (h = 0, 4 mirror halves)", eig_half),
+                    ("h = 0, 4: build, mirror-project, 4×15×15 eigvalsh", eig_half),
                     ("labels, sorting, flags, rest", rest)):
         print(f"  {name:45s} {t*1e3:8.1f} ms  {100*t/total:5.1f} %")
 
