@@ -30,9 +30,8 @@ import scipy.linalg  # noqa: E402
 from pipeline.assembly import (  # noqa: E402
     assemble_full,
     harmonic_real,
-    mirror_bases,
     packet_stiffness,
-    project,
+    standing_halves,
     whiten,
 )
 from pipeline.blade import BladeMatrices  # noqa: E402
@@ -117,16 +116,15 @@ def breakdown(count: int) -> None:
     eig = best_of(lambda: np.linalg.eigvalsh(r))
     real_owner = np.repeat(np.arange(count), 2)
     real_theta = np.tile([0.0, np.pi], count)
-    r_real = harmonic_real(k0, system.disc, real_owner, real_theta)
-    halves = mirror_bases(6, 5)
-    eig_half = best_of(lambda: [np.linalg.eigvalsh(project(r_real, q)) for q in halves])
+    eig_half = best_of(lambda: [np.linalg.eigvalsh(half) for half in standing_halves(
+        k0, system.disc, real_owner, real_theta, 6)])
     rest = total - blades - white - build - eig - eig_half
     print(f"\nwhere the time goes ({count} designs, n=48, n_p=8, μ=5, total {total*1e3:.1f} ms, "
           f"{total / count * 1e6:.1f} µs/design):")
     for name, t in (("blade matrices (shared, deduplicated)", blades), ("whitening", white),
                     ("building harmonic matrices (3 complex h)", build),
                     ("eigvalsh 30×30 (h = 1, 2, 3)", eig),
-                    ("h = 0, 4: build, mirror-project, 4×15×15 eigvalsh", eig_half),
+                    ("h = 0, 4: mirror halves + 4×15×15 eigvalsh", eig_half),
                     ("labels, sorting, flags, rest", rest)):
         print(f"  {name:45s} {t*1e3:8.1f} ms  {100*t/total:5.1f} %")
 

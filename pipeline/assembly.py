@@ -138,18 +138,34 @@ def harmonic_real(
     return r
 
 
-def mirror_split(r: FloatArray, m: int, mu: int) -> tuple[FloatArray, FloatArray]:
-    """Split a J-commuting R (θ = 0 or π) into mirror-symmetric and antisymmetric parts.
+def standing_halves(
+    k0: FloatArray, disc: FloatArray, owner: npt.NDArray[np.int64], theta: FloatArray, m: int
+) -> list[FloatArray]:
+    """Mirror halves of R_h for θ = 0 or π, without forming R_h.
 
-    With s_j = (e_j + e_{m−1−j})/√2, a_j = (e_j − e_{m−1−j})/√2 (j < m/2) and the middle
-    blade in the symmetric part when m is odd, R = Q diag(R_s, R_a) Qᵀ.
+    R_h = K_0 − cos θ · D (E_{m−1,0} + E_{0,m−1}) there, and the blade pair (0, m−1) is the
+    first block of both mirror bases: the corner term is −cos θ · D on the first block of
+    the symmetric half (−2 cos θ · D when m = 1) and +cos θ · D on the antisymmetric one.
+    The halves of K_0 are projected once per design, not once per harmonic.
+
+    Parameters
+    ----------
+    k0 : (B, mμ, mμ); disc : (B, μ, μ); owner, theta : (P,), θ ∈ {0, π}
 
     Returns
     -------
-    r_sym : (P, ⌈m/2⌉μ, ⌈m/2⌉μ), r_anti : (P, ⌊m/2⌋μ, ⌊m/2⌋μ)
+    [symmetric half (P, ⌈m/2⌉μ, ⌈m/2⌉μ)] + [antisymmetric half (P, ⌊m/2⌋μ, ⌊m/2⌋μ)] if m > 1
     """
-    q_sym, q_anti = mirror_bases(m, mu)
-    return project(r, q_sym), project(r, q_anti)
+    mu = disc.shape[-1]
+    cos = np.cos(theta)[:, None, None] * disc[owner]
+    halves = []
+    for q, sign in zip(mirror_bases(m, mu), (-1.0 if m > 1 else -2.0, 1.0), strict=True):
+        if q.shape[1] == 0:
+            continue
+        half = project(k0, q)[owner]
+        half[:, :mu, :mu] += sign * cos
+        halves.append(half)
+    return halves
 
 
 def project(r: FloatArray, q: FloatArray) -> FloatArray:

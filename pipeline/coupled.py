@@ -80,9 +80,8 @@ import numpy.typing as npt
 from pipeline.assembly import (
     BladeSystem,
     harmonic_real,
-    mirror_bases,
     packet_stiffness,
-    project,
+    standing_halves,
     whiten,
 )
 from pipeline.basis import (
@@ -712,11 +711,9 @@ def _solve_cyclic(designs: DesignBatch, blade: CoupledBladeMatrices, slender: Fl
         freq[general], frac[general], growth[general], definite[general] = run(general, r, m)
     split = np.flatnonzero(real)
     if split.size:
-        r = _harmonic_bending(w, owner[split], theta[split], m)
-        outs = []
-        for q in mirror_bases(m, mu):
-            if q.shape[1]:
-                outs.append(run(split, project(r, q), q.shape[1] // mu))
+        halves = standing_halves(packet_stiffness(w.bending, m), w.bending.disc,
+                                 owner[split], theta[split], m)
+        outs = [run(split, half, half.shape[1] // mu) for half in halves]
         f = np.concatenate([o[0] for o in outs], axis=1)
         order = np.argsort(f, axis=1)
         freq[split] = np.take_along_axis(f, order, axis=1)

@@ -30,7 +30,7 @@ from pipeline.assembly import (
     harmonic_real,
     mirror_bases,
     packet_stiffness,
-    project,
+    standing_halves,
     unmirror,
     whiten,
 )
@@ -337,15 +337,15 @@ def _solve_cyclic(
     split = np.flatnonzero(real)
     if split.size:
         # θ = 0, π: R commutes with the blade reversal J; solve its two mirror halves
-        r = harmonic_real(k0, system.disc, owner[split], theta[split])
-        halves = [q for q in mirror_bases(m, mu) if q.shape[1]]
+        halves = standing_halves(k0, system.disc, owner[split], theta[split], m)
         if vectors is not None:
-            solved = [np.linalg.eigh(project(r, q)) for q in halves]
+            bases = [q for q in mirror_bases(m, mu) if q.shape[1]]
+            solved = [np.linalg.eigh(half) for half in halves]
             w_all = np.concatenate([w for w, _ in solved], axis=1)
-            y_all = np.concatenate([q @ y for q, (_, y) in zip(halves, solved, strict=True)],
+            y_all = np.concatenate([q @ y for q, (_, y) in zip(bases, solved, strict=True)],
                                    axis=2)
         else:
-            w_all = np.concatenate([np.linalg.eigvalsh(project(r, q)) for q in halves], axis=1)
+            w_all = np.concatenate([np.linalg.eigvalsh(half) for half in halves], axis=1)
         order = np.argsort(w_all, axis=1)
         values[split] = np.take_along_axis(w_all, order, axis=1)
         if vectors is not None:
