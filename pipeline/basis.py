@@ -247,7 +247,7 @@ def enriched_basis(
 
     The blade's own modes (:func:`blade_modes`) make each frequency set exact for an
     uncoupled blade; the attachment modes (:func:`rotating_attachment`) let the blade bend
-    sharply at the springs. Together they converge to 2e-5 in the lowest three sets with
+    sharply at the springs. Together they converge to 5e-5 in the lowest three sets with
     μ = 8 across the paper's parameter ranges (README, tests/test_convergence.py).
 
     Quadrature is split at ξ_D and ξ_S, where the attachment modes' curvature has a kink.

@@ -32,7 +32,7 @@ def _ritz(case: dict[str, float], **options: object) -> np.ndarray:
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"a{c['thickness_taper']}b{c['width_taper']}")
 def test_enriched_default_matches_fem(case: dict[str, float]) -> None:
     """oracle: the default basis (enriched, μ = 8) agrees with the FE model to 1e-4 in the
-    lowest three sets (measured: ≤ 8e-6), and every Ritz value is an upper bound."""
+    lowest three sets (measured: ≤ 9.6e-6), and every Ritz value is an upper bound."""
     fem = np.asarray(case["frequencies"])
     err = np.asarray(case["error_estimate"])
     ritz = _ritz(case)
@@ -76,7 +76,7 @@ OFF_TABLE = [  # (α, β, δ, γ, ξ_S): corners of the paper's parameter ranges
 def test_enriched_converged_across_ranges(alpha: float, beta: float, delta: float,
                                           gamma: float, xs: float) -> None:
     """oracle: at the corners of the paper's ranges (tapers 0.7, δ up to 5, γ up to 10,
-    ξ_S down to 0.5) the default basis is within 1e-4 of the FE model (measured ≤ 2e-5)
+    ξ_S down to 0.5) the default basis is within 1e-4 of the FE model (measured ≤ 4.6e-5)
     and above it."""
     params = dict(thickness_taper=alpha, width_taper=beta, hub_radius=delta, speed=gamma,
                   shroud_position=xs)
