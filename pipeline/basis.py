@@ -272,18 +272,27 @@ def enriched_basis(
     order = quadrature_order or default_quadrature_order(size)
     alpha, beta = thickness_taper, width_taper
     b = alpha.shape[0]
-    springs = np.stack([disc_position, shroud_position], axis=1)  # (B, 2)
-    points, weights = panel_quadrature(np.sort(springs, axis=1), order)
+
+    # the transcendental and inner-quadrature work depends on the geometry only: do it once
+    # per distinct (α, β, ξ_D, ξ_S), then gather for the designs (speeds, hub radii)
+    geometry = np.stack([alpha, beta, disc_position, shroud_position], axis=1)
+    uniq, inverse = np.unique(geometry, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    u_springs = uniq[:, 2:]
+    u_points, u_weights = panel_quadrature(np.sort(u_springs, axis=1), order)
+    u_at = np.concatenate([u_points, u_springs, np.ones((uniq.shape[0], 1))], axis=1)
+    uniform = [v[inverse] for v in cantilever_modes(u_at, size)]
+    attached = [v[inverse] for v in attachment_modes(u_at, u_springs, uniq[:, 0], uniq[:, 1])]
+    points, weights = u_points[inverse], u_weights[inverse]
 
     # pool of candidate functions at the points, the springs and the tip: (B, Q+3, μ+1)
-    at = np.concatenate([points, springs, np.ones((b, 1))], axis=1)
     q = points.shape[1]
     zero = np.zeros_like(alpha)
-    ritz = _uniform_ritz(at, q, weights, alpha, beta, zero if speed is None else speed,
-                         zero if hub_radius is None else hub_radius, size)
+    ritz = _uniform_ritz(uniform, q, weights, points, alpha, beta,
+                         zero if speed is None else speed,
+                         zero if hub_radius is None else hub_radius)
     cphi, cdphi, cddphi = blade_modes(ritz, n_cant + 1, rotating=True)
-    aphi, adphi, addphi = rotating_attachment(
-        ritz, q, *attachment_modes(at, springs, alpha, beta))
+    aphi, adphi, addphi = rotating_attachment(ritz, q, *attached)
     take = [
         np.concatenate([c[..., :n_cant], a, c[..., n_cant:]], axis=-1)
         for c, a in ((cphi, aphi), (cdphi, adphi), (cddphi, addphi))
@@ -338,11 +347,12 @@ class _UniformRitz:
 
 
 def _uniform_ritz(
-    at: FloatArray, q: int, weights: FloatArray, alpha: FloatArray, beta: FloatArray,
-    speed: FloatArray, hub_radius: FloatArray, size: int,
+    values: list[FloatArray], q: int, weights: FloatArray, x: FloatArray,
+    alpha: FloatArray, beta: FloatArray, speed: FloatArray, hub_radius: FloatArray,
 ) -> _UniformRitz:
-    phi, dphi, ddphi = cantilever_modes(at, size)
-    x = at[:, :q]
+    """Matrices of the uniform basis ``values`` (φ, φ', φ'' at (B, Q', P)); the first
+    ``q`` points are the quadrature points ``x`` with ``weights`` (B, q)."""
+    phi, dphi, ddphi = values
     a, b = alpha[:, None], beta[:, None]
     g2 = (speed**2)[:, None]
     tension = hub_radius[:, None] * tension_hub(x, a, b) + tension_tip(x, a, b)
