@@ -161,6 +161,10 @@ def solve(
 ) -> Spectra:
     """All n·μ natural frequencies of every design, with harmonic and set labels.
 
+    Designs with ``coupling = "stretch"`` are solved by
+    :func:`pipeline.coupled.solve_coupled` (their bending frequencies here, the axial ones
+    in :attr:`Spectra.axial_frequency`); the others by the bending model (eq. 30).
+
     Parameters
     ----------
     designs : B validated designs
