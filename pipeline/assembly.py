@@ -158,14 +158,32 @@ def standing_halves(
     """
     mu = disc.shape[-1]
     cos = np.cos(theta)[:, None, None] * disc[owner]
+    if m % 2 == 0:
+        projected = list(fold_even(k0, m, mu))
+    else:
+        projected = [project(k0, q) for q in mirror_bases(m, mu) if q.shape[1]]
     halves = []
-    for q, sign in zip(mirror_bases(m, mu), (-1.0 if m > 1 else -2.0, 1.0), strict=True):
-        if q.shape[1] == 0:
-            continue
-        half = project(k0, q)[owner]
+    for k0_half, sign in zip(projected, (-1.0 if m > 1 else -2.0, 1.0), strict=False):
+        half = k0_half[owner]
         half[:, :mu, :mu] += sign * cos
         halves.append(half)
     return halves
+
+
+def fold_even(r: FloatArray, m: int, mu: int) -> tuple[FloatArray, FloatArray]:
+    """Mirror halves of a stack r (P, mμ, mμ) for even m, by adding mirrored blocks.
+
+    The same as :func:`project` with :func:`mirror_bases` (R_s[i, j] = ½(R[i, j] + R[i, j']
+    + R[i', j] + R[i', j']), j' = m−1−j, and with signs for R_a), without the products.
+    """
+    h = m // 2
+    blocks = r.reshape(-1, m, mu, m, mu)
+    flipped = blocks[:, ::-1]
+    rows_sym = blocks[:, :h] + flipped[:, :h]
+    rows_anti = blocks[:, :h] - flipped[:, :h]
+    sym = 0.5 * (rows_sym[:, :, :, :h] + rows_sym[:, :, :, ::-1][:, :, :, :h])
+    anti = 0.5 * (rows_anti[:, :, :, :h] - rows_anti[:, :, :, ::-1][:, :, :, :h])
+    return sym.reshape(-1, h * mu, h * mu), anti.reshape(-1, h * mu, h * mu)
 
 
 def project(r: FloatArray, q: FloatArray) -> FloatArray:

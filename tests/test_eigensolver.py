@@ -243,3 +243,24 @@ def test_unstable_design_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
     assert np.all(s.design(1)["frequency"][:4] < 0)
     assert np.all(np.isfinite(s.frequency))
     np.testing.assert_allclose(signed_sqrt(np.array([-4.0, 9.0])), [-2.0, 3.0])
+
+
+@pytest.mark.parametrize("m", [2, 4, 6, 12])
+def test_mirror_fold_equals_projection(m: int) -> None:
+    """exactness: the block fold used for standing harmonics equals Qᵀ R Q with the mirror
+    bases, and the two halves keep every eigenvalue of a J-commuting R."""
+    from pipeline.assembly import fold_even, mirror_bases, project
+
+    rng = np.random.default_rng(m)
+    mu = 3
+    r = rng.standard_normal((5, m * mu, m * mu))
+    r = r + np.swapaxes(r, 1, 2)
+    q_sym, q_anti = mirror_bases(m, mu)
+    sym, anti = fold_even(r, m, mu)
+    np.testing.assert_allclose(sym, project(r, q_sym), atol=1e-13)
+    np.testing.assert_allclose(anti, project(r, q_anti), atol=1e-13)
+    j = np.kron(np.eye(m)[::-1], np.eye(mu))
+    commuting = 0.5 * (r + j @ r @ j)
+    halves = np.concatenate([np.linalg.eigvalsh(h) for h in fold_even(commuting, m, mu)], 1)
+    np.testing.assert_allclose(np.sort(halves, axis=1), np.linalg.eigvalsh(commuting),
+                               atol=1e-12)
