@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -248,21 +247,19 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def write_table_atomic(frame: pd.DataFrame, path: Path, metadata: dict[str, str]) -> None:
-    """Write ``frame`` to Parquet at ``path`` via a temporary file and an atomic rename."""
+    """Write ``frame`` to Parquet at ``path`` atomically (:func:`storage.write_parquet_atomic`),
+    with ``metadata`` as JSON under the file's ``pipeline`` key."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
+
+    from pipeline.storage import write_parquet_atomic
 
     table = pa.Table.from_pandas(frame, preserve_index=False)
     meta = dict(table.schema.metadata or {})
     meta[b"pipeline"] = json.dumps(metadata).encode()
-    table = table.replace_schema_metadata(meta)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_parquet_atomic(table.replace_schema_metadata(meta), path)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise UsageError(f"--output: cannot write {path}: {exc}") from None
 
 

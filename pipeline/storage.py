@@ -101,7 +101,7 @@ def manifest_for(study: Study) -> dict[str, Any]:
         "package_version": pipeline.__version__,
         "study_file": _absolute(study),
         "study_file_sha256": study.file_sha256,
-        "created": _now(),
+        "created": utc_now(),
         "n_designs": study.n_designs,
         "n_enumerated": study.n_enumerated,
         "n_chunks": study.n_chunks,
@@ -158,21 +158,27 @@ def check_manifest(study: Study, directory: Path, manifest: Mapping[str, Any]) -
 
 def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
     """Write ``data`` as JSON to ``path`` atomically (temporary file, fsync, replace)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    with atomic_file(path, "w") as fh:
+        json.dump(data, fh, indent=1, sort_keys=True)
+
+
+@contextlib.contextmanager
+def atomic_file(final: Path, mode: str = "wb") -> Iterator[Any]:
+    """An open hidden temporary file beside ``final``; on success it is flushed, fsynced and
+    renamed onto ``final`` (atomic), on any error removed. ``final`` always names a
+    complete file or none."""
+    tmp = final.with_name(f".{final.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1, sort_keys=True)
+        with open(tmp, mode, encoding=None if "b" in mode else "utf-8") as fh:
+            yield fh
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, final)
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
-    _fsync_dir(path.parent)
-
-
-_write_json_atomic = write_json_atomic
+    _fsync_dir(final.parent)
 
 
 def mark_complete(directory: Path, rows: int) -> None:
@@ -180,9 +186,9 @@ def mark_complete(directory: Path, rows: int) -> None:
     manifest = read_manifest(directory)
     if manifest is None:
         return
-    manifest.update(complete=True, rows=rows, completed=_now())
+    manifest.update(complete=True, rows=rows, completed=utc_now())
     try:
-        _write_json_atomic(directory / MANIFEST, manifest)
+        write_json_atomic(directory / MANIFEST, manifest)
     except OSError as exc:
         raise _storage_error(f"cannot update {directory / MANIFEST}", exc) from None
 
@@ -204,7 +210,7 @@ class RunLock:
     def acquire(self) -> None:
         """Take the lock or raise :class:`StorageError` if another live run holds it."""
         me = {"pid": os.getpid(), "host": socket.gethostname(), "token": self.token,
-              "started": _now(), "started_ts": _dt.datetime.now(_dt.UTC).timestamp()}
+              "started": utc_now(), "started_ts": _dt.datetime.now(_dt.UTC).timestamp()}
         for _ in range(3):
             try:
                 fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
@@ -321,7 +327,7 @@ def open_results(study: Study, directory: Path) -> ResultState:
                 f"by this pipeline (or its manifest was deleted). Move or delete it, or give "
                 f"the study a new name.")
         try:
-            _write_json_atomic(directory / MANIFEST, manifest_for(study))
+            write_json_atomic(directory / MANIFEST, manifest_for(study))
         except OSError as exc:
             raise _storage_error(f"results directory {directory} is not writable",
                                  exc) from None
@@ -423,7 +429,7 @@ def provenance(study: Study, index: int, rows: int) -> dict[str, Any]:
         "chunk_id": chunk_id(study, index),
         "design_id_range": [start, stop],
         "rows": rows,
-        "created": _now(),
+        "created": utc_now(),
         "host": socket.gethostname(),
         "versions": _versions(),
         "definition": study.definition,
@@ -483,7 +489,7 @@ def write_chunk(frame: pd.DataFrame, study: Study, index: int, directory: Path,
     table = table.replace_schema_metadata(meta)
     final = directory / chunk_filename(study, index)
     try:
-        size = _atomic_write(table, final)
+        size = write_parquet_atomic(table, final)
     except OSError as exc:
         raise _storage_error(f"cannot write results chunk {final}", exc) from None
     return ChunkWrite(index, table.num_rows, size, final)
@@ -499,21 +505,13 @@ def _write_parquet(table: pa.Table, fh: BinaryIO) -> None:
                    write_page_checksum=True)
 
 
-def _atomic_write(table: pa.Table, final: Path) -> int:
-    tmp = final.with_name(f".{final.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            _write_parquet(table, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-            size = fh.tell()
-        os.replace(tmp, final)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    _fsync_dir(final.parent)
-    return size
+def write_parquet_atomic(table: pa.Table, final: Path) -> int:
+    """Write ``table`` to ``final`` through :func:`atomic_file`; returns its size in bytes."""
+    with atomic_file(final) as fh:
+        _write_parquet(table, fh)
+        fh.flush()
+        return int(fh.tell())
+
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -643,7 +641,6 @@ def utc_now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
-_now = utc_now
 
 
 def _versions() -> dict[str, str]:

@@ -497,7 +497,7 @@ class _Parser(TomlChecks):
             "name": name,
             "chunk_size": chunk_size,
             "indivisible": policy,
-            "fixed": {k: _plain(v) for k, v in sorted(fixed.items())
+            "fixed": {k: plain_value(v) for k, v in sorted(fixed.items())
                       if k not in _varied(blocks)},
             "blocks": canon_blocks,
             "model": {k: model[k] for k in MODEL_KEYS},
@@ -616,7 +616,7 @@ class _Parser(TomlChecks):
                 raise self.fail(key, len(spec), f"more than {MAX_AXIS_LENGTH} values")
             items = [self.coerce(f"{key}[{i}]", pname, v) for i, v in enumerate(spec)]
             arr = np.array(items, dtype=object if pname in STR_PARAMETERS else None)
-            canon: dict[str, Any] = {"values": [_plain(v) for v in items]}
+            canon: dict[str, Any] = {"values": [plain_value(v) for v in items]}
         elif form in ("linspace", "logspace"):
             arr, canon = self.space_range(f"{key}.{form}", pname, form, spec)
         else:
@@ -913,11 +913,10 @@ def plain_value(value: Any) -> Any:
     return value.item() if hasattr(value, "item") else value
 
 
-_plain = plain_value
 
 
 def _plain_list(arr: np.ndarray) -> list[Any]:
-    return [_plain(v) for v in arr]
+    return [plain_value(v) for v in arr]
 
 
 def canonical_json(obj: Any) -> str:
