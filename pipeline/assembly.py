@@ -105,6 +105,45 @@ def packet_stiffness(system: BladeSystem, m: int) -> FloatArray:
     return k0
 
 
+def path_modes(m: int) -> tuple[FloatArray, FloatArray]:
+    """Eigen-decomposition of the Laplacian of a packet's path of m blades.
+
+    L = tridiag(−1, [1, 2, …, 2, 1], −1) has eigenvalues σ_j = 2 − 2 cos(πj/m) and the
+    DCT-II eigenvectors q_j(k) ∝ cos(πj(k + ½)/m), j = 0..m−1, with q_j(m−1) = (−1)^j q_j(0).
+
+    Returns
+    -------
+    σ (m,) and q_j(0)² (m,) of the orthonormal eigenvectors
+    """
+    j = np.arange(m)
+    sigma = 2.0 - 2.0 * np.cos(np.pi * j / m)
+    end = np.where(j == 0, 1.0 / m, 2.0 / m * np.cos(np.pi * j / (2 * m)) ** 2)
+    return sigma, end
+
+
+def packet_modes(system: BladeSystem, m: int) -> tuple[FloatArray, FloatArray]:
+    """Split K_h into a block-diagonal part shared by all harmonics and a rank-one rest.
+
+    Inside a packet the shroud and disc springs both follow the path of its m blades, so
+    K_h = I ⊗ A + L ⊗ (D + S) + (v vᴴ) ⊗ D, v = e_{m−1} − z e_0 (the disc spring to the
+    next packet). The path modes q_j of L (:func:`path_modes`) block-diagonalise the first
+    two terms into B_j = A + σ_j (D + S), B_j = P_j Θ_j P_jᵀ, and turn the last into
+    u uᴴ with |u_{ji}|² = |q_jᵀv|² (P_jᵀ D P_j)_{ii}, |q_jᵀv|² = q_j(0)² |(−1)^j − z|²:
+    4 q_j(0)² sin²(θ/2) for even j and 4 q_j(0)² cos²(θ/2) for odd j. The eigenvalues of
+    K_h are those of diag(Θ) + |u||u|ᵀ (:func:`pipeline.secular.rank_one_eigenvalues`).
+
+    Returns
+    -------
+    poles Θ (B, m, μ) and weights q_j(0)² (P_jᵀ D P_j)_{ii} (B, m, μ)
+    """
+    sigma, end = path_modes(m)
+    springs = system.disc + system.shroud
+    blocks = system.stiffness[:, None] + sigma[None, :, None, None] * springs[:, None]
+    theta, vectors = np.linalg.eigh(blocks)
+    coupling = np.sum(vectors * (system.disc[:, None] @ vectors), axis=-2)  # diag PᵀDP
+    return theta, end[None, :, None] * np.maximum(coupling, 0.0)
+
+
 def harmonic_real(
     k0: FloatArray, disc: FloatArray, owner: npt.NDArray[np.int64], theta: FloatArray
 ) -> FloatArray:

@@ -26,9 +26,11 @@ import numpy.typing as npt
 import scipy.linalg
 
 from pipeline.assembly import (
+    BladeSystem,
     assemble_full,
     harmonic_real,
     mirror_bases,
+    packet_modes,
     packet_stiffness,
     standing_halves,
     unmirror,
@@ -36,6 +38,7 @@ from pipeline.assembly import (
 )
 from pipeline.blade import BladeMatrices, blade_matrices
 from pipeline.parameters import DesignBatch
+from pipeline.secular import rank_one_eigenvalues
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -315,7 +318,6 @@ def _solve_cyclic(
     mu = blade.mass.shape[-1]
     d = m * mu
     n_p = designs.n_packets
-    k0 = packet_stiffness(system, m)
 
     # problems: one per (design, h), h = 0..⌊n_p/2⌋, laid out design by design
     n_harm = n_p // 2 + 1
@@ -327,7 +329,11 @@ def _solve_cyclic(
 
     values = np.empty((owner.shape[0], d))
     vectors = np.empty((owner.shape[0], d, d), dtype=np.complex128) if mode_shapes else None
-    general = np.flatnonzero(~real)
+    if vectors is None:
+        values = harmonic_values(system, m, owner, h, n_p[owner])
+    else:
+        k0 = packet_stiffness(system, m)
+    general = np.flatnonzero(~real) if vectors is not None else np.empty(0, np.int64)
     if general.size:
         r = harmonic_real(k0, system.disc, owner[general], theta[general])
         if vectors is not None:
@@ -338,7 +344,7 @@ def _solve_cyclic(
         else:
             w = np.linalg.eigvalsh(r)
         values[general] = w
-    split = np.flatnonzero(real)
+    split = np.flatnonzero(real) if vectors is not None else np.empty(0, np.int64)
     if split.size:
         # θ = 0, π: R commutes with the blade reversal J; solve its two mirror halves
         halves = standing_halves(k0, system.disc, owner[split], theta[split], m)
@@ -382,6 +388,70 @@ def _solve_cyclic(
             nodal_diameter=nd, tip_shapes=shapes,
         ))
     return parts
+
+
+def harmonic_values(
+    system: BladeSystem, m: int, owner: IntArray, h: IntArray, n_packets: IntArray
+) -> FloatArray:
+    """Eigenvalues of K_h for each problem (design owner[p], harmonic h[p]), ascending.
+
+    Diagonal plus rank one in the path modes of the packet (:func:`packet_modes`): the
+    poles Θ (eigenvalues of the blocks B_j) are shared by all harmonics of a design, and
+    harmonic h only scales the weights, by 4 sin²(πh/n_p) on even path modes j and
+    4 cos²(πh/n_p) on odd ones. For h = 0 (h = n_p/2) the even (odd) weights vanish
+    exactly: those poles are eigenvalues (mirror-symmetric or antisymmetric modes) and
+    only the other half is solved. Problems of size ≥ :data:`SECULAR_MIN_SIZE` go to
+    the secular-equation solver, smaller ones to LAPACK.
+
+    Parameters
+    ----------
+    system : whitened blade system of B designs; m : blades per packet
+    owner, h, n_packets : (P,) design, harmonic and n_p of each problem
+
+    Returns
+    -------
+    array, shape (P, mμ), ascending per row
+    """
+    theta, weight = packet_modes(system, m)  # (B, m, μ) each
+    mu = theta.shape[2]
+    even = np.arange(m) % 2 == 0
+    values = np.empty((owner.shape[0], m * mu))
+    standing = (h == 0) | (2 * h == n_packets)
+    general = np.flatnonzero(~standing)
+    if general.size:
+        s2 = np.sin(np.pi * h[general] / n_packets[general]) ** 2
+        scale = 4.0 * np.where(even[None, :], s2[:, None], 1.0 - s2[:, None])  # (G, m)
+        w = weight[owner[general]] * scale[:, :, None]
+        values[general] = _rank_one(theta[owner[general]].reshape(-1, m * mu),
+                                    w.reshape(-1, m * mu))
+    for zero_h, active in ((True, ~even), (False, even)):
+        sel = np.flatnonzero(standing & ((h == 0) == zero_h))
+        if sel.size == 0:
+            continue
+        t = theta[owner[sel]]
+        free = t[:, ~active].reshape(sel.size, -1)
+        if active.any():
+            solved = _rank_one(t[:, active].reshape(sel.size, -1),
+                               4.0 * weight[owner[sel]][:, active].reshape(sel.size, -1))
+            free = np.concatenate([solved, free], axis=1)
+        values[sel] = np.sort(free, axis=1)
+    return values
+
+
+#: Diagonal-plus-rank-one problems at least this large use the secular solver (O(d²)
+#: per iteration); smaller ones the dense LAPACK solver, faster there.
+SECULAR_MIN_SIZE = 20
+
+
+def _rank_one(poles: FloatArray, weights: FloatArray) -> FloatArray:
+    """Ascending eigenvalues of diag(poles) + z zᵀ, z² = weights, (P, d) -> (P, d)."""
+    if poles.shape[1] >= SECULAR_MIN_SIZE:
+        return rank_one_eigenvalues(poles, weights)
+    z = np.sqrt(weights)
+    a = z[:, :, None] * z[:, None, :]
+    i = np.arange(poles.shape[1])
+    a[:, i, i] += poles
+    return np.linalg.eigvalsh(a)
 
 
 def _tip_patterns(

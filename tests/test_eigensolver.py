@@ -115,7 +115,7 @@ def test_table1_five_modes_is_not_converged() -> None:
 
 design_cases = st.fixed_dictionaries({
     "n_packets": st.sampled_from([1, 2, 3, 4, 5, 6]),
-    "m": st.sampled_from([1, 2, 3, 4]),
+    "m": st.sampled_from([1, 2, 3, 4, 6]),  # mμ ≥ 20 reaches the secular solver
     "n_modes": st.integers(3, 6),
     "basis": st.sampled_from(["cantilever", "enriched"]),
     "speed": st.floats(0, 10),
