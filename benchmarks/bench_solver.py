@@ -30,13 +30,15 @@ import scipy.linalg  # noqa: E402
 from pipeline.assembly import (  # noqa: E402
     assemble_full,
     harmonic_real,
+    packet_modes,
     packet_stiffness,
     standing_halves,
     whiten,
 )
 from pipeline.blade import BladeMatrices  # noqa: E402
-from pipeline.eigensolver import design_blade_matrices, solve  # noqa: E402
+from pipeline.eigensolver import design_blade_matrices, harmonic_values, solve  # noqa: E402
 from pipeline.parameters import DesignBatch, make_designs  # noqa: E402
+from pipeline.secular import rank_one_eigenvalues  # noqa: E402
 
 
 def random_designs(count: int, n: int, n_p: int, basis: str, mu: int, seed: int = 0
@@ -99,7 +101,7 @@ def compare(n: int, n_p: int, basis: str, mu: int, count: int, dense_count: int)
 
 
 def breakdown(count: int) -> None:
-    """Where the cyclic time goes for n = 48, n_p = 8, μ = 5 (fractions of the total)."""
+    """Where the cyclic time goes for n = 48, n_p = 8, μ = 5, and what it replaced."""
     designs = random_designs(count, 48, 8, "cantilever", 5)
     total = best_of(lambda: solve(designs))
     blades = best_of(lambda: design_blade_matrices(designs))
@@ -108,25 +110,39 @@ def breakdown(count: int) -> None:
                                    designs.disc_stiffness, designs.shroud_stiffness))
     system = whiten(blade, designs.speed, designs.hub_radius, designs.disc_stiffness,
                     designs.shroud_stiffness)
+    modes = best_of(lambda: packet_modes(system, 6))
+    theta, weight = packet_modes(system, 6)
+    s2 = np.sin(np.pi * np.arange(1, 4) / 8) ** 2
+    even = np.arange(6) % 2 == 0
+    scale = 4.0 * np.where(even[None, :], s2[:, None], 1.0 - s2[:, None])  # (3, m)
+    poles = np.repeat(theta, 3, axis=0).reshape(-1, 30)
+    weights = (np.repeat(weight, 3, axis=0) * np.tile(scale, (count, 1))[:, :, None]
+               ).reshape(-1, 30)
+    secular = best_of(lambda: rank_one_eigenvalues(poles, weights))
+    owner = np.repeat(np.arange(count), 2)
+    h = np.tile([0, 4], count)
+    standing = best_of(lambda: harmonic_values(system, 6, owner, h, np.full(2 * count, 8)))
+    standing -= modes  # harmonic_values recomputes the blocks
+    rest = total - blades - white - modes - secular - standing
+    # what the path-mode reduction replaced: R_h of the three complex harmonics and the
+    # four mirror halves of h = 0, 4 by LAPACK
     k0 = packet_stiffness(system, 6)
-    owner = np.repeat(np.arange(count), 3)
-    theta = np.tile(2 * np.pi * np.arange(1, 4) / 8, count)
-    build = best_of(lambda: harmonic_real(k0, system.disc, owner, theta))
-    r = harmonic_real(k0, system.disc, owner, theta)
-    eig = best_of(lambda: np.linalg.eigvalsh(r))
-    real_owner = np.repeat(np.arange(count), 2)
-    real_theta = np.tile([0.0, np.pi], count)
-    eig_half = best_of(lambda: [np.linalg.eigvalsh(half) for half in standing_halves(
-        k0, system.disc, real_owner, real_theta, 6)])
-    rest = total - blades - white - build - eig - eig_half
+    general = np.repeat(np.arange(count), 3)
+    theta_h = np.tile(2 * np.pi * np.arange(1, 4) / 8, count)
+    r = harmonic_real(k0, system.disc, general, theta_h)
+    old_general = best_of(lambda: np.linalg.eigvalsh(r))
+    halves = standing_halves(k0, system.disc, owner, np.tile([0.0, np.pi], count), 6)
+    old_halves = best_of(lambda: [np.linalg.eigvalsh(half) for half in halves])
     print(f"\nwhere the time goes ({count} designs, n=48, n_p=8, μ=5, total {total*1e3:.1f} ms, "
           f"{total / count * 1e6:.1f} µs/design):")
     for name, t in (("blade matrices (shared, deduplicated)", blades), ("whitening", white),
-                    ("building harmonic matrices (3 complex h)", build),
-                    ("eigvalsh 30×30 (h = 1, 2, 3)", eig),
-                    ("h = 0, 4: mirror halves + 4×15×15 eigvalsh", eig_half),
+                    ("path-mode blocks B_j: 6 eigh 5×5", modes),
+                    ("secular solver, h = 1, 2, 3 (3 × 30)", secular),
+                    ("h = 0, 4: half free, 15×15 eigvalsh", standing),
                     ("labels, sorting, flags, rest", rest)):
         print(f"  {name:45s} {t*1e3:8.1f} ms  {100*t/total:5.1f} %")
+    print(f"  replaced: eigvalsh of R_h 3 × 30×30 {old_general*1e3:.1f} ms, 4 mirror halves "
+          f"15×15 {old_halves*1e3:.1f} ms (+ building them)")
 
 
 def main() -> None:

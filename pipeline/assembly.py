@@ -17,6 +17,9 @@ U = (I + iJ)/√2 makes it real: Uᴴ K_h U = Re K_h + J Im K_h, that is
 
 a real symmetric d×d problem with the eigenvalues of K_h. For θ = 0 and π, R_h also
 commutes with J and splits into mirror-symmetric and antisymmetric halves.
+
+For eigenvalues alone, :func:`packet_modes` goes further: in the path modes of the packet
+K_h is block diagonal (blocks shared by all harmonics) plus rank one.
 """
 
 from __future__ import annotations

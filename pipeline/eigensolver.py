@@ -4,10 +4,12 @@ Two paths give the same spectrum:
 
 ``cyclic`` (default)
     Blade matrices for every distinct blade (taper, spring positions, basis), whitened by
-    the Cholesky factor of the blade mass (shared by all harmonics); then one real
-    symmetric problem of size mμ per packet harmonic h = 0..⌊n_p/2⌋ (see
-    :mod:`pipeline.assembly`), batched across designs and across n_p for equal m and μ,
-    and the real harmonics split further by the packet's mirror symmetry.
+    the Cholesky factor of the blade mass (shared by all harmonics); then one problem of
+    size mμ per packet harmonic h = 0..⌊n_p/2⌋ (see :mod:`pipeline.assembly`), batched
+    across designs and across n_p for equal m and μ. Eigenvalues only: in the packet's
+    path modes each harmonic is diagonal plus rank one with poles shared by all
+    harmonics (:func:`harmonic_values`, :mod:`pipeline.secular`). With mode shapes: the
+    real symmetric form R_h, the standing harmonics split by the mirror symmetry.
 ``dense``
     The literal nμ×nμ assembly solved per design with :func:`scipy.linalg.eigh`; the
     reference the cyclic path is tested against.
