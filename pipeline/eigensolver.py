@@ -329,39 +329,10 @@ def _solve_cyclic(
     theta = 2.0 * np.pi * h / n_p[owner]
     real = (h == 0) | (2 * h == n_p[owner])
 
-    values = np.empty((owner.shape[0], d))
-    vectors = np.empty((owner.shape[0], d, d), dtype=np.complex128) if mode_shapes else None
-    if vectors is None:
-        values = harmonic_values(system, m, owner, h, n_p[owner])
+    if mode_shapes:
+        values, vectors = harmonic_modes(system, m, owner, theta, real)
     else:
-        k0 = packet_stiffness(system, m)
-    general = np.flatnonzero(~real) if vectors is not None else np.empty(0, np.int64)
-    if general.size:
-        r = harmonic_real(k0, system.disc, owner[general], theta[general])
-        if vectors is not None:
-            w, y = np.linalg.eigh(r)
-            # back to the complex harmonic vectors x = U y (assembly.unmirror)
-            x = unmirror(np.swapaxes(y, 1, 2).reshape(-1, d, m, mu), m)
-            vectors[general] = np.swapaxes(x.reshape(-1, d, d), 1, 2)
-        else:
-            w = np.linalg.eigvalsh(r)
-        values[general] = w
-    split = np.flatnonzero(real) if vectors is not None else np.empty(0, np.int64)
-    if split.size:
-        # θ = 0, π: R commutes with the blade reversal J; solve its two mirror halves
-        halves = standing_halves(k0, system.disc, owner[split], theta[split], m)
-        if vectors is not None:
-            bases = [q for q in mirror_bases(m, mu) if q.shape[1]]
-            solved = [np.linalg.eigh(half) for half in halves]
-            w_all = np.concatenate([w for w, _ in solved], axis=1)
-            y_all = np.concatenate([q @ y for q, (_, y) in zip(bases, solved, strict=True)],
-                                   axis=2)
-        else:
-            w_all = np.concatenate([np.linalg.eigvalsh(half) for half in halves], axis=1)
-        order = np.argsort(w_all, axis=1)
-        values[split] = np.take_along_axis(w_all, order, axis=1)
-        if vectors is not None:
-            vectors[split] = np.take_along_axis(y_all, order[:, None, :], axis=2)
+        values, vectors = harmonic_values(system, m, owner, h, n_p[owner]), None
 
     parts = []
     for npk in np.unique(n_p):
@@ -390,6 +361,51 @@ def _solve_cyclic(
             nodal_diameter=nd, tip_shapes=shapes,
         ))
     return parts
+
+
+def harmonic_modes(
+    system: BladeSystem, m: int, owner: IntArray, theta: FloatArray,
+    standing: npt.NDArray[np.bool_],
+) -> tuple[FloatArray, npt.NDArray[np.complex128]]:
+    """Eigenvalues and complex harmonic eigenvectors of K_h, for mode shapes.
+
+    The real form R_h (:func:`pipeline.assembly.harmonic_real`) for the complex harmonics
+    and its two mirror halves for the standing ones (θ = 0, π), by LAPACK.
+
+    Parameters
+    ----------
+    system : whitened blade system; m : blades per packet
+    owner, theta : (P,) design and 2πh/n_p of each problem; standing : (P,) θ ∈ {0, π}
+
+    Returns
+    -------
+    values (P, mμ) ascending, vectors (P, mμ, mμ) complex, columns in whitened coordinates
+    """
+    mu = system.stiffness.shape[-1]
+    d = m * mu
+    k0 = packet_stiffness(system, m)
+    values = np.empty((owner.shape[0], d))
+    vectors = np.empty((owner.shape[0], d, d), dtype=np.complex128)
+    general = np.flatnonzero(~standing)
+    if general.size:
+        w, y = np.linalg.eigh(harmonic_real(k0, system.disc, owner[general], theta[general]))
+        # back to the complex harmonic vectors x = U y (assembly.unmirror)
+        x = unmirror(np.swapaxes(y, 1, 2).reshape(-1, d, m, mu), m)
+        vectors[general] = np.swapaxes(x.reshape(-1, d, d), 1, 2)
+        values[general] = w
+    split = np.flatnonzero(standing)
+    if split.size:
+        # θ = 0, π: R commutes with the blade reversal J; solve its two mirror halves
+        halves = standing_halves(k0, system.disc, owner[split], theta[split], m)
+        bases = [q for q in mirror_bases(m, mu) if q.shape[1]]
+        solved = [np.linalg.eigh(half) for half in halves]
+        w_all = np.concatenate([w for w, _ in solved], axis=1)
+        y_all = np.concatenate([q @ y for q, (_, y) in zip(bases, solved, strict=True)],
+                               axis=2)
+        order = np.argsort(w_all, axis=1)
+        values[split] = np.take_along_axis(w_all, order, axis=1)
+        vectors[split] = np.take_along_axis(y_all, order[:, None, :], axis=2)
+    return values, vectors
 
 
 def harmonic_values(
