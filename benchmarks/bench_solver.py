@@ -30,6 +30,7 @@ import scipy.linalg  # noqa: E402
 from pipeline.assembly import (  # noqa: E402
     assemble_full,
     harmonic_real,
+    harmonic_weights,
     packet_modes,
     packet_stiffness,
     standing_halves,
@@ -112,12 +113,11 @@ def breakdown(count: int) -> None:
                     designs.shroud_stiffness)
     modes = best_of(lambda: packet_modes(system, 6))
     theta, weight = packet_modes(system, 6)
-    s2 = np.sin(np.pi * np.arange(1, 4) / 8) ** 2
-    even = np.arange(6) % 2 == 0
-    scale = 4.0 * np.where(even[None, :], s2[:, None], 1.0 - s2[:, None])  # (3, m)
-    poles = np.repeat(theta, 3, axis=0).reshape(-1, 30)
-    weights = (np.repeat(weight, 3, axis=0) * np.tile(scale, (count, 1))[:, :, None]
-               ).reshape(-1, 30)
+    general = np.repeat(np.arange(count), 3)
+    h_general = np.tile(np.arange(1, 4), count)
+    poles = theta[general].reshape(-1, 30)
+    weights = harmonic_weights(weight[general], h_general, np.full(3 * count, 8)
+                               ).reshape(-1, 30)
     secular = best_of(lambda: rank_one_eigenvalues(poles, weights))
     owner = np.repeat(np.arange(count), 2)
     h = np.tile([0, 4], count)
@@ -127,7 +127,6 @@ def breakdown(count: int) -> None:
     # what the path-mode reduction replaced: R_h of the three complex harmonics and the
     # four mirror halves of h = 0, 4 by LAPACK
     k0 = packet_stiffness(system, 6)
-    general = np.repeat(np.arange(count), 3)
     theta_h = np.tile(2 * np.pi * np.arange(1, 4) / 8, count)
     r = harmonic_real(k0, system.disc, general, theta_h)
     old_general = best_of(lambda: np.linalg.eigvalsh(r))

@@ -147,6 +147,27 @@ def packet_modes(system: BladeSystem, m: int) -> tuple[FloatArray, FloatArray]:
     return theta, end[None, :, None] * np.maximum(coupling, 0.0)
 
 
+def harmonic_weights(
+    weight: FloatArray, h: npt.NDArray[np.int64], n_packets: npt.NDArray[np.int64]
+) -> FloatArray:
+    """Rank-one weights |u_{ji}|² of harmonic h from :func:`packet_modes`' weights.
+
+    Parameters
+    ----------
+    weight : (P, m, μ)
+        q_j(0)² (P_jᵀ D P_j)_{ii} of each problem's design.
+    h, n_packets : (P,)
+
+    Returns
+    -------
+    array, shape (P, m, μ): × 4 sin²(πh/n_p) on even j, × 4 cos²(πh/n_p) on odd j
+    """
+    s2 = np.sin(np.pi * h / n_packets) ** 2
+    even = np.arange(weight.shape[1]) % 2 == 0
+    scale = 4.0 * np.where(even[None, :], s2[:, None], 1.0 - s2[:, None])  # (P, m)
+    return weight * scale[:, :, None]
+
+
 def harmonic_real(
     k0: FloatArray, disc: FloatArray, owner: npt.NDArray[np.int64], theta: FloatArray
 ) -> FloatArray:

@@ -31,6 +31,7 @@ from pipeline.assembly import (
     BladeSystem,
     assemble_full,
     harmonic_real,
+    harmonic_weights,
     mirror_bases,
     packet_modes,
     packet_stiffness,
@@ -437,9 +438,7 @@ def harmonic_values(
     standing = (h == 0) | (2 * h == n_packets)
     general = np.flatnonzero(~standing)
     if general.size:
-        s2 = np.sin(np.pi * h[general] / n_packets[general]) ** 2
-        scale = 4.0 * np.where(even[None, :], s2[:, None], 1.0 - s2[:, None])  # (G, m)
-        w = weight[owner[general]] * scale[:, :, None]
+        w = harmonic_weights(weight[owner[general]], h[general], n_packets[general])
         values[general] = _rank_one(theta[owner[general]].reshape(-1, m * mu),
                                     w.reshape(-1, m * mu))
     for zero_h, active in ((True, ~even), (False, even)):

@@ -185,9 +185,10 @@ def test_harmonic_values_equal_harmonic_matrices(n_blades: int, n_packets: int,
     assert np.all(np.abs(got - ref) <= 64 * EPS * norm)
 
 
-def test_packet_modes_blocks_are_shared_by_harmonics() -> None:
-    """property: the poles Θ do not depend on the harmonic, and at h = 0 the even path
-    modes (mirror-symmetric) are eigenvalues of R_0 exactly as B_j's eigenvalues."""
+def test_standing_harmonics_keep_the_block_eigenvalues() -> None:
+    """exactness: at h = 0 the even path modes (mirror-symmetric) do not feel the disc
+    spring to the next packet, at h = n_p/2 the odd ones: the eigenvalues of those blocks
+    B_j are eigenvalues of R_0 and R_{n_p/2}, and the weights are non-negative."""
     designs = make_designs(n_blades=48, n_packets=8, basis="cantilever")
     (_, blade), = design_blade_matrices(designs).values()
     system = whiten(blade, designs.speed, designs.hub_radius, designs.disc_stiffness,
@@ -195,7 +196,12 @@ def test_packet_modes_blocks_are_shared_by_harmonics() -> None:
     theta, weight = packet_modes(system, 6)
     assert theta.shape == weight.shape == (1, 6, designs.n_modes[0])
     assert np.all(weight >= 0)
-    r0 = np.linalg.eigvalsh(harmonic_real(packet_stiffness(system, 6), system.disc,
-                                          np.array([0]), np.array([0.0])))[0]
-    for value in theta[0, ::2].ravel():
-        assert np.min(np.abs(r0 - value)) <= 64 * EPS * np.abs(r0).max()
+    k0 = packet_stiffness(system, 6)
+    for angle, blocks in ((0.0, theta[0, ::2]), (np.pi, theta[0, 1::2])):
+        r = np.linalg.eigvalsh(harmonic_real(k0, system.disc, np.array([0]),
+                                             np.array([angle])))[0]
+        for value in blocks.ravel():
+            assert np.min(np.abs(r - value)) <= 64 * EPS * np.abs(r).max()
+        # and the other parity does feel it: its block values are not all eigenvalues
+        other = theta[0, 1::2] if angle == 0.0 else theta[0, ::2]
+        assert max(np.min(np.abs(r - v)) for v in other.ravel()) > 1e-6 * np.abs(r).max()
