@@ -129,7 +129,9 @@ class Spectra:
 
 def signed_sqrt(eigenvalue: FloatArray) -> FloatArray:
     """sqrt(ω²) where ω² ≥ 0, −sqrt(−ω²) where ω² < 0."""
-    return np.sign(eigenvalue) * np.sqrt(np.abs(eigenvalue))
+    out = np.abs(eigenvalue)
+    np.sqrt(out, out=out)
+    return np.copysign(out, eigenvalue, out=out)
 
 
 def design_blade_matrices(
@@ -283,21 +285,30 @@ def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool) -> Spectra:
         overlap[part.index] = part.sets_overlap
     offsets = np.concatenate([[0], np.cumsum(counts)])
     total = int(offsets[-1])
-    eigenvalue = np.empty(total)
-    harmonic = np.empty(total, dtype=np.int64)
-    set_ = np.empty(total, dtype=np.int64)
-    nodal = np.empty(total, dtype=np.int64) if mode_shapes else None
     shapes: list[FloatArray] = [np.empty((0, 0))] * n_designs
-    for part in parts:
-        dest = offsets[part.index][:, None] + np.arange(part.eigenvalue.shape[1])
-        eigenvalue[dest] = part.eigenvalue
-        harmonic[dest] = part.harmonic
-        set_[dest] = part.set
-        if nodal is not None and part.nodal_diameter is not None:
-            nodal[dest] = part.nodal_diameter
-        if part.tip_shapes is not None:
-            for i, shape in zip(part.index, part.tip_shapes, strict=True):
-                shapes[int(i)] = shape
+    if len(parts) == 1 and np.array_equal(parts[0].index, np.arange(n_designs)):
+        part = parts[0]  # one part, in batch order: the rows are the flat arrays
+        eigenvalue = part.eigenvalue.reshape(-1)
+        harmonic = part.harmonic.reshape(-1).astype(np.int64, copy=False)
+        set_ = part.set.reshape(-1).astype(np.int64, copy=False)
+        nodal = (part.nodal_diameter.reshape(-1).astype(np.int64, copy=False)
+                 if part.nodal_diameter is not None else None)
+        shapes = list(part.tip_shapes) if part.tip_shapes is not None else shapes
+    else:
+        eigenvalue = np.empty(total)
+        harmonic = np.empty(total, dtype=np.int64)
+        set_ = np.empty(total, dtype=np.int64)
+        nodal = np.empty(total, dtype=np.int64) if mode_shapes else None
+        for part in parts:
+            dest = offsets[part.index][:, None] + np.arange(part.eigenvalue.shape[1])
+            eigenvalue[dest] = part.eigenvalue
+            harmonic[dest] = part.harmonic
+            set_[dest] = part.set
+            if nodal is not None and part.nodal_diameter is not None:
+                nodal[dest] = part.nodal_diameter
+            if part.tip_shapes is not None:
+                for i, shape in zip(part.index, part.tip_shapes, strict=True):
+                    shapes[int(i)] = shape
     return Spectra(
         offsets=offsets, frequency=signed_sqrt(eigenvalue), eigenvalue=eigenvalue,
         harmonic=harmonic, set=set_, stable=stable, sets_overlap=overlap,

@@ -68,35 +68,38 @@ def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
         raise ValueError(f"poles and weights must be (P, d) arrays of one shape, got "
                          f"{poles.shape} and {weights.shape}")
     n_problems, d = poles.shape
-    out = np.empty((n_problems, d))
     if n_problems == 0 or d == 0:
-        return out
-    step = max(1, CHUNK_ENTRIES // (d * d))
-    for start in range(0, n_problems, step):
-        sl = slice(start, start + step)
-        out[sl] = _solve_chunk(poles[sl], weights[sl])
-    return out
-
-
-def _solve_chunk(poles: FloatArray, weights: FloatArray) -> FloatArray:
-    d = poles.shape[1]
+        return np.empty((n_problems, d))
     total = weights.sum(axis=1)  # ‖z‖²
     scale = np.abs(poles).max(axis=1) + total  # ≥ ‖diag(δ) + z zᵀ‖
     tol = DEFLATION_FACTOR * _EPS * scale
     # dropping z_i perturbs the matrix by at most 2|z_i|‖z‖ (in norm)
     active = 4.0 * weights * total[:, None] > (tol * tol)[:, None]
     n_active = active.sum(axis=1)
-    if not n_active.any():
-        return np.sort(poles, axis=1)
-
     # active poles first, ascending; inactive ones carry a sentinel pole above every root
     # (its weight is zero, so it adds nothing to f) and come back as eigenvalues at the end
     sentinel = (np.abs(poles).max(axis=1) + 2.0 * scale + 1.0)[:, None]
-    key = np.where(active, poles, np.inf)
-    order = np.argsort(key, axis=1, kind="stable")
+    order = np.argsort(np.where(active, poles, np.inf), axis=1, kind="stable")
     delta = np.take_along_axis(np.where(active, poles, sentinel), order, axis=1)
     w = np.take_along_axis(np.where(active, weights, 0.0), order, axis=1)
-    roots = _roots(delta, w, total, tol, n_active)
+
+    roots = delta.copy()
+    pending: list[_Stragglers] = []
+    step = max(1, CHUNK_ENTRIES // (d * d))
+    # (problem, root, pole) work arrays, allocated once for all chunks
+    work = np.empty((2, min(step, n_problems), d, d))
+    for start in range(0, n_problems, step):
+        sl = slice(start, start + step)
+        roots[sl], stragglers = _whole_problems(delta[sl], w[sl], total[sl], tol[sl],
+                                                n_active[sl], work)
+        stragglers.problem += start
+        pending.append(stragglers)
+        # pool the slow roots of several chunks: their per-root loop then runs fewer times
+        if sum(g.problem.size for g in pending) * d >= CHUNK_ENTRIES:
+            _finish(_Stragglers.concat(pending), w, roots)
+            pending = []
+    if pending:
+        _finish(_Stragglers.concat(pending), w, roots)
     values = np.where(np.arange(d)[None, :] < n_active[:, None], roots,
                       np.take_along_axis(poles, order, axis=1))
     return np.sort(values, axis=1)
@@ -125,6 +128,30 @@ class _State:
 
     def take(self, sel: tuple[npt.NDArray[np.intp], ...] | npt.NDArray[np.intp]) -> _State:
         return _State(*(getattr(self, f.name)[sel] for f in fields(self)))
+
+    @staticmethod
+    def concat(states: list[_State]) -> _State:
+        return _State(*(np.concatenate([getattr(s, f.name) for s in states])
+                        for f in fields(_State)))
+
+
+@dataclass
+class _Stragglers:
+    """Roots left after the whole-problem iterations, with their iteration state."""
+
+    problem: npt.NDArray[np.intp]  # (R,) problem index
+    root: npt.NDArray[np.intp]  # (R,) root index k
+    diff: FloatArray  # (R, d) δ_i − origin
+    iterations: npt.NDArray[np.intp]  # (R,) iterations done
+    state: _State  # fields of shape (R,)
+
+    @staticmethod
+    def concat(groups: list[_Stragglers]) -> _Stragglers:
+        return _Stragglers(np.concatenate([g.problem for g in groups]),
+                           np.concatenate([g.root for g in groups]),
+                           np.concatenate([g.diff for g in groups]),
+                           np.concatenate([g.iterations for g in groups]),
+                           _State.concat([g.state for g in groups]))
 
 
 def _step(
@@ -180,14 +207,14 @@ def _step(
     return done, st.origin + np.where(at_root, x, new)
 
 
-def _roots(
+def _whole_problems(
     delta: FloatArray, w: FloatArray, total: FloatArray, tol: FloatArray,
-    n_active: npt.NDArray[np.intp],
-) -> FloatArray:
+    n_active: npt.NDArray[np.intp], work: FloatArray,
+) -> tuple[FloatArray, _Stragglers]:
     """Root k of every problem, k < n_active, by safeguarded fixed-weight iteration.
 
     Iterations run on whole problems (sums as matrix-vector products) while most roots
-    are still moving, then on the remaining roots alone.
+    are still moving; the others are returned for :func:`_finish`.
 
     Parameters
     ----------
@@ -197,10 +224,15 @@ def _roots(
         ‖z‖² and the roundoff level of each problem.
     n_active : (P,)
         Number of active poles.
+    work : (2, ≥ P, d, d)
+        Scratch space.
 
     Returns
     -------
-    array, shape (P, d); entries k ≥ n_active are meaningless
+    roots : (P, d)
+        Converged roots; entries k ≥ n_active and those of the stragglers are meaningless.
+    stragglers
+        The unconverged roots (problem indices local to this call).
     """
     p, d = delta.shape
     k = np.arange(d)
@@ -218,12 +250,12 @@ def _roots(
         # f at the midpoint picks the half and puts the origin at that half's pole (as
         # dlaed4: the differences δ_i − origin are then accurate near the root)
         mid = delta + 0.5 * width
-        t = delta[:, None, :] - mid[:, :, None]  # (P, root, pole)
+        t = np.subtract(delta[:, None, :], mid[:, :, None], out=work[0, :p])  # (P, root, pole)
         np.reciprocal(t, out=t)
         f_mid = 1.0 + (t @ wv)[..., 0]
         left = (f_mid >= 0.0) | last | ~todo
         origin = np.where(left, delta, upper)
-        diff = delta[:, None, :] - origin[:, :, None]
+        diff = np.subtract(delta[:, None, :], origin[:, :, None], out=work[1, :p])
         d_lo = delta - origin
         d_hi = upper - origin
         half = 0.5 * width
@@ -255,23 +287,29 @@ def _roots(
             lam = np.where(todo & done, value, lam)
             todo &= ~done
 
-        # the stragglers, one row (root) each
         rp, rk = np.nonzero(todo)
-        rs = st.take((rp, rk))
-        rdiff, rw = diff[rp, rk], w[rp]
-        out = np.empty(rp.shape[0])
-        live = np.arange(rp.shape[0])
-        while live.size and iteration < MAX_ITERATIONS:
-            iteration += 1
+    return lam, _Stragglers(rp, rk, diff[rp, rk], np.full(rp.shape[0], iteration),
+                            st.take((rp, rk)))
+
+
+def _finish(rows: _Stragglers, w: FloatArray, roots: FloatArray) -> None:
+    """Iterate the stragglers one row (root) each; their roots go into ``roots`` (P, d)."""
+    rs, rdiff, rw, iterations = rows.state, rows.diff, w[rows.problem], rows.iterations
+    out = np.empty(rows.problem.shape[0])
+    live = np.arange(rows.problem.shape[0])
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        while live.size:
             rt = 1.0 / (rdiff - rs.x[:, None])
             wt = rt * rw
             f = 1.0 + wt.sum(axis=1)
             wt *= rt
             done, value = _step(rs, f, wt.sum(axis=1))
             out[live[done]] = value[done]
-            keep = np.flatnonzero(~done)
-            live, rs = live[keep], rs.take(keep)
+            iterations = iterations + 1
+            # the cap is not reached in practice: bisection has shrunk the bracket
+            capped = ~done & (iterations >= MAX_ITERATIONS)
+            out[live[capped]] = rs.origin[capped] + rs.x[capped]
+            keep = np.flatnonzero(~(done | capped))
+            live, rs, iterations = live[keep], rs.take(keep), iterations[keep]
             rdiff, rw = rdiff[keep], rw[keep]
-        out[live] = rs.origin + rs.x  # not reached: bisection has shrunk the bracket
-        lam[rp, rk] = out
-    return lam
+    roots[rows.problem, rows.root] = out
