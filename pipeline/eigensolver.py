@@ -447,11 +447,17 @@ def harmonic_values(
     even = np.arange(m) % 2 == 0
     values = np.empty((owner.shape[0], m * mu))
     standing = (h == 0) | (2 * h == n_packets)
+    # the general harmonics of a design share its poles: solved together, H at a time
     general = np.flatnonzero(~standing)
-    if general.size:
-        w = harmonic_weights(weight[owner[general]], h[general], n_packets[general])
-        values[general] = _rank_one(theta[owner[general]].reshape(-1, m * mu),
-                                    w.reshape(-1, m * mu))
+    general = general[np.argsort(owner[general], kind="stable")]
+    designs, first, count = np.unique(owner[general], return_index=True, return_counts=True)
+    for n_sets in np.unique(count):
+        rows = np.flatnonzero(count == n_sets)
+        problems = general[first[rows][:, None] + np.arange(n_sets)]  # (rows, H)
+        w = harmonic_weights(weight[owner[problems.ravel()]], h[problems.ravel()],
+                             n_packets[problems.ravel()])
+        values[problems] = _rank_one(theta[designs[rows]].reshape(-1, m * mu),
+                                     w.reshape(rows.size, n_sets, m * mu))
     for zero_h, active in ((True, ~even), (False, even)):
         sel = np.flatnonzero(standing & ((h == 0) == zero_h))
         if sel.size == 0:
@@ -472,13 +478,17 @@ SECULAR_MIN_SIZE = 20
 
 
 def _rank_one(poles: FloatArray, weights: FloatArray) -> FloatArray:
-    """Ascending eigenvalues of diag(poles) + z zᵀ, z² = weights, (P, d) -> (P, d)."""
+    """Ascending eigenvalues of diag(poles) + z zᵀ, z² = weights.
+
+    poles (P, d), weights (P, d) or (P, H, d) (H problems sharing each row of poles);
+    returns the shape of weights.
+    """
     if poles.shape[1] >= SECULAR_MIN_SIZE:
         return rank_one_eigenvalues(poles, weights)
     z = np.sqrt(weights)
-    a = z[:, :, None] * z[:, None, :]
+    a = z[..., :, None] * z[..., None, :]
     i = np.arange(poles.shape[1])
-    a[:, i, i] += poles
+    a[..., i, i] += poles if weights.ndim == 2 else poles[:, None, :]
     return np.linalg.eigvalsh(a)
 
 

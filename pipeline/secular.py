@@ -8,24 +8,30 @@ The eigenvalues λ of diag(δ) + z zᵀ are the poles δ_i whose weight z_i² va
 one root in each interval (δ_k, δ_{k+1}) between consecutive active poles and the last in
 (δ_last, δ_last + ‖z‖²] (Golub 1973). f increases between poles, so every root is
 bracketed. As in LAPACK's dlaed4, f at the interval's midpoint picks the half holding the
-root and puts the origin at that half's pole (the differences δ_i − origin are formed
-once, so the distance to the nearest pole stays accurate), and a two-pole model with the
-other terms frozen at the midpoint gives the start. The iteration is the fixed-weight
-rational method of Bunch, Nielsen & Sorensen (1978), quadratically convergent, with
-bisection when a step leaves the bracket or |f| stops falling.
+root, and a two-pole model with the other terms frozen at the midpoint gives the start.
+The iteration is the fixed-weight rational method of Bunch, Nielsen & Sorensen (1978),
+quadratically convergent, with bisection when a step leaves the bracket or |f| stops
+falling.
 
-Accuracy is that of a backward-stable dense solver: each eigenvalue to a few units of
-roundoff times max|δ| + ‖z‖², the norm of the matrix (the tests hold it to 32 units
-against LAPACK). Roots squeezed between poles closer than that level return the lower
-pole, which is within the gap; weights whose removal moves no eigenvalue by more than that
-level are deflated.
+Only eigenvalues are wanted, so the differences δ_i − λ are formed directly: rounding
+them perturbs each pole by at most u·max(|δ_i|, |λ|), which moves no eigenvalue by more
+than that (dlaed4 shifts the origin to the nearest pole instead, to get the relative
+distances that accurate eigenvectors need). Accuracy is that of a backward-stable dense
+solver: each eigenvalue to a few units of roundoff times max|δ| + ‖z‖², the norm of the
+matrix (the tests hold it to 32 units against LAPACK). Roots squeezed between poles
+closer than that level return the lower pole, which is within the gap; weights whose
+removal moves no eigenvalue by more than that level are deflated.
+
+Several problems may share their poles (weights of shape (P, H, d): the harmonics of one
+design do); then the midpoint evaluation, which needs the same O(d²) sums as an
+iteration, is done once for all H of them.
 
 The work is vectorised across problems and roots. While most roots are still moving,
 whole problems iterate with the sums Σ z_i² t_i, Σ z_i² t_i² (t_i = 1/(δ_i − λ_k)) as
-batched matrix-vector products over (root, pole) arrays; the few slow roots then iterate
-alone. Each iteration is O(d²) per problem of size d, against the O(d³) of a dense solver;
-in numpy this overtakes LAPACK's ``syevd`` from d ≈ 20 (:data:`pipeline.eigensolver.
-SECULAR_MIN_SIZE`).
+batched matrix-vector products over (root, pole) blocks small enough to stay in cache;
+the few slow roots of several chunks then iterate together, one row each. Each iteration
+is O(d²) per problem of size d, against the O(d³) of a dense solver; in numpy this
+overtakes LAPACK's ``syevd`` from d ≈ 20 (:data:`pipeline.eigensolver.SECULAR_MIN_SIZE`).
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
 
 _EPS = float(np.finfo(np.float64).eps)
 #: Tolerance factor (units of roundoff times the matrix norm) for deflation and gaps.
@@ -44,8 +51,10 @@ DEFLATION_FACTOR = 8.0
 MAX_ITERATIONS = 60
 #: Iterate on whole problems while at least this fraction of the roots is unconverged.
 WHOLE_PROBLEMS = 0.5
-#: Work arrays hold at most this many (root, pole) entries at once.
-CHUNK_ENTRIES = 1 << 19
+#: A chunk of problems iterated together has at most this many (root, pole) pairs.
+CHUNK_ENTRIES = 1 << 20
+#: The (root, pole) sums are formed in blocks of at most this many entries (in cache).
+BLOCK_ENTRIES = 1 << 16
 
 
 def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
@@ -55,78 +64,118 @@ def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
     ----------
     poles : (P, d)
         Diagonal entries δ, any order.
-    weights : (P, d)
-        z_i² ≥ 0 (only the squares matter for the eigenvalues).
+    weights : (P, d) or (P, H, d)
+        z_i² ≥ 0 (only the squares matter for the eigenvalues); with (P, H, d), H
+        problems share each row of poles.
 
     Returns
     -------
-    array, shape (P, d), ascending per row
+    array of the shape of ``weights``, ascending along the last axis
     """
     poles = np.asarray(poles, dtype=np.float64)
     weights = np.asarray(weights, dtype=np.float64)
-    if poles.shape != weights.shape or poles.ndim != 2:
-        raise ValueError(f"poles and weights must be (P, d) arrays of one shape, got "
-                         f"{poles.shape} and {weights.shape}")
-    n_problems, d = poles.shape
-    if n_problems == 0 or d == 0:
-        return np.empty((n_problems, d))
-    total = weights.sum(axis=1)  # ‖z‖²
-    scale = np.abs(poles).max(axis=1) + total  # ≥ ‖diag(δ) + z zᵀ‖
+    single = weights.ndim == 2
+    stacked = weights[:, None, :] if single else weights
+    if poles.ndim != 2 or stacked.ndim != 3 or stacked.shape[::2] != poles.shape:
+        raise ValueError(f"poles must be (P, d) and weights (P, d) or (P, H, d) of the "
+                         f"same P and d, got {poles.shape} and {weights.shape}")
+    values = _solve(poles, stacked)
+    return values[:, 0] if single else values
+
+
+def _solve(poles: FloatArray, weights: FloatArray) -> FloatArray:
+    """(P, d) poles, (P, H, d) weights -> (P, H, d) ascending eigenvalues."""
+    n_rows, n_sets, d = weights.shape
+    out = np.empty(weights.shape)
+    if out.size == 0:
+        return out
+    total = weights.sum(axis=2)  # ‖z‖², (P, H)
+    scale = np.abs(poles).max(axis=1)[:, None] + total  # ≥ ‖diag(δ) + z zᵀ‖
     tol = DEFLATION_FACTOR * _EPS * scale
     # dropping z_i perturbs the matrix by at most 2|z_i|‖z‖ (in norm)
-    active = 4.0 * weights * total[:, None] > (tol * tol)[:, None]
+    active = 4.0 * weights * total[:, :, None] > (tol * tol)[:, :, None]
+    # rows whose problems deflate alike share the midpoint evaluation; the others are
+    # solved one problem per row
+    alike = np.all(active == active[:, :1], axis=(1, 2))
+    together, apart = np.flatnonzero(alike), np.flatnonzero(~alike)
+    if together.size:
+        out[together] = _solve_shared(poles[together], weights[together], active[together, 0],
+                                      total[together], tol[together])
+    if apart.size:
+        out[apart] = _solve_shared(
+            np.repeat(poles[apart], n_sets, axis=0), weights[apart].reshape(-1, 1, d),
+            active[apart].reshape(-1, d), total[apart].reshape(-1, 1),
+            tol[apart].reshape(-1, 1)).reshape(-1, n_sets, d)
+    return out
+
+
+def _solve_shared(
+    poles: FloatArray, weights: FloatArray, active: npt.NDArray[np.bool_],
+    total: FloatArray, tol: FloatArray,
+) -> FloatArray:
+    """Problems sharing poles and deflation.
+
+    Parameters
+    ----------
+    poles : (R, d); weights : (R, H, d); active : (R, d) weights kept, the same for all H
+    total, tol : (R, H) ‖z‖² and the roundoff level of each problem
+
+    Returns
+    -------
+    array, shape (R, H, d), ascending along the last axis
+    """
+    n_rows, n_sets, d = weights.shape
     n_active = active.sum(axis=1)
     # active poles first, ascending; inactive ones carry a sentinel pole above every root
     # (its weight is zero, so it adds nothing to f) and come back as eigenvalues at the end
-    sentinel = (np.abs(poles).max(axis=1) + 2.0 * scale + 1.0)[:, None]
+    sentinel = (np.abs(poles).max(axis=1) + 2.0 * (np.abs(poles).max(axis=1)
+                                                  + total.max(axis=1)) + 1.0)[:, None]
     order = np.argsort(np.where(active, poles, np.inf), axis=1, kind="stable")
     delta = np.take_along_axis(np.where(active, poles, sentinel), order, axis=1)
-    w = np.take_along_axis(np.where(active, weights, 0.0), order, axis=1)
+    w = np.take_along_axis(np.where(active[:, None, :], weights, 0.0), order[:, None, :],
+                           axis=2)
 
-    roots = delta.copy()
+    roots = np.empty((n_rows * n_sets, d))
     pending: list[_Stragglers] = []
-    step = max(1, CHUNK_ENTRIES // (d * d))
-    # (problem, root, pole) work arrays, allocated once for all chunks
-    work = np.empty((2, min(step, n_problems), d, d))
-    for start in range(0, n_problems, step):
-        sl = slice(start, start + step)
-        roots[sl], stragglers = _whole_problems(delta[sl], w[sl], total[sl], tol[sl],
-                                                n_active[sl], work)
-        stragglers.problem += start
+    rows_per_chunk = max(1, CHUNK_ENTRIES // (n_sets * d * d))
+    work = np.empty((max(1, min(BLOCK_ENTRIES // (d * d), n_rows * n_sets)), d, d))
+    for start in range(0, n_rows, rows_per_chunk):
+        sl = slice(start, start + rows_per_chunk)
+        lam, stragglers = _whole_problems(delta[sl], w[sl], total[sl], tol[sl], n_active[sl],
+                                          work)
+        roots[start * n_sets:start * n_sets + lam.shape[0]] = lam
+        stragglers.problem += start * n_sets
         pending.append(stragglers)
         # pool the slow roots of several chunks: their per-root loop then runs fewer times
         if sum(g.problem.size for g in pending) * d >= CHUNK_ENTRIES:
-            _finish(_Stragglers.concat(pending), w, roots)
+            _finish(_Stragglers.concat(pending), roots)
             pending = []
     if pending:
-        _finish(_Stragglers.concat(pending), w, roots)
-    values = np.where(np.arange(d)[None, :] < n_active[:, None], roots,
-                      np.take_along_axis(poles, order, axis=1))
-    return np.sort(values, axis=1)
+        _finish(_Stragglers.concat(pending), roots)
+    roots3 = roots.reshape(n_rows, n_sets, d)
+    deflated = np.take_along_axis(poles, order, axis=1)[:, None, :]
+    values = np.where(np.arange(d) < n_active[:, None, None], roots3, deflated)
+    return np.sort(values, axis=2)
 
 
 @dataclass
 class _State:
-    """Per-root iteration state; arrays of one shape ((P, d) or (R,)), τ = λ − origin."""
+    """Per-root iteration state; arrays of one shape ((Q, d) or (R,))."""
 
-    x: FloatArray  # current τ
-    lo: FloatArray  # bracket of τ
+    x: FloatArray  # current λ
+    lo: FloatArray  # bracket of λ
     hi: FloatArray
-    d_lo: FloatArray  # δ_k − origin (0 or −gap)
-    d_hi: FloatArray  # δ_{k+1} − origin (gap or 0)
-    origin: FloatArray
-    prev: FloatArray  # last model step (0 after a bisection: no prediction)
-    f_prev: FloatArray  # |f| at the last iterate
-    fixed_lo: FloatArray  # z_k² where the origin is δ_k (a pole above exists), else 0
-    fixed_hi: FloatArray  # z_{k+1}² where the origin is δ_{k+1}, else 0
-    free_lo: FloatArray  # 1 where the pole δ_k takes the fitted weight, else 0
-    free_hi: FloatArray  # 1 where the pole δ_{k+1} takes the fitted weight, else 0
-    w_lo: FloatArray  # z_k², z_{k+1}²
+    p_lo: FloatArray  # the poles δ_k, δ_{k+1} around the root (or a sentinel above)
+    p_hi: FloatArray
+    w_lo: FloatArray  # their weights z_k², z_{k+1}²
     w_hi: FloatArray
+    lower_free: npt.NDArray[np.bool_]  # δ_k takes the fitted weight (else δ_{k+1} does)
+    prev: FloatArray  # last model step (0 after a bisection: no prediction)
+    f_half: FloatArray  # |f|/2 at the last iterate
+    level: FloatArray  # roundoff level of λ, 2u(max|λ| in the bracket + floor)
     total: FloatArray  # ‖z‖²
-    floor: FloatArray  # absolute floor of the convergence level
 
-    def take(self, sel: tuple[npt.NDArray[np.intp], ...] | npt.NDArray[np.intp]) -> _State:
+    def take(self, sel: tuple[IntArray, ...] | IntArray) -> _State:
         return _State(*(getattr(self, f.name)[sel] for f in fields(self)))
 
     @staticmethod
@@ -139,18 +188,17 @@ class _State:
 class _Stragglers:
     """Roots left after the whole-problem iterations, with their iteration state."""
 
-    problem: npt.NDArray[np.intp]  # (R,) problem index
-    root: npt.NDArray[np.intp]  # (R,) root index k
-    diff: FloatArray  # (R, d) δ_i − origin
-    iterations: npt.NDArray[np.intp]  # (R,) iterations done
-    state: _State  # fields of shape (R,)
+    problem: IntArray  # (S,) problem index
+    root: IntArray  # (S,) root index k
+    poles: FloatArray  # (S, d) the problem's poles
+    weights: FloatArray  # (S, d) and weights
+    iterations: IntArray  # (S,) iterations done
+    state: _State  # fields of shape (S,)
 
     @staticmethod
     def concat(groups: list[_Stragglers]) -> _Stragglers:
-        return _Stragglers(np.concatenate([g.problem for g in groups]),
-                           np.concatenate([g.root for g in groups]),
-                           np.concatenate([g.diff for g in groups]),
-                           np.concatenate([g.iterations for g in groups]),
+        return _Stragglers(*(np.concatenate([getattr(g, f.name) for g in groups])
+                             for f in fields(_Stragglers) if f.name != "state"),
                            _State.concat([g.state for g in groups]))
 
 
@@ -159,24 +207,24 @@ def _step(
 ) -> tuple[npt.NDArray[np.bool_], FloatArray]:
     """One safeguarded fixed-weight update of st in place, from f and f' at st.x.
 
-    Fixed weight (Bunch, Nielsen & Sorensen 1978): the pole at the origin keeps its exact
-    weight and the other near pole takes what remains of f' (for the top root, the pole
-    below takes all of it); with a constant fitted to f, the model's root solves
-    c η² − a η + b = 0 (as in dlaed4). Returns the roots that converged and their λ.
+    Fixed weight (Bunch, Nielsen & Sorensen 1978): the near pole on the root's side of
+    the midpoint keeps its exact weight and the other takes what remains of f' (for the
+    top root, the pole below takes all of it); with a constant fitted to f, the model's
+    root solves c η² − a η + b = 0 (as in dlaed4). Returns the roots that converged and
+    their λ.
     """
     x = st.x
-    st.hi = np.where(f > 0.0, np.minimum(st.hi, x), st.hi)
-    st.lo = np.where(f < 0.0, np.maximum(st.lo, x), st.lo)
-    d1 = st.d_lo - x
-    d2 = st.d_hi - x
-    d11 = d1 * d1
-    d22 = d2 * d2
-    near_lo = st.w_lo / d11
-    near_hi = st.w_hi / d22
-    rest = slope - np.where(st.fixed_lo > 0.0, near_lo, 0.0) - np.where(st.fixed_hi > 0.0,
-                                                                        near_hi, 0.0)
-    s1 = st.fixed_lo + rest * d11 * st.free_lo
-    s2 = st.fixed_hi + rest * d22 * st.free_hi
+    above = f > 0.0  # the iterate is always inside the bracket
+    st.hi = np.where(above, x, st.hi)
+    st.lo = np.where(above, st.lo, x)
+    d1 = st.p_lo - x
+    d2 = st.p_hi - x
+    r1 = st.w_lo / d1  # the near terms of f, and of f' (r / d)
+    r2 = st.w_hi / d2
+    n1 = r1 / d1
+    n2 = r2 / d2
+    s1 = np.where(st.lower_free, (slope - n2) * (d1 * d1), st.w_lo)
+    s2 = np.where(st.lower_free, st.w_hi, (slope - n1) * (d2 * d2))
     c = f - s1 / d1 - s2 / d2
     a = c * (d1 + d2) + s1 + s2
     b = c * d1 * d2 + s1 * d2 + s2 * d1
@@ -185,131 +233,188 @@ def _step(
     eta = np.where(f * eta >= 0.0, -f / slope, eta)  # also replaces NaN
     new = x + eta
     step = np.abs(eta)
-    level = 2.0 * _EPS * (np.abs(st.origin + new) + st.floor)
-    # converged: a step below roundoff of λ that is also small against τ (otherwise it
-    # is a crawl away from a pole of tiny weight), or quadratic convergence predicting
-    # the next step, C η² with C from the last two steps, below roundoff
-    # rounding level of f: 8u(1 + Σ|z_i² t_i|); the two nearest terms exactly, the
-    # others by Cauchy-Schwarz, Σ|z_i² t_i| ≤ (‖z‖² Σ z_i² t_i²)^½
-    far = np.maximum(slope - near_lo - near_hi, 0.0)
-    noise = 8.0 * _EPS * (1.0 + near_lo * np.abs(d1) + near_hi * np.abs(d2)
-                          + np.sqrt(st.total * far))
-    at_root = np.abs(f) <= noise
-    tiny = ((step <= level) & (step <= 1e-3 * np.abs(x))) \
-        | (step * step * step <= 0.05 * level * st.prev * st.prev) \
-        | (st.hi - st.lo <= level) | (f == 0.0)
+    # rounding level of f: 8u(1 + Σ|z_i² t_i|), the two nearest terms exactly, the
+    # others by Cauchy-Schwarz, Σ|z_i² t_i| ≤ (‖z‖² Σ z_i² t_i²)^½; plus a shift of λ by
+    # its rounding u|λ| (f' u|λ|, where f is smooth on that scale: away from the poles)
+    af = np.abs(f)
+    far = np.maximum(slope - n1 - n2, 0.0)
+    level = st.level
+    dist = np.minimum(np.abs(d1), np.abs(d2))
+    at_root = af <= 8.0 * _EPS * (1.0 + np.abs(r1) + np.abs(r2) + np.sqrt(st.total * far)) \
+        + level * np.where(dist > 1e3 * level, slope, far)
+    # converged: a step below roundoff of λ that is also small against the distance to
+    # the nearest pole (otherwise it is a crawl away from a pole of tiny weight), or
+    # quadratic convergence predicting the next step, C η² with C from the last two
+    # steps, below roundoff; or a bracket shrunk to roundoff (the root may lie closer to
+    # a pole than the spacing of floating-point numbers there)
+    tiny = ((step <= level) & (step <= 1e-3 * dist)) \
+        | (step * step * step <= 0.05 * level * st.prev * st.prev)
     # safeguards: bisect when the step leaves the bracket or |f| stagnates
-    bisect = ~((new > st.lo) & (new < st.hi)) | (np.abs(f) > 0.5 * st.f_prev)
-    done = at_root | (tiny & ~bisect)
+    bisect = ~((new > st.lo) & (new < st.hi)) | (af > st.f_half)
+    done = at_root | (tiny & ~bisect) | (st.hi - st.lo <= level)
     st.prev = np.where(bisect, 0.0, step)
-    st.f_prev = np.abs(f)
+    st.f_half = 0.5 * af
     st.x = np.where(bisect, 0.5 * (st.lo + st.hi), new)
-    return done, st.origin + np.where(at_root, x, new)
+    return done, np.where(at_root, x, st.x)
+
+
+def _pole_rows(delta: FloatArray) -> FloatArray:
+    """[δ; 1] of each problem, (Q, 2, d): with [1, −λ_k] on the left, a matrix product
+    forms all differences δ_i − λ_k (each a single rounded subtraction, exactly as
+    ``δ_i − λ_k``, and much faster than a broadcast subtraction over short rows)."""
+    return np.stack([delta, np.ones_like(delta)], axis=1)
+
+
+def _sums(
+    poles: FloatArray, lam: FloatArray, w: FloatArray, work: FloatArray, slope: bool = True
+) -> tuple[FloatArray, FloatArray | None]:
+    """f(λ_k) and f'(λ_k) at every point, for one or several weight vectors, in blocks.
+
+    Parameters
+    ----------
+    poles : (Q, 2, d)
+        [δ; 1] of each problem (:func:`_pole_rows`).
+    lam : (Q, d)
+        One point λ_k per root.
+    w : (Q, d, c)
+        c weight vectors per problem.
+    work : (≥ 1, d, d)
+        Scratch space for the (root, pole) block t_ki = 1/(δ_i − λ_k).
+    slope : also return f'
+
+    Returns
+    -------
+    f, f' : (Q, d, c) each (f' None unless asked for)
+    """
+    n, d = lam.shape
+    f = np.empty((n, d, w.shape[2]))
+    df = np.empty_like(f) if slope else None
+    left = np.stack([np.ones_like(lam), -lam], axis=2)  # [1, −λ_k], (Q, d, 2)
+    for s in range(0, n, work.shape[0]):
+        e = min(n, s + work.shape[0])
+        t = work[:e - s]
+        np.matmul(left[s:e], poles[s:e], out=t)  # δ_i − λ_k, (problem, root, pole)
+        np.reciprocal(t, out=t)
+        np.matmul(t, w[s:e], out=f[s:e])
+        if df is not None:
+            np.multiply(t, t, out=t)
+            np.matmul(t, w[s:e], out=df[s:e])
+    f += 1.0
+    return f, df
 
 
 def _whole_problems(
     delta: FloatArray, w: FloatArray, total: FloatArray, tol: FloatArray,
-    n_active: npt.NDArray[np.intp], work: FloatArray,
+    n_active: IntArray, work: FloatArray,
 ) -> tuple[FloatArray, _Stragglers]:
     """Root k of every problem, k < n_active, by safeguarded fixed-weight iteration.
 
-    Iterations run on whole problems (sums as matrix-vector products) while most roots
-    are still moving; the others are returned for :func:`_finish`.
+    Iterations run on whole problems while most roots are still moving; the others are
+    returned for :func:`_finish`.
 
     Parameters
     ----------
-    delta, w : (P, d)
-        Sorted active poles (sentinels after them) and their weights (zero after them).
-    total, tol : (P,)
+    delta : (R, d)
+        Sorted active poles (sentinels after them), shared by the H problems of a row.
+    w : (R, H, d)
+        Their weights (zero after them).
+    total, tol : (R, H)
         ‖z‖² and the roundoff level of each problem.
-    n_active : (P,)
+    n_active : (R,)
         Number of active poles.
-    work : (2, ≥ P, d, d)
+    work : (≥ 1, d, d)
         Scratch space.
 
     Returns
     -------
-    roots : (P, d)
-        Converged roots; entries k ≥ n_active and those of the stragglers are meaningless.
+    roots : (R·H, d)
+        Converged roots, problem (r, h) in row r·H + h; entries k ≥ n_active and those
+        of the stragglers are meaningless.
     stragglers
         The unconverged roots (problem indices local to this call).
     """
-    p, d = delta.shape
+    n_rows, n_sets, d = w.shape
+    q = n_rows * n_sets
     k = np.arange(d)
-    top = (delta[:, -1] + 2.0 * total + 1.0)[:, None]
-    upper = np.concatenate([delta[:, 1:], top], axis=1)  # next pole (or a sentinel)
-    w_next = np.concatenate([w[:, 1:], np.zeros((p, 1))], axis=1)
-    width = np.minimum(upper - delta, total[:, None])  # λ_k − δ_k ∈ (0, width]
-    real = k[None, :] < n_active[:, None]
-    last = k[None, :] == n_active[:, None] - 1  # no pole above: origin at δ_k
-    todo = real & (width > tol[:, None])  # else squeezed between roundoff-close poles
-    lam = delta.copy()
-    wv = w[:, :, None]
+    top = np.take_along_axis(delta, np.maximum(n_active - 1, 0)[:, None], axis=1)  # δ_last
+    nxt = np.concatenate([delta[:, 1:], delta[:, -1:]], axis=1)
 
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # f at the midpoint picks the half and puts the origin at that half's pole (as
-        # dlaed4: the differences δ_i − origin are then accurate near the root)
-        mid = delta + 0.5 * width
-        t = np.subtract(delta[:, None, :], mid[:, :, None], out=work[0, :p])  # (P, root, pole)
-        np.reciprocal(t, out=t)
-        f_mid = 1.0 + (t @ wv)[..., 0]
-        left = (f_mid >= 0.0) | last | ~todo
-        origin = np.where(left, delta, upper)
-        diff = np.subtract(delta[:, None, :], origin[:, :, None], out=work[1, :p])
-        d_lo = delta - origin
-        d_hi = upper - origin
-        half = 0.5 * width
-        lo_b = np.where(left, 0.0, d_lo + half)
-        hi_b = np.where(left, np.where(f_mid >= 0.0, half, width), 0.0)
-        # start: the two nearest poles exactly, the others frozen at the midpoint
-        c = f_mid - w / (delta - mid) - w_next / (upper - mid)
-        a = c * (d_lo + d_hi) + w + w_next
-        b = c * d_lo * d_hi + w * d_hi + w_next * d_lo
-        x = 2.0 * b / (a + np.sqrt(np.abs(a * a - 4.0 * b * c)))
-        x = np.where(~np.isfinite(x) | (x <= lo_b) | (x >= hi_b), 0.5 * (lo_b + hi_b), x)
-        x = np.where(todo, x, -1.0)  # rows not solved: any finite point off the poles
-        fixed = left & ~last  # origin δ_k with a pole above; ~left: origin δ_{k+1}
-        st = _State(x=x, lo=lo_b, hi=hi_b, d_lo=d_lo, d_hi=d_hi, origin=origin,
-                    prev=np.zeros((p, d)), f_prev=np.full((p, d), np.inf),
-                    fixed_lo=np.where(fixed, w, 0.0), fixed_hi=np.where(left, 0.0, w_next),
-                    free_lo=(~fixed).astype(np.float64), free_hi=fixed.astype(np.float64),
-                    w_lo=w, w_hi=w_next, total=np.broadcast_to(total[:, None], (p, d)),
-                    floor=np.broadcast_to(tol[:, None], (p, d)))
+        # f at the midpoints of the pole intervals, once for the H problems of a row
+        mid_row = 0.5 * (delta + nxt)
+        f_row, _ = _sums(_pole_rows(delta), mid_row,
+                         np.ascontiguousarray(np.swapaxes(w, 1, 2)), work, slope=False)
+        # the top root's interval (δ_last, δ_last + ‖z‖²] depends on the problem
+        mid_top = top + 0.5 * total  # (R, H)
+        f_top = 1.0 + (w / (delta[:, None, :] - mid_top[:, :, None])).sum(axis=2)
 
+        # one row per problem from here on
+        rep = np.repeat(np.arange(n_rows), n_sets)
+        delta_q, w_q, total_q, tol_q = delta[rep], w.reshape(q, d), total.reshape(q, 1), \
+            tol.reshape(q, 1)
+        last = k[None, :] == n_active[rep, None] - 1  # (Q, d): no pole above
+        upper = np.where(last, top[rep] + 2.0 * total_q + 1.0, nxt[rep])  # or a sentinel
+        w_next = np.concatenate([w_q[:, 1:], np.zeros((q, 1))], axis=1)
+        mid = np.where(last, mid_top.reshape(q, 1), mid_row[rep])
+        f_mid = np.where(last, f_top.reshape(q, 1), np.swapaxes(f_row, 1, 2).reshape(q, d))
+        width = np.minimum(upper - delta_q, total_q)  # λ_k − δ_k ∈ (0, width]
+        todo = (k[None, :] < n_active[rep, None]) & (width > tol_q)  # else squeezed
+        roof = delta_q + width
+        below = (f_mid >= 0.0) | (mid >= roof)  # the root is at or below the midpoint
+        lo_b = np.where(below, delta_q, mid)
+        hi_b = np.where(below, np.minimum(mid, roof), roof)
+        # start: the two nearest poles exactly, the others frozen at the midpoint; the
+        # model is solved relative to the pole on the root's side
+        near_lo = below | last
+        origin = np.where(near_lo, delta_q, upper)
+        d_lo = delta_q - origin
+        d_hi = upper - origin
+        c = f_mid - w_q / (delta_q - mid) - w_next / (upper - mid)
+        a = c * (d_lo + d_hi) + w_q + w_next
+        b = c * d_lo * d_hi + w_q * d_hi + w_next * d_lo
+        x = origin + 2.0 * b / (a + np.sqrt(np.abs(a * a - 4.0 * b * c)))
+        x = np.where(np.isfinite(x) & (x > lo_b) & (x < hi_b), x, 0.5 * (lo_b + hi_b))
+        st = _State(x=x, lo=lo_b, hi=hi_b, p_lo=delta_q, p_hi=upper, w_lo=w_q, w_hi=w_next,
+                    lower_free=~(near_lo & ~last), prev=np.zeros((q, d)),
+                    f_half=np.full((q, d), np.inf),
+                    level=2.0 * _EPS * (np.maximum(np.abs(lo_b), np.abs(hi_b)) + tol_q),
+                    total=np.broadcast_to(total_q, (q, d)))
+
+        lam = delta_q.copy()
+        wv = w_q[:, :, None]
+        pole_rows = _pole_rows(delta_q)
         iteration = 0
         while iteration < MAX_ITERATIONS and todo.mean() >= WHOLE_PROBLEMS:
             iteration += 1
-            np.subtract(diff, st.x[:, :, None], out=t)
-            np.reciprocal(t, out=t)
-            f = 1.0 + (t @ wv)[..., 0]
-            np.multiply(t, t, out=t)
-            done, value = _step(st, f, (t @ wv)[..., 0])
+            f, df = _sums(pole_rows, st.x, wv, work)
+            assert df is not None
+            done, value = _step(st, f[..., 0], df[..., 0])
             lam = np.where(todo & done, value, lam)
             todo &= ~done
 
         rp, rk = np.nonzero(todo)
-    return lam, _Stragglers(rp, rk, diff[rp, rk], np.full(rp.shape[0], iteration),
+    return lam, _Stragglers(rp, rk, delta_q[rp], w_q[rp], np.full(rp.shape[0], iteration),
                             st.take((rp, rk)))
 
 
-def _finish(rows: _Stragglers, w: FloatArray, roots: FloatArray) -> None:
-    """Iterate the stragglers one row (root) each; their roots go into ``roots`` (P, d)."""
-    rs, rdiff, rw, iterations = rows.state, rows.diff, w[rows.problem], rows.iterations
+def _finish(rows: _Stragglers, roots: FloatArray) -> None:
+    """Iterate the stragglers one row (root) each; their roots go into ``roots`` (Q, d)."""
+    rs, poles, w, iterations = rows.state, rows.poles, rows.weights, rows.iterations
     out = np.empty(rows.problem.shape[0])
     live = np.arange(rows.problem.shape[0])
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         while live.size:
-            rt = 1.0 / (rdiff - rs.x[:, None])
-            wt = rt * rw
-            f = 1.0 + wt.sum(axis=1)
-            wt *= rt
-            done, value = _step(rs, f, wt.sum(axis=1))
+            t = poles - rs.x[:, None]
+            np.reciprocal(t, out=t)
+            f = 1.0 + np.einsum("sd,sd->s", t, w)
+            np.multiply(t, t, out=t)
+            done, value = _step(rs, f, np.einsum("sd,sd->s", t, w))
             out[live[done]] = value[done]
             iterations = iterations + 1
             # the cap is not reached in practice: bisection has shrunk the bracket
             capped = ~done & (iterations >= MAX_ITERATIONS)
-            out[live[capped]] = rs.origin[capped] + rs.x[capped]
+            out[live[capped]] = rs.x[capped]
             keep = np.flatnonzero(~(done | capped))
             live, rs, iterations = live[keep], rs.take(keep), iterations[keep]
-            rdiff, rw = rdiff[keep], rw[keep]
+            poles, w = poles[keep], w[keep]
     roots[rows.problem, rows.root] = out

@@ -63,7 +63,7 @@ def test_empty_and_shape_errors() -> None:
     """contract: (0, d) and (P, 0) stacks are fine; mismatched shapes raise."""
     assert rank_one_eigenvalues(np.empty((0, 5)), np.empty((0, 5))).shape == (0, 5)
     assert rank_one_eigenvalues(np.empty((3, 0)), np.empty((3, 0))).shape == (3, 0)
-    with pytest.raises(ValueError, match="one shape"):
+    with pytest.raises(ValueError, match="same P and d"):
         rank_one_eigenvalues(np.zeros((2, 3)), np.zeros((2, 4)))
 
 
