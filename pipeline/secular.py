@@ -37,6 +37,7 @@ overtakes LAPACK's ``syevd`` from d ≈ 20 (:data:`pipeline.eigensolver.SECULAR_
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -50,9 +51,11 @@ DEFLATION_FACTOR = 8.0
 #: Iteration cap per root (quadratic convergence needs a handful; bisection guards it).
 MAX_ITERATIONS = 60
 #: Iterate on whole problems while at least this fraction of the roots is unconverged.
-WHOLE_PROBLEMS = 0.5
+WHOLE_PROBLEMS = 0.1
 #: A chunk of problems iterated together has at most this many (root, pole) pairs.
 CHUNK_ENTRIES = 1 << 20
+#: Newton steps refining each start on its model (the far terms linear).
+START_NEWTON = 2
 #: The (root, pole) sums are formed in blocks of at most this many entries (in cache).
 BLOCK_ENTRIES = 1 << 16
 
@@ -85,7 +88,7 @@ def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
 
 def _solve(poles: FloatArray, weights: FloatArray) -> FloatArray:
     """(P, d) poles, (P, H, d) weights -> (P, H, d) ascending eigenvalues."""
-    n_rows, n_sets, d = weights.shape
+    _, n_sets, d = weights.shape
     out = np.empty(weights.shape)
     if out.size == 0:
         return out
@@ -197,9 +200,11 @@ class _Stragglers:
 
     @staticmethod
     def concat(groups: list[_Stragglers]) -> _Stragglers:
-        return _Stragglers(*(np.concatenate([getattr(g, f.name) for g in groups])
-                             for f in fields(_Stragglers) if f.name != "state"),
-                           _State.concat([g.state for g in groups]))
+        def cat(name: str) -> npt.NDArray[Any]:
+            return np.concatenate([getattr(g, name) for g in groups])
+
+        return _Stragglers(cat("problem"), cat("root"), cat("poles"), cat("weights"),
+                           cat("iterations"), _State.concat([g.state for g in groups]))
 
 
 def _step(
@@ -342,11 +347,14 @@ def _whole_problems(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         # f at the midpoints of the pole intervals, once for the H problems of a row
         mid_row = 0.5 * (delta + nxt)
-        f_row, _ = _sums(_pole_rows(delta), mid_row,
-                         np.ascontiguousarray(np.swapaxes(w, 1, 2)), work, slope=False)
+        f_row, df_row = _sums(_pole_rows(delta), mid_row,
+                              np.ascontiguousarray(np.swapaxes(w, 1, 2)), work)
+        assert df_row is not None
         # the top root's interval (δ_last, δ_last + ‖z‖²] depends on the problem
         mid_top = top + 0.5 * total  # (R, H)
-        f_top = 1.0 + (w / (delta[:, None, :] - mid_top[:, :, None])).sum(axis=2)
+        t_top = 1.0 / (delta[:, None, :] - mid_top[:, :, None])
+        f_top = 1.0 + (w * t_top).sum(axis=2)
+        df_top = (w * t_top * t_top).sum(axis=2)
 
         # one row per problem from here on
         rep = np.repeat(np.arange(n_rows), n_sets)
@@ -357,6 +365,7 @@ def _whole_problems(
         w_next = np.concatenate([w_q[:, 1:], np.zeros((q, 1))], axis=1)
         mid = np.where(last, mid_top.reshape(q, 1), mid_row[rep])
         f_mid = np.where(last, f_top.reshape(q, 1), np.swapaxes(f_row, 1, 2).reshape(q, d))
+        df_mid = np.where(last, df_top.reshape(q, 1), np.swapaxes(df_row, 1, 2).reshape(q, d))
         width = np.minimum(upper - delta_q, total_q)  # λ_k − δ_k ∈ (0, width]
         todo = (k[None, :] < n_active[rep, None]) & (width > tol_q)  # else squeezed
         roof = delta_q + width
@@ -374,6 +383,17 @@ def _whole_problems(
         b = c * d_lo * d_hi + w_q * d_hi + w_next * d_lo
         x = origin + 2.0 * b / (a + np.sqrt(np.abs(a * a - 4.0 * b * c)))
         x = np.where(np.isfinite(x) & (x > lo_b) & (x < hi_b), x, 0.5 * (lo_b + hi_b))
+        # refined: the other terms as a line through their value and slope at the
+        # midpoint, by Newton steps on the model from that start
+        slope_far = df_mid - w_q / (delta_q - mid) ** 2 - w_next / (upper - mid) ** 2
+        for _ in range(START_NEWTON):
+            e1 = delta_q - x
+            e2 = upper - x
+            r1 = w_q / e1
+            r2 = w_next / e2
+            step = (c + slope_far * (x - mid) + r1 + r2) / (slope_far + r1 / e1 + r2 / e2)
+            x_new = x - step
+            x = np.where(np.isfinite(x_new) & (x_new > lo_b) & (x_new < hi_b), x_new, x)
         st = _State(x=x, lo=lo_b, hi=hi_b, p_lo=delta_q, p_hi=upper, w_lo=w_q, w_hi=w_next,
                     lower_free=~(near_lo & ~last), prev=np.zeros((q, d)),
                     f_half=np.full((q, d), np.inf),
@@ -398,23 +418,33 @@ def _whole_problems(
 
 
 def _finish(rows: _Stragglers, roots: FloatArray) -> None:
-    """Iterate the stragglers one row (root) each; their roots go into ``roots`` (Q, d)."""
-    rs, poles, w, iterations = rows.state, rows.poles, rows.weights, rows.iterations
+    """Iterate the stragglers one row (root) each; their roots go into ``roots`` (Q, d).
+
+    The (pole, root) arrays are laid out pole-major, so the differences and sums run
+    along long contiguous rows; converged roots are dropped once they are a third.
+    """
+    rs, iterations = rows.state, rows.iterations
+    poles, w = rows.poles.T.copy(), rows.weights.T.copy()  # (d, S)
     out = np.empty(rows.problem.shape[0])
-    live = np.arange(rows.problem.shape[0])
+    index = np.arange(rows.problem.shape[0])  # of each column
+    alive = np.ones(index.shape[0], dtype=bool)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        while live.size:
-            t = poles - rs.x[:, None]
+        while index.size:
+            t = poles - rs.x
             np.reciprocal(t, out=t)
-            f = 1.0 + np.einsum("sd,sd->s", t, w)
-            np.multiply(t, t, out=t)
-            done, value = _step(rs, f, np.einsum("sd,sd->s", t, w))
-            out[live[done]] = value[done]
+            wt = t * w
+            f = 1.0 + wt.sum(axis=0)
+            wt *= t
+            done, value = _step(rs, f, wt.sum(axis=0))
             iterations = iterations + 1
             # the cap is not reached in practice: bisection has shrunk the bracket
             capped = ~done & (iterations >= MAX_ITERATIONS)
-            out[live[capped]] = rs.x[capped]
-            keep = np.flatnonzero(~(done | capped))
-            live, rs, iterations = live[keep], rs.take(keep), iterations[keep]
-            poles, w = poles[keep], w[keep]
+            value = np.where(done, value, rs.x)
+            new = alive & (done | capped)
+            out[index[new]] = value[new]
+            alive &= ~new
+            if alive.sum() < 0.67 * alive.size:
+                keep = np.flatnonzero(alive)
+                index, rs, iterations = index[keep], rs.take(keep), iterations[keep]
+                poles, w, alive = poles[:, keep], w[:, keep], alive[keep]
     roots[rows.problem, rows.root] = out
