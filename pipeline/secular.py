@@ -51,7 +51,7 @@ DEFLATION_FACTOR = 8.0
 #: Iteration cap per root (quadratic convergence needs a handful; bisection guards it).
 MAX_ITERATIONS = 60
 #: Iterate on whole problems while at least this fraction of the roots is unconverged.
-WHOLE_PROBLEMS = 0.1
+WHOLE_PROBLEMS = 0.05
 #: A chunk of problems iterated together has at most this many (root, pole) pairs.
 CHUNK_ENTRIES = 1 << 20
 #: Newton steps refining each start on its model (the far terms linear).
@@ -173,10 +173,10 @@ class _State:
     w_lo: FloatArray  # their weights z_k², z_{k+1}²
     w_hi: FloatArray
     lower_free: npt.NDArray[np.bool_]  # δ_k takes the fitted weight (else δ_{k+1} does)
-    prev: FloatArray  # last model step (0 after a bisection: no prediction)
+    predict: FloatArray  # 0.05 u|λ| η² of the last model step η (0 after a bisection)
     f_half: FloatArray  # |f|/2 at the last iterate
     level: FloatArray  # roundoff level of λ, 2u(max|λ| in the bracket + floor)
-    total: FloatArray  # ‖z‖²
+    total: FloatArray  # (8u)² ‖z‖²
 
     def take(self, sel: tuple[IntArray, ...] | IntArray) -> _State:
         return _State(*(getattr(self, f.name)[sel] for f in fields(self)))
@@ -220,8 +220,8 @@ def _step(
     """
     x = st.x
     above = f > 0.0  # the iterate is always inside the bracket
-    st.hi = np.where(above, x, st.hi)
-    st.lo = np.where(above, st.lo, x)
+    np.copyto(st.hi, x, where=above)
+    np.copyto(st.lo, x, where=~above)
     d1 = st.p_lo - x
     d2 = st.p_hi - x
     r1 = st.w_lo / d1  # the near terms of f, and of f' (r / d)
@@ -238,26 +238,26 @@ def _step(
     eta = np.where(f * eta >= 0.0, -f / slope, eta)  # also replaces NaN
     new = x + eta
     step = np.abs(eta)
-    # rounding level of f: 8u(1 + Σ|z_i² t_i|), the two nearest terms exactly, the
-    # others by Cauchy-Schwarz, Σ|z_i² t_i| ≤ (‖z‖² Σ z_i² t_i²)^½; plus a shift of λ by
-    # its rounding u|λ| (f' u|λ|, where f is smooth on that scale: away from the poles)
     af = np.abs(f)
-    far = np.maximum(slope - n1 - n2, 0.0)
     level = st.level
-    dist = np.minimum(np.abs(d1), np.abs(d2))
-    at_root = af <= 8.0 * _EPS * (1.0 + np.abs(r1) + np.abs(r2) + np.sqrt(st.total * far)) \
-        + level * np.where(dist > 1e3 * level, slope, far)
-    # converged: a step below roundoff of λ that is also small against the distance to
-    # the nearest pole (otherwise it is a crawl away from a pole of tiny weight), or
-    # quadratic convergence predicting the next step, C η² with C from the last two
-    # steps, below roundoff; or a bracket shrunk to roundoff (the root may lie closer to
-    # a pole than the spacing of floating-point numbers there)
-    tiny = ((step <= level) & (step <= 1e-3 * dist)) \
-        | (step * step * step <= 0.05 * level * st.prev * st.prev)
     # safeguards: bisect when the step leaves the bracket or |f| stagnates
     bisect = ~((new > st.lo) & (new < st.hi)) | (af > st.f_half)
+    # rounding level of f: 8u(1 + Σ|z_i² t_i|), the two nearest terms exactly, the
+    # others by Cauchy-Schwarz, Σ|z_i² t_i| ≤ (‖z‖² Σ z_i² t_i²)^½; plus a shift of
+    # λ by its rounding u|λ| (f' u|λ|, where f is smooth on that scale: off the poles)
+    far = np.maximum(slope - n1 - n2, 0.0)
+    dist = np.minimum(np.abs(d1), np.abs(d2))
+    noise = 8.0 * _EPS * (1.0 + np.abs(r1) + np.abs(r2)) + np.sqrt(st.total * far) \
+        + level * np.where(dist > 1e3 * level, slope, far)
+    at_root = af <= noise
+    # converged: a step below roundoff of λ that is also small against the distance
+    # to the nearest pole (otherwise it is a crawl away from a pole of tiny weight),
+    # or quadratic convergence predicting the next step, C η² with C from the last
+    # two steps, below roundoff; or a bracket shrunk to roundoff (the root may lie
+    # closer to a pole than the spacing of floating-point numbers there)
+    tiny = (step <= np.minimum(level, 1e-3 * dist)) | (step * step * step <= st.predict)
     done = at_root | (tiny & ~bisect) | (st.hi - st.lo <= level)
-    st.prev = np.where(bisect, 0.0, step)
+    st.predict = np.where(bisect, 0.0, (0.05 * level) * (step * step))
     st.f_half = 0.5 * af
     st.x = np.where(bisect, 0.5 * (st.lo + st.hi), new)
     return done, np.where(at_root, x, st.x)
@@ -394,27 +394,45 @@ def _whole_problems(
             step = (c + slope_far * (x - mid) + r1 + r2) / (slope_far + r1 / e1 + r2 / e2)
             x_new = x - step
             x = np.where(np.isfinite(x_new) & (x_new > lo_b) & (x_new < hi_b), x_new, x)
-        st = _State(x=x, lo=lo_b, hi=hi_b, p_lo=delta_q, p_hi=upper, w_lo=w_q, w_hi=w_next,
-                    lower_free=~(near_lo & ~last), prev=np.zeros((q, d)),
-                    f_half=np.full((q, d), np.inf),
-                    level=2.0 * _EPS * (np.maximum(np.abs(lo_b), np.abs(hi_b)) + tol_q),
-                    total=np.broadcast_to(total_q, (q, d)))
+        # the iteration state holds the unsolved roots only, flattened (problem, root)
+        todo_at = np.flatnonzero(todo)
+        full = todo_at.size == q * d
+
+        def pick(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
+            flat = np.broadcast_to(a, (q, d)).reshape(-1)
+            return flat.copy() if full else flat[todo_at]  # the state owns its arrays
+
+        st = _State(x=pick(x), lo=pick(lo_b), hi=pick(hi_b), p_lo=pick(delta_q),
+                    p_hi=pick(upper), w_lo=pick(w_q), w_hi=pick(w_next),
+                    lower_free=pick(~(near_lo & ~last)), predict=np.zeros(todo_at.size),
+                    f_half=np.full(todo_at.size, np.inf),
+                    level=pick(2.0 * _EPS * (np.maximum(np.abs(lo_b), np.abs(hi_b)) + tol_q)),
+                    total=pick((8.0 * _EPS) ** 2 * total_q))
 
         lam = delta_q.copy()
+        points = x  # every root's current point, (Q, d)
         wv = w_q[:, :, None]
         pole_rows = _pole_rows(delta_q)
+        alive = np.ones(todo_at.size, dtype=bool)
         iteration = 0
-        while iteration < MAX_ITERATIONS and todo.mean() >= WHOLE_PROBLEMS:
+        while iteration < MAX_ITERATIONS and alive.sum() >= WHOLE_PROBLEMS * q * d:
             iteration += 1
-            f, df = _sums(pole_rows, st.x, wv, work)
+            f, df = _sums(pole_rows, points, wv, work)
             assert df is not None
-            done, value = _step(st, f[..., 0], df[..., 0])
-            lam = np.where(todo & done, value, lam)
-            todo &= ~done
+            at = slice(None) if todo_at.size == q * d else todo_at  # (a view when all)
+            done, value = _step(st, f.reshape(-1)[at], df.reshape(-1)[at])
+            solved = alive & done
+            lam.reshape(-1)[todo_at[solved]] = value[solved]
+            alive &= ~done
+            if alive.sum() < 0.8 * alive.size:  # drop the solved roots from the state
+                keep = np.flatnonzero(alive)
+                todo_at, st, alive = todo_at[keep], st.take(keep), alive[keep]
+            points.reshape(-1)[todo_at] = st.x
 
-        rp, rk = np.nonzero(todo)
+        keep = np.flatnonzero(alive)
+        rp, rk = np.divmod(todo_at[keep], d)
     return lam, _Stragglers(rp, rk, delta_q[rp], w_q[rp], np.full(rp.shape[0], iteration),
-                            st.take((rp, rk)))
+                            st.take(keep))
 
 
 def _finish(rows: _Stragglers, roots: FloatArray) -> None:
