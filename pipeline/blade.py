@@ -67,6 +67,9 @@ class BladeMatrices:
 
 def _weighted_gram(weight: FloatArray, f: FloatArray) -> FloatArray:
     """∫ weight f_i f_j: weight (B, Q), f (B, Q, μ) -> (B, μ, μ)."""
+    if f.strides[0] == 0:  # one basis for all designs (broadcast): one matrix product
+        products = f[0][:, :, None] * f[0][:, None, :]  # (Q, μ, μ), symmetric
+        return (weight @ products.reshape(f.shape[1], -1)).reshape(-1, *products.shape[1:])
     wf = weight[:, :, None] * f
     gram = np.matmul(np.swapaxes(f, 1, 2), wf)
     return 0.5 * (gram + np.swapaxes(gram, 1, 2))
