@@ -240,7 +240,8 @@ def _step(
     step = np.abs(eta)
     af = np.abs(f)
     level = st.level
-    # safeguards: bisect when the step leaves the bracket or |f| stagnates
+    # safeguards: bisect when the step leaves the bracket or |f| stagnates (from one model
+    # step to the next)
     bisect = ~((new > st.lo) & (new < st.hi)) | (af > st.f_half)
     # rounding level of f: 8u(1 + Σ|z_i² t_i|), the two nearest terms exactly, the
     # others by Cauchy-Schwarz, Σ|z_i² t_i| ≤ (‖z‖² Σ z_i² t_i²)^½; plus a shift of
@@ -248,18 +249,30 @@ def _step(
     far = np.maximum(slope - n1 - n2, 0.0)
     dist = np.minimum(np.abs(d1), np.abs(d2))
     noise = 8.0 * _EPS * (1.0 + np.abs(r1) + np.abs(r2)) + np.sqrt(st.total * far) \
-        + level * np.where(dist > 1e3 * level, slope, far)
-    at_root = af <= noise
+        + level * np.where(dist > 8.0 * level, slope, far)
+    # at the root: |f| within that level, or a step below the resolution of λ there
+    at_root = (af <= noise) | (new == x)
     # converged: a step below roundoff of λ that is also small against the distance
     # to the nearest pole (otherwise it is a crawl away from a pole of tiny weight),
     # or quadratic convergence predicting the next step, C η² with C from the last
     # two steps, below roundoff; or a bracket shrunk to roundoff (the root may lie
     # closer to a pole than the spacing of floating-point numbers there)
     tiny = (step <= np.minimum(level, 1e-3 * dist)) | (step * step * step <= st.predict)
-    done = at_root | (tiny & ~bisect) | (st.hi - st.lo <= level)
-    st.predict = np.where(bisect, 0.0, (0.05 * level) * (step * step))
+    done = at_root | (tiny & ~bisect) | (st.hi - st.lo <= 2.0 * level)
+    st.predict = (0.05 * level) * (step * step)
     st.f_half = 0.5 * af
-    st.x = np.where(bisect, 0.5 * (st.lo + st.hi), new)
+    st.x = new
+    split = np.flatnonzero(bisect)
+    if split.size:
+        lo, hi = st.lo[split], st.hi[split]
+        # a model step that fell beyond a bracket end that is still the pole (a root
+        # closer to the pole than the model resolves): halve the distance in log scale
+        reach = np.sqrt((hi - lo) * level[split])
+        to_lo = (new[split] <= lo) & (lo == st.p_lo[split])
+        to_hi = (new[split] >= hi) & (hi == st.p_hi[split])
+        st.x[split] = np.where(to_lo, lo + reach, np.where(to_hi, hi - reach, 0.5 * (lo + hi)))
+        st.predict[split] = 0.0  # no prediction after a bisection,
+        st.f_half[split] = np.inf  # nor need its point halve |f|
     return done, np.where(at_root, x, st.x)
 
 
@@ -386,6 +399,7 @@ def _whole_problems(
         # refined: the other terms as a line through their value and slope at the
         # midpoint, by Newton steps on the model from that start
         slope_far = df_mid - w_q / (delta_q - mid) ** 2 - w_next / (upper - mid) ** 2
+
         for _ in range(START_NEWTON):
             e1 = delta_q - x
             e2 = upper - x
