@@ -351,28 +351,56 @@ def _solve_cyclic(
         sel = np.flatnonzero(n_p == npk)
         problems = first_problem[sel][:, None] + np.arange(npk // 2 + 1)  # (b, H)
         vals = values[problems]  # (b, H, d), ascending in d
-        copies = harmonic_copies(int(npk))
-        spectrum = vals[:, copies, :].reshape(sel.shape[0], -1)
-        order = np.argsort(spectrum, axis=1, kind="stable")
-        # set = family of the s-th blade mode: the s-th group of m values of each harmonic
-        harm_of = np.repeat(copies, d)
-        set_of = np.tile(np.arange(d) // m + 1, int(npk))
         top = vals[:, :, m - 1::m].max(axis=1)  # (b, μ): highest value of each set
         bottom = vals[:, :, 0::m].min(axis=1)  # lowest value of each set
         nd = shapes = None
-        if vectors is not None:
+        if vectors is None:
+            eigenvalue, harmonic, set_ = _merged_spectrum(vals, int(npk), m)
+        else:  # the two copies of a harmonic differ in their mode shapes: sort them all
+            copies = harmonic_copies(int(npk))
+            spectrum = vals[:, copies, :].reshape(sel.shape[0], -1)
+            order = np.argsort(spectrum, axis=1, kind="stable")
+            eigenvalue = np.take_along_axis(spectrum, order, axis=1)
+            harmonic = np.repeat(copies, d)[order]
+            set_ = np.tile(np.arange(d) // m + 1, int(npk))[order]
             patterns = [_tip_patterns(vectors[problems[i]], copies, m, system.back[sel[i]],
                                       blade.at_tip[sel[i]]) for i in range(sel.shape[0])]
             nd = np.stack([p[0] for p in patterns])
             nd = np.take_along_axis(nd, order, axis=1)
             shapes = [p[1][o] for p, o in zip(patterns, order, strict=True)]
         parts.append(_Part(
-            index=index[sel], eigenvalue=np.take_along_axis(spectrum, order, axis=1),
-            harmonic=harm_of[order], set=set_of[order], stable=bottom[:, 0] >= 0.0,
-            sets_overlap=np.any(top[:, :-1] > bottom[:, 1:], axis=1),
+            index=index[sel], eigenvalue=eigenvalue, harmonic=harmonic, set=set_,
+            stable=bottom[:, 0] >= 0.0, sets_overlap=np.any(top[:, :-1] > bottom[:, 1:], axis=1),
             nodal_diameter=nd, tip_shapes=shapes,
         ))
     return parts
+
+
+def _merged_spectrum(values: FloatArray, n_packets: int, m: int
+                     ) -> tuple[FloatArray, IntArray, IntArray]:
+    """All n_p·d values of the harmonics 0..⌊n_p/2⌋ ascending, with harmonic and set.
+
+    Harmonics other than 0 and n_p/2 occur twice (h and n_p − h); their values are sorted
+    once and then repeated in place. The set of a value is the family of the s-th blade
+    mode: the s-th group of m values of its harmonic.
+
+    Parameters
+    ----------
+    values : (b, H, d), ascending along d
+
+    Returns
+    -------
+    eigenvalue (b, n_p·d) ascending, harmonic (b, n_p·d), set (b, n_p·d)
+    """
+    b, n_harm, d = values.shape
+    h = np.arange(n_harm)
+    flat = values.reshape(b, -1)
+    order = np.argsort(flat, axis=1, kind="stable")
+    copies = np.repeat(np.where((h == 0) | (2 * h == n_packets), 1, 2), d)[order].ravel()
+    return (np.repeat(np.take_along_axis(flat, order, axis=1).ravel(), copies).reshape(b, -1),
+            np.repeat(np.repeat(h, d)[order].ravel(), copies).reshape(b, -1),
+            np.repeat(np.tile(np.arange(d) // m + 1, n_harm)[order].ravel(), copies
+                      ).reshape(b, -1))
 
 
 def harmonic_modes(

@@ -7,10 +7,18 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pipeline.assembly import assemble_full
+from pipeline.assembly import assemble_full, whiten
 from pipeline.basis import clamped_free_roots
 from pipeline.blade import blade_matrices
-from pipeline.eigensolver import Spectra, signed_sqrt, solve
+from pipeline.eigensolver import (
+    Spectra,
+    _merged_spectrum,
+    design_blade_matrices,
+    harmonic_copies,
+    harmonic_values,
+    signed_sqrt,
+    solve,
+)
 from pipeline.parameters import make_designs
 
 TABLE2 = {  # (α, β): lowest 12 "present" values printed in Table 2 (μ = 5 cantilever modes)
@@ -181,6 +189,33 @@ def test_labels_count_harmonics_and_sets() -> None:
             real = h == 0 or 2 * h == n_p
             assert c == (1 if real else 2) * m * 5
         assert not s.sets_overlap[0]
+
+
+@pytest.mark.parametrize("n_blades,n_packets", [(48, 8), (45, 9), (12, 1), (12, 2), (36, 6)])
+def test_merged_spectrum_equals_sorting_every_copy(n_blades: int, n_packets: int) -> None:
+    """exactness: without mode shapes each doubled harmonic is sorted once and repeated;
+    values, harmonic and set labels equal those of sorting all n_p copies (as the
+    mode-shape path does), also for a design without coupling, where whole harmonics tie."""
+    designs = make_designs(n_blades=n_blades, n_packets=n_packets, basis="cantilever",
+                           n_modes=5, speed=[0.0, 3.0], disc_stiffness=[0.0, 5e4],
+                           shroud_stiffness=[0.0, 12.0])
+    (_, blade), = design_blade_matrices(designs).values()
+    system = whiten(blade, designs.speed, designs.hub_radius, designs.disc_stiffness,
+                    designs.shroud_stiffness)
+    m, n_harm = n_blades // n_packets, n_packets // 2 + 1
+    owner = np.repeat(np.arange(2), n_harm)
+    h = np.tile(np.arange(n_harm), 2)
+    vals = harmonic_values(system, m, owner, h, np.full(owner.size, n_packets)).reshape(
+        2, n_harm, -1)
+    d = vals.shape[2]
+    assert np.array_equal(vals[0, 0], vals[0, -1])  # uncoupled: every harmonic ties
+    copies = harmonic_copies(n_packets)
+    spectrum = vals[:, copies, :].reshape(2, -1)
+    order = np.argsort(spectrum, axis=1, kind="stable")
+    value, harmonic, set_ = _merged_spectrum(vals, n_packets, m)
+    np.testing.assert_array_equal(value, np.take_along_axis(spectrum, order, axis=1))
+    np.testing.assert_array_equal(harmonic, np.repeat(copies, d)[order])
+    np.testing.assert_array_equal(set_, np.tile(np.arange(d) // m + 1, n_packets)[order])
 
 
 def test_mode_shapes_nodal_diameters() -> None:
