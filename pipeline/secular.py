@@ -51,7 +51,7 @@ DEFLATION_FACTOR = 8.0
 #: Iteration cap per root (quadratic convergence needs a handful; bisection guards it).
 MAX_ITERATIONS = 60
 #: Iterate on whole problems while at least this fraction of the roots is unconverged.
-WHOLE_PROBLEMS = 0.05
+WHOLE_PROBLEMS = 0.1
 #: A chunk of problems iterated together has at most this many (root, pole) pairs.
 CHUNK_ENTRIES = 1 << 20
 #: Newton steps refining each start on its model (the far terms linear).
@@ -452,22 +452,31 @@ def _whole_problems(
 def _finish(rows: _Stragglers, roots: FloatArray) -> None:
     """Iterate the stragglers one row (root) each; their roots go into ``roots`` (Q, d).
 
-    The (pole, root) arrays are laid out pole-major, so the differences and sums run
-    along long contiguous rows; converged roots are dropped once they are a third.
+    The sums run over cache-sized blocks of roots laid out pole-major (so the differences
+    and sums run along contiguous rows); converged roots are dropped once they are a third.
     """
     rs, iterations = rows.state, rows.iterations
-    poles, w = rows.poles.T.copy(), rows.weights.T.copy()  # (d, S)
+    poles, w = rows.poles, rows.weights  # (S, d)
+    d = poles.shape[1]
     out = np.empty(rows.problem.shape[0])
-    index = np.arange(rows.problem.shape[0])  # of each column
+    index = np.arange(rows.problem.shape[0])  # of each row
     alive = np.ones(index.shape[0], dtype=bool)
+    width = max(1, BLOCK_ENTRIES // max(d, 1))
+    t_block, u_block = np.empty((d, width)), np.empty((d, width))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         while index.size:
-            t = poles - rs.x
-            np.reciprocal(t, out=t)
-            wt = t * w
-            f = 1.0 + wt.sum(axis=0)
-            wt *= t
-            done, value = _step(rs, f, wt.sum(axis=0))
+            n = index.size
+            f, slope = np.empty(n), np.empty(n)
+            for s in range(0, n, width):
+                e = min(n, s + width)
+                t, u = t_block[:, :e - s], u_block[:, :e - s]
+                np.subtract(poles[s:e].T, rs.x[s:e], out=t)  # δ_i − λ, (pole, root)
+                np.reciprocal(t, out=t)
+                np.multiply(t, w[s:e].T, out=u)
+                np.sum(u, axis=0, out=f[s:e])
+                np.multiply(u, t, out=u)
+                np.sum(u, axis=0, out=slope[s:e])
+            done, value = _step(rs, f + 1.0, slope)
             iterations = iterations + 1
             # the cap is not reached in practice: bisection has shrunk the bracket
             capped = ~done & (iterations >= MAX_ITERATIONS)
@@ -478,5 +487,5 @@ def _finish(rows: _Stragglers, roots: FloatArray) -> None:
             if alive.sum() < 0.67 * alive.size:
                 keep = np.flatnonzero(alive)
                 index, rs, iterations = index[keep], rs.take(keep), iterations[keep]
-                poles, w, alive = poles[:, keep], w[:, keep], alive[keep]
+                poles, w, alive = poles[keep], w[keep], alive[keep]
     roots[rows.problem, rows.root] = out
