@@ -108,6 +108,26 @@ def test_matches_lapack_random_sizes(d: int, seed: int, spread: float, heavy: fl
     _assert_matches_lapack(poles, weights)
 
 
+@pytest.mark.parametrize("deflate", [False, True])
+def test_problems_sharing_poles(deflate: bool) -> None:
+    """exactness: H weight vectors sharing each row of poles (the harmonics of a design)
+    give, within 32 u‖A‖, LAPACK's eigenvalues of every diag(δ) + z_h z_hᵀ; with zero
+    weights in some problems only, rows whose problems deflate differently are split."""
+    rng = np.random.default_rng(5)
+    p, h, d = 80, 3, 24
+    poles = rng.standard_normal((p, d)) * 50.0
+    weights = rng.random((p, h, d)) * 10.0 ** rng.uniform(-2, 5, (p, h, 1))
+    if deflate:
+        weights[::2, 1, ::4] = 0.0  # every other row: one harmonic loses some weights
+    got = rank_one_eigenvalues(poles, weights)
+    assert got.shape == (p, h, d)
+    flat_poles = np.repeat(poles, h, axis=0)
+    flat_weights = weights.reshape(-1, d)
+    ref = _dense(flat_poles, flat_weights).reshape(p, h, d)
+    norm = np.abs(poles).max(axis=1)[:, None] + weights.sum(axis=2)
+    assert np.all(np.abs(got - ref) <= UNITS * EPS * norm[:, :, None])
+
+
 def test_interlacing_and_trace() -> None:
     """property: λ_k ∈ [δ_k, δ_{k+1}], λ_d ≤ δ_d + ‖z‖², and Σλ = Σδ + ‖z‖²."""
     rng = np.random.default_rng(3)
@@ -124,13 +144,14 @@ def test_interlacing_and_trace() -> None:
 
 
 def test_chunks_and_stragglers_do_not_change_results(monkeypatch: pytest.MonkeyPatch) -> None:
-    """exactness: the result does not depend on the chunk size or on when roots leave the
-    whole-problem iteration for the per-root one."""
+    """exactness: the result does not depend on the chunk or block sizes or on when roots
+    leave the whole-problem iteration for the per-root one."""
     rng = np.random.default_rng(11)
     poles = rng.standard_normal((60, 25)) * 100
     weights = rng.random((60, 25)) * 10.0 ** rng.uniform(-3, 6, (60, 25))
     ref = rank_one_eigenvalues(poles, weights)
     monkeypatch.setattr(secular, "CHUNK_ENTRIES", 25 * 25 * 7)
+    monkeypatch.setattr(secular, "BLOCK_ENTRIES", 25 * 25 * 2)  # 2 problems, 50 roots
     monkeypatch.setattr(secular, "WHOLE_PROBLEMS", 1.1)  # every root iterates alone
     alone = rank_one_eigenvalues(poles, weights)
     monkeypatch.setattr(secular, "WHOLE_PROBLEMS", 0.0)  # whole problems to the end
