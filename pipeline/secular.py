@@ -8,30 +8,38 @@ The eigenvalues λ of diag(δ) + z zᵀ are the poles δ_i whose weight z_i² va
 one root in each interval (δ_k, δ_{k+1}) between consecutive active poles and the last in
 (δ_last, δ_last + ‖z‖²] (Golub 1973). f increases between poles, so every root is
 bracketed. As in LAPACK's dlaed4, f at the interval's midpoint picks the half holding the
-root, and a two-pole model with the other terms frozen at the midpoint gives the start.
-The iteration is the fixed-weight rational method of Bunch, Nielsen & Sorensen (1978),
-quadratically convergent, with bisection when a step leaves the bracket or |f| stops
-falling.
+root, and a two-pole model with the other terms frozen at the midpoint gives the start;
+here the other terms are then taken as a line through their value and slope at the
+midpoint, and a few Newton steps on that model refine the start. The iteration is the
+fixed-weight rational method of Bunch, Nielsen & Sorensen (1978), quadratically
+convergent, with bisection when a step leaves the bracket or |f| stops falling between
+model steps (toward a pole in log scale when the model puts the root closer to it than
+it resolves).
 
 Only eigenvalues are wanted, so the differences δ_i − λ are formed directly: rounding
 them perturbs each pole by at most u·max(|δ_i|, |λ|), which moves no eigenvalue by more
 than that (dlaed4 shifts the origin to the nearest pole instead, to get the relative
-distances that accurate eigenvectors need). Accuracy is that of a backward-stable dense
-solver: each eigenvalue to a few units of roundoff times max|δ| + ‖z‖², the norm of the
-matrix (the tests hold it to 32 units against LAPACK). Roots squeezed between poles
-closer than that level return the lower pole, which is within the gap; weights whose
-removal moves no eigenvalue by more than that level are deflated.
+distances that accurate eigenvectors need). A root is accepted when |f| is within its
+rounding level (including the shift of λ by its own rounding), when the step or the
+bracket falls below the roundoff of λ, or when quadratic convergence predicts that the
+next step would. Accuracy is that of a backward-stable dense solver: each eigenvalue to a
+few units of roundoff times max|δ| + ‖z‖², the norm of the matrix (the tests hold it to
+32 units against LAPACK). Roots squeezed between poles closer than that level return the
+lower pole, which is within the gap; weights whose removal moves no eigenvalue by more
+than that level are deflated.
 
 Several problems may share their poles (weights of shape (P, H, d): the harmonics of one
 design do); then the midpoint evaluation, which needs the same O(d²) sums as an
 iteration, is done once for all H of them.
 
 The work is vectorised across problems and roots. While most roots are still moving,
-whole problems iterate with the sums Σ z_i² t_i, Σ z_i² t_i² (t_i = 1/(δ_i − λ_k)) as
-batched matrix-vector products over (root, pole) blocks small enough to stay in cache;
-the few slow roots of several chunks then iterate together, one row each. Each iteration
-is O(d²) per problem of size d, against the O(d³) of a dense solver; in numpy this
-overtakes LAPACK's ``syevd`` from d ≈ 20 (:data:`pipeline.eigensolver.SECULAR_MIN_SIZE`).
+whole problems iterate: the differences δ_i − λ_k of a block of problems come from one
+batched matrix product ([1, −λ_k] times [δ_i; 1]), and the sums Σ z_i² t_i, Σ z_i² t_i²
+(t_i = 1/(δ_i − λ_k)) from batched matrix-vector products, over (root, pole) blocks
+small enough to stay in cache; the update runs on the unsolved roots only. The few slow
+roots of several chunks then iterate together, one row each. Each iteration is O(d²) per
+problem of size d, against the O(d³) of a dense solver; in numpy this overtakes LAPACK's
+``syevd`` from d ≈ 20 (:data:`pipeline.eigensolver.SECULAR_MIN_SIZE`).
 """
 
 from __future__ import annotations
