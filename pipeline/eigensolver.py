@@ -382,7 +382,9 @@ def _merged_spectrum(values: FloatArray, n_packets: int, m: int
 
     Harmonics other than 0 and n_p/2 occur twice (h and n_p − h); their values are sorted
     once and then repeated in place. The set of a value is the family of the s-th blade
-    mode: the s-th group of m values of its harmonic.
+    mode: the s-th group of m values of its harmonic. The result equals sorting all n_p
+    copies stably, labels included, except for values exactly equal inside one harmonic
+    but in different sets, whose two copies then come in the other order.
 
     Parameters
     ----------

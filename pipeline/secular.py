@@ -139,8 +139,8 @@ def _solve_shared(
     n_active = active.sum(axis=1)
     # active poles first, ascending; inactive ones carry a sentinel pole above every root
     # (its weight is zero, so it adds nothing to f) and come back as eigenvalues at the end
-    sentinel = (np.abs(poles).max(axis=1) + 2.0 * (np.abs(poles).max(axis=1)
-                                                  + total.max(axis=1)) + 1.0)[:, None]
+    biggest = np.abs(poles).max(axis=1)
+    sentinel = (3.0 * biggest + 2.0 * total.max(axis=1) + 1.0)[:, None]  # > max|δ| + 2 scale
     order = np.argsort(np.where(active, poles, np.inf), axis=1, kind="stable")
     delta = np.take_along_axis(np.where(active, poles, sentinel), order, axis=1)
     w = np.take_along_axis(np.where(active[:, None, :], weights, 0.0), order[:, None, :],
@@ -171,7 +171,7 @@ def _solve_shared(
 
 @dataclass
 class _State:
-    """Per-root iteration state; arrays of one shape ((Q, d) or (R,))."""
+    """Per-root iteration state, one entry per unsolved root: arrays of shape (S,)."""
 
     x: FloatArray  # current λ
     lo: FloatArray  # bracket of λ
@@ -182,9 +182,9 @@ class _State:
     w_hi: FloatArray
     lower_free: npt.NDArray[np.bool_]  # δ_k takes the fitted weight (else δ_{k+1} does)
     predict: FloatArray  # 0.05 u|λ| η² of the last model step η (0 after a bisection)
-    f_half: FloatArray  # |f|/2 at the last iterate
+    f_half: FloatArray  # |f|/2 at the last iterate (inf after a bisection)
     level: FloatArray  # roundoff level of λ, 2u(max|λ| in the bracket + floor)
-    total: FloatArray  # (8u)² ‖z‖²
+    far_scale: FloatArray  # (8u)² ‖z‖²: √(far_scale · far part of f') bounds their rounding
 
     def take(self, sel: tuple[IntArray, ...] | IntArray) -> _State:
         return _State(*(getattr(self, f.name)[sel] for f in fields(self)))
@@ -256,7 +256,7 @@ def _step(
     # λ by its rounding u|λ| (f' u|λ|, where f is smooth on that scale: off the poles)
     far = np.maximum(slope - n1 - n2, 0.0)
     dist = np.minimum(np.abs(d1), np.abs(d2))
-    noise = 8.0 * _EPS * (1.0 + np.abs(r1) + np.abs(r2)) + np.sqrt(st.total * far) \
+    noise = 8.0 * _EPS * (1.0 + np.abs(r1) + np.abs(r2)) + np.sqrt(st.far_scale * far) \
         + level * np.where(dist > 8.0 * level, slope, far)
     # at the root: |f| within that level, or a step below the resolution of λ there
     at_root = (af <= noise) | (new == x)
@@ -374,8 +374,9 @@ def _whole_problems(
         # the top root's interval (δ_last, δ_last + ‖z‖²] depends on the problem
         mid_top = top + 0.5 * total  # (R, H)
         t_top = 1.0 / (delta[:, None, :] - mid_top[:, :, None])
-        f_top = 1.0 + (w * t_top).sum(axis=2)
-        df_top = (w * t_top * t_top).sum(axis=2)
+        wt_top = w * t_top
+        f_top = 1.0 + wt_top.sum(axis=2)
+        df_top = (wt_top * t_top).sum(axis=2)
 
         # one row per problem from here on
         rep = np.repeat(np.arange(n_rows), n_sets)
@@ -429,7 +430,7 @@ def _whole_problems(
                     lower_free=pick(~(near_lo & ~last)), predict=np.zeros(todo_at.size),
                     f_half=np.full(todo_at.size, np.inf),
                     level=pick(2.0 * _EPS * (np.maximum(np.abs(lo_b), np.abs(hi_b)) + tol_q)),
-                    total=pick((8.0 * _EPS) ** 2 * total_q))
+                    far_scale=pick((8.0 * _EPS) ** 2 * total_q))
 
         lam = delta_q.copy()
         points = x  # every root's current point, (Q, d)
