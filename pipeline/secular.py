@@ -438,7 +438,8 @@ def _whole_problems(
         pole_rows = _pole_rows(delta_q)
         alive = np.ones(todo_at.size, dtype=bool)
         iteration = 0
-        while iteration < MAX_ITERATIONS and alive.sum() >= WHOLE_PROBLEMS * q * d:
+        while (iteration < MAX_ITERATIONS and alive.any()
+               and alive.sum() >= WHOLE_PROBLEMS * q * d):
             iteration += 1
             f, df = _sums(pole_rows, points, wv, work)
             assert df is not None
