@@ -292,8 +292,8 @@ def _pole_rows(delta: FloatArray) -> FloatArray:
 
 
 def _sums(
-    poles: FloatArray, lam: FloatArray, w: FloatArray, work: FloatArray, slope: bool = True
-) -> tuple[FloatArray, FloatArray | None]:
+    poles: FloatArray, lam: FloatArray, w: FloatArray, work: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """f(λ_k) and f'(λ_k) at every point, for one or several weight vectors, in blocks.
 
     Parameters
@@ -306,15 +306,14 @@ def _sums(
         c weight vectors per problem.
     work : (≥ 1, d, d)
         Scratch space for the (root, pole) block t_ki = 1/(δ_i − λ_k).
-    slope : also return f'
 
     Returns
     -------
-    f, f' : (Q, d, c) each (f' None unless asked for)
+    f, f' : (Q, d, c) each
     """
     n, d = lam.shape
     f = np.empty((n, d, w.shape[2]))
-    df = np.empty_like(f) if slope else None
+    df = np.empty_like(f)
     left = np.stack([np.ones_like(lam), -lam], axis=2)  # [1, −λ_k], (Q, d, 2)
     for s in range(0, n, work.shape[0]):
         e = min(n, s + work.shape[0])
@@ -322,9 +321,8 @@ def _sums(
         np.matmul(left[s:e], poles[s:e], out=t)  # δ_i − λ_k, (problem, root, pole)
         np.reciprocal(t, out=t)
         np.matmul(t, w[s:e], out=f[s:e])
-        if df is not None:
-            np.multiply(t, t, out=t)
-            np.matmul(t, w[s:e], out=df[s:e])
+        np.multiply(t, t, out=t)
+        np.matmul(t, w[s:e], out=df[s:e])
     f += 1.0
     return f, df
 
@@ -370,7 +368,6 @@ def _whole_problems(
         mid_row = 0.5 * (delta + nxt)
         f_row, df_row = _sums(_pole_rows(delta), mid_row,
                               np.ascontiguousarray(np.swapaxes(w, 1, 2)), work)
-        assert df_row is not None
         # the top root's interval (δ_last, δ_last + ‖z‖²] depends on the problem
         mid_top = top + 0.5 * total  # (R, H)
         t_top = 1.0 / (delta[:, None, :] - mid_top[:, :, None])
@@ -442,7 +439,6 @@ def _whole_problems(
                and alive.sum() >= WHOLE_PROBLEMS * q * d):
             iteration += 1
             f, df = _sums(pole_rows, points, wv, work)
-            assert df is not None
             at = slice(None) if todo_at.size == q * d else todo_at  # (a view when all)
             done, value = _step(st, f.reshape(-1)[at], df.reshape(-1)[at])
             solved = alive & done
