@@ -5,8 +5,8 @@
 Same random designs (n = 48, n_p = 8, every continuous parameter varied), same run,
 BLAS pinned to one thread before numpy is imported. Prints designs per second of
 
-- ``uncoupled``: :func:`pipeline.eigensolver.solve` (cyclic);
-- ``coupled``: :func:`pipeline.coupled.solve_coupled` (cyclic, SVD form), for several μ₁;
+- ``uncoupled``: :func:`pipeline.model.bending.solve` (cyclic);
+- ``coupled``: :func:`pipeline.model.coupled.solve_coupled` (cyclic, SVD form), for several μ₁;
 - ``coupled dense``: ``solve_coupled(method="dense")`` (Hermitian 2N form of the
   assembled ring) on a few designs;
 
@@ -26,10 +26,10 @@ import functools  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from pipeline import coupled  # noqa: E402
-from pipeline.coupled import DEFAULT_N_AXIAL, solve_coupled  # noqa: E402
-from pipeline.eigensolver import solve  # noqa: E402
-from pipeline.parameters import DesignBatch, make_designs  # noqa: E402
+from pipeline.model import coupled  # noqa: E402
+from pipeline.model.bending import solve  # noqa: E402
+from pipeline.model.coupled import DEFAULT_N_AXIAL, solve_coupled  # noqa: E402
+from pipeline.model.parameters import DesignBatch, make_designs  # noqa: E402
 
 SLENDERNESS = 70.0
 

@@ -33,8 +33,8 @@ from pathlib import Path
 
 import psutil
 
-from pipeline.scheduling import connect, run_study
-from pipeline.studies import Study, load_study, parse_study
+from pipeline.grid.run import connect, run_study
+from pipeline.grid.study import Study, load_study, parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = """
@@ -54,8 +54,8 @@ BENCH = """
 
 def bare_solve(study: Study, chunks: list[int]) -> tuple[int, float]:
     """Designs solved and seconds: chunk designs -> DesignBatch -> solve, nothing more."""
-    from pipeline.eigensolver import solve
-    from pipeline.parameters import designs_from_frame
+    from pipeline.model.bending import solve
+    from pipeline.model.parameters import designs_from_frame
 
     frames = [study.chunk(i) for i in chunks]
     solve(designs_from_frame(frames[0].head(50)))  # warm caches

@@ -4,7 +4,7 @@
 
 Prints designs per second of
 
-- ``cyclic``: :func:`pipeline.eigensolver.solve` on a batch (whole spectrum, harmonic and
+- ``cyclic``: :func:`pipeline.model.bending.solve` on a batch (whole spectrum, harmonic and
   set labels, stability and overlap flags);
 - ``dense eigh``: :func:`scipy.linalg.eigh` (eigenvalues only) of each design's assembled
   nμ×nμ system, assembly not timed (the most favourable baseline);
@@ -27,7 +27,7 @@ import argparse  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
 
-from pipeline.assembly import (  # noqa: E402
+from pipeline.model.assembly import (  # noqa: E402
     assemble_full,
     harmonic_real,
     harmonic_weights,
@@ -36,10 +36,10 @@ from pipeline.assembly import (  # noqa: E402
     standing_halves,
     whiten,
 )
-from pipeline.blade import BladeMatrices  # noqa: E402
-from pipeline.eigensolver import design_blade_matrices, harmonic_values, solve  # noqa: E402
-from pipeline.parameters import DesignBatch, make_designs  # noqa: E402
-from pipeline.secular import rank_one_eigenvalues  # noqa: E402
+from pipeline.model.bending import design_blade_matrices, harmonic_values, solve  # noqa: E402
+from pipeline.model.blade import BladeMatrices  # noqa: E402
+from pipeline.model.parameters import DesignBatch, make_designs  # noqa: E402
+from pipeline.model.secular import rank_one_eigenvalues  # noqa: E402
 
 
 def random_designs(count: int, n: int, n_p: int, basis: str, mu: int, seed: int = 0

@@ -27,12 +27,12 @@ __all__ = [
 ]
 
 _EXPORTS = {
-    "DesignBatch": "pipeline.parameters", "DesignError": "pipeline.parameters",
-    "make_designs": "pipeline.parameters", "designs_from_frame": "pipeline.parameters",
-    "Spectra": "pipeline.eigensolver", "solve": "pipeline.eigensolver",
+    "DesignBatch": "pipeline.model.parameters", "DesignError": "pipeline.model.parameters",
+    "make_designs": "pipeline.model.parameters", "designs_from_frame": "pipeline.model.parameters",
+    "Spectra": "pipeline.model.bending", "solve": "pipeline.model.bending",
     "MetricOptions": "pipeline.metrics", "evaluate_frame": "pipeline.evaluate",
-    "load": "pipeline.storage", "load_study": "pipeline.studies",
-    "run_study": "pipeline.scheduling",
+    "load": "pipeline.storage", "load_study": "pipeline.grid.study",
+    "run_study": "pipeline.grid.run",
 }
 
 

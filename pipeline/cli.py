@@ -18,15 +18,10 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__
-from pipeline.parameters import BASES, COUPLINGS, FIELDS, DesignError
-from pipeline.storage import StorageError
-from pipeline.studies import StudyError
+from pipeline.errors import DesignError, StorageError, StudyError, UsageError
+from pipeline.model.parameters import BASES, COUPLINGS, FIELDS
 
 EXIT_BAD_INPUT = 2
-
-
-class UsageError(Exception):
-    """Bad input detected outside parameter validation (files, formats)."""
 
 
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
@@ -129,9 +124,9 @@ def _jsonable(value: Any) -> Any:
 
 
 def _solve_one(args: argparse.Namespace) -> int:
-    from pipeline.eigensolver import solve
     from pipeline.metrics import design_metrics
-    from pipeline.parameters import make_designs
+    from pipeline.model.bending import solve
+    from pipeline.model.parameters import make_designs
 
     raw = _design_columns(args)
     columns = {k: _parse_scalar(k, v) for k, v in raw.items()}
@@ -228,9 +223,10 @@ def _solve_many(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pipeline.scheduling import RunError, run_study
+    from pipeline.errors import RunError
+    from pipeline.grid.run import run_study
+    from pipeline.grid.study import load_study
     from pipeline.search import is_search_file
-    from pipeline.studies import load_study
 
     if is_search_file(args.study):
         raise UsageError(f"{args.study} is a search study: use `python -m pipeline search "
@@ -277,7 +273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             return search_main(args)
         if args.command == "plot":
-            from pipeline.plots import plot_main
+            from pipeline.plots.grid import plot_main
 
             return plot_main(args)
     except (DesignError, UsageError, StudyError, StorageError) as exc:

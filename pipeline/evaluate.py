@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pipeline.eigensolver import Spectra, solve
 from pipeline.metrics import MetricOptions, design_metrics
-from pipeline.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
+from pipeline.model.bending import Spectra, solve
+from pipeline.model.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
 
 
 def evaluate_frame(
@@ -40,7 +40,7 @@ def evaluate_frame(
 
     Raises
     ------
-    pipeline.parameters.DesignError
+    pipeline.model.parameters.DesignError
         On the first invalid field, before any work is done.
     """
     options = options or MetricOptions()

@@ -1,13 +1,13 @@
 """Per-design metrics of a spectrum: sets, frequency clusters, resonance margin, stability.
 
 Every function is pure and vectorised over designs: the work loops over groups of equal
-spectrum length (:meth:`pipeline.eigensolver.Spectra.rectangular`) and over sets, never
+spectrum length (:meth:`pipeline.model.bending.Spectra.rectangular`) and over sets, never
 over designs.
 
 Conventions
 -----------
 Set
-    The family label of :attr:`pipeline.eigensolver.Spectra.set` (1-based): set ``s`` holds
+    The family label of :attr:`pipeline.model.bending.Spectra.set` (1-based): set ``s`` holds
     the ``n_blades`` frequencies of the family of the s-th single-blade mode. Sets are
     taken by label, not by rank, so overlapping sets are still measured family by family;
     each set is sorted ascending before it is measured.
@@ -42,8 +42,9 @@ import numpy.typing as npt
 import pandas as pd
 import pyarrow as pa
 
-from pipeline.eigensolver import Spectra
-from pipeline.parameters import DesignBatch, DesignError
+from pipeline.errors import DesignError
+from pipeline.model.bending import Spectra
+from pipeline.model.parameters import DesignBatch
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -103,7 +104,7 @@ class MetricOptions:
 
     Raises
     ------
-    pipeline.parameters.DesignError
+    pipeline.model.parameters.DesignError
         (a ValueError) naming the field and the value, on construction.
     """
 
@@ -475,7 +476,7 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
 
     Parameters
     ----------
-    spectra : Spectra of B designs (from :func:`pipeline.eigensolver.solve`)
+    spectra : Spectra of B designs (from :func:`pipeline.model.bending.solve`)
     designs : the same B designs (for ``speed`` and ``blades_per_packet``)
     options : sets stored, cluster tolerance, engine orders
 

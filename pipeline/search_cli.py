@@ -3,7 +3,7 @@ branch of ``python -m pipeline plot``.
 
 Both turn validation and storage errors into :class:`pipeline.cli.UsageError` (exit
 status 2, the message naming the file, key and value). The figures themselves are drawn
-by :mod:`pipeline.search_plots`, imported only when plotting (matplotlib is slow to load).
+by :mod:`pipeline.plots.search`, imported only when plotting (matplotlib is slow to load).
 """
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pipeline.search_file import load_search
-from pipeline.search_run import run_search
-from pipeline.search_storage import MANIFEST, read_json
-from pipeline.search_study import SearchStudy
-from pipeline.storage import StorageError, results_dir
-from pipeline.studies import StudyError
+from pipeline.errors import StorageError, StudyError
+from pipeline.search.file import load_search
+from pipeline.search.run import run_search
+from pipeline.search.storage import MANIFEST, read_json
+from pipeline.search.study import SearchStudy
+from pipeline.storage import results_dir
 
 
 def search_main(args: Any) -> int:
@@ -25,7 +25,7 @@ def search_main(args: Any) -> int:
     Validation and storage errors are re-raised as :class:`pipeline.cli.UsageError`, which
     the CLI turns into exit status 2 with the message (file, key, value).
     """
-    from pipeline.cli import UsageError
+    from pipeline.errors import UsageError
 
     try:
         search = load_search(args.study)
@@ -42,10 +42,10 @@ def plot_search(study: Any, results_root: str | Path | None = None) -> int:
 
     ``study`` is a :class:`SearchStudy`, a search-file path, a results directory of a
     search, or any object with a ``path`` attribute naming the search file (a
-    :class:`pipeline.studies.Study` loaded from it). Prints the files written.
+    :class:`pipeline.grid.study.Study` loaded from it). Prints the files written.
     """
-    from pipeline.cli import UsageError
-    from pipeline.search_plots import search_figures
+    from pipeline.errors import UsageError
+    from pipeline.plots.search import search_figures
 
     try:
         search = _as_search(study)

@@ -49,7 +49,8 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 import pipeline
-from pipeline.studies import Study, canonical_json
+from pipeline.errors import StorageError
+from pipeline.grid.study import Study, canonical_json
 
 MANIFEST = "_study.json"
 LOCK = "_run.lock"
@@ -58,10 +59,6 @@ CHUNK_RE = re.compile(r"^chunk-(\d{6,})-([0-9a-f]{20})\.parquet$")
 TMP_RE = re.compile(r"^\.chunk-\d{6,}-[0-9a-f]{20}\.parquet\..+\.tmp$")
 RESULTS_ENV = "PIPELINE_RESULTS"
 COMPRESSION = "zstd"
-
-
-class StorageError(Exception):
-    """A results directory that cannot be used or written; the message says what to do."""
 
 
 # ------------------------------------------------------------------------------ naming

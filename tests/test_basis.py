@@ -3,14 +3,15 @@
 import numpy as np
 import pytest
 
-from pipeline.basis import (
+from pipeline.model.basis import (
     attachment_modes,
     cantilever_modes,
     clamped_free_roots,
     enriched_basis,
     gauss_legendre,
 )
-from pipeline.blade import blade_matrices, centrifugal_tension
+from pipeline.model.blade import blade_matrices
+from pipeline.model.section import centrifugal_tension
 
 LAMBDA = np.array([1.8751041, 4.6940911, 7.8547574, 10.9955407, 14.1371684])
 
@@ -111,7 +112,7 @@ def test_quadrature_is_converged_at_default_order(basis: str, mu: int) -> None:
     a, b = np.array([0.7, 0.0]), np.array([0.7, 0.5])
     xd, xs = np.array([0.1, 0.2]), np.array([1.0, 0.8])
     base = blade_matrices(basis, mu, a, b, xd, xs)
-    from pipeline.basis import default_quadrature_order
+    from pipeline.model.basis import default_quadrature_order
 
     fine = blade_matrices(basis, mu, a, b, xd, xs,
                           quadrature_order=2 * default_quadrature_order(mu))

@@ -7,10 +7,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pipeline.assembly import assemble_full, whiten
-from pipeline.basis import clamped_free_roots
-from pipeline.blade import blade_matrices
-from pipeline.eigensolver import (
+from pipeline.model.assembly import assemble_full, whiten
+from pipeline.model.basis import clamped_free_roots
+from pipeline.model.bending import (
     Spectra,
     _merged_spectrum,
     design_blade_matrices,
@@ -19,7 +18,8 @@ from pipeline.eigensolver import (
     signed_sqrt,
     solve,
 )
-from pipeline.parameters import make_designs
+from pipeline.model.blade import blade_matrices
+from pipeline.model.parameters import make_designs
 
 TABLE2 = {  # (α, β): lowest 12 "present" values printed in Table 2 (μ = 5 cantilever modes)
     (0.0, 0.0): [4.074, 5.032, 5.032, 5.135, 5.135, 5.155, 5.155, 5.159,
@@ -261,7 +261,7 @@ def test_ritz_values_fall_monotonically_with_basis_size(basis: str, sizes: list[
 
 def test_unstable_design_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
     """property: ω² < 0 is reported as stable=False with a negative (signed) frequency."""
-    import pipeline.eigensolver as es
+    import pipeline.model.bending as es
 
     real = es.blade_matrices
 
@@ -284,7 +284,7 @@ def test_unstable_design_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_mirror_fold_equals_projection(m: int) -> None:
     """exactness: the block fold used for standing harmonics equals Qᵀ R Q with the mirror
     bases, and the two halves keep every eigenvalue of a J-commuting R."""
-    from pipeline.assembly import fold_even, mirror_bases, project
+    from pipeline.model.assembly import fold_even, mirror_bases, project
 
     rng = np.random.default_rng(m)
     mu = 3

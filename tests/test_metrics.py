@@ -18,7 +18,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from pipeline.eigensolver import Spectra, signed_sqrt, solve
 from pipeline.metrics import (
     DEFAULT_CLUSTER_TOLERANCE,
     MetricOptions,
@@ -29,7 +28,8 @@ from pipeline.metrics import (
     resonance,
     set_metrics,
 )
-from pipeline.parameters import DesignBatch, make_designs
+from pipeline.model.bending import Spectra, signed_sqrt, solve
+from pipeline.model.parameters import DesignBatch, make_designs
 
 PER_SET = ("min", "max", "width", "overlaps_next", "clusters", "cluster_law",
            "cluster_gap_min", "cluster_spread_max", "cluster_inner_gap_max",

@@ -1,4 +1,4 @@
-"""Figures from stored results (pipeline.plots)."""
+"""Figures from stored results (pipeline.plots.grid)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pandas as pd
 
 from pipeline.cli import main
 from pipeline.evaluate import evaluate_frame
-from pipeline.plots import PLOTS_DIR, crossings
+from pipeline.plots.grid import PLOTS_DIR, crossings
 
 
 def test_crossings_of_engine_order_lines() -> None:

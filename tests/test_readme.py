@@ -8,8 +8,8 @@ from pathlib import Path
 import matplotlib
 import pytest
 
-from pipeline.scheduling import run_study
-from pipeline.studies import parse_study
+from pipeline.grid.run import run_study
+from pipeline.grid.study import parse_study
 
 matplotlib.use("Agg")
 

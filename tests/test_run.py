@@ -20,8 +20,9 @@ import pandas as pd
 import pytest
 
 from pipeline import storage
-from pipeline.scheduling import RunError, run_study
-from pipeline.studies import Study, load_study
+from pipeline.errors import RunError
+from pipeline.grid.run import run_study
+from pipeline.grid.study import Study, load_study
 
 # 48 blades, 8 packets, 5 cantilever modes: ~0.1-0.2 s per 400-design chunk on one core
 MEDIUM = """
@@ -80,7 +81,7 @@ def test_local_cluster_end_to_end(tmp_path: Path) -> None:
 
 
 def test_workers_pin_blas_threads(tmp_path: Path) -> None:
-    from pipeline.scheduling import connect
+    from pipeline.grid.run import connect
 
     with connect(None, 1) as (client, _):
         env = next(iter(client.run(lambda: dict(os.environ)).values()))
@@ -93,8 +94,8 @@ def test_resume_after_driver_sigkill(tmp_path: Path) -> None:
     root = tmp_path / "results"
     script = textwrap.dedent("""
         import sys
-        from pipeline.scheduling import run_study
-        from pipeline.studies import load_study
+        from pipeline.grid.run import run_study
+        from pipeline.grid.study import load_study
         run_study(load_study(sys.argv[1]), workers=2, progress=False, results_root=sys.argv[2])
     """)
     proc = subprocess.Popen([sys.executable, "-c", script, str(study.path), str(root)],

@@ -21,8 +21,8 @@ import pandas as pd
 import pytest
 
 from pipeline.cli import main
+from pipeline.errors import ExpressionError, StorageError
 from pipeline.evaluate import evaluate_frame
-from pipeline.objectives import ExpressionError, expression_names, parse_expression
 from pipeline.search import (
     SearchError,
     evaluate_trials,
@@ -34,7 +34,8 @@ from pipeline.search import (
     plot_search,
     run_search,
 )
-from pipeline.storage import StorageError, load
+from pipeline.search.objectives import expression_names, parse_expression
+from pipeline.storage import load
 
 BASE = """
 name = "{name}"

@@ -11,11 +11,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline import secular
-from pipeline.assembly import harmonic_real, packet_modes, packet_stiffness, path_modes, whiten
-from pipeline.eigensolver import design_blade_matrices, harmonic_values
-from pipeline.parameters import make_designs
-from pipeline.secular import rank_one_eigenvalues
+from pipeline.model import secular
+from pipeline.model.assembly import (
+    harmonic_real,
+    packet_modes,
+    packet_stiffness,
+    path_modes,
+    whiten,
+)
+from pipeline.model.bending import design_blade_matrices, harmonic_values
+from pipeline.model.parameters import make_designs
+from pipeline.model.secular import rank_one_eigenvalues
 
 EPS = float(np.finfo(float).eps)
 #: Units of roundoff times ‖diag(δ) + zzᵀ‖ allowed between this solver and LAPACK (both

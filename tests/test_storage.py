@@ -16,9 +16,9 @@ import pytest
 
 import pipeline
 from pipeline import storage
-from pipeline.scheduling import evaluate_chunk, probe_schema, run_study
-from pipeline.storage import StorageError
-from pipeline.studies import Study, load_study
+from pipeline.errors import StorageError
+from pipeline.grid.run import evaluate_chunk, probe_schema, run_study
+from pipeline.grid.study import Study, load_study
 
 SMALL = """
     name = "small"

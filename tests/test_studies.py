@@ -10,7 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.studies import StudyError, load_study, parse_study
+from pipeline.errors import StudyError
+from pipeline.grid.study import load_study, parse_study
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 SHIPPED = sorted(STUDIES.glob("*.toml"))

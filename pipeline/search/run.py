@@ -4,16 +4,16 @@
 recovers the trials a dead driver left RUNNING, then keeps batches in flight until the
 trial budget is asked and told:
 
-1. **ask** a batch of trials (:func:`pipeline.search_trials.ask`, under the file lock, so
+1. **ask** a batch of trials (:func:`pipeline.search.trials.ask`, under the file lock, so
    that several drivers on one storage never exceed the budget);
-2. **evaluate** it with :func:`pipeline.search_evaluate.evaluate_trials`, in this process
-   (``--workers 1``) or as a Dask task (the cluster of :func:`pipeline.scheduling.connect`);
-3. **store** its rows in one Parquet file (:func:`pipeline.search_storage.write_trials`);
+2. **evaluate** it with :func:`pipeline.search.evaluate.evaluate_trials`, in this process
+   (``--workers 1``) or as a Dask task (the cluster of :func:`pipeline.grid.run.connect`);
+3. **store** its rows in one Parquet file (:func:`pipeline.search.storage.write_trials`);
 4. **tell** optuna the values, constraints and failure reasons
-   (:func:`pipeline.search_trials.tell`).
+   (:func:`pipeline.search.trials.tell`).
 
 Rows are written before the tell, so a killed driver loses no evaluated trial. The run
-ends with the summary of :mod:`pipeline.search_summary`.
+ends with the summary of :mod:`pipeline.search.summary`.
 """
 
 from __future__ import annotations
@@ -30,9 +30,10 @@ from typing import IO, Any, Protocol
 
 import pandas as pd
 
-from pipeline.search_evaluate import evaluate_trials, failed_trials
-from pipeline.search_sampler import build_sampler, default_batch_size
-from pipeline.search_storage import (
+from pipeline.errors import SearchError, StorageError
+from pipeline.search.evaluate import evaluate_trials, failed_trials
+from pipeline.search.sampler import build_sampler, default_batch_size
+from pipeline.search.storage import (
     DRIVER_HEARTBEAT,
     MANIFEST,
     Driver,
@@ -45,9 +46,9 @@ from pipeline.search_storage import (
     storage_label,
     write_trials,
 )
-from pipeline.search_study import SearchError, SearchStudy
-from pipeline.search_summary import SearchSummary, print_summary, summarize
-from pipeline.search_trials import (
+from pipeline.search.study import SearchStudy
+from pipeline.search.summary import SearchSummary, print_summary, summarize
+from pipeline.search.trials import (
     ask,
     check_study,
     driver_seed,
@@ -56,7 +57,7 @@ from pipeline.search_trials import (
     tell,
     trial_of,
 )
-from pipeline.storage import StorageError, ensure_directory, remove_temporaries, results_dir
+from pipeline.storage import ensure_directory, remove_temporaries, results_dir
 
 
 def run_search(search: SearchStudy, *, trials: int | None = None, storage: str | None = None,
@@ -306,12 +307,13 @@ class _InProcess:
 
 
 class _Dask:
-    """Batches as Dask tasks on the cluster of :func:`pipeline.scheduling.connect`
+    """Batches as Dask tasks on the cluster of :func:`pipeline.grid.run.connect`
     (``--scheduler`` / ``$DASK_SCHEDULER_ADDRESS``, else a LocalCluster of ``workers``
     single-threaded processes with BLAS pinned to one thread), as ``run`` does."""
 
     def __init__(self, search: SearchStudy, scheduler: str | None, workers: int | None):
-        from pipeline.scheduling import RunError, connect, warm_up
+        from pipeline.errors import RunError
+        from pipeline.grid.run import connect, warm_up
 
         self.stack = contextlib.ExitStack()
         try:

@@ -14,7 +14,7 @@ trial rows):
 - ``<name>-best-set{s}-loci.png``, ``<name>-best-campbell.png``, ``<name>-best-margin.png``:
   the best design (one objective) or the front's best design by the first objective,
   re-solved over a speed sweep: its frequency loci per set, its Campbell diagram with the
-  engine orders 1..K (:mod:`pipeline.plots`), and its resonance margin against speed with
+  engine orders 1..K (:mod:`pipeline.plots.grid`), and its resonance margin against speed with
   the operating range shaded.
 """
 
@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.plots import SYMBOLS, campbell_figure, loci_figure, plt
+from pipeline.errors import StorageError
+from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt
 from pipeline.search import (
     FIGURES,
     SearchStudy,
@@ -38,7 +39,6 @@ from pipeline.search import (
     pareto_mask,
     stored_trials,
 )
-from pipeline.storage import StorageError
 
 
 def search_figures(search: SearchStudy, directory: Path) -> list[Path]:

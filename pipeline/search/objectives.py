@@ -28,8 +28,9 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from pipeline.errors import ExpressionError
 from pipeline.metrics import LIST_SET_METRICS, metric_columns
-from pipeline.parameters import PARAMETER_NAMES
+from pipeline.model.parameters import PARAMETER_NAMES
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -80,21 +81,6 @@ _SYMBOL: Mapping[type[ast.AST], str] = {
     ast.LShift: "<<", ast.RShift: ">>", ast.Not: "not", ast.Invert: "~", ast.Is: "is",
     ast.IsNot: "is not", ast.In: "in", ast.NotIn: "not in",
 }
-
-
-class ExpressionError(ValueError):
-    """An expression that is not allowed or refers to an unknown name.
-
-    Attributes
-    ----------
-    text : the expression
-    problem : what is wrong (names the offending construct and its column)
-    """
-
-    def __init__(self, text: str, problem: str):
-        self.text = text
-        self.problem = problem
-        super().__init__(f"{problem} in expression {text!r}")
 
 
 def expression_names(n_sets: int = 3) -> frozenset[str]:

@@ -3,7 +3,7 @@
 Model
 -----
 Each blade carries, besides the bending coordinates θ (μ assumed modes φ_j of
-:mod:`pipeline.basis`), a stretch variable s = Σ ψ_i(ξ) s_i with the μ₁ = ``n_axial`` axial
+:mod:`pipeline.model.basis`), a stretch variable s = Σ ψ_i(ξ) s_i with the μ₁ = ``n_axial`` axial
 modes of the clamped-free rod, ψ_i = sin((2i − 1)πξ/2) (eq. 1). With ρ(ξ) = (1−αξ)(1−βξ)
 (mass per length and, the section being b·h, also the axial stiffness EA/EA₀):
 
@@ -19,7 +19,7 @@ Signs: the axial row of eq. (8) reads m^11 s̈ − Ω²m^11 s + k^S s − 2Ω m^
 bending row carries +2Ω m^21 ṡ, m^21 = (m^12)ᵀ, so G is skew (Gᵀ = −G). They follow from
 the Coriolis part ρΩ(u₁u̇₂ − u̇₁u₂) of the kinetic energy of eq. (4). The static right-hand
 sides (rΩ²P, Ω²Q) only set the equilibrium and drop out of the modal problem. Springs act
-on θ only (eq. 7), exactly as in the uncoupled model (see :mod:`pipeline.assembly`).
+on θ only (eq. 7), exactly as in the uncoupled model (see :mod:`pipeline.model.assembly`).
 
 Structure-preserving solution
 -----------------------------
@@ -44,7 +44,7 @@ If K is not positive definite (axial divergence when γ exceeds about (π/2)·S,
 divergence), neither form applies: such problems are solved by a general eigensolver
 of the first-order form, each eigenvalue pair ±λ represented once, and the design is
 reported ``stable=False``. Frequencies are Im λ; a real λ (divergence) is reported as a
-negative frequency −|λ| (the signed convention of :class:`pipeline.eigensolver.Spectra`),
+negative frequency −|λ| (the signed convention of :class:`pipeline.model.bending.Spectra`),
 and Re λ of flutter or divergence goes to ``growth_rate``. No absolute values are taken of
 eigenvalues that are not checked to be imaginary: with K indefinite the design is never
 called stable, even where gyroscopic stabilisation keeps every λ imaginary (any damping
@@ -55,7 +55,7 @@ Multi-packet system
 Axial coordinates are per blade and identical for every blade, so they commute with the
 packet rotation and with the blade reversal J. Harmonic h of the cyclic reduction
 (MODEL.md) has per-blade M, G, axial stiffness and the bending stiffness K_h; the unitary
-U = (I + iJ)/√2 of :mod:`pipeline.assembly` leaves the per-blade parts unchanged (they
+U = (I + iJ)/√2 of :mod:`pipeline.model.assembly` leaves the per-blade parts unchanged (they
 commute with J) and maps K_h to the real R_h, so each harmonic problem is real and exact.
 For h = 0 and n_p/2 the problem also commutes with J and splits into mirror halves.
 Harmonics h and n_p − h have the same frequencies: complex conjugation maps a mode
@@ -77,23 +77,24 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.assembly import (
+from pipeline.errors import DesignError
+from pipeline.model.assembly import (
     BladeSystem,
     harmonic_real,
     packet_stiffness,
     standing_halves,
     whiten,
 )
-from pipeline.basis import (
+from pipeline.model.basis import (
     BasisValues,
     cantilever_basis,
     default_quadrature_order,
     enriched_basis,
 )
-from pipeline.blade import BladeMatrices, blade_matrices_from_basis
-from pipeline.eigensolver import Spectra
-from pipeline.parameters import DesignBatch, DesignError
-from pipeline.section import mass_density
+from pipeline.model.bending import Spectra
+from pipeline.model.blade import BladeMatrices, blade_matrices_from_basis
+from pipeline.model.parameters import DesignBatch
+from pipeline.model.section import mass_density
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -211,7 +212,7 @@ def coupled_blade_matrices(
 ) -> CoupledBladeMatrices:
     """Coupled single-blade matrices for B blades sharing one basis kind, μ and μ₁.
 
-    The bending basis is exactly the one :func:`pipeline.blade.blade_matrices` builds
+    The bending basis is exactly the one :func:`pipeline.model.blade.blade_matrices` builds
     (so S → ∞ gives the uncoupled model); the axial integrals use its quadrature points.
 
     Parameters
@@ -225,7 +226,7 @@ def coupled_blade_matrices(
     quadrature_order : Gauss points (per panel for ``enriched``). By default the basis's
         own rule, raised where needed to resolve axial mode μ₁ (ψ_i has wavenumber
         (i − ½)π like the clamped-free mode i, so
-        :func:`pipeline.basis.default_quadrature_order` applies to it too).
+        :func:`pipeline.model.basis.default_quadrature_order` applies to it too).
     """
     alpha = np.atleast_1d(np.asarray(thickness_taper, dtype=np.float64))
     beta = np.atleast_1d(np.asarray(width_taper, dtype=np.float64))
@@ -405,7 +406,7 @@ def _cholesky_checked(a: FloatArray) -> tuple[FloatArray, BoolArray]:
 class _Whitened:
     """Per-design ingredients in mass-whitened coordinates (M^11 = I, M = I).
 
-    bending : the bending blade and springs, as in :func:`pipeline.assembly.whiten`;
+    bending : the bending blade and springs, as in :func:`pipeline.model.assembly.whiten`;
     axial (B, μ₁, μ₁): S² K̂^S − γ² I; coupling (B, μ₁, μ): P = L₁₁⁻¹ M^12 L⁻ᵀ.
     """
 
@@ -430,7 +431,7 @@ def _whiten(blade: CoupledBladeMatrices, designs: DesignBatch, slenderness: Floa
 
 
 def _harmonic_bending(w: _Whitened, owner: IntArray, theta: FloatArray, m: int) -> FloatArray:
-    """Real harmonic bending stiffness R_h (P, mμ, mμ) of :mod:`pipeline.assembly`."""
+    """Real harmonic bending stiffness R_h (P, mμ, mμ) of :mod:`pipeline.model.assembly`."""
     return harmonic_real(packet_stiffness(w.bending, m), w.bending.disc, owner, theta)
 
 
@@ -528,7 +529,7 @@ class CoupledSpectra:
     ----------
     bending : Spectra
         The n·μ bending-dominated frequencies per design, ascending, with packet
-        harmonic and set labels as in :func:`pipeline.eigensolver.solve`;
+        harmonic and set labels as in :func:`pipeline.model.bending.solve`;
         ``bending.eigenvalue`` = sign(ω)·ω²; ``bending.stable`` equals ``stable``.
     bending_kinetic_fraction : (T,)
         Share of each bending mode's kinetic energy in bending (> 1/2 unless ambiguous).

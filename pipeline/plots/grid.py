@@ -21,7 +21,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from pipeline.metrics import cluster_labels
-from pipeline.parameters import PARAMETER_NAMES
+from pipeline.model.parameters import PARAMETER_NAMES
 
 PLOTS_DIR = "_plots"
 """Figures go to results/<study>/_plots/ (ignored by Parquet readers)."""
@@ -188,7 +188,7 @@ def plot_main(args: argparse.Namespace) -> int:
     if is_search_file(target) or is_search_results(target):
         return plot_search(target, root)
     if target.suffix == ".toml":
-        from pipeline.studies import load_study
+        from pipeline.grid.study import load_study
 
         study = load_study(target)
         results = root / study.name

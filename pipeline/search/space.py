@@ -7,7 +7,7 @@ scale or a step grid, or a set of choices; ``{ divisors = true }`` turns ``n_pac
 trial's parameter values and the fixed values into one design (deriving ``n_blades`` or
 ``n_packets`` from ``blades_per_packet``). :class:`SpaceParser` holds the validation of
 parameter values and of the space, used by the search-file parser
-(:mod:`pipeline.search_file`).
+(:mod:`pipeline.search.file`).
 """
 
 from __future__ import annotations
@@ -17,15 +17,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from pipeline.errors import NO_VALUE, DesignError
+from pipeline.grid.study import DERIVED, INT_PARAMETERS, STUDY_PARAMETERS, TomlChecks
 from pipeline.metrics import MetricOptions
-from pipeline.parameters import (
-    BASES,
-    DEFAULT_N_MODES,
-    FIELD_BY_NAME,
-    DesignError,
-    make_designs,
-)
-from pipeline.studies import DERIVED, INT_PARAMETERS, NO_VALUE, STUDY_PARAMETERS, TomlChecks
+from pipeline.model.parameters import BASES, DEFAULT_N_MODES, FIELD_BY_NAME, make_designs
 
 SEARCH_PARAMETERS: tuple[str, ...] = STUDY_PARAMETERS
 """What can be searched or fixed: the design parameters and ``blades_per_packet``."""
@@ -132,7 +127,7 @@ def design_row(fixed: Mapping[str, Any], params: Mapping[str, Any], derive: str 
 class SpaceParser(TomlChecks):
     """Checks of parameter values and of the ``[search.space]`` table.
 
-    The base of the search-file parser (:class:`pipeline.search_file._Parser`); every
+    The base of the search-file parser (:class:`pipeline.search.file._Parser`); every
     failure is a :meth:`fail` naming the file, the dotted key and the value.
     """
 

@@ -9,7 +9,7 @@ runs it to its trial budget:
 2. **evaluate** the batch in one :func:`pipeline.evaluate.evaluate_frame` call (every
    trial at every operating speed), in this process or on a Dask worker
    (:func:`evaluate_trials`); objectives and constraints are expressions over the result
-   columns (:mod:`pipeline.objectives`), aggregated over the operating speeds;
+   columns (:mod:`pipeline.search.objectives`), aggregated over the operating speeds;
 3. **store** one row per trial in a Parquet chunk under ``results/<study>/`` (the grid
    schema plus trial columns, written atomically by :func:`pipeline.storage.write_chunk`);
 4. **tell** optuna the values, constraints (``Trial.set_constraint``) and failure reasons.
@@ -21,30 +21,31 @@ and evaluates the others, so every trial ends up told once and stored once.
 
 This module is the public face of the search package; the code lives in
 
-- :mod:`pipeline.search_study`: :class:`SearchStudy`, :class:`Objective`,
+- :mod:`pipeline.search.study`: :class:`SearchStudy`, :class:`Objective`,
   :class:`Constraint`, :class:`SearchError` (what a validated search is);
-- :mod:`pipeline.search_space`: :class:`ParamSpec`, divisors, design rows and the checks
+- :mod:`pipeline.search.space`: :class:`ParamSpec`, divisors, design rows and the checks
   of ``[search.space]``;
-- :mod:`pipeline.search_file`: :func:`load_search`, :func:`parse_search`,
+- :mod:`pipeline.search.file`: :func:`load_search`, :func:`parse_search`,
   :func:`is_search_file` (reading and validating a search file);
-- :mod:`pipeline.search_sampler`: :func:`build_sampler`, :func:`resolve_sampler`,
+- :mod:`pipeline.search.sampler`: :func:`build_sampler`, :func:`resolve_sampler`,
   :func:`default_batch_size`;
-- :mod:`pipeline.search_evaluate`: :func:`evaluate_trials` (the Dask task),
+- :mod:`pipeline.search.evaluate`: :func:`evaluate_trials` (the Dask task),
   :func:`result_schema`, :func:`design_frame`, :func:`operating_margin`;
-- :mod:`pipeline.search_storage`: the results directory (layout there), trial rows,
+- :mod:`pipeline.search.storage`: the results directory (layout there), trial rows,
   manifest, optuna storage, lock and driver registry;
-- :mod:`pipeline.search_trials`: ask, tell, recovery of trials left RUNNING;
-- :mod:`pipeline.search_run`: :func:`run_search`, the batched loop and its executors;
-- :mod:`pipeline.search_summary`: :class:`SearchSummary`, :func:`best_rows`,
+- :mod:`pipeline.search.trials`: ask, tell, recovery of trials left RUNNING;
+- :mod:`pipeline.search.run`: :func:`run_search`, the batched loop and its executors;
+- :mod:`pipeline.search.summary`: :class:`SearchSummary`, :func:`best_rows`,
   :func:`pareto_mask`, :func:`print_summary`;
 - :mod:`pipeline.search_cli`: :func:`search_main`, :func:`plot_search`;
-- :mod:`pipeline.search_plots`: the figures.
+- :mod:`pipeline.plots.search`: the figures.
 """
 
 from __future__ import annotations
 
-from pipeline.search_cli import plot_search, search_main
-from pipeline.search_evaluate import (
+from pipeline.errors import SearchError
+from pipeline.grid.study import DERIVED, INT_PARAMETERS
+from pipeline.search.evaluate import (
     PENALTY_CONSTRAINT,
     TRIAL_COLUMNS,
     design_frame,
@@ -53,7 +54,7 @@ from pipeline.search_evaluate import (
     operating_margin,
     result_schema,
 )
-from pipeline.search_file import (
+from pipeline.search.file import (
     AGGREGATES,
     DEFAULT_SEED,
     DEFAULT_TRIALS,
@@ -66,22 +67,16 @@ from pipeline.search_file import (
     load_search,
     parse_search,
 )
-from pipeline.search_run import run_search
-from pipeline.search_sampler import (
+from pipeline.search.run import run_search
+from pipeline.search.sampler import (
     SAMPLERS,
     SMALL_BUDGET,
     build_sampler,
     default_batch_size,
     resolve_sampler,
 )
-from pipeline.search_space import (
-    DERIVED,
-    INT_PARAMETERS,
-    SEARCH_PARAMETERS,
-    ParamSpec,
-    design_row,
-)
-from pipeline.search_storage import (
+from pipeline.search.space import SEARCH_PARAMETERS, ParamSpec, design_row
+from pipeline.search.storage import (
     DRIVER_HEARTBEAT,
     DRIVERS,
     FIGURES,
@@ -94,14 +89,8 @@ from pipeline.search_storage import (
     stored_trials,
     write_trials,
 )
-from pipeline.search_study import (
-    OPERATING_MARGIN,
-    Constraint,
-    Objective,
-    SearchError,
-    SearchStudy,
-)
-from pipeline.search_summary import (
+from pipeline.search.study import OPERATING_MARGIN, Constraint, Objective, SearchStudy
+from pipeline.search.summary import (
     SUMMARY_METRICS,
     SearchSummary,
     best_rows,
@@ -109,9 +98,10 @@ from pipeline.search_summary import (
     print_summary,
     summarize,
 )
+from pipeline.search_cli import plot_search, search_main
 
 _design_row = design_row
-"""Former private name of :func:`pipeline.search_space.design_row`."""
+"""Former private name of :func:`pipeline.search.space.design_row`."""
 
 __all__ = [
     "AGGREGATES", "DEFAULT_SEED", "DEFAULT_TRIALS", "DERIVED", "DIRECTIONS", "DRIVERS",

@@ -19,11 +19,11 @@ from typing import Any
 import pandas as pd
 
 import pipeline
-from pipeline.search_evaluate import evaluate_trials, failed_trials
-from pipeline.search_sampler import HAS_SET_CONSTRAINT
-from pipeline.search_storage import Driver, locked, stored_trials, write_trials
-from pipeline.search_study import SearchStudy
-from pipeline.storage import StorageError
+from pipeline.errors import StorageError
+from pipeline.search.evaluate import evaluate_trials, failed_trials
+from pipeline.search.sampler import HAS_SET_CONSTRAINT
+from pipeline.search.storage import Driver, locked, stored_trials, write_trials
+from pipeline.search.study import SearchStudy
 
 
 def trial_params(frozen: Any, names: Sequence[str]) -> dict[str, Any] | None:

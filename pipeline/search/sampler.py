@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from pipeline.search_study import SearchStudy
+    from pipeline.search.study import SearchStudy
 
 SAMPLERS: tuple[str, ...] = ("auto", "tpe", "random", "qmc", "nsga2", "nsga3", "cmaes")
 SMALL_BUDGET = 1000

@@ -20,10 +20,11 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
+from pipeline.grid.study import DERIVED
 from pipeline.metrics import metric_schema
-from pipeline.parameters import FIELD_BY_NAME, PARAMETER_NAMES
-from pipeline.search_space import DERIVED, design_row
-from pipeline.search_study import OPERATING_MARGIN, SearchStudy
+from pipeline.model.parameters import FIELD_BY_NAME, PARAMETER_NAMES
+from pipeline.search.space import design_row
+from pipeline.search.study import OPERATING_MARGIN, SearchStudy
 
 PENALTY_CONSTRAINT = 1e9
 """Constraint value given to a penalised (failed) trial: infeasible for every constraint."""

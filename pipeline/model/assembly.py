@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.blade import BladeMatrices
+from pipeline.model.blade import BladeMatrices
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -133,7 +133,7 @@ def packet_modes(system: BladeSystem, m: int) -> tuple[FloatArray, FloatArray]:
     two terms into B_j = A + σ_j (D + S), B_j = P_j Θ_j P_jᵀ, and turn the last into
     u uᴴ with |u_{ji}|² = |q_jᵀv|² (P_jᵀ D P_j)_{ii}, |q_jᵀv|² = q_j(0)² |(−1)^j − z|²:
     4 q_j(0)² sin²(θ/2) for even j and 4 q_j(0)² cos²(θ/2) for odd j. The eigenvalues of
-    K_h are those of diag(Θ) + |u||u|ᵀ (:func:`pipeline.secular.rank_one_eigenvalues`).
+    K_h are those of diag(Θ) + |u||u|ᵀ (:func:`pipeline.model.secular.rank_one_eigenvalues`).
 
     Returns
     -------

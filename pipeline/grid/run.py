@@ -44,8 +44,8 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline import storage
-from pipeline.storage import StorageError
-from pipeline.studies import Study, StudyError
+from pipeline.errors import RunError, StorageError, StudyError
+from pipeline.grid.study import Study
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 BLAS_ENV: Mapping[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
@@ -57,10 +57,6 @@ FATAL = (StudyError, StorageError, ValueError, TypeError, KeyError, IndexError,
 """Exceptions that would fail again on a retry: they stop the run."""
 
 log = logging.getLogger(__name__)
-
-
-class RunError(RuntimeError):
-    """A run that could not finish (scheduler unreachable, a chunk failing repeatedly)."""
 
 
 # --------------------------------------------------------------------------- the task
@@ -333,7 +329,7 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
 
     Parameters
     ----------
-    study : from :func:`pipeline.studies.load_study`
+    study : from :func:`pipeline.grid.study.load_study`
     scheduler : address of an existing Dask scheduler (default ``$DASK_SCHEDULER_ADDRESS``,
         else a LocalCluster on this machine)
     workers : LocalCluster processes (default: one per core); with an existing cluster,

@@ -23,7 +23,7 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.section import flexural_rigidity, mass_density, tension_hub, tension_tip
+from pipeline.model.section import flexural_rigidity, mass_density, tension_hub, tension_tip
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -1,9 +1,9 @@
 """What a validated search is: :class:`SearchStudy`, its objectives and constraints.
 
-:class:`SearchStudy` is what :func:`pipeline.search_file.load_search` returns and what the
+:class:`SearchStudy` is what :func:`pipeline.search.file.load_search` returns and what the
 rest of the search machinery (evaluation, storage, the run loop, the summary and the
 figures) takes; :class:`SearchError` is the error of an unusable search file or option.
-The searched parameters themselves are :class:`pipeline.search_space.ParamSpec`.
+The searched parameters themselves are :class:`pipeline.search.space.ParamSpec`.
 """
 
 from __future__ import annotations
@@ -14,25 +14,13 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.metrics import MetricOptions
-from pipeline.objectives import Expression
-from pipeline.search_space import ParamSpec
-from pipeline.studies import StudyError
+from pipeline.search.objectives import Expression
+from pipeline.search.space import ParamSpec
 
 OPERATING_MARGIN = "operating_margin"
 """Extra objective column with operating speeds: the resonance margin, 0 at a speed next
 to an engine-order crossing between samples (see
-:func:`pipeline.search_evaluate.operating_margin`)."""
-
-
-class SearchError(StudyError):
-    """A search file (or search option) that cannot be used.
-
-    A :class:`pipeline.studies.StudyError`: the message names the file, the dotted key
-    (``search.space.shroud_stiffness.low``), the offending value and what is allowed.
-    """
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (SearchError, (self.path, self.key, self.value, self.problem))
+:func:`pipeline.search.evaluate.operating_margin`)."""
 
 
 @dataclass(frozen=True)
@@ -71,7 +59,7 @@ class SearchStudy:
     path : the search file (``None`` when parsed from a string)
     definition : canonical JSON-able definition (what is hashed: everything but the trial
         budget and the batch size, which may change between runs of one search)
-    definition_hash : sha256 of :func:`pipeline.studies.canonical_json` of ``definition``
+    definition_hash : sha256 of :func:`pipeline.grid.study.canonical_json` of ``definition``
     file_sha256 : sha256 of the file's bytes (provenance only)
     fixed : values of the parameters that are not searched (``n_modes`` may be absent:
         the basis default is used)

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.basis import BasisValues, cantilever_basis, enriched_basis
-from pipeline.section import (
+from pipeline.model.basis import BasisValues, cantilever_basis, enriched_basis
+from pipeline.model.section import (
     centrifugal_tension,
     flexural_rigidity,
     mass_density,

@@ -18,11 +18,11 @@ import numpy.typing as npt
 import pandas as pd
 
 BASES: tuple[str, ...] = ("cantilever", "enriched")
-"""Known assumed-mode bases (see :mod:`pipeline.basis`)."""
+"""Known assumed-mode bases (see :mod:`pipeline.model.basis`)."""
 
 COUPLINGS: tuple[str, ...] = ("none", "stretch")
 """Blade models: bending only (the paper's eq. 12) or stretch-bending with Coriolis terms
-(eq. 8, :mod:`pipeline.coupled`)."""
+(eq. 8, :mod:`pipeline.model.coupled`)."""
 
 DEFAULT_BASIS = "enriched"
 
@@ -69,22 +69,11 @@ FIELDS: tuple[Field, ...] = (
     Field("slenderness", "S = sqrt(A0 l²/I0)", "slenderness ratio (coupling = stretch)", 70.0,
           "float", "finite, > 0"),
 )
+from pipeline.errors import DesignError
 
 FIELD_BY_NAME: Mapping[str, Field] = {f.name: f for f in FIELDS}
 PARAMETER_NAMES: tuple[str, ...] = tuple(f.name for f in FIELDS)
 DERIVED_NAMES: tuple[str, ...] = ("blades_per_packet",)
-
-
-class DesignError(ValueError):
-    """Bad design input: names the field, the offending value and what is allowed."""
-
-    def __init__(self, field: str, value: object, allowed: str, row: int | None = None):
-        self.field = field
-        self.value = value
-        self.allowed = allowed
-        self.row = row
-        where = "" if row is None else f" (design row {row})"
-        super().__init__(f"invalid {field}={value!r}{where}: must be {allowed}")
 
 
 @dataclass(frozen=True)

@@ -32,15 +32,15 @@ import numpy.typing as npt
 import pandas as pd
 from scipy.stats import qmc
 
+from pipeline.errors import NO_VALUE, DesignError, StudyError
 from pipeline.metrics import MetricOptions
-from pipeline.parameters import (
+from pipeline.model.parameters import (
     BASES,
     DEFAULT_BASIS,
     DEFAULT_N_MODES,
     FIELD_BY_NAME,
     FIELDS,
     PARAMETER_NAMES,
-    DesignError,
     make_designs,
 )
 
@@ -70,49 +70,6 @@ NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 RANDOM_PAGE = 4096
 
 IntArray = npt.NDArray[np.int64]
-
-
-class StudyError(ValueError):
-    """A study file that cannot be used: names the file, the key and the value.
-
-    Attributes
-    ----------
-    path : the study file (or ``"<string>"``)
-    key : dotted TOML key, e.g. ``parameters.speed.linspace``
-    value : the offending value (``None`` when not applicable)
-    problem : what is wrong / what is allowed
-    """
-
-    def __init__(self, path: str, key: str, value: object, problem: str):
-        self.path = path
-        self.key = key
-        self.value = value
-        self.problem = problem
-        shown = "" if value is _NO_VALUE else f" = {_show(value)}"
-        super().__init__(f"{path}: {key}{shown}: {problem}")
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (StudyError, (self.path, self.key, self.value, self.problem))
-
-
-class _NoValue:
-    """Marks a StudyError that has no single offending value (pickles by name)."""
-
-    def __repr__(self) -> str:
-        return "<none>"
-
-    def __reduce__(self) -> str:
-        return "_NO_VALUE"
-
-
-_NO_VALUE: Any = _NoValue()
-NO_VALUE: Any = _NO_VALUE
-"""Public name of the marker: the ``value`` of an error about no single value."""
-
-
-def _show(value: object, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 # ---------------------------------------------------------------------------- blocks
@@ -371,12 +328,12 @@ def read_text(path: Path, error: type[StudyError], what: str) -> str:
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise error(str(path), "<file>", _NO_VALUE,
+        raise error(str(path), "<file>", NO_VALUE,
                     f"cannot read {what} file: {exc.strerror or exc}") from None
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise error(str(path), "<file>", _NO_VALUE, f"not UTF-8 text: {exc}") from None
+        raise error(str(path), "<file>", NO_VALUE, f"not UTF-8 text: {exc}") from None
 
 
 def parse_study(text: str, *, path: str | Path | None = None,
@@ -386,7 +343,7 @@ def parse_study(text: str, *, path: str | Path | None = None,
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise StudyError(source, "<toml>", _NO_VALUE, f"TOML syntax error: {exc}") from None
+        raise StudyError(source, "<toml>", NO_VALUE, f"TOML syntax error: {exc}") from None
     if default_name is None and path is not None:
         default_name = Path(path).stem
     parser = _Parser(source)
@@ -454,7 +411,7 @@ class TomlChecks:
         if name not in STUDY_PARAMETERS:
             close = difflib.get_close_matches(name, STUDY_PARAMETERS, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise self.fail(key, _NO_VALUE, f"unknown parameter {name!r}{hint}; known: "
+            raise self.fail(key, NO_VALUE, f"unknown parameter {name!r}{hint}; known: "
                             + ", ".join(STUDY_PARAMETERS))
 
 
@@ -538,7 +495,7 @@ class _Parser(TomlChecks):
         def claim(name: str, key: str) -> None:
             self.parameter_name(name, key)
             if name in seen:
-                raise self.fail(key, _NO_VALUE, f"{name} is already given at {seen[name]}")
+                raise self.fail(key, NO_VALUE, f"{name} is already given at {seen[name]}")
             seen[name] = key
 
         for i, spec in enumerate(samples):
@@ -579,7 +536,7 @@ class _Parser(TomlChecks):
 
     def check_derived(self, seen: Mapping[str, str]) -> None:
         if DERIVED in seen and "n_blades" in seen:
-            raise self.fail(seen[DERIVED], _NO_VALUE, "give either n_blades or "
+            raise self.fail(seen[DERIVED], NO_VALUE, "give either n_blades or "
                             f"blades_per_packet, not both (n_blades is at {seen['n_blades']})")
 
     def scalar(self, key: str, pname: str, value: object) -> Any:
@@ -698,7 +655,7 @@ class _Parser(TomlChecks):
         self.check_keys(key + ".", spec, SAMPLE_KEYS)
         for k in ("method", "n", "seed", "ranges"):
             if k not in spec:
-                raise self.fail(f"{key}.{k}", _NO_VALUE, "is required"
+                raise self.fail(f"{key}.{k}", NO_VALUE, "is required"
                                 + (" (a sample must be reproducible)" if k == "seed" else ""))
         method = spec["method"]
         if method not in SAMPLE_METHODS:

@@ -16,9 +16,9 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 
-from pipeline.search_storage import stored_trials
-from pipeline.search_study import SearchStudy
-from pipeline.studies import plain_value
+from pipeline.grid.study import plain_value
+from pipeline.search.storage import stored_trials
+from pipeline.search.study import SearchStudy
 
 
 @dataclass

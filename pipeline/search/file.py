@@ -3,10 +3,10 @@
 A search file is a study file with a ``[search]`` table (format in ``docs/search.md``):
 fixed values under ``[parameters]`` / ``[model]`` / ``[store]``, the searched parameters
 under ``[search.space]``, objectives and constraints (expressions over the result
-columns, :mod:`pipeline.objectives`), operating speeds, the sampler, the failure policy
+columns, :mod:`pipeline.search.objectives`), operating speeds, the sampler, the failure policy
 and known designs to evaluate first. The parser checks all of it and builds a
-:class:`pipeline.search_study.SearchStudy` with its canonical, hashed definition; every
-problem is a :class:`pipeline.search_study.SearchError` naming the file, the dotted key
+:class:`pipeline.search.study.SearchStudy` with its canonical, hashed definition; every
+problem is a :class:`pipeline.search.study.SearchError` naming the file, the dotted key
 and the value.
 """
 
@@ -24,28 +24,22 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.metrics import MetricOptions
-from pipeline.objectives import Expression, ExpressionError, expression_names, parse_expression
-from pipeline.parameters import MAX_N_MODES, DesignError, make_designs
-from pipeline.search_sampler import SAMPLERS, build_sampler, sampler_class
-from pipeline.search_space import ParamSpec, SpaceParser, design_row
-from pipeline.search_study import (
-    OPERATING_MARGIN,
-    Constraint,
-    Objective,
-    SearchError,
-    SearchStudy,
-)
-from pipeline.studies import (
+from pipeline.errors import NO_VALUE, DesignError, ExpressionError, SearchError
+from pipeline.grid.study import (
     DERIVED,
     METHODS,
     MODEL_KEYS,
-    NO_VALUE,
     STORE_KEYS,
     canonical_json,
     plain_value,
     read_text,
 )
+from pipeline.metrics import MetricOptions
+from pipeline.model.parameters import MAX_N_MODES, make_designs
+from pipeline.search.objectives import Expression, expression_names, parse_expression
+from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
+from pipeline.search.space import ParamSpec, SpaceParser, design_row
+from pipeline.search.study import OPERATING_MARGIN, Constraint, Objective, SearchStudy
 
 SEARCH_FORMAT = 1
 """Version of the canonical search definition (part of its hash)."""
@@ -88,7 +82,7 @@ def load_search(path: str | Path) -> SearchStudy:
     Raises
     ------
     SearchError
-        (a :class:`pipeline.studies.StudyError`) for an unreadable file, a TOML syntax
+        (a :class:`pipeline.grid.study.StudyError`) for an unreadable file, a TOML syntax
         error or any invalid key or value, naming the file, the key and the value. Nothing
         is written.
     """

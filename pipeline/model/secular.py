@@ -39,7 +39,7 @@ batched matrix product ([1, −λ_k] times [δ_i; 1]), and the sums Σ z_i² t_i
 small enough to stay in cache; the update runs on the unsolved roots only. The few slow
 roots of several chunks then iterate together, one row each. Each iteration is O(d²) per
 problem of size d, against the O(d³) of a dense solver; in numpy this overtakes LAPACK's
-``syevd`` from d ≈ 20 (:data:`pipeline.eigensolver.SECULAR_MIN_SIZE`).
+``syevd`` from d ≈ 20 (:data:`pipeline.model.bending.SECULAR_MIN_SIZE`).
 """
 
 from __future__ import annotations

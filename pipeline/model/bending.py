@@ -5,10 +5,10 @@ Two paths give the same spectrum:
 ``cyclic`` (default)
     Blade matrices for every distinct blade (taper, spring positions, basis), whitened by
     the Cholesky factor of the blade mass (shared by all harmonics); then one problem of
-    size mμ per packet harmonic h = 0..⌊n_p/2⌋ (see :mod:`pipeline.assembly`), batched
+    size mμ per packet harmonic h = 0..⌊n_p/2⌋ (see :mod:`pipeline.model.assembly`), batched
     across designs and across n_p for equal m and μ. Eigenvalues only: in the packet's
     path modes each harmonic is diagonal plus rank one with poles shared by all
-    harmonics (:func:`harmonic_values`, :mod:`pipeline.secular`). With mode shapes: the
+    harmonics (:func:`harmonic_values`, :mod:`pipeline.model.secular`). With mode shapes: the
     real symmetric form R_h, the standing harmonics split by the mirror symmetry.
 ``dense``
     The literal nμ×nμ assembly solved per design with :func:`scipy.linalg.eigh`; the
@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.linalg
 
-from pipeline.assembly import (
+from pipeline.model.assembly import (
     BladeSystem,
     assemble_full,
     harmonic_real,
@@ -39,9 +39,9 @@ from pipeline.assembly import (
     unmirror,
     whiten,
 )
-from pipeline.blade import BladeMatrices, blade_matrices
-from pipeline.parameters import DesignBatch
-from pipeline.secular import rank_one_eigenvalues
+from pipeline.model.blade import BladeMatrices, blade_matrices
+from pipeline.model.parameters import DesignBatch
+from pipeline.model.secular import rank_one_eigenvalues
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -76,7 +76,7 @@ class Spectra:
         Tip displacement of every blade in each mode (real, max |u| = 1).
     axial_offsets, axial_frequency : (B+1,), (T_a,) or None
         Axial-dominated frequencies of stretch-coupled designs (none for the others),
-        kept apart from the bending sets (:mod:`pipeline.coupled`).
+        kept apart from the bending sets (:mod:`pipeline.model.coupled`).
     """
 
     offsets: IntArray
@@ -170,7 +170,7 @@ def solve(
     """All n·μ natural frequencies of every design, with harmonic and set labels.
 
     Designs with ``coupling = "stretch"`` are solved by
-    :func:`pipeline.coupled.solve_coupled` (their bending frequencies here, the axial ones
+    :func:`pipeline.model.coupled.solve_coupled` (their bending frequencies here, the axial ones
     in :attr:`Spectra.axial_frequency`); the others by the bending model (eq. 30).
 
     Parameters
@@ -205,10 +205,10 @@ def _solve_mixed(
     designs: DesignBatch, stretch: npt.NDArray[np.bool_], method: str, mode_shapes: bool,
     quadrature_order: int | None,
 ) -> Spectra:
-    """Bending-only designs here, stretch-coupled ones by :func:`pipeline.coupled.solve_coupled`;
+    """Bending-only designs here, stretch-coupled ones by :func:`pipeline.model.coupled.solve_coupled`;
     the bending spectra merged in batch order, the axial ones kept apart."""
-    from pipeline.coupled import solve_coupled
-    from pipeline.parameters import DesignError
+    from pipeline.errors import DesignError
+    from pipeline.model.coupled import solve_coupled
 
     if mode_shapes:
         raise DesignError("coupling", "stretch", "none when mode shapes are requested "
@@ -411,7 +411,7 @@ def harmonic_modes(
 ) -> tuple[FloatArray, npt.NDArray[np.complex128]]:
     """Eigenvalues and complex harmonic eigenvectors of K_h, for mode shapes.
 
-    The real form R_h (:func:`pipeline.assembly.harmonic_real`) for the complex harmonics
+    The real form R_h (:func:`pipeline.model.assembly.harmonic_real`) for the complex harmonics
     and its two mirror halves for the standing ones (θ = 0, π), by LAPACK.
 
     Parameters

@@ -38,17 +38,18 @@ import pandas as pd
 import pyarrow.dataset as ds
 
 import pipeline
-from pipeline.search_evaluate import result_schema
-from pipeline.search_sampler import resolve_sampler
-from pipeline.search_study import SearchStudy
-from pipeline.storage import StorageError, chunk_files, utc_now, write_chunk, write_json_atomic
+from pipeline.errors import StorageError
+from pipeline.search.evaluate import result_schema
+from pipeline.search.sampler import resolve_sampler
+from pipeline.search.study import SearchStudy
+from pipeline.storage import chunk_files, utc_now, write_chunk, write_json_atomic
 
 MANIFEST = "_search.json"
 JOURNAL = "_optuna.journal"
 LOCK = "_search.lock"
 DRIVERS = "_drivers"
 FIGURES = "_plots"
-"""Figure folder, the same as :data:`pipeline.plots.PLOTS_DIR` of grid studies."""
+"""Figure folder, the same as :data:`pipeline.plots.grid.PLOTS_DIR` of grid studies."""
 
 STALE_SECONDS = 600.0
 """A driver on another host is presumed dead when its registry file is this old."""
