@@ -27,9 +27,9 @@ import functools  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pipeline.model import coupled  # noqa: E402
-from pipeline.model.bending import solve  # noqa: E402
 from pipeline.model.coupled import DEFAULT_N_AXIAL, solve_coupled  # noqa: E402
 from pipeline.model.parameters import DesignBatch, make_designs  # noqa: E402
+from pipeline.model.solver import solve  # noqa: E402
 
 SLENDERNESS = 70.0
 

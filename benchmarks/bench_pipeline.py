@@ -54,8 +54,8 @@ BENCH = """
 
 def bare_solve(study: Study, chunks: list[int]) -> tuple[int, float]:
     """Designs solved and seconds: chunk designs -> DesignBatch -> solve, nothing more."""
-    from pipeline.model.bending import solve
     from pipeline.model.parameters import designs_from_frame
+    from pipeline.model.solver import solve
 
     frames = [study.chunk(i) for i in chunks]
     solve(designs_from_frame(frames[0].head(50)))  # warm caches

@@ -36,10 +36,11 @@ from pipeline.model.assembly import (  # noqa: E402
     standing_halves,
     whiten,
 )
-from pipeline.model.bending import design_blade_matrices, harmonic_values, solve  # noqa: E402
+from pipeline.model.bending import design_blade_matrices, harmonic_values  # noqa: E402
 from pipeline.model.blade import BladeMatrices  # noqa: E402
 from pipeline.model.parameters import DesignBatch, make_designs  # noqa: E402
 from pipeline.model.secular import rank_one_eigenvalues  # noqa: E402
+from pipeline.model.solver import solve  # noqa: E402
 
 
 def random_designs(count: int, n: int, n_p: int, basis: str, mu: int, seed: int = 0

@@ -125,8 +125,8 @@ def _jsonable(value: Any) -> Any:
 
 def _solve_one(args: argparse.Namespace) -> int:
     from pipeline.metrics import design_metrics
-    from pipeline.model.bending import solve
     from pipeline.model.parameters import make_designs
+    from pipeline.model.solver import solve
 
     raw = _design_columns(args)
     columns = {k: _parse_scalar(k, v) for k, v in raw.items()}

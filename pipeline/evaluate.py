@@ -10,8 +10,9 @@ import numpy as np
 import pandas as pd
 
 from pipeline.metrics import MetricOptions, design_metrics
-from pipeline.model.bending import Spectra, solve
 from pipeline.model.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
+from pipeline.model.solver import solve
+from pipeline.model.spectra import Spectra
 
 
 def evaluate_frame(

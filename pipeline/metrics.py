@@ -43,8 +43,8 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.model.bending import Spectra
 from pipeline.model.parameters import DesignBatch
+from pipeline.model.spectra import Spectra
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]

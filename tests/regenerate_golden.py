@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.model.bending import solve
 from pipeline.model.parameters import make_designs
+from pipeline.model.solver import solve
 
 GOLDEN = Path(__file__).parent / "golden" / "spectra.json"
 

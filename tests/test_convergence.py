@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.model.bending import solve
 from pipeline.model.parameters import make_designs
+from pipeline.model.solver import solve
 from tests.oracle.fem import fem_converged
 
 REFERENCE = json.loads((Path(__file__).parent / "data" / "fem_reference.json").read_text())

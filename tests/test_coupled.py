@@ -15,7 +15,6 @@ import pytest
 import scipy.linalg
 
 from pipeline.errors import DesignError
-from pipeline.model.bending import solve
 from pipeline.model.coupled import (
     DEFAULT_N_AXIAL,
     CoupledSpectra,
@@ -26,6 +25,7 @@ from pipeline.model.coupled import (
     solve_coupled,
 )
 from pipeline.model.parameters import DesignBatch, make_designs
+from pipeline.model.solver import solve
 
 S_TABLE1 = 70.0
 TABLE1_INCLUDED = {  # (δ, γ): first frequency, coupling included, printed in Table 1
@@ -196,7 +196,7 @@ def test_convergence_in_axial_modes_multi_packet() -> None:
 
 
 def test_uncoupled_limit_large_slenderness() -> None:
-    """analytic: S → ∞ recovers pipeline.model.bending.solve (frequencies, harmonics, sets)
+    """analytic: S → ∞ recovers pipeline.model.solve (frequencies, harmonics, sets)
     on multi-packet designs; the coupling correction decays like S⁻²."""
     designs = make_designs(n_blades=[12, 8, 1], n_packets=[3, 2, 1], speed=[6.0, 10.0, 8.0],
                            hub_radius=[1.0, 3.0, 0.5], thickness_taper=[0.3, 0.0, 0.5],

@@ -10,16 +10,16 @@ from hypothesis import strategies as st
 from pipeline.model.assembly import assemble_full, whiten
 from pipeline.model.basis import clamped_free_roots
 from pipeline.model.bending import (
-    Spectra,
     _merged_spectrum,
     design_blade_matrices,
     harmonic_copies,
     harmonic_values,
-    signed_sqrt,
-    solve,
 )
+from pipeline.model.solver import solve
+from pipeline.model.spectra import Spectra
 from pipeline.model.blade import blade_matrices
 from pipeline.model.parameters import make_designs
+from pipeline.model.spectra import signed_sqrt
 
 TABLE2 = {  # (α, β): lowest 12 "present" values printed in Table 2 (μ = 5 cantilever modes)
     (0.0, 0.0): [4.074, 5.032, 5.032, 5.135, 5.135, 5.155, 5.155, 5.159,

@@ -28,8 +28,9 @@ from pipeline.metrics import (
     resonance,
     set_metrics,
 )
-from pipeline.model.bending import Spectra, signed_sqrt, solve
 from pipeline.model.parameters import DesignBatch, make_designs
+from pipeline.model.solver import solve
+from pipeline.model.spectra import Spectra, signed_sqrt
 
 PER_SET = ("min", "max", "width", "overlaps_next", "clusters", "cluster_law",
            "cluster_gap_min", "cluster_spread_max", "cluster_inner_gap_max",

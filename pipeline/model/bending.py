@@ -20,7 +20,6 @@ Arrow list array, so design ``i`` owns ``frequency[offsets[i]:offsets[i+1]]``.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -42,6 +41,7 @@ from pipeline.model.assembly import (
 from pipeline.model.blade import BladeMatrices, blade_matrices
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.secular import rank_one_eigenvalues
+from pipeline.model.spectra import Spectra, signed_sqrt
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -49,89 +49,28 @@ IntArray = npt.NDArray[np.int64]
 METHODS: tuple[str, ...] = ("cyclic", "dense")
 
 
-@dataclass(frozen=True)
-class Spectra:
-    """Natural frequencies of B designs, ascending per design.
+def solve_bending(
+    designs: DesignBatch, *, method: str = "cyclic", mode_shapes: bool = False,
+    quadrature_order: int | None = None,
+) -> Spectra:
+    """All n·μ natural frequencies of bending-only designs (eq. 30), labelled.
 
-    Attributes
-    ----------
-    offsets : (B+1,)
-        Design i owns entries offsets[i]:offsets[i+1] (n_blades·n_modes of them).
-    frequency : (T,)
-        Signed dimensionless frequencies ωT: sqrt(ω²), or −sqrt(−ω²) where ω² < 0.
-    eigenvalue : (T,)
-        ω².
-    harmonic : (T,)
-        Packet harmonic index h in 0..⌊n_p/2⌋ (packet-level nodal diameter).
-    set : (T,)
-        1-based frequency set (family of the s-th single-blade mode).
-    stable : (B,)
-        False when any ω² < 0 (static divergence).
-    sets_overlap : (B,)
-        True when some set's highest frequency exceeds the next set's lowest.
-    nodal_diameter : (T,) or None
-        Blade-level nodal diameter (dominant spatial harmonic over the n blades, folded
-        to 0..⌊n/2⌋), when mode shapes were requested.
-    tip_shapes : list of B arrays (N_i, n_i) or None
-        Tip displacement of every blade in each mode (real, max |u| = 1).
-    axial_offsets, axial_frequency : (B+1,), (T_a,) or None
-        Axial-dominated frequencies of stretch-coupled designs (none for the others),
-        kept apart from the bending sets (:mod:`pipeline.model.coupled`).
+    Parameters as :func:`pipeline.model.solve`; every design must have ``coupling = "none"``.
     """
-
-    offsets: IntArray
-    frequency: FloatArray
-    eigenvalue: FloatArray
-    harmonic: IntArray
-    set: IntArray
-    stable: npt.NDArray[np.bool_]
-    sets_overlap: npt.NDArray[np.bool_]
-    nodal_diameter: IntArray | None = None
-    tip_shapes: list[FloatArray] | None = None
-    axial_offsets: IntArray | None = None
-    axial_frequency: FloatArray | None = None
-
-    def __len__(self) -> int:
-        return int(self.offsets.shape[0] - 1)
-
-    def axial(self, i: int) -> FloatArray:
-        """Axial-dominated frequencies of design ``i`` (empty for bending-only designs)."""
-        if self.axial_offsets is None or self.axial_frequency is None:
-            return np.empty(0)
-        return self.axial_frequency[int(self.axial_offsets[i]):int(self.axial_offsets[i + 1])]
-
-    def design(self, i: int) -> dict[str, FloatArray | IntArray]:
-        """Arrays of design ``i``: frequency, eigenvalue, harmonic, set (+ shapes)."""
-        sl = slice(int(self.offsets[i]), int(self.offsets[i + 1]))
-        out: dict[str, FloatArray | IntArray] = {
-            "frequency": self.frequency[sl], "eigenvalue": self.eigenvalue[sl],
-            "harmonic": self.harmonic[sl], "set": self.set[sl],
-        }
-        if self.nodal_diameter is not None:
-            out["nodal_diameter"] = self.nodal_diameter[sl]
-        if self.tip_shapes is not None:
-            out["tip_shapes"] = self.tip_shapes[i]
-        return out
-
-    def rectangular(self) -> Iterator[tuple[IntArray, FloatArray, IntArray, IntArray]]:
-        """Groups of designs with equal spectrum length N.
-
-        Yields
-        ------
-        index : (b,) design positions; frequency, harmonic, set : (b, N)
-        """
-        counts = np.diff(self.offsets)
-        for n in np.unique(counts):
-            index = np.flatnonzero(counts == n)
-            rows = self.offsets[index][:, None] + np.arange(n)
-            yield index, self.frequency[rows], self.harmonic[rows], self.set[rows]
-
-
-def signed_sqrt(eigenvalue: FloatArray) -> FloatArray:
-    """sqrt(ω²) where ω² ≥ 0, −sqrt(−ω²) where ω² < 0."""
-    out = np.abs(eigenvalue)
-    np.sqrt(out, out=out)
-    return np.copysign(out, eigenvalue, out=out)
+    parts: list[_Part] = []
+    for index, blade in design_blade_matrices(designs, quadrature_order).values():
+        sub = designs.take(index)
+        if method == "dense":
+            parts.extend(_solve_dense(sub, blade, index, mode_shapes))
+            continue
+        m_all = sub.blades_per_packet
+        for m in np.unique(m_all):
+            sel = np.flatnonzero(m_all == m)
+            blade_sel = BladeMatrices(**{k: getattr(blade, k)[sel]
+                                         for k in blade.__dataclass_fields__})
+            parts.extend(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
+                                       mode_shapes))
+    return _merge(parts, len(designs), mode_shapes)
 
 
 def design_blade_matrices(
@@ -161,103 +100,6 @@ def design_blade_matrices(
             out[(str(basis), int(mu))] = (index, BladeMatrices(
                 **{k: getattr(mats, k)[inverse] for k in mats.__dataclass_fields__}))
     return out
-
-
-def solve(
-    designs: DesignBatch, *, method: str = "cyclic", mode_shapes: bool = False,
-    quadrature_order: int | None = None,
-) -> Spectra:
-    """All n·μ natural frequencies of every design, with harmonic and set labels.
-
-    Designs with ``coupling = "stretch"`` are solved by
-    :func:`pipeline.model.coupled.solve_coupled` (their bending frequencies here, the axial ones
-    in :attr:`Spectra.axial_frequency`); the others by the bending model (eq. 30).
-
-    Parameters
-    ----------
-    designs : B validated designs
-    method : "cyclic" (batched, symmetry-reduced) or "dense" (assembled reference)
-    mode_shapes : also return tip displacements per blade and nodal diameters
-    quadrature_order : Gauss points for the blade integrals (default resolves mode μ)
-    """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
-    stretch = designs.coupling == "stretch"
-    if np.any(stretch):
-        return _solve_mixed(designs, stretch, method, mode_shapes, quadrature_order)
-    parts: list[_Part] = []
-    for index, blade in design_blade_matrices(designs, quadrature_order).values():
-        sub = designs.take(index)
-        if method == "dense":
-            parts.extend(_solve_dense(sub, blade, index, mode_shapes))
-            continue
-        m_all = sub.blades_per_packet
-        for m in np.unique(m_all):
-            sel = np.flatnonzero(m_all == m)
-            blade_sel = BladeMatrices(**{k: getattr(blade, k)[sel]
-                                         for k in blade.__dataclass_fields__})
-            parts.extend(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
-                                       mode_shapes))
-    return _merge(parts, len(designs), mode_shapes)
-
-
-def _solve_mixed(
-    designs: DesignBatch, stretch: npt.NDArray[np.bool_], method: str, mode_shapes: bool,
-    quadrature_order: int | None,
-) -> Spectra:
-    """Bending-only designs here, stretch-coupled ones by :func:`pipeline.model.coupled.solve_coupled`;
-    the bending spectra merged in batch order, the axial ones kept apart."""
-    from pipeline.errors import DesignError
-    from pipeline.model.coupled import solve_coupled
-
-    if mode_shapes:
-        raise DesignError("coupling", "stretch", "none when mode shapes are requested "
-                          "(mode shapes of the coupled model are not implemented)")
-    pieces: list[tuple[IntArray, Spectra, list[FloatArray]]] = []
-    plain = np.flatnonzero(~stretch)
-    if plain.size:
-        sub = solve(designs.take(plain), method=method, quadrature_order=quadrature_order)
-        pieces.append((plain, sub, [np.empty(0)] * plain.size))
-    coupled_at = np.flatnonzero(stretch)
-    c = solve_coupled(designs.take(coupled_at), designs.slenderness[coupled_at], method=method,
-                      quadrature_order=quadrature_order)
-    axial = [c.axial_frequency[c.axial_offsets[i]:c.axial_offsets[i + 1]]
-             for i in range(coupled_at.size)]
-    pieces.append((coupled_at, c.bending, axial))
-    return _concat_spectra(pieces, len(designs))
-
-
-def _concat_spectra(
-    pieces: list[tuple[IntArray, Spectra, list[FloatArray]]], n_designs: int
-) -> Spectra:
-    """Spectra of sub-batches (positions, spectra, axial frequencies) in batch order."""
-    counts = np.zeros(n_designs, dtype=np.int64)
-    axial_counts = np.zeros(n_designs, dtype=np.int64)
-    for index, spec, axial in pieces:
-        counts[index] = np.diff(spec.offsets)
-        axial_counts[index] = [a.size for a in axial]
-    offsets = np.concatenate([[0], np.cumsum(counts)])
-    axial_offsets = np.concatenate([[0], np.cumsum(axial_counts)])
-    total = int(offsets[-1])
-    out: dict[str, np.ndarray] = {"eigenvalue": np.empty(total),
-                                  "harmonic": np.empty(total, dtype=np.int64),
-                                  "set": np.empty(total, dtype=np.int64)}
-    axial_frequency = np.empty(int(axial_offsets[-1]))
-    stable = np.ones(n_designs, dtype=bool)
-    overlap = np.zeros(n_designs, dtype=bool)
-    for index, spec, axial in pieces:
-        dest = np.repeat(offsets[index], counts[index]) + (
-            np.arange(int(counts[index].sum())) - np.repeat(spec.offsets[:-1], counts[index]))
-        for name, arr in out.items():
-            arr[dest] = getattr(spec, name)
-        stable[index] = spec.stable
-        overlap[index] = spec.sets_overlap
-        for i, a in zip(index, axial, strict=True):
-            axial_frequency[axial_offsets[i]:axial_offsets[i + 1]] = a
-    return Spectra(offsets=offsets, frequency=signed_sqrt(out["eigenvalue"]),
-                   eigenvalue=out["eigenvalue"], harmonic=out["harmonic"], set=out["set"],
-                   stable=stable, sets_overlap=overlap, axial_offsets=axial_offsets,
-                   axial_frequency=axial_frequency)
 
 
 @dataclass(frozen=True)

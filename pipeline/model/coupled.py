@@ -91,10 +91,10 @@ from pipeline.model.basis import (
     default_quadrature_order,
     enriched_basis,
 )
-from pipeline.model.bending import Spectra
 from pipeline.model.blade import BladeMatrices, blade_matrices_from_basis
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.section import mass_density
+from pipeline.model.spectra import Spectra
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]

@@ -1,0 +1,98 @@
+"""One entry point for every design: :func:`solve` dispatches to the bending model
+(:mod:`pipeline.model.bending`, eq. 30) or, for ``coupling = "stretch"`` designs, to the
+stretch-bending coupled model (:mod:`pipeline.model.coupled`, eq. 8), and merges their
+spectra in batch order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.errors import DesignError
+from pipeline.model.bending import METHODS, solve_bending
+from pipeline.model.coupled import solve_coupled
+from pipeline.model.parameters import DesignBatch
+from pipeline.model.spectra import FloatArray, IntArray, Spectra, signed_sqrt
+
+
+def solve(
+    designs: DesignBatch, *, method: str = "cyclic", mode_shapes: bool = False,
+    quadrature_order: int | None = None,
+) -> Spectra:
+    """All n·μ natural frequencies of every design, with harmonic and set labels.
+
+    Designs with ``coupling = "stretch"`` are solved by
+    :func:`pipeline.model.coupled.solve_coupled` (their bending frequencies here, the axial ones
+    in :attr:`Spectra.axial_frequency`); the others by the bending model (eq. 30).
+
+    Parameters
+    ----------
+    designs : B validated designs
+    method : "cyclic" (batched, symmetry-reduced) or "dense" (assembled reference)
+    mode_shapes : also return tip displacements per blade and nodal diameters
+    quadrature_order : Gauss points for the blade integrals (default resolves mode μ)
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
+    stretch = designs.coupling == "stretch"
+    if np.any(stretch):
+        return _solve_mixed(designs, stretch, method, mode_shapes, quadrature_order)
+    return solve_bending(designs, method=method, mode_shapes=mode_shapes,
+                         quadrature_order=quadrature_order)
+
+
+def _solve_mixed(
+    designs: DesignBatch, stretch: npt.NDArray[np.bool_], method: str, mode_shapes: bool,
+    quadrature_order: int | None,
+) -> Spectra:
+    """Bending-only designs here, stretch-coupled ones by :func:`pipeline.model.coupled.solve_coupled`;
+    the bending spectra merged in batch order, the axial ones kept apart."""
+    if mode_shapes:
+        raise DesignError("coupling", "stretch", "none when mode shapes are requested "
+                          "(mode shapes of the coupled model are not implemented)")
+    pieces: list[tuple[IntArray, Spectra, list[FloatArray]]] = []
+    plain = np.flatnonzero(~stretch)
+    if plain.size:
+        sub = solve(designs.take(plain), method=method, quadrature_order=quadrature_order)
+        pieces.append((plain, sub, [np.empty(0)] * plain.size))
+    coupled_at = np.flatnonzero(stretch)
+    c = solve_coupled(designs.take(coupled_at), designs.slenderness[coupled_at], method=method,
+                      quadrature_order=quadrature_order)
+    axial = [c.axial_frequency[c.axial_offsets[i]:c.axial_offsets[i + 1]]
+             for i in range(coupled_at.size)]
+    pieces.append((coupled_at, c.bending, axial))
+    return _concat_spectra(pieces, len(designs))
+
+
+def _concat_spectra(
+    pieces: list[tuple[IntArray, Spectra, list[FloatArray]]], n_designs: int
+) -> Spectra:
+    """Spectra of sub-batches (positions, spectra, axial frequencies) in batch order."""
+    counts = np.zeros(n_designs, dtype=np.int64)
+    axial_counts = np.zeros(n_designs, dtype=np.int64)
+    for index, spec, axial in pieces:
+        counts[index] = np.diff(spec.offsets)
+        axial_counts[index] = [a.size for a in axial]
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    axial_offsets = np.concatenate([[0], np.cumsum(axial_counts)])
+    total = int(offsets[-1])
+    out: dict[str, np.ndarray] = {"eigenvalue": np.empty(total),
+                                  "harmonic": np.empty(total, dtype=np.int64),
+                                  "set": np.empty(total, dtype=np.int64)}
+    axial_frequency = np.empty(int(axial_offsets[-1]))
+    stable = np.ones(n_designs, dtype=bool)
+    overlap = np.zeros(n_designs, dtype=bool)
+    for index, spec, axial in pieces:
+        dest = np.repeat(offsets[index], counts[index]) + (
+            np.arange(int(counts[index].sum())) - np.repeat(spec.offsets[:-1], counts[index]))
+        for name, arr in out.items():
+            arr[dest] = getattr(spec, name)
+        stable[index] = spec.stable
+        overlap[index] = spec.sets_overlap
+        for i, a in zip(index, axial, strict=True):
+            axial_frequency[axial_offsets[i]:axial_offsets[i + 1]] = a
+    return Spectra(offsets=offsets, frequency=signed_sqrt(out["eigenvalue"]),
+                   eigenvalue=out["eigenvalue"], harmonic=out["harmonic"], set=out["set"],
+                   stable=stable, sets_overlap=overlap, axial_offsets=axial_offsets,
+                   axial_frequency=axial_frequency)

@@ -1,0 +1,103 @@
+"""The spectrum type shared by the bending and the coupled solvers.
+
+:class:`Spectra` holds the natural frequencies of a batch of designs, ragged (designs may
+differ in n·μ): flat arrays with ``offsets`` as in an Arrow list array, so design ``i``
+owns ``frequency[offsets[i]:offsets[i+1]]``, with the packet harmonic and set label of
+each frequency and, optionally, mode shapes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Spectra:
+    """Natural frequencies of B designs, ascending per design.
+
+    Attributes
+    ----------
+    offsets : (B+1,)
+        Design i owns entries offsets[i]:offsets[i+1] (n_blades·n_modes of them).
+    frequency : (T,)
+        Signed dimensionless frequencies ωT: sqrt(ω²), or −sqrt(−ω²) where ω² < 0.
+    eigenvalue : (T,)
+        ω².
+    harmonic : (T,)
+        Packet harmonic index h in 0..⌊n_p/2⌋ (packet-level nodal diameter).
+    set : (T,)
+        1-based frequency set (family of the s-th single-blade mode).
+    stable : (B,)
+        False when any ω² < 0 (static divergence).
+    sets_overlap : (B,)
+        True when some set's highest frequency exceeds the next set's lowest.
+    nodal_diameter : (T,) or None
+        Blade-level nodal diameter (dominant spatial harmonic over the n blades, folded
+        to 0..⌊n/2⌋), when mode shapes were requested.
+    tip_shapes : list of B arrays (N_i, n_i) or None
+        Tip displacement of every blade in each mode (real, max |u| = 1).
+    axial_offsets, axial_frequency : (B+1,), (T_a,) or None
+        Axial-dominated frequencies of stretch-coupled designs (none for the others),
+        kept apart from the bending sets (:mod:`pipeline.model.coupled`).
+    """
+
+    offsets: IntArray
+    frequency: FloatArray
+    eigenvalue: FloatArray
+    harmonic: IntArray
+    set: IntArray
+    stable: npt.NDArray[np.bool_]
+    sets_overlap: npt.NDArray[np.bool_]
+    nodal_diameter: IntArray | None = None
+    tip_shapes: list[FloatArray] | None = None
+    axial_offsets: IntArray | None = None
+    axial_frequency: FloatArray | None = None
+
+    def __len__(self) -> int:
+        return int(self.offsets.shape[0] - 1)
+
+    def axial(self, i: int) -> FloatArray:
+        """Axial-dominated frequencies of design ``i`` (empty for bending-only designs)."""
+        if self.axial_offsets is None or self.axial_frequency is None:
+            return np.empty(0)
+        return self.axial_frequency[int(self.axial_offsets[i]):int(self.axial_offsets[i + 1])]
+
+    def design(self, i: int) -> dict[str, FloatArray | IntArray]:
+        """Arrays of design ``i``: frequency, eigenvalue, harmonic, set (+ shapes)."""
+        sl = slice(int(self.offsets[i]), int(self.offsets[i + 1]))
+        out: dict[str, FloatArray | IntArray] = {
+            "frequency": self.frequency[sl], "eigenvalue": self.eigenvalue[sl],
+            "harmonic": self.harmonic[sl], "set": self.set[sl],
+        }
+        if self.nodal_diameter is not None:
+            out["nodal_diameter"] = self.nodal_diameter[sl]
+        if self.tip_shapes is not None:
+            out["tip_shapes"] = self.tip_shapes[i]
+        return out
+
+    def rectangular(self) -> Iterator[tuple[IntArray, FloatArray, IntArray, IntArray]]:
+        """Groups of designs with equal spectrum length N.
+
+        Yields
+        ------
+        index : (b,) design positions; frequency, harmonic, set : (b, N)
+        """
+        counts = np.diff(self.offsets)
+        for n in np.unique(counts):
+            index = np.flatnonzero(counts == n)
+            rows = self.offsets[index][:, None] + np.arange(n)
+            yield index, self.frequency[rows], self.harmonic[rows], self.set[rows]
+
+
+def signed_sqrt(eigenvalue: FloatArray) -> FloatArray:
+    """sqrt(ω²) where ω² ≥ 0, −sqrt(−ω²) where ω² < 0."""
+    out = np.abs(eigenvalue)
+    np.sqrt(out, out=out)
+    return np.copysign(out, eigenvalue, out=out)
