@@ -15,11 +15,10 @@ from pipeline.model.bending import (
     harmonic_copies,
     harmonic_values,
 )
-from pipeline.model.solver import solve
-from pipeline.model.spectra import Spectra
 from pipeline.model.blade import blade_matrices
 from pipeline.model.parameters import make_designs
-from pipeline.model.spectra import signed_sqrt
+from pipeline.model.solver import solve
+from pipeline.model.spectra import Spectra, signed_sqrt
 
 TABLE2 = {  # (α, β): lowest 12 "present" values printed in Table 2 (μ = 5 cantilever modes)
     (0.0, 0.0): [4.074, 5.032, 5.032, 5.135, 5.135, 5.155, 5.155, 5.159,

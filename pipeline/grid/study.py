@@ -14,12 +14,10 @@ the offending value.
 
 from __future__ import annotations
 
-import difflib
 import functools
 import hashlib
 import json
 import math
-import re
 import tomllib
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -32,16 +30,22 @@ import numpy.typing as npt
 import pandas as pd
 from scipy.stats import qmc
 
-from pipeline.errors import NO_VALUE, DesignError, StudyError
+from pipeline.errors import NO_VALUE, StudyError
 from pipeline.metrics import MetricOptions
 from pipeline.model.parameters import (
     BASES,
     DEFAULT_BASIS,
     DEFAULT_N_MODES,
     FIELD_BY_NAME,
-    FIELDS,
     PARAMETER_NAMES,
-    make_designs,
+)
+from pipeline.options import (
+    DERIVED,
+    INT_PARAMETERS,
+    MODEL_KEYS,
+    STR_PARAMETERS,
+    STUDY_PARAMETERS,
+    TomlChecks,
 )
 
 FORMAT_VERSION = 1
@@ -52,21 +56,13 @@ MAX_CHUNK_SIZE = 1_000_000
 MAX_AXIS_LENGTH = 10_000_000
 MAX_LHS_POINTS = 2_000_000
 MAX_DESIGNS = 10**12
-METHODS: tuple[str, ...] = ("cyclic", "dense")
 POLICIES: tuple[str, ...] = ("reject", "skip")
 SAMPLE_METHODS: tuple[str, ...] = ("random", "sobol", "lhs")
-DERIVED = "blades_per_packet"
-STUDY_PARAMETERS: tuple[str, ...] = (*PARAMETER_NAMES, DERIVED)
-INT_PARAMETERS = frozenset({f.name for f in FIELDS if f.kind == "int"} | {DERIVED})
-STR_PARAMETERS = frozenset(f.name for f in FIELDS if f.kind == "str")
 
 TOP_KEYS = ("name", "description", "chunk_size", "indivisible", "parameters", "zip",
             "sample", "model", "store", "search")
-MODEL_KEYS = ("basis", "n_modes", "method", "quadrature_order")
-STORE_KEYS = ("n_sets", "cluster_tolerance", "resonance_orders", "mode_shapes")
 SAMPLE_KEYS = ("method", "n", "seed", "ranges")
 RANGE_FORMS = ("values", "linspace", "logspace", "from")
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 RANDOM_PAGE = 4096
 
 IntArray = npt.NDArray[np.int64]
@@ -351,70 +347,6 @@ def parse_study(text: str, *, path: str | Path | None = None,
                         default_name)
 
 
-class TomlChecks:
-    """Checks of parsed TOML tables shared by the study parser and the search parser.
-
-    Every failure is an :attr:`error` (a :class:`StudyError` class) naming ``source``, the
-    dotted key and the offending value.
-    """
-
-    error: type[StudyError] = StudyError
-
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, key: str, value: object, problem: str) -> StudyError:
-        return self.error(self.source, key, value, problem)
-
-
-    def coerce(self, key: str, pname: str, value: object) -> Any:
-        """A parameter value of the right type (range checks come later)."""
-        if pname in STR_PARAMETERS:
-            if not isinstance(value, str):
-                raise self.fail(key, value, f"must be a string: {FIELD_BY_NAME[pname].allowed}")
-            return value
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, value, "must be a number")
-        if pname in INT_PARAMETERS:
-            if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
-                raise self.fail(key, value, "must be an integer")
-            return int(value)
-        return float(value)
-    def name(self, value: object) -> str:
-        if not isinstance(value, str) or not NAME_RE.match(value):
-            raise self.fail("name", value, "must be 1-128 characters of letters, digits, "
-                            "'.', '_' or '-', starting with a letter or digit")
-        return value
-
-    def check_keys(self, prefix: str, table: Mapping[str, Any], allowed: Sequence[str]) -> None:
-        for key in table:
-            if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise self.fail(prefix + key, table[key],
-                                f"unknown key{hint}; allowed: {', '.join(allowed)}")
-
-    def table(self, key: str, value: object) -> dict[str, Any]:
-        if not isinstance(value, dict):
-            raise self.fail(key, value, "must be a table")
-        return value
-
-    def integer(self, key: str, value: object, low: int, high: int | None = None) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, value, "must be an integer")
-        if value < low or (high is not None and value > high):
-            rng = f">= {low}" if high is None else f"between {low} and {high}"
-            raise self.fail(key, value, f"must be an integer {rng}")
-        return value
-
-    def parameter_name(self, name: str, key: str) -> None:
-        if name not in STUDY_PARAMETERS:
-            close = difflib.get_close_matches(name, STUDY_PARAMETERS, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise self.fail(key, NO_VALUE, f"unknown parameter {name!r}{hint}; known: "
-                            + ", ".join(STUDY_PARAMETERS))
-
-
 class _Parser(TomlChecks):
     """Turns a parsed TOML document into a :class:`Study`, raising :class:`StudyError`."""
 
@@ -539,10 +471,6 @@ class _Parser(TomlChecks):
             raise self.fail(seen[DERIVED], NO_VALUE, "give either n_blades or "
                             f"blades_per_packet, not both (n_blades is at {seen['n_blades']})")
 
-    def scalar(self, key: str, pname: str, value: object) -> Any:
-        """A validated single value of parameter ``pname``."""
-        return self.validate(key, pname, np.array([self.coerce(key, pname, value)]))[0].item()
-
     def axis(self, key: str, pname: str, value: list[Any] | dict[str, Any], *,
              unique: bool = True) -> tuple[np.ndarray, dict[str, Any]]:
         """Values of an axis (list or range table) and its canonical form.
@@ -631,25 +559,6 @@ class _Parser(TomlChecks):
         return (np.arange(start, stop + 1, step, dtype=np.int64),
                 {"from": start, "to": stop, "step": step})
 
-    def validate(self, key: str, pname: str, values: np.ndarray) -> np.ndarray:
-        """Check values against the parameter's allowed range (via make_designs)."""
-        try:
-            if pname == "n_packets":
-                make_designs(n_packets=values, n_blades=values)
-            elif pname == "n_blades":
-                make_designs(n_blades=values, n_packets=1)
-            elif pname == DERIVED:
-                if np.any(values < 1):
-                    bad = values[np.flatnonzero(values < 1)[0]]
-                    raise DesignError(pname, bad.item(), "integer >= 1")
-            elif pname == "n_modes":
-                make_designs(n_modes=values, basis="cantilever")
-            else:
-                make_designs(**{pname: values})
-        except DesignError as exc:
-            raise self.fail(key, exc.value, f"must be {exc.allowed}") from None
-        return values
-
     def sample(self, key: str, spec: Mapping[str, Any],
                claim: Callable[[str, str], None]) -> tuple[Block, dict[str, Any]]:
         self.check_keys(key + ".", spec, SAMPLE_KEYS)
@@ -702,23 +611,11 @@ class _Parser(TomlChecks):
 
     def model(self, table: Mapping[str, Any], blocks: Sequence[Block],
               fixed: Mapping[str, Any]) -> dict[str, Any]:
-        self.check_keys("model.", table, MODEL_KEYS)
         varied = _varied(blocks)
-        for k in ("basis", "n_modes"):
-            if k in table and (k in varied or k in fixed):
-                raise self.fail(f"model.{k}", table[k], f"{k} is also given under parameters")
-        method = table.get("method", "cyclic")
-        if method not in METHODS:
-            raise self.fail("model.method", method, f"must be one of {', '.join(METHODS)}")
-        quad = table.get("quadrature_order")
-        if quad is not None:
-            quad = self.integer("model.quadrature_order", quad, 2, 400)
-        basis: Any = table.get("basis", fixed.get("basis", DEFAULT_BASIS))
-        if "basis" in table:
-            basis = self.scalar("model.basis", "basis", basis)
-        n_modes: Any = table.get("n_modes", fixed.get("n_modes"))
-        if "n_modes" in table:
-            n_modes = self.scalar("model.n_modes", "n_modes", n_modes)
+        checked = self.model_table(table, given=[*varied, *fixed])
+        basis: Any = checked.basis if checked.basis is not None \
+            else fixed.get("basis", DEFAULT_BASIS)
+        n_modes: Any = checked.n_modes if checked.n_modes is not None else fixed.get("n_modes")
         bases = self.column_values(blocks, "basis") if "basis" in varied else [basis]
         if "n_modes" in varied:
             modes = self.column_values(blocks, "n_modes")
@@ -726,14 +623,11 @@ class _Parser(TomlChecks):
             modes = [n_modes] if n_modes is not None else [DEFAULT_N_MODES[b] for b in bases]
             if n_modes is None and "basis" not in varied:
                 n_modes = DEFAULT_N_MODES[basis]
-        for b in bases:
-            for mu in modes:
-                if b == "enriched" and int(mu) < 3:
-                    key = "model.n_modes" if "n_modes" in table else "n_modes"
-                    raise self.fail(key, int(mu), "the enriched basis needs n_modes >= 3")
+        self.check_enriched_modes(bases, modes,
+                                  "model.n_modes" if "n_modes" in table else "n_modes")
         return {"basis": basis if "basis" not in varied else None,
                 "n_modes": n_modes if "n_modes" not in varied else None,
-                "method": method, "quadrature_order": quad}
+                "method": checked.method, "quadrature_order": checked.quadrature_order}
 
     def column_values(self, blocks: Sequence[Block], pname: str) -> list[Any]:
         for b in blocks:
@@ -746,33 +640,7 @@ class _Parser(TomlChecks):
 
     def store(self, table: Mapping[str, Any], blocks: Sequence[Block],
               fixed: Mapping[str, Any]) -> tuple[MetricOptions, dict[str, Any]]:
-        self.check_keys("store.", table, STORE_KEYS)
-        mode_shapes = table.get("mode_shapes", False)
-        if not isinstance(mode_shapes, bool):
-            raise self.fail("store.mode_shapes", mode_shapes, "must be true or false")
-        kwargs = {k: table[k] for k in ("n_sets", "cluster_tolerance", "resonance_orders")
-                  if k in table}
-        for k, v in kwargs.items():
-            if k in ("n_sets", "resonance_orders"):
-                self.integer(f"store.{k}", v, 1)
-            elif isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise self.fail(f"store.{k}", v, "must be a number")
-            try:
-                MetricOptions(**{k: v})
-            except (ValueError, TypeError) as exc:
-                raise self.fail(f"store.{k}", v, str(exc)) from None
-        try:
-            options = MetricOptions(**kwargs)
-        except (ValueError, TypeError) as exc:
-            raise self.fail("store", kwargs, str(exc)) from None
-        min_modes = _min_modes_hint(blocks, fixed)
-        if min_modes is not None and options.n_sets > min_modes:
-            raise self.fail("store.n_sets", options.n_sets,
-                            f"cannot exceed n_modes ({min_modes}): a design has only "
-                            f"n_modes frequency sets")
-        store = {"n_sets": options.n_sets, "cluster_tolerance": options.cluster_tolerance,
-                 "resonance_orders": options.resonance_orders, "mode_shapes": mode_shapes}
-        return options, store
+        return self.store_table(table, max_sets=_min_modes_hint(blocks, fixed))
 
     # -- counting ----------------------------------------------------------------
 

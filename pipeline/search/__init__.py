@@ -44,7 +44,7 @@ This module is the public face of the search package; the code lives in
 from __future__ import annotations
 
 from pipeline.errors import SearchError
-from pipeline.grid.study import DERIVED, INT_PARAMETERS
+from pipeline.options import DERIVED, INT_PARAMETERS
 from pipeline.search.evaluate import (
     PENALTY_CONSTRAINT,
     TRIAL_COLUMNS,

@@ -20,9 +20,9 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from pipeline.grid.study import DERIVED
 from pipeline.metrics import metric_schema
 from pipeline.model.parameters import FIELD_BY_NAME, PARAMETER_NAMES
+from pipeline.options import DERIVED
 from pipeline.search.space import design_row
 from pipeline.search.study import OPERATING_MARGIN, SearchStudy
 

@@ -25,17 +25,10 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import NO_VALUE, DesignError, ExpressionError, SearchError
-from pipeline.grid.study import (
-    DERIVED,
-    METHODS,
-    MODEL_KEYS,
-    STORE_KEYS,
-    canonical_json,
-    plain_value,
-    read_text,
-)
+from pipeline.grid.study import canonical_json, plain_value, read_text
 from pipeline.metrics import MetricOptions
-from pipeline.model.parameters import MAX_N_MODES, make_designs
+from pipeline.model.parameters import make_designs
+from pipeline.options import DERIVED
 from pipeline.search.objectives import Expression, expression_names, parse_expression
 from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
 from pipeline.search.space import ParamSpec, SpaceParser, design_row
@@ -223,7 +216,7 @@ class _Parser(SpaceParser):
                 raise self.fail(key, value, "a search file takes fixed values under "
                                 f"[parameters]; vary {pname} under [search.space]")
             v = self.coerce(key, pname, value)
-            self.validate_values(key, pname, [v])
+            self.validate(key, pname, [v])
             fixed[pname] = v
         if DERIVED in fixed and "n_blades" in fixed:
             raise self.fail(f"parameters.{DERIVED}", fixed[DERIVED], "give either n_blades "
@@ -238,37 +231,16 @@ class _Parser(SpaceParser):
         return fixed, explicit
 
     def model(self, table: Mapping[str, Any], fixed: dict[str, Any]) -> dict[str, Any]:
-        self.check_keys("model.", table, MODEL_KEYS)
-        method = table.get("method", "cyclic")
-        if method not in METHODS:
-            raise self.fail("model.method", method, f"must be one of {', '.join(METHODS)}")
-        quad = table.get("quadrature_order")
-        if quad is not None:
-            quad = self.integer("model.quadrature_order", quad, 2, 400)
-        if "basis" in table:
-            fixed["basis"] = self.coerce("model.basis", "basis", table["basis"])
-            self.validate_values("model.basis", "basis", [fixed["basis"]])
-        if "n_modes" in table:
-            fixed["n_modes"] = self.integer("model.n_modes", table["n_modes"], 1, MAX_N_MODES)
+        checked = self.model_table(table, given=list(fixed))
+        if checked.basis is not None:
+            fixed["basis"] = checked.basis
+        if checked.n_modes is not None:
+            fixed["n_modes"] = checked.n_modes
         return {"basis": fixed.get("basis"), "n_modes": fixed.get("n_modes"),
-                "method": method, "quadrature_order": quad}
+                "method": checked.method, "quadrature_order": checked.quadrature_order}
 
     def store(self, table: Mapping[str, Any]) -> MetricOptions:
-        self.check_keys("store.", table, STORE_KEYS)
-        if table.get("mode_shapes", False) is not False:
-            raise self.fail("store.mode_shapes", table["mode_shapes"],
-                            "searches do not store mode shapes (must be false)")
-        kwargs: dict[str, Any] = {}
-        for k in ("n_sets", "resonance_orders"):
-            if k in table:
-                kwargs[k] = self.integer(f"store.{k}", table[k], 1)
-        if "cluster_tolerance" in table:
-            kwargs["cluster_tolerance"] = self.number("store.cluster_tolerance",
-                                                      table["cluster_tolerance"])
-        try:
-            return MetricOptions(**kwargs)
-        except DesignError as exc:
-            raise self.fail(f"store.{exc.field}", exc.value, f"must be {exc.allowed}") from None
+        return self.store_table(table, max_sets=None, mode_shapes=False)[0]
 
     # -- operating points ----------------------------------------------------------
 
@@ -308,7 +280,7 @@ class _Parser(SpaceParser):
             raise self.fail(key, value, "must be a list of speeds or {low, high, num}")
         if len(set(speeds)) != len(speeds):
             raise self.fail(key, value, "speeds repeat")
-        self.validate_values(key, "speed", speeds)
+        self.validate(key, "speed", speeds)
         return tuple(speeds)
 
     # -- objectives, constraints ---------------------------------------------------

@@ -12,15 +12,14 @@ parameter values and of the space, used by the search-file parser
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from pipeline.errors import NO_VALUE, DesignError
-from pipeline.grid.study import DERIVED, INT_PARAMETERS, STUDY_PARAMETERS, TomlChecks
 from pipeline.metrics import MetricOptions
 from pipeline.model.parameters import BASES, DEFAULT_N_MODES, FIELD_BY_NAME, make_designs
+from pipeline.options import DERIVED, INT_PARAMETERS, STUDY_PARAMETERS, TomlChecks
 
 SEARCH_PARAMETERS: tuple[str, ...] = STUDY_PARAMETERS
 """What can be searched or fixed: the design parameters and ``blades_per_packet``."""
@@ -133,30 +132,6 @@ class SpaceParser(TomlChecks):
 
     # -- parameter values ----------------------------------------------------------
 
-    def number(self, key: str, value: object) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value):
-            raise self.fail(key, value, "must be a finite number")
-        return float(value)
-
-    def validate_values(self, key: str, pname: str, values: Sequence[Any]) -> None:
-        """Check values against the parameter's allowed range (via make_designs)."""
-        try:
-            if pname == "n_packets":
-                make_designs(n_packets=list(values), n_blades=list(values))
-            elif pname == "n_blades":
-                make_designs(n_blades=list(values), n_packets=1)
-            elif pname == DERIVED:
-                bad = [v for v in values if v < 1]
-                if bad:
-                    raise DesignError(pname, bad[0], "integer >= 1")
-            elif pname == "n_modes":
-                make_designs(n_modes=list(values), basis="cantilever")
-            else:
-                make_designs(**{pname: list(values)})
-        except DesignError as exc:
-            raise self.fail(key, exc.value, f"must be {exc.allowed}") from None
-
     # -- space -------------------------------------------------------------------
 
     def param(self, key: str, pname: str, spec: object, explicit: set[str],
@@ -185,7 +160,7 @@ class SpaceParser(TomlChecks):
                       enumerate(choices)]
             if len(set(values)) != len(values):
                 raise self.fail(f"{key}.choices", choices, "values repeat")
-            self.validate_values(f"{key}.choices", pname, values)
+            self.validate(f"{key}.choices", pname, values)
             return ParamSpec(pname, "categorical", choices=tuple(values))
         if pname == "basis":
             raise self.fail(key, spec, f"basis is categorical: give choices = "
@@ -218,7 +193,7 @@ class SpaceParser(TomlChecks):
                 if abs(n - round(n)) > 1e-9 * max(1.0, abs(n)):
                     raise self.fail(f"{key}.step", step, f"must divide high - low "
                                     f"({high - low:g}) into whole steps")
-        self.validate_values(key, pname, [low, high])
+        self.validate(key, pname, [low, high])
         kind = "int" if pname in INT_PARAMETERS else "float"
         return ParamSpec(pname, kind, low=low, high=high, log=log, step=step)
 
