@@ -33,7 +33,8 @@ from pathlib import Path
 
 import psutil
 
-from pipeline.grid.run import connect, run_study
+from pipeline.cluster import connect
+from pipeline.grid.run import run_study
 from pipeline.grid.study import Study, load_study, parse_study
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -81,7 +81,7 @@ def test_local_cluster_end_to_end(tmp_path: Path) -> None:
 
 
 def test_workers_pin_blas_threads(tmp_path: Path) -> None:
-    from pipeline.grid.run import connect
+    from pipeline.cluster import connect
 
     with connect(None, 1) as (client, _):
         env = next(iter(client.run(lambda: dict(os.environ)).values()))

@@ -7,7 +7,7 @@ trial budget is asked and told:
 1. **ask** a batch of trials (:func:`pipeline.search.trials.ask`, under the file lock, so
    that several drivers on one storage never exceed the budget);
 2. **evaluate** it with :func:`pipeline.search.evaluate.evaluate_trials`, in this process
-   (``--workers 1``) or as a Dask task (the cluster of :func:`pipeline.grid.run.connect`);
+   (``--workers 1``) or as a Dask task (the cluster of :func:`pipeline.cluster.connect`);
 3. **store** its rows in one Parquet file (:func:`pipeline.search.storage.write_trials`);
 4. **tell** optuna the values, constraints and failure reasons
    (:func:`pipeline.search.trials.tell`).
@@ -307,13 +307,13 @@ class _InProcess:
 
 
 class _Dask:
-    """Batches as Dask tasks on the cluster of :func:`pipeline.grid.run.connect`
+    """Batches as Dask tasks on the cluster of :func:`pipeline.cluster.connect`
     (``--scheduler`` / ``$DASK_SCHEDULER_ADDRESS``, else a LocalCluster of ``workers``
     single-threaded processes with BLAS pinned to one thread), as ``run`` does."""
 
     def __init__(self, search: SearchStudy, scheduler: str | None, workers: int | None):
+        from pipeline.cluster import connect, warm_up
         from pipeline.errors import RunError
-        from pipeline.grid.run import connect, warm_up
 
         self.stack = contextlib.ExitStack()
         try:

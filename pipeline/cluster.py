@@ -1,0 +1,132 @@
+"""The Dask cluster a run or a search uses: an existing scheduler or a local cluster.
+
+:func:`connect` yields a ``distributed.Client``: to ``scheduler`` (or
+``$DASK_SCHEDULER_ADDRESS``) when given, otherwise to a :class:`distributed.LocalCluster`
+of ``workers`` single-threaded processes (default: one per core) started with
+``OMP_NUM_THREADS``, ``OPENBLAS_NUM_THREADS`` and ``MKL_NUM_THREADS`` set to 1 before the
+worker processes are spawned (dask's ``distributed.nanny.pre-spawn-environ``, plus the
+nanny ``env``), so one worker = one core. Workers of an existing cluster should be started
+with the same variables; :func:`connect` warns when they are not. :func:`warm_up` imports
+the engine on every worker before the first task.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import warnings
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+from pipeline.errors import RunError
+
+SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
+BLAS_ENV: Mapping[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                               "MKL_NUM_THREADS": "1"}
+
+
+@contextlib.contextmanager
+def _pinned_blas() -> Iterator[None]:
+    """BLAS threads = 1 in processes spawned inside the block (restored afterwards)."""
+    import dask
+
+    saved = {k: os.environ.get(k) for k in BLAS_ENV}
+    os.environ.update(BLAS_ENV)
+    try:
+        with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v
+                              for k, v in BLAS_ENV.items()}):
+            yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextlib.contextmanager
+def connect(scheduler: str | None, workers: int | None, processes: bool = True,
+            timeout: float = 20.0) -> Iterator[tuple[Any, str]]:
+    """A Dask client: to ``scheduler`` / ``$DASK_SCHEDULER_ADDRESS``, else a LocalCluster.
+
+    Yields
+    ------
+    (client, description of the scheduler)
+    """
+    from distributed import Client, LocalCluster
+
+    address = scheduler or os.environ.get(SCHEDULER_ENV) or None
+    if address:
+        try:
+            client = Client(address, timeout=timeout, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise RunError(f"cannot connect to the Dask scheduler at {address}: {exc}") from None
+        try:
+            if workers:
+                try:
+                    client.wait_for_workers(workers, timeout=120)
+                except TimeoutError:
+                    raise RunError(f"the scheduler at {address} has fewer than {workers} "
+                                   f"workers after 120 s") from None
+            _check_worker_env(client)
+            yield client, address
+        finally:
+            client.close()
+        return
+    n = workers or _cpu_count()
+    if n < 1:
+        raise RunError(f"workers must be >= 1, got {n}")
+    kwargs: dict[str, Any] = {"env": dict(BLAS_ENV)} if processes else {}
+    with _pinned_blas():
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
+                               dashboard_address=None, silence_logs=logging.ERROR, **kwargs)
+    try:
+        client = Client(cluster, set_as_default=False)
+        try:
+            yield client, f"LocalCluster {cluster.scheduler_address}"
+        finally:
+            client.close()
+    finally:
+        with _pinned_blas():
+            cluster.close()
+
+
+def _import_engine() -> str:
+    import pyarrow.parquet  # noqa: F401
+
+    import pipeline.evaluate  # noqa: F401
+
+    return os.environ.get("OMP_NUM_THREADS", "")
+
+
+def warm_up(client: Any) -> None:
+    """Import the engine on every worker now (so the first chunks are not slow, and a
+    worker that cannot import :mod:`pipeline` is reported before any work is sent)."""
+    try:
+        client.run(_import_engine)
+    except ImportError as exc:
+        raise RunError(f"the Dask workers cannot import the pipeline package ({exc}); "
+                       f"install it in the workers' environment") from None
+
+
+def _cpu_count() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _check_worker_env(client: Any) -> None:
+    try:
+        seen = client.run(lambda: {k: os.environ.get(k) for k in BLAS_ENV})
+    except Exception:  # pragma: no cover - diagnostics only
+        return
+    loose = sorted(w for w, env in seen.items() if any(env.get(k) != "1" for k in BLAS_ENV))
+    if loose:
+        warnings.warn(f"{len(loose)} Dask workers do not pin BLAS threads to 1 (start them "
+                      f"with OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1): "
+                      f"they may oversubscribe the cores", RuntimeWarning, stacklevel=3)
+
+
+# -------------------------------------------------------------------------------- run
