@@ -35,7 +35,8 @@ import psutil
 
 from pipeline.cluster import connect
 from pipeline.grid.run import run_study
-from pipeline.grid.study import Study, load_study, parse_study
+from pipeline.grid.study import Study
+from pipeline.grid.studyfile import load_study, parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = """

@@ -32,7 +32,9 @@ import optuna
 import pandas as pd
 
 from pipeline.evaluate import evaluate_frame
-from pipeline.search import build_sampler, open_storage, parse_search, run_search
+from pipeline.search import parse_search, run_search
+from pipeline.search.sampler import build_sampler
+from pipeline.search.storage import open_storage
 
 SEARCH = """
 name = "bench-search"

@@ -1,8 +1,21 @@
 """Modal analysis of rotating multi-packet blade systems (Lim, Chung & Yoo 2009).
 
-The public entry points::
+The package in layers, each importing only those below it::
+
+    pipeline.model      designs -> labelled natural frequencies (solve)
+    pipeline.metrics    per-design metrics of a spectrum (sets, clusters, resonance)
+    pipeline.evaluate   a table of designs -> a table of results (solve + metrics)
+    pipeline.storage    results on disk: atomic Parquet chunks, manifests, locks
+    pipeline.grid       parameter studies (TOML) run on Dask
+    pipeline.search     optuna frequency-placement searches
+    pipeline.plots      figures (never imported here)
+    pipeline.cli        the command line, on top
+
+Shared by all: :mod:`pipeline.errors` (every exception), :mod:`pipeline.options` (TOML
+checks), :mod:`pipeline.cluster` (the Dask connection). The public entry points::
 
     from pipeline import make_designs, solve, evaluate_frame, load
+    from pipeline import load_study, run_study, load_search, run_search
 """
 
 from __future__ import annotations
@@ -20,19 +33,21 @@ __all__ = [
     "designs_from_frame",
     "evaluate_frame",
     "load",
+    "load_search",
     "load_study",
     "make_designs",
+    "run_search",
     "run_study",
     "solve",
 ]
 
 _EXPORTS = {
-    "DesignBatch": "pipeline.model.parameters", "DesignError": "pipeline.model.parameters",
-    "make_designs": "pipeline.model.parameters", "designs_from_frame": "pipeline.model.parameters",
-    "Spectra": "pipeline.model.bending", "solve": "pipeline.model.bending",
+    "DesignBatch": "pipeline.model", "make_designs": "pipeline.model",
+    "designs_from_frame": "pipeline.model", "Spectra": "pipeline.model",
+    "solve": "pipeline.model", "DesignError": "pipeline.errors",
     "MetricOptions": "pipeline.metrics", "evaluate_frame": "pipeline.evaluate",
-    "load": "pipeline.storage", "load_study": "pipeline.grid.study",
-    "run_study": "pipeline.grid.run",
+    "load": "pipeline.storage", "load_study": "pipeline.grid", "run_study": "pipeline.grid",
+    "load_search": "pipeline.search", "run_search": "pipeline.search",
 }
 
 
@@ -43,3 +58,7 @@ def __getattr__(name: str) -> Any:
 
         return getattr(importlib.import_module(_EXPORTS[name]), name)
     raise AttributeError(f"module 'pipeline' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,7 +1,11 @@
-"""Command line: ``python -m pipeline solve|run|search|plot`` (PIPELINE.md contract).
+"""Command line: ``python -m pipeline solve|run|search|plot``, on top of everything.
 
-Bad input (an invalid design field, an unreadable design file, a bad study) exits with
-status 2, prints one message naming the field and value, and writes nothing.
+The module only calls downward (model, evaluation, storage, grid, search, plots) and
+imports the heavy parts inside the sub-command that needs them, so ``--help`` is fast.
+Bad input (an invalid design field, an unreadable design file, a bad study or search
+file) exits with status 2, prints one message naming the field and value, and writes
+nothing; a cluster that cannot run exits with status 1. Flags are never abbreviated
+(``--thickness`` is not ``--thickness-taper``).
 """
 
 from __future__ import annotations
@@ -18,7 +22,14 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__
-from pipeline.errors import DesignError, StorageError, StudyError, UsageError
+from pipeline.errors import (
+    DesignError,
+    ExpressionError,
+    RunError,
+    StorageError,
+    StudyError,
+    UsageError,
+)
 from pipeline.model.parameters import BASES, COUPLINGS, FIELDS
 
 EXIT_BAD_INPUT = 2
@@ -29,8 +40,8 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
     for f in FIELDS:
         flag = "--" + f.name.replace("_", "-")
         default = "per basis: cantilever 5, enriched 8" if f.name == "n_modes" else f.default
-        kwargs: dict[str, Any] = {"dest": f.name, "default": None,
-                                  "help": f"{f.symbol} {f.meaning} (default {default})"}
+        text = f"{f.symbol} {f.meaning} (default {default})".replace("%", "%%")
+        kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": text}
         if f.name == "basis":
             kwargs["choices"] = BASES
         if f.name == "coupling":
@@ -53,13 +64,14 @@ def _add_metric_options(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree of all sub-commands."""
     parser = argparse.ArgumentParser(
-        prog="python -m pipeline",
+        prog="python -m pipeline", allow_abbrev=False,
         description="Natural frequencies of rotating multi-packet blade systems "
                     "(Lim, Chung & Yoo 2009): solve designs, run studies, search, plot.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    no_abbrev: dict[str, Any] = {"allow_abbrev": False}
 
-    solve = sub.add_parser("solve", help="solve one design (options) or many (--designs)")
+    solve = sub.add_parser("solve", **no_abbrev, help="solve one design (options) or many (--designs)")
     _add_design_options(solve)
     _add_metric_options(solve)
     solve.add_argument("--json", action="store_true", help="print one JSON object")
@@ -68,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--designs", type=Path, help="CSV or Parquet file, one design per row")
     solve.add_argument("--output", type=Path, help="Parquet file for --designs results")
 
-    run = sub.add_parser("run", help="run a parameter study on a Dask cluster")
+    run = sub.add_parser("run", **no_abbrev, help="run a parameter study on a Dask cluster")
     run.add_argument("study", type=Path)
     run.add_argument("--scheduler", default=None,
                      help="address of an existing Dask scheduler (or DASK_SCHEDULER_ADDRESS)")
@@ -78,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="results root directory (default ./results)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    search = sub.add_parser("search", help="run an optuna frequency-placement search")
+    search = sub.add_parser("search", **no_abbrev, help="run an optuna frequency-placement search")
     search.add_argument("study", type=Path)
     search.add_argument("--trials", type=int, default=None, help="trial budget (total)")
     search.add_argument("--storage", default=None, help="optuna storage URL")
@@ -87,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     search.add_argument("--results", type=Path, default=None, help="results root directory")
     search.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    plot = sub.add_parser("plot", help="draw the figures of a study or results directory")
+    plot = sub.add_parser("plot", **no_abbrev, help="draw the figures of a study or results directory")
     plot.add_argument("target", type=Path, help="STUDY.toml or results directory")
     plot.add_argument("--results", type=Path, default=None, help="results root directory")
     return parser
@@ -137,13 +149,17 @@ def _solve_one(args: argparse.Namespace) -> int:
     one = spectra.design(0)
     out: dict[str, Any] = {"parameters": designs.row(0) | {
         "blades_per_packet": int(designs.blades_per_packet[0])}}
+    # per-mode lists under their Parquet names; the short names of the JSON contract
+    # (harmonic, set, nodal_diameter, tip_shapes) stay as aliases for this release
     out["frequencies"] = one["frequency"]
-    out["harmonic"] = one["harmonic"]
-    out["set"] = one["set"]
+    out["harmonics"] = out["harmonic"] = one["harmonic"]
+    out["sets"] = out["set"] = one["set"]
     if args.mode_shapes:
-        out["nodal_diameter"] = one["nodal_diameter"]
-        out["tip_shapes"] = one["tip_shapes"]
-    out["metrics"] = {k: v for k, v in row.items() if k not in ("frequencies", "harmonics", "sets")}
+        out["mode_nodal_diameter"] = out["nodal_diameter"] = one["nodal_diameter"]
+        out["mode_tip_shapes"] = out["tip_shapes"] = one["tip_shapes"]
+    out["metrics"] = {k: v for k, v in row.items()
+                      if k not in ("frequencies", "harmonics", "sets", "mode_nodal_diameter",
+                                   "mode_tip_shapes")}
     out["axial_frequencies"] = spectra.axial(0)
     out["stable"] = bool(spectra.stable[0])
     out["sets_overlap"] = bool(spectra.sets_overlap[0])
@@ -223,22 +239,48 @@ def _solve_many(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pipeline.errors import RunError
-    from pipeline.grid.run import run_study
-    from pipeline.grid.study import load_study
+    """``python -m pipeline run STUDY.toml [--scheduler ADDRESS] [--workers N]``."""
+    from pipeline.grid import load_study, run_study
     from pipeline.search import is_search_file
 
     if is_search_file(args.study):
         raise UsageError(f"{args.study} is a search study: use `python -m pipeline search "
                          f"{args.study}`")
-    try:
-        study = load_study(args.study)
-        summary = run_study(study, scheduler=args.scheduler, workers=args.workers,
-                            progress=not args.no_progress, results_root=args.results)
-    except RunError as exc:  # the cluster, not the input: no traceback, status 1
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    study = load_study(args.study)
+    summary = run_study(study, scheduler=args.scheduler, workers=args.workers,
+                        progress=not args.no_progress, results_root=args.results)
     print(summary)
+    return 0
+
+
+def _search(args: argparse.Namespace) -> int:
+    """``python -m pipeline search STUDY.toml [--trials N] [--storage URL] ...``."""
+    from pipeline.search import load_search, run_search
+
+    search = load_search(args.study)
+    run_search(search, trials=args.trials, storage=args.storage, scheduler=args.scheduler,
+               workers=args.workers, results_root=args.results,
+               progress=not args.no_progress)
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    """``python -m pipeline plot STUDY.toml|RESULTS_DIR``: figures into ``_plots/``."""
+    from pipeline.search import is_search_file, is_search_results
+    from pipeline.storage import results_root
+
+    target: Path = args.target
+    root = results_root(args.results)
+    if is_search_file(target) or is_search_results(target):
+        from pipeline.plots import plot_search
+
+        paths = plot_search(target, root)
+    else:
+        from pipeline.plots import plot_study
+
+        paths = plot_study(target, root)
+    for path in paths:
+        print(path)
     return 0
 
 
@@ -269,16 +311,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "run":
             return _run(args)
         if args.command == "search":
-            from pipeline.search import search_main
-
-            return search_main(args)
+            return _search(args)
         if args.command == "plot":
-            from pipeline.plots.grid import plot_main
-
-            return plot_main(args)
-    except (DesignError, UsageError, StudyError, StorageError) as exc:
+            return _plot(args)
+    except (DesignError, UsageError, StudyError, StorageError, ExpressionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except RunError as exc:  # the cluster, not the input: no traceback, status 1
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted: rerun the same command to resume", file=sys.stderr)
         return 130

@@ -4,12 +4,16 @@ Layout of a results directory::
 
     results/<study>/
         _study.json                     manifest: definition, its hash, package version
-        _run.lock                       present while a run is active (pid, host)
+        _run.lock                       flock held while a run is active (pid, host inside)
         chunk-000000-<chunk id>.parquet one file per chunk, written atomically
         .chunk-...tmp                   a write in progress (hidden; removed if stale)
 
 Readers (``pd.read_parquet(dir)``, pyarrow datasets, DuckDB's ``read_parquet('dir/*.parquet')``,
 Polars) skip names starting with ``_`` or ``.``, so the directory reads as one table.
+
+The module is written against two small protocols, not against the study types above it:
+:class:`Definition` (what is stored: a grid study or a search) and :class:`Chunked` (a
+definition cut into chunks of design ids).
 
 Guarantees
 ----------
@@ -21,6 +25,9 @@ Guarantees
 * A directory belongs to one study definition and package version (the manifest). A
   changed definition is **refused** (:class:`StorageError` says to delete the directory
   or to rename the study): old and new results never mix.
+* One driver per directory: :class:`FileLock` is an ``flock`` on ``_run.lock``, released
+  by the kernel when its holder dies, so a lock left by a killed driver is never "stale"
+  and two drivers started together cannot both take it.
 * On resume, each chunk file's footer is read; a truncated or corrupt one, or one whose
   row count or chunk id does not match, is removed and recomputed.
 """
@@ -30,6 +37,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import errno
+import fcntl
 import hashlib
 import json
 import os
@@ -38,9 +46,9 @@ import re
 import secrets
 import socket
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Protocol
 
 import numpy as np
 import pandas as pd
@@ -50,7 +58,6 @@ import pyarrow.parquet as pq
 
 import pipeline
 from pipeline.errors import StorageError
-from pipeline.grid.study import Study, canonical_json
 
 MANIFEST = "_study.json"
 LOCK = "_run.lock"
@@ -59,6 +66,37 @@ CHUNK_RE = re.compile(r"^chunk-(\d{6,})-([0-9a-f]{20})\.parquet$")
 TMP_RE = re.compile(r"^\.chunk-\d{6,}-[0-9a-f]{20}\.parquet\..+\.tmp$")
 RESULTS_ENV = "PIPELINE_RESULTS"
 COMPRESSION = "zstd"
+
+
+class Definition(Protocol):
+    """What the storage needs to know about a definition it stores results of."""
+
+    name: str
+    path: Path | None
+    definition: Mapping[str, Any]
+    definition_hash: str
+    file_sha256: str
+
+    @property
+    def source(self) -> str: ...
+
+    @property
+    def model(self) -> dict[str, Any]: ...
+
+
+class Chunked(Definition, Protocol):
+    """A definition whose designs are cut into chunks of consecutive design ids."""
+
+    n_designs: int
+    n_enumerated: int
+    chunk_size: int
+
+    @property
+    def n_chunks(self) -> int: ...
+
+    def chunk_range(self, index: int) -> tuple[int, int]: ...
+
+    def chunk_design_count(self, index: int) -> int: ...
 
 
 # ------------------------------------------------------------------------------ naming
@@ -71,18 +109,18 @@ def results_root(root: str | Path | None = None) -> Path:
     return Path(os.environ.get(RESULTS_ENV, "results"))
 
 
-def results_dir(study: Study, root: str | Path | None = None) -> Path:
+def results_dir(study: Definition, root: str | Path | None = None) -> Path:
     """``<root>/<study name>`` as an absolute path (workers may have another cwd)."""
     return (results_root(root) / study.name).absolute()
 
 
-def chunk_id(study: Study, index: int) -> str:
+def chunk_id(study: Definition, index: int) -> str:
     """Deterministic id of chunk ``index``: hash of definition, index and package version."""
     text = f"{study.definition_hash}\x00{index}\x00{pipeline.__version__}"
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def chunk_filename(study: Study, index: int) -> str:
+def chunk_filename(study: Definition, index: int) -> str:
     """File name of chunk ``index``: ``chunk-<index>-<chunk id>.parquet``."""
     return f"chunk-{index:06d}-{chunk_id(study, index)}.parquet"
 
@@ -90,7 +128,7 @@ def chunk_filename(study: Study, index: int) -> str:
 # ---------------------------------------------------------------------------- manifest
 
 
-def manifest_for(study: Study) -> dict[str, Any]:
+def manifest_for(study: Chunked) -> dict[str, Any]:
     """The manifest written when a results directory is first used."""
     return {
         "study": study.name,
@@ -108,49 +146,70 @@ def manifest_for(study: Study) -> dict[str, Any]:
     }
 
 
-def read_manifest(directory: Path) -> dict[str, Any] | None:
-    """The manifest of ``directory``, ``None`` if it has none.
+def read_json(path: Path, what: str = "results directory") -> dict[str, Any] | None:
+    """The JSON object in ``path`` (a manifest, a lock holder), ``None`` if there is none.
 
     Raises
     ------
     StorageError
-        When the manifest exists but cannot be read or parsed.
+        When the file exists but cannot be read, or is not a JSON object.
     """
-    path = directory / MANIFEST
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return None
     except OSError as exc:
-        raise StorageError(f"cannot read {path}: {exc.strerror or exc}") from None
+        raise _storage_error(f"cannot read {path}", exc) from None
     try:
         data = json.loads(text)
         if not isinstance(data, dict):
             raise ValueError("not a JSON object")
     except ValueError as exc:
-        raise StorageError(f"{path} is damaged ({exc}); delete {directory} to start the "
-                           "study afresh") from None
+        raise StorageError(f"{path} is damaged ({exc}); delete {path.parent} to start the "
+                           f"{what} afresh") from None
     return data
 
 
-def check_manifest(study: Study, directory: Path, manifest: Mapping[str, Any]) -> None:
-    """Refuse a results directory written for another definition or package version."""
-    same_def = manifest.get("definition_hash") == study.definition_hash
-    same_ver = manifest.get("package_version") == pipeline.__version__
-    if same_def and same_ver:
-        return
-    if not same_def:
-        what = (f"a different definition of study {manifest.get('study')!r} (definition "
-                f"{str(manifest.get('definition_hash'))[:12]}, from "
-                f"{manifest.get('study_file')}, created {manifest.get('created')}); "
-                f"{study.source} now defines {study.definition_hash[:12]}")
-    else:
-        what = (f"results of package version {manifest.get('package_version')}; this is "
-                f"version {pipeline.__version__}")
-    raise StorageError(
-        f"{directory} holds {what}. Results of different definitions or model versions "
-        f"are never mixed: delete {directory} to recompute, or give the changed study a "
-        f"new name (name = \"...\" in the study file).")
+def read_manifest(directory: Path, name: str = MANIFEST) -> dict[str, Any] | None:
+    """The manifest ``name`` of ``directory``, ``None`` if it has none (:func:`read_json`)."""
+    return read_json(directory / name)
+
+
+def check_manifest(owner: Definition, directory: Path, manifest: Mapping[str, Any], *,
+                   kind: str = "study", storage: str | None = None) -> None:
+    """Refuse a results directory written for another definition, package version or
+    (searches) optuna storage.
+
+    Parameters
+    ----------
+    owner : what is about to be stored
+    directory, manifest : the results directory and its manifest
+    kind : ``"study"`` or ``"search"`` (for the message)
+    storage : the storage label a search records; ``None`` for grid studies
+    """
+    if "definition_hash" not in manifest or "package_version" not in manifest:
+        raise StorageError(
+            f"{directory / MANIFEST if kind == 'study' else directory} holds a manifest "
+            f"without a definition hash or package version: it was not written by this "
+            f"pipeline (or was damaged); delete {directory} to start the {kind} afresh")
+    problems = []
+    if manifest.get("definition_hash") != owner.definition_hash:
+        problems.append(
+            f"a different definition of {kind} {manifest.get('study')!r} (definition "
+            f"{str(manifest.get('definition_hash'))[:12]}, from {manifest.get('study_file')}, "
+            f"created {manifest.get('created')}); {owner.source} now defines "
+            f"{owner.definition_hash[:12]}")
+    if manifest.get("package_version") != pipeline.__version__:
+        problems.append(f"results of package version {manifest.get('package_version')}; "
+                        f"this is version {pipeline.__version__}")
+    if storage is not None and manifest.get("storage") != storage:
+        problems.append(f"a search stored in {manifest.get('storage')} (this run would use "
+                        f"{storage}; pass the same --storage)")
+    if problems:
+        raise StorageError(
+            f"{directory} holds {'; '.join(problems)}. Results of different definitions or "
+            f"model versions are never mixed: delete {directory} to recompute, or give the "
+            f"changed {kind} a new name (name = \"...\" in the study file).")
 
 
 def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
@@ -193,57 +252,71 @@ def mark_complete(directory: Path, rows: int) -> None:
 # ------------------------------------------------------------------------------ locking
 
 
-@dataclass
-class RunLock:
-    """Exclusive ``_run.lock`` for one driver; stale locks (dead pid) are taken over."""
+class FileLock:
+    """An exclusive ``flock`` on ``path``, the one lock of the package.
 
-    directory: Path
-    token: str = field(default_factory=lambda: secrets.token_hex(8))
+    The kernel releases it when the holding process dies, however it dies, so there are no
+    stale locks to detect and no window in which two processes both take one. The holder
+    writes who it is into the file (for the message another process shows); on release the
+    file is removed while still locked, and a process that locked a file someone removed
+    meanwhile sees a different inode under the name and tries again.
+    """
 
-    @property
-    def path(self) -> Path:
-        return self.directory / LOCK
+    def __init__(self, path: Path, what: str = "run of this study"):
+        self.path = path
+        self.what = what
+        self._fd: int | None = None
 
-    def acquire(self) -> None:
-        """Take the lock or raise :class:`StorageError` if another live run holds it."""
-        me = {"pid": os.getpid(), "host": socket.gethostname(), "token": self.token,
-              "started": utc_now(), "started_ts": _dt.datetime.now(_dt.UTC).timestamp()}
-        for _ in range(3):
+    def acquire(self, wait: bool = False) -> None:
+        """Take the lock; with ``wait=False`` raise :class:`StorageError` if it is held."""
+        while True:
             try:
-                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-            except FileExistsError:
-                holder = self._holder()
-                if holder is not None and _alive(holder):
-                    raise StorageError(
-                        f"another run of this study is active (pid {holder.get('pid')} on "
-                        f"{holder.get('host')}, since {holder.get('started')}); wait for it "
-                        f"or, if it is gone, delete {self.path}") from None
-                with contextlib.suppress(FileNotFoundError):
-                    self.path.unlink()
-                continue
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as exc:
-                raise _storage_error(f"results directory {self.directory} is not writable",
-                                     exc) from None
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                json.dump(me, fh)
+                raise _storage_error(f"cannot open the lock file {self.path}", exc) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+            except BlockingIOError:
+                holder = _holder(fd)
+                os.close(fd)
+                raise StorageError(
+                    f"another {self.what} is active (pid {holder.get('pid')} on "
+                    f"{holder.get('host')}, since {holder.get('started')}); wait for it to "
+                    "finish") from None
+            except BaseException:
+                os.close(fd)
+                raise
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # the previous holder removed the file between open and flock
+                os.close(fd)
+                continue
+            try:
+                me = json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                 "started": utc_now()}).encode()
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, me, 0)
+            except OSError as exc:
+                self._fd = fd
+                self.release()
+                raise _storage_error(f"cannot write the lock file {self.path}", exc) from None
+            self._fd = fd
             return
-        raise StorageError(f"cannot take {self.path}: it keeps reappearing")
-
-    def _holder(self) -> dict[str, Any] | None:
-        try:
-            data = json.loads(self.path.read_text(encoding="utf-8"))
-            return data if isinstance(data, dict) else None
-        except (OSError, ValueError):
-            return None
 
     def release(self) -> None:
-        """Remove the lock if it is still ours."""
-        holder = self._holder()
-        if holder is not None and holder.get("token") == self.token:
-            with contextlib.suppress(OSError):
-                self.path.unlink()
+        """Remove the file and drop the lock (no-op when not held)."""
+        if self._fd is None:
+            return
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+        with contextlib.suppress(OSError):
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+        os.close(self._fd)
+        self._fd = None
 
-    def __enter__(self) -> RunLock:
+    def __enter__(self) -> FileLock:
         self.acquire()
         return self
 
@@ -251,30 +324,47 @@ class RunLock:
         self.release()
 
 
-def _alive(holder: Mapping[str, Any]) -> bool:
-    """Is the process that wrote this lock still running (same host only)?"""
-    if holder.get("host") != socket.gethostname():
-        return True  # cannot tell: be safe
-    pid = holder.get("pid")
-    if not isinstance(pid, int) or pid <= 0:
-        return False
+def RunLock(directory: Path) -> FileLock:  # noqa: N802 - reads like the class it returns
+    """The lock of a study's results directory: ``_run.lock``, one driver at a time."""
+    return FileLock(directory / LOCK)
+
+
+def _holder(fd: int) -> dict[str, Any]:
+    with contextlib.suppress(OSError, ValueError):
+        data = json.loads(os.pread(fd, 4096, 0) or b"{}")
+        if isinstance(data, dict):
+            return data
+    return {}
+
+
+def process_start(pid: int) -> float | None:
+    """Creation time of process ``pid`` (seconds since the epoch), ``None`` if none runs."""
     try:
         import psutil
 
-        proc = psutil.Process(pid)
-        started = holder.get("started_ts")
-        # a reused pid belongs to a process created after the lock was written
-        return not (isinstance(started, float) and proc.create_time() > started + 1.0)
-    except ImportError:  # pragma: no cover - psutil ships with distributed
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
-    except Exception:  # psutil.NoSuchProcess and friends
+        return float(psutil.Process(pid).create_time())
+    except Exception:  # psutil.NoSuchProcess, AccessDenied, ...
+        return None
+
+
+def process_alive(info: Mapping[str, Any], stale_seconds: float) -> bool:
+    """Is the process described by ``info`` (``host``, ``pid``, ``start``: its creation
+    time, ``updated``: its last heartbeat) still running?
+
+    On this host by pid and creation time (a reused pid has a later one); on another host
+    the heartbeat must be younger than ``stale_seconds``.
+    """
+    if info.get("host") != socket.gethostname():
+        return bool(_dt.datetime.now(_dt.UTC).timestamp() - float(info.get("updated", 0.0))
+                    < stale_seconds)
+    pid = info.get("pid")
+    if not isinstance(pid, int) or pid <= 0:
         return False
+    start = process_start(pid)
+    recorded = info.get("start")
+    if start is None:
+        return False
+    return not (isinstance(recorded, (int, float)) and abs(start - recorded) > 1.0)
 
 
 # ----------------------------------------------------------------------- opening a run
@@ -302,11 +392,11 @@ class ResultState:
         return int(sum(self.done.values()))
 
 
-def open_results(study: Study, directory: Path) -> ResultState:
+def open_results(study: Chunked, directory: Path) -> ResultState:
     """Prepare ``directory`` for ``study``: create it, check or write the manifest, clean up
     temporaries, verify existing chunk files (damaged ones are removed).
 
-    Call it while holding the :class:`RunLock`.
+    Call it while holding the directory's :func:`RunLock`.
 
     Raises
     ------
@@ -379,7 +469,7 @@ def ensure_directory(directory: Path) -> None:
                            f"denied); choose another results root or fix its permissions")
 
 
-def verify_chunk(path: Path, study: Study, index: int) -> int | None:
+def verify_chunk(path: Path, study: Chunked, index: int) -> int | None:
     """Rows in a chunk file whose footer is sound and matches the study, else ``None``.
 
     Reads only the footer (file metadata): a truncated file has no valid footer; a file
@@ -410,9 +500,10 @@ class ChunkWrite:
     path: Path
 
 
-def provenance(study: Study, index: int, rows: int) -> dict[str, Any]:
+def provenance(study: Definition, index: int, rows: int, design_range: tuple[int, int]
+               ) -> dict[str, Any]:
     """Provenance stored in each chunk file's Parquet metadata under key ``pipeline``."""
-    start, stop = study.chunk_range(index)
+    start, stop = design_range
     return {
         "package": "packet-blades",
         "package_version": pipeline.__version__,
@@ -471,9 +562,13 @@ def conform(table: pa.Table, reference: pa.Schema) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=table.schema.metadata))
 
 
-def write_chunk(frame: pd.DataFrame, study: Study, index: int, directory: Path,
-                reference: pa.Schema | None = None) -> ChunkWrite:
+def write_chunk(frame: pd.DataFrame, study: Definition, index: int, directory: Path,
+                reference: pa.Schema | None = None,
+                design_range: tuple[int, int] | None = None) -> ChunkWrite:
     """Write chunk ``index`` atomically (temporary file, fsync, rename) with provenance.
+
+    ``design_range`` is the ``[start, stop)`` of design ids the chunk covers (default: the
+    study's :meth:`Chunked.chunk_range`; a search batch passes its trial numbers).
 
     Raises
     ------
@@ -482,7 +577,10 @@ def write_chunk(frame: pd.DataFrame, study: Study, index: int, directory: Path,
     """
     table = to_table(frame, reference)
     meta = dict(table.schema.metadata or {})
-    meta[METADATA_KEY] = json.dumps(provenance(study, index, table.num_rows)).encode()
+    if design_range is None:
+        design_range = study.chunk_range(index)  # type: ignore[attr-defined]
+    prov = provenance(study, index, table.num_rows, design_range)
+    meta[METADATA_KEY] = json.dumps(prov).encode()
     table = table.replace_schema_metadata(meta)
     final = directory / chunk_filename(study, index)
     try:
@@ -629,7 +727,7 @@ def iter_chunks(path: str | Path, columns: Sequence[str] | None = None
 # ------------------------------------------------------------------------------- misc
 
 
-def _absolute(study: Study) -> str:
+def _absolute(study: Definition) -> str:
     return str(study.path.absolute()) if study.path is not None else study.source
 
 
@@ -647,6 +745,21 @@ def _versions() -> dict[str, str]:
             "scipy": scipy.__version__, "pandas": pd.__version__, "pyarrow": pa.__version__}
 
 
-def definition_json(study: Study) -> str:
+def definition_json(study: Definition) -> str:
     """The canonical JSON whose sha256 is the study's definition hash."""
     return canonical_json(study.definition)
+
+
+def plain_value(value: Any) -> Any:
+    """A numpy scalar or value as a plain JSON-able Python value."""
+    return value.item() if hasattr(value, "item") else value
+
+
+def plain_list(arr: np.ndarray) -> list[Any]:
+    return [plain_value(v) for v in arr]
+
+
+def canonical_json(obj: Any) -> str:
+    """Deterministic JSON: sorted keys, no whitespace, exact float repr, no NaN."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
+                      allow_nan=False)

@@ -9,7 +9,7 @@ import matplotlib
 import pytest
 
 from pipeline.grid.run import run_study
-from pipeline.grid.study import parse_study
+from pipeline.grid.studyfile import parse_study
 
 matplotlib.use("Agg")
 

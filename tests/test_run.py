@@ -22,7 +22,8 @@ import pytest
 from pipeline import storage
 from pipeline.errors import RunError
 from pipeline.grid.run import run_study
-from pipeline.grid.study import Study, load_study
+from pipeline.grid.study import Study
+from pipeline.grid.studyfile import load_study
 
 # 48 blades, 8 packets, 5 cantilever modes: ~0.1-0.2 s per 400-design chunk on one core
 MEDIUM = """

@@ -21,20 +21,14 @@ import pandas as pd
 import pytest
 
 from pipeline.cli import main
-from pipeline.errors import ExpressionError, StorageError
+from pipeline.errors import ExpressionError, SearchError, StorageError
 from pipeline.evaluate import evaluate_frame
-from pipeline.search import (
-    SearchError,
-    evaluate_trials,
-    load_search,
-    open_storage,
-    operating_margin,
-    pareto_mask,
-    parse_search,
-    plot_search,
-    run_search,
-)
+from pipeline.plots.search import plot_search
+from pipeline.search import load_search, parse_search, run_search
+from pipeline.search.evaluate import evaluate_trials, operating_margin
 from pipeline.search.objectives import expression_names, parse_expression
+from pipeline.search.storage import open_storage
+from pipeline.search.summary import pareto_mask
 from pipeline.storage import load
 
 BASE = """
@@ -338,7 +332,7 @@ def test_resume_runs_remaining_budget_and_enqueue_first(tmp_path: Path) -> None:
 def test_recovers_trials_a_dead_driver_left_running(tmp_path: Path) -> None:
     """unit: RUNNING trials owned by no live driver are finished once: from their Parquet
     row when it was written before the crash, else by evaluating them."""
-    from pipeline.search import write_trials
+    from pipeline.search.storage import write_trials
 
     path = tiny(tmp_path, trials=6, batch=3)
     root = tmp_path / "r"
@@ -446,7 +440,7 @@ def test_pareto_mask() -> None:
     assert list(pareto_mask(v, [False, False])) == [False, False, False, True]
 
 
-def test_plot_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_plot_search(tmp_path: Path) -> None:
     """unit: history, importances, slices, Pareto front and the best design's loci; the
     figures do not break ``pd.read_parquet`` of the results directory."""
     body = tiny(tmp_path, trials=12, batch=6).read_text() + (
@@ -455,8 +449,7 @@ def test_plot_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     path = tmp_path / "pl.toml"
     path.write_text(body.replace('name = "tiny"', 'name = "pl"'))
     quiet_run(path, tmp_path / "r")
-    assert plot_search(path, tmp_path / "r") == 0
-    names = {Path(p).name for p in capsys.readouterr().out.split()}
+    names = {p.name for p in plot_search(path, tmp_path / "r")}
     for want in ("pl-history.png", "pl-slices.png", "pl-pareto.png", "pl-best-set1-loci.png",
                  "pl-best-campbell.png", "pl-best-margin.png"):
         assert want in names

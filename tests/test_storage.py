@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import errno
 import json
+import subprocess
+import sys
 import os
 import textwrap
 from pathlib import Path
@@ -18,7 +20,8 @@ import pipeline
 from pipeline import storage
 from pipeline.errors import StorageError
 from pipeline.grid.run import evaluate_chunk, probe_schema, run_study
-from pipeline.grid.study import Study, load_study
+from pipeline.grid.study import Study
+from pipeline.grid.studyfile import load_study
 
 SMALL = """
     name = "small"
@@ -205,21 +208,71 @@ def test_foreign_directory_is_refused(tmp_path: Path) -> None:
         run(study, tmp_path / "results")
 
 
-def test_live_lock_refuses_stale_lock_is_taken_over(tmp_path: Path) -> None:
+def _hold_lock(directory: Path) -> subprocess.Popen[bytes]:
+    """A separate process holding the study's run lock until it is killed."""
+    script = ("import sys, time; from pathlib import Path; from pipeline import storage; "
+              "storage.RunLock(Path(sys.argv[1])).acquire(); print('held', flush=True); "
+              "time.sleep(600)")
+    proc = subprocess.Popen([sys.executable, "-c", script, str(directory)],
+                            stdout=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == b"held"
+    return proc
+
+
+def test_live_lock_refuses_killed_holder_frees_it(tmp_path: Path) -> None:
+    """fault: a live holder (another process) refuses the run; killed with SIGKILL it
+    leaves its lock file behind, and the next run takes it at once (flock dies with its
+    process: no stale-lock guessing)."""
     study = make_study(tmp_path)
     root = tmp_path / "results"
     directory = storage.results_dir(study, root)
     directory.mkdir(parents=True)
-    lock = storage.RunLock(directory)
-    lock.acquire()  # this (live) process holds it
-    with pytest.raises(StorageError, match="another run of this study is active"):
-        run(study, root)
-    data = json.loads(lock.path.read_text())
-    data["pid"] = 2**22 + 12345  # a pid that does not exist: a driver killed with -9
-    lock.path.write_text(json.dumps(data))
+    holder = _hold_lock(directory)
+    try:
+        with pytest.raises(StorageError, match="another run of this study is active"):
+            run(study, root)
+        assert not any(directory.glob("chunk-*"))
+    finally:
+        holder.kill()
+        holder.wait()
+    assert (directory / storage.LOCK).exists()  # left behind by the killed holder
     run(study, root)
-    assert not lock.path.exists()
+    assert not (directory / storage.LOCK).exists()
     assert_one_row_per_design(study, directory)
+
+
+def test_lock_in_process_is_exclusive(tmp_path: Path) -> None:
+    """property: two lock objects on one directory in one process exclude each other (flock
+    is per open file), and a released lock can be taken again."""
+    first, second = storage.RunLock(tmp_path), storage.RunLock(tmp_path)
+    first.acquire()
+    with pytest.raises(StorageError, match="another run of this study is active"):
+        second.acquire()
+    first.release()
+    second.acquire()
+    assert json.loads((tmp_path / storage.LOCK).read_text())["pid"] == os.getpid()
+    second.release()
+    assert not (tmp_path / storage.LOCK).exists()
+
+
+def test_two_lockers_racing_over_a_stale_file(tmp_path: Path) -> None:
+    """fault: with a stale lock file present (a killed driver's), processes started
+    together never hold the lock at the same time: each records its hold interval and the
+    intervals do not overlap."""
+    (tmp_path / storage.LOCK).write_text(json.dumps({"pid": 2**22 + 12345, "host": "x"}))
+    script = ("import sys, time; from pathlib import Path; from pipeline import storage\n"
+              "from pipeline.errors import StorageError\n"
+              "lock = storage.RunLock(Path(sys.argv[1]))\n"
+              "try:\n    lock.acquire()\nexcept StorageError:\n    print('refused'); sys.exit(0)\n"
+              "t0 = time.monotonic_ns(); time.sleep(0.3); t1 = time.monotonic_ns()\n"
+              "lock.release(); print(t0, t1)\n")
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(tmp_path)],
+                              stdout=subprocess.PIPE, text=True) for _ in range(4)]
+    outs = [p.communicate(timeout=60)[0].split() for p in procs]
+    held = sorted((int(o[0]), int(o[1])) for o in outs if o != ["refused"])
+    assert held, "nobody took the lock"
+    for (_, end), (start, _) in zip(held, held[1:]):
+        assert start >= end
 
 
 # ------------------------------------------------------------------------ disk errors

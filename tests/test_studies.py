@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from pipeline.errors import StudyError
-from pipeline.grid.study import load_study, parse_study
+from pipeline.grid.studyfile import load_study, parse_study
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 SHIPPED = sorted(STUDIES.glob("*.toml"))

@@ -8,7 +8,6 @@ into panels (the paper's (a)/(b) variants).
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,8 +19,10 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from pipeline.grid import load_study
 from pipeline.metrics import cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
+from pipeline.storage import load, results_dir
 
 PLOTS_DIR = "_plots"
 """Figures go to results/<study>/_plots/ (ignored by Parquet readers)."""
@@ -178,26 +179,18 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path) -> list[Path]:
     return written
 
 
-def plot_main(args: argparse.Namespace) -> int:
-    """``python -m pipeline plot STUDY.toml|RESULTS_DIR``."""
-    from pipeline.search import is_search_file, is_search_results, plot_search
-    from pipeline.storage import load
+def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path]:
+    """Figures of a grid study (its file, or a results directory) into ``_plots/``.
 
-    target: Path = args.target
-    root = args.results or Path("results")
-    if is_search_file(target) or is_search_results(target):
-        return plot_search(target, root)
+    A sub-directory starting with ``_`` is skipped by Parquet dataset readers, so
+    ``pd.read_parquet(results)`` keeps working with the figures next to the data.
+    Returns the files written.
+    """
+    target = Path(target)
     if target.suffix == ".toml":
-        from pipeline.grid.study import load_study
-
         study = load_study(target)
-        results = root / study.name
-        name = study.name
+        results, name = results_dir(study, root), study.name
     else:
         results, name = target, target.name
     frame = load(results)
-    # a sub-directory starting with "_" is skipped by Parquet dataset readers, so
-    # pd.read_parquet(results) keeps working with the figures next to the data
-    for path in study_figures(frame, name, results / PLOTS_DIR):
-        print(path)
-    return 0
+    return study_figures(frame, name, results / PLOTS_DIR)

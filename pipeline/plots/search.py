@@ -31,14 +31,13 @@ import pandas as pd
 
 from pipeline.errors import StorageError
 from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt
-from pipeline.search import (
-    FIGURES,
-    SearchStudy,
-    _design_row,
-    best_rows,
-    pareto_mask,
-    stored_trials,
-)
+from pipeline.search import SearchStudy, stored_trials
+from pipeline.search.file import load_search
+from pipeline.search.space import design_row
+from pipeline.search.storage import FIGURES
+from pipeline.search.storage import MANIFEST as SEARCH_MANIFEST
+from pipeline.search.summary import best_rows, pareto_mask
+from pipeline.storage import read_json, results_dir
 
 
 def search_figures(search: SearchStudy, directory: Path) -> list[Path]:
@@ -263,7 +262,7 @@ def best_design_figures(search: SearchStudy, row: pd.Series, out: Path) -> list[
     from pipeline.evaluate import evaluate_frame
 
     params = {p.name: _py(row[p.name]) for p in search.space}
-    design = _design_row(search.fixed, params, search.derive)
+    design = design_row(search.fixed, params, search.derive)
     speeds = sweep_speeds(search, float(row["speed"]))
     frame = pd.DataFrame([{**design, "speed": s} for s in speeds])
     result = evaluate_frame(frame, search.options, method=search.method,
@@ -312,3 +311,28 @@ def _short(v: Any) -> str:
 __all__: Sequence[str] = ("best_design_figures", "history_figure", "importance_figure",
                           "margin_figure", "memory_study", "pareto_figure", "search_figures",
                           "slices_figure", "sweep_speeds")
+
+
+def plot_search(study: Any, root: str | Path | None = None) -> list[Path]:
+    """Figures of a search into ``results/<name>/_plots/``; returns the files written.
+
+    ``study`` is a :class:`SearchStudy`, a search-file path, or a search's results
+    directory (its manifest names the search file).
+    """
+    search = _as_search(study)
+    directory = results_dir(search, root)
+    if isinstance(study, (str, Path)) and Path(study).is_dir():
+        directory = Path(study).absolute()
+    return search_figures(search, directory)
+
+
+def _as_search(study: Any) -> SearchStudy:
+    if isinstance(study, SearchStudy):
+        return study
+    p = Path(study)
+    if p.is_dir():
+        manifest = read_json(p / SEARCH_MANIFEST, "search")
+        if manifest is None or "study_file" not in manifest:
+            raise StorageError(f"{p} is not a search results directory (no {SEARCH_MANIFEST})")
+        return load_search(manifest["study_file"])
+    return load_search(p)

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import NO_VALUE, DesignError, ExpressionError, SearchError
-from pipeline.grid.study import canonical_json, plain_value, read_text
+from pipeline.grid.studyfile import read_text
 from pipeline.metrics import MetricOptions
 from pipeline.model.parameters import make_designs
 from pipeline.options import DERIVED
@@ -33,6 +33,7 @@ from pipeline.search.objectives import Expression, expression_names, parse_expre
 from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
 from pipeline.search.space import ParamSpec, SpaceParser, design_row
 from pipeline.search.study import OPERATING_MARGIN, Constraint, Objective, SearchStudy
+from pipeline.storage import canonical_json, plain_value
 
 SEARCH_FORMAT = 1
 """Version of the canonical search definition (part of its hash)."""
@@ -103,7 +104,251 @@ def parse_search(text: str, *, path: str | Path | None = None,
                                   None if path is None else Path(path), default_name)
 
 
-class _Parser(SpaceParser):
+class _Goals(SpaceParser):
+    """What a search aims at: operating speeds, objectives, constraints and what a
+    failed design scores."""
+
+    # -- operating points ----------------------------------------------------------
+
+    def operating(self, spec: object, explicit: set[str], space: Sequence[ParamSpec]
+                  ) -> tuple[float, ...] | None:
+        if spec is None:
+            return None
+        table = self.table("search.operating", spec)
+        self.check_keys("search.operating.", table, OPERATING_KEYS)
+        if "speed" not in table:
+            raise self.fail("search.operating.speed", NO_VALUE, "is required: a list of "
+                            "speeds or {low, high, num}")
+        if "speed" in explicit:
+            raise self.fail("parameters.speed", self.explicit_speed, "the operating speeds "
+                            "(search.operating.speed) replace parameters.speed: remove one")
+        if any(p.name == "speed" for p in space):
+            raise self.fail("search.space.speed", NO_VALUE, "speed is given by "
+                            "search.operating.speed: remove one")
+        key = "search.operating.speed"
+        value = table["speed"]
+        if isinstance(value, dict):
+            self.check_keys(key + ".", value, ("low", "high", "num"))
+            for k in ("low", "high", "num"):
+                if k not in value:
+                    raise self.fail(f"{key}.{k}", NO_VALUE, "is required")
+            low = self.number(f"{key}.low", value["low"])
+            high = self.number(f"{key}.high", value["high"])
+            num = self.integer(f"{key}.num", value["num"], 1, MAX_OPERATING_POINTS)
+            if high < low:
+                raise self.fail(f"{key}.high", value["high"], f"must be >= low ({low:g})")
+            speeds = [float(v) for v in np.linspace(low, high, num)]
+        elif isinstance(value, list):
+            if not value or len(value) > MAX_OPERATING_POINTS:
+                raise self.fail(key, value, f"give 1 to {MAX_OPERATING_POINTS} speeds")
+            speeds = [self.number(f"{key}[{i}]", v) for i, v in enumerate(value)]
+        else:
+            raise self.fail(key, value, "must be a list of speeds or {low, high, num}")
+        if len(set(speeds)) != len(speeds):
+            raise self.fail(key, value, "speeds repeat")
+        self.validate(key, "speed", speeds)
+        return tuple(speeds)
+
+    # -- objectives, constraints ---------------------------------------------------
+
+    def expression(self, key: str, spec: Mapping[str, Any], names: frozenset[str]
+                   ) -> Expression:
+        has_metric, has_expr = "metric" in spec, "expr" in spec
+        if has_metric == has_expr:
+            raise self.fail(key, dict(spec), "give exactly one of metric (a column name) "
+                            "or expr (an expression)")
+        text = spec["metric" if has_metric else "expr"]
+        sub = f"{key}.{'metric' if has_metric else 'expr'}"
+        if has_metric:
+            if not isinstance(text, str) or text not in names:
+                close = difflib.get_close_matches(str(text), sorted(names), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise self.fail(sub, text, f"not a numeric result column{hint}; known: "
+                                + ", ".join(sorted(names)))
+        try:
+            return parse_expression(text, names)
+        except ExpressionError as exc:
+            raise self.fail(sub, text, exc.problem) from None
+
+    def objectives(self, spec: object, names: frozenset[str]) -> list[Objective]:
+        key = "search.objectives"
+        if spec is None:
+            raise self.fail(key, NO_VALUE, "is required: [[search.objectives]] tables with "
+                            "metric or expr and direction")
+        items = [spec] if isinstance(spec, dict) else spec
+        if not isinstance(items, list) or not items \
+                or not all(isinstance(i, dict) for i in items):
+            raise self.fail(key, spec, "must be one or more [[search.objectives]] tables")
+        out: list[Objective] = []
+        for i, item in enumerate(items):
+            k = f"{key}[{i}]"
+            self.check_keys(k + ".", item, OBJECTIVE_KEYS)
+            expr = self.expression(k, item, names)
+            if "direction" not in item:
+                raise self.fail(f"{k}.direction", NO_VALUE, "is required: maximize or "
+                                "minimize")
+            direction = item["direction"]
+            if not isinstance(direction, str) or direction.lower() not in DIRECTIONS:
+                raise self.fail(f"{k}.direction", direction, "must be maximize or minimize")
+            aggregate = item.get("aggregate", "worst")
+            if aggregate not in AGGREGATES:
+                raise self.fail(f"{k}.aggregate", aggregate,
+                                f"must be one of {', '.join(AGGREGATES)}")
+            default = item["metric"] if "metric" in item else f"objective_{i}"
+            name = self.label(f"{k}.name", item.get("name", default))
+            if name in {o.name for o in out}:
+                raise self.fail(f"{k}.name", name, "objective names must be unique")
+            out.append(Objective(name, expr, DIRECTIONS[direction.lower()], aggregate))
+        return out
+
+    def constraints(self, spec: object, names: frozenset[str]) -> list[Constraint]:
+        key = "search.constraints"
+        items = [spec] if isinstance(spec, dict) else spec
+        if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
+            raise self.fail(key, spec, "must be [[search.constraints]] tables with expr")
+        out: list[Constraint] = []
+        for i, item in enumerate(items):
+            k = f"{key}[{i}]"
+            self.check_keys(k + ".", item, CONSTRAINT_KEYS)
+            expr = self.expression(k, item, names)
+            aggregate = item.get("aggregate", "worst")
+            if aggregate not in ("worst", "mean"):
+                raise self.fail(f"{k}.aggregate", aggregate, "must be worst or mean")
+            name = self.label(f"{k}.name", item.get("name", f"constraint_{i}"))
+            if name in {c.name for c in out}:
+                raise self.fail(f"{k}.name", name, "constraint names must be unique")
+            out.append(Constraint(name, expr, aggregate))
+        return out
+
+    def failure(self, s: Mapping[str, Any], objectives: Sequence[Objective]
+                ) -> tuple[str, tuple[float, ...] | None]:
+        mode = s.get("on_failure", "fail")
+        if mode not in FAILURE_MODES:
+            raise self.fail("search.on_failure", mode, "must be fail or penalise")
+        mode = FAILURE_MODES[mode]
+        raw = s.get("penalty")
+        if mode == "fail":
+            if raw is not None:
+                raise self.fail("search.penalty", raw, "is only used with "
+                                "on_failure = \"penalise\"")
+            return mode, None
+        if raw is None:
+            raise self.fail("search.penalty", NO_VALUE, "on_failure = \"penalise\" needs "
+                            "penalty: one value per objective (a bad but finite value)")
+        values = raw if isinstance(raw, list) else [raw]
+        if len(values) != len(objectives):
+            raise self.fail("search.penalty", raw, f"give {len(objectives)} value(s), one per "
+                            "objective")
+        return mode, tuple(self.number(f"search.penalty[{i}]", v) for i, v in
+                           enumerate(values))
+
+
+class _Sampling(_Goals):
+    """How a search samples: the optuna sampler and its options, enqueued known designs."""
+
+    # -- sampler and enqueued designs ------------------------------------------------
+
+    def sampler(self, spec: object, n_objectives: int, space: Sequence[ParamSpec]
+                ) -> tuple[str, dict[str, Any]]:
+        key = "search.sampler"
+        if isinstance(spec, str):
+            name, options = spec, {}
+        elif isinstance(spec, dict):
+            if "name" not in spec:
+                raise self.fail(f"{key}.name", NO_VALUE, f"is required: one of "
+                                f"{', '.join(SAMPLERS)}")
+            name = spec["name"]
+            options = {k: v for k, v in spec.items() if k != "name"}
+        else:
+            raise self.fail(key, spec, f"must be a sampler name ({', '.join(SAMPLERS)}) or "
+                            "a table with name and options")
+        if name not in SAMPLERS:
+            close = difflib.get_close_matches(str(name), SAMPLERS, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise self.fail(f"{key}.name" if isinstance(spec, dict) else key, name,
+                            f"unknown sampler{hint}; allowed: {', '.join(SAMPLERS)}")
+        if name == "auto" and options:
+            first = next(iter(options))
+            raise self.fail(f"{key}.{first}", options[first], "sampler options need an "
+                            "explicit sampler name")
+        if name in ("nsga2", "nsga3") and n_objectives < 2 and name == "nsga3":
+            raise self.fail(key, name, "nsga3 is for several objectives")
+        if name == "cmaes":
+            if n_objectives > 1:
+                raise self.fail(key, name, "CMA-ES is single-objective")
+            try:
+                import cmaes  # noqa: F401
+            except ImportError:
+                raise self.fail(key, name, "CMA-ES needs the 'cmaes' package, which is not "
+                                "installed (pip install cmaes), or use qmc / tpe") from None
+        for k, v in options.items():
+            if not (isinstance(v, (bool, int, float, str)) or (
+                    isinstance(v, list) and all(isinstance(x, (int, float)) for x in v))):
+                raise self.fail(f"{key}.{k}", v, "sampler options must be numbers, strings, "
+                                "booleans or lists of numbers")
+        if name != "auto":
+            cls = sampler_class(name)
+            allowed = [p for p in inspect.signature(cls).parameters
+                       if p not in ("seed", "constraints_func", "self")]
+            for k, v in options.items():
+                if k not in allowed:
+                    close = difflib.get_close_matches(k, allowed, n=1)
+                    hint = f" (did you mean {close[0]!r}?)" if close else ""
+                    raise self.fail(f"{key}.{k}", v, f"not an option of {cls.__name__}"
+                                    f"{hint}; options: {', '.join(allowed)}")
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    build_sampler(name, options, 0, n_objectives, bool(space))
+            except (TypeError, ValueError) as exc:
+                raise self.fail(key, dict(options), f"{cls.__name__} rejects these "
+                                f"options: {exc}") from None
+        return name, dict(options)
+
+    def enqueue(self, spec: object, space: Sequence[ParamSpec], fixed: Mapping[str, Any],
+                derive: str | None, speeds: Sequence[float] | None
+                ) -> list[dict[str, Any]]:
+        key = "search.enqueue"
+        items = [spec] if isinstance(spec, dict) else spec
+        if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
+            raise self.fail(key, spec, "must be [[search.enqueue]] tables of search-parameter "
+                            "values")
+        by = {p.name: p for p in space}
+        out: list[dict[str, Any]] = []
+        for i, item in enumerate(items):
+            k = f"{key}[{i}]"
+            if not item:
+                raise self.fail(k, item, "an empty table")
+            values: dict[str, Any] = {}
+            for pname, v in item.items():
+                if pname not in by:
+                    close = difflib.get_close_matches(pname, list(by), n=1)
+                    hint = f" (did you mean {close[0]!r}?)" if close else ""
+                    raise self.fail(f"{k}.{pname}", v, f"not a search parameter{hint}; "
+                                    f"searched: {', '.join(by)}")
+                value = self.coerce(f"{k}.{pname}", pname, v)
+                if not by[pname].contains(value):
+                    p = by[pname]
+                    allowed = (f"one of {list(p.choices)}" if p.kind == "categorical" else
+                               f"in [{p.low}, {p.high}]" + (f" on step {p.step}"
+                                                            if p.step else ""))
+                    raise self.fail(f"{k}.{pname}", v, f"outside the search space: must be "
+                                    f"{allowed}")
+                values[pname] = value
+            full = {p.name: (values[p.name] if p.name in values else
+                             (p.candidates() or [p.low])[0]) for p in space}
+            row = design_row(fixed, full, derive)
+            if speeds is not None:
+                row["speed"] = speeds[0]
+            try:
+                make_designs(**row)
+            except DesignError as exc:
+                raise self.fail(k, item, f"is not a valid design: {exc}") from None
+            out.append(values)
+        return out
+
+
+class _Parser(_Sampling):
     """Turns a parsed TOML document into a :class:`SearchStudy`, raising
     :class:`SearchError`."""
 
@@ -241,238 +486,3 @@ class _Parser(SpaceParser):
 
     def store(self, table: Mapping[str, Any]) -> MetricOptions:
         return self.store_table(table, max_sets=None, mode_shapes=False)[0]
-
-    # -- operating points ----------------------------------------------------------
-
-    def operating(self, spec: object, explicit: set[str], space: Sequence[ParamSpec]
-                  ) -> tuple[float, ...] | None:
-        if spec is None:
-            return None
-        table = self.table("search.operating", spec)
-        self.check_keys("search.operating.", table, OPERATING_KEYS)
-        if "speed" not in table:
-            raise self.fail("search.operating.speed", NO_VALUE, "is required: a list of "
-                            "speeds or {low, high, num}")
-        if "speed" in explicit:
-            raise self.fail("parameters.speed", self.explicit_speed, "the operating speeds "
-                            "(search.operating.speed) replace parameters.speed: remove one")
-        if any(p.name == "speed" for p in space):
-            raise self.fail("search.space.speed", NO_VALUE, "speed is given by "
-                            "search.operating.speed: remove one")
-        key = "search.operating.speed"
-        value = table["speed"]
-        if isinstance(value, dict):
-            self.check_keys(key + ".", value, ("low", "high", "num"))
-            for k in ("low", "high", "num"):
-                if k not in value:
-                    raise self.fail(f"{key}.{k}", NO_VALUE, "is required")
-            low = self.number(f"{key}.low", value["low"])
-            high = self.number(f"{key}.high", value["high"])
-            num = self.integer(f"{key}.num", value["num"], 1, MAX_OPERATING_POINTS)
-            if high < low:
-                raise self.fail(f"{key}.high", value["high"], f"must be >= low ({low:g})")
-            speeds = [float(v) for v in np.linspace(low, high, num)]
-        elif isinstance(value, list):
-            if not value or len(value) > MAX_OPERATING_POINTS:
-                raise self.fail(key, value, f"give 1 to {MAX_OPERATING_POINTS} speeds")
-            speeds = [self.number(f"{key}[{i}]", v) for i, v in enumerate(value)]
-        else:
-            raise self.fail(key, value, "must be a list of speeds or {low, high, num}")
-        if len(set(speeds)) != len(speeds):
-            raise self.fail(key, value, "speeds repeat")
-        self.validate(key, "speed", speeds)
-        return tuple(speeds)
-
-    # -- objectives, constraints ---------------------------------------------------
-
-    def expression(self, key: str, spec: Mapping[str, Any], names: frozenset[str]
-                   ) -> Expression:
-        has_metric, has_expr = "metric" in spec, "expr" in spec
-        if has_metric == has_expr:
-            raise self.fail(key, dict(spec), "give exactly one of metric (a column name) "
-                            "or expr (an expression)")
-        text = spec["metric" if has_metric else "expr"]
-        sub = f"{key}.{'metric' if has_metric else 'expr'}"
-        if has_metric:
-            if not isinstance(text, str) or text not in names:
-                close = difflib.get_close_matches(str(text), sorted(names), n=1)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise self.fail(sub, text, f"not a numeric result column{hint}; known: "
-                                + ", ".join(sorted(names)))
-        try:
-            return parse_expression(text, names)
-        except ExpressionError as exc:
-            raise self.fail(sub, text, exc.problem) from None
-
-    def objectives(self, spec: object, names: frozenset[str]) -> list[Objective]:
-        key = "search.objectives"
-        if spec is None:
-            raise self.fail(key, NO_VALUE, "is required: [[search.objectives]] tables with "
-                            "metric or expr and direction")
-        items = [spec] if isinstance(spec, dict) else spec
-        if not isinstance(items, list) or not items \
-                or not all(isinstance(i, dict) for i in items):
-            raise self.fail(key, spec, "must be one or more [[search.objectives]] tables")
-        out: list[Objective] = []
-        for i, item in enumerate(items):
-            k = f"{key}[{i}]"
-            self.check_keys(k + ".", item, OBJECTIVE_KEYS)
-            expr = self.expression(k, item, names)
-            if "direction" not in item:
-                raise self.fail(f"{k}.direction", NO_VALUE, "is required: maximize or "
-                                "minimize")
-            direction = item["direction"]
-            if not isinstance(direction, str) or direction.lower() not in DIRECTIONS:
-                raise self.fail(f"{k}.direction", direction, "must be maximize or minimize")
-            aggregate = item.get("aggregate", "worst")
-            if aggregate not in AGGREGATES:
-                raise self.fail(f"{k}.aggregate", aggregate,
-                                f"must be one of {', '.join(AGGREGATES)}")
-            default = item["metric"] if "metric" in item else f"objective_{i}"
-            name = self.label(f"{k}.name", item.get("name", default))
-            if name in {o.name for o in out}:
-                raise self.fail(f"{k}.name", name, "objective names must be unique")
-            out.append(Objective(name, expr, DIRECTIONS[direction.lower()], aggregate))
-        return out
-
-    def constraints(self, spec: object, names: frozenset[str]) -> list[Constraint]:
-        key = "search.constraints"
-        items = [spec] if isinstance(spec, dict) else spec
-        if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
-            raise self.fail(key, spec, "must be [[search.constraints]] tables with expr")
-        out: list[Constraint] = []
-        for i, item in enumerate(items):
-            k = f"{key}[{i}]"
-            self.check_keys(k + ".", item, CONSTRAINT_KEYS)
-            expr = self.expression(k, item, names)
-            aggregate = item.get("aggregate", "worst")
-            if aggregate not in ("worst", "mean"):
-                raise self.fail(f"{k}.aggregate", aggregate, "must be worst or mean")
-            name = self.label(f"{k}.name", item.get("name", f"constraint_{i}"))
-            if name in {c.name for c in out}:
-                raise self.fail(f"{k}.name", name, "constraint names must be unique")
-            out.append(Constraint(name, expr, aggregate))
-        return out
-
-    # -- sampler, failures, enqueue ------------------------------------------------
-
-    def sampler(self, spec: object, n_objectives: int, space: Sequence[ParamSpec]
-                ) -> tuple[str, dict[str, Any]]:
-        key = "search.sampler"
-        if isinstance(spec, str):
-            name, options = spec, {}
-        elif isinstance(spec, dict):
-            if "name" not in spec:
-                raise self.fail(f"{key}.name", NO_VALUE, f"is required: one of "
-                                f"{', '.join(SAMPLERS)}")
-            name = spec["name"]
-            options = {k: v for k, v in spec.items() if k != "name"}
-        else:
-            raise self.fail(key, spec, f"must be a sampler name ({', '.join(SAMPLERS)}) or "
-                            "a table with name and options")
-        if name not in SAMPLERS:
-            close = difflib.get_close_matches(str(name), SAMPLERS, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise self.fail(f"{key}.name" if isinstance(spec, dict) else key, name,
-                            f"unknown sampler{hint}; allowed: {', '.join(SAMPLERS)}")
-        if name == "auto" and options:
-            first = next(iter(options))
-            raise self.fail(f"{key}.{first}", options[first], "sampler options need an "
-                            "explicit sampler name")
-        if name in ("nsga2", "nsga3") and n_objectives < 2 and name == "nsga3":
-            raise self.fail(key, name, "nsga3 is for several objectives")
-        if name == "cmaes":
-            if n_objectives > 1:
-                raise self.fail(key, name, "CMA-ES is single-objective")
-            try:
-                import cmaes  # noqa: F401
-            except ImportError:
-                raise self.fail(key, name, "CMA-ES needs the 'cmaes' package, which is not "
-                                "installed (pip install cmaes), or use qmc / tpe") from None
-        for k, v in options.items():
-            if not (isinstance(v, (bool, int, float, str)) or (
-                    isinstance(v, list) and all(isinstance(x, (int, float)) for x in v))):
-                raise self.fail(f"{key}.{k}", v, "sampler options must be numbers, strings, "
-                                "booleans or lists of numbers")
-        if name != "auto":
-            cls = sampler_class(name)
-            allowed = [p for p in inspect.signature(cls).parameters
-                       if p not in ("seed", "constraints_func", "self")]
-            for k, v in options.items():
-                if k not in allowed:
-                    close = difflib.get_close_matches(k, allowed, n=1)
-                    hint = f" (did you mean {close[0]!r}?)" if close else ""
-                    raise self.fail(f"{key}.{k}", v, f"not an option of {cls.__name__}"
-                                    f"{hint}; options: {', '.join(allowed)}")
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    build_sampler(name, options, 0, n_objectives, bool(space))
-            except (TypeError, ValueError) as exc:
-                raise self.fail(key, dict(options), f"{cls.__name__} rejects these "
-                                f"options: {exc}") from None
-        return name, dict(options)
-
-    def failure(self, s: Mapping[str, Any], objectives: Sequence[Objective]
-                ) -> tuple[str, tuple[float, ...] | None]:
-        mode = s.get("on_failure", "fail")
-        if mode not in FAILURE_MODES:
-            raise self.fail("search.on_failure", mode, "must be fail or penalise")
-        mode = FAILURE_MODES[mode]
-        raw = s.get("penalty")
-        if mode == "fail":
-            if raw is not None:
-                raise self.fail("search.penalty", raw, "is only used with "
-                                "on_failure = \"penalise\"")
-            return mode, None
-        if raw is None:
-            raise self.fail("search.penalty", NO_VALUE, "on_failure = \"penalise\" needs "
-                            "penalty: one value per objective (a bad but finite value)")
-        values = raw if isinstance(raw, list) else [raw]
-        if len(values) != len(objectives):
-            raise self.fail("search.penalty", raw, f"give {len(objectives)} value(s), one per "
-                            "objective")
-        return mode, tuple(self.number(f"search.penalty[{i}]", v) for i, v in
-                           enumerate(values))
-
-    def enqueue(self, spec: object, space: Sequence[ParamSpec], fixed: Mapping[str, Any],
-                derive: str | None, speeds: Sequence[float] | None
-                ) -> list[dict[str, Any]]:
-        key = "search.enqueue"
-        items = [spec] if isinstance(spec, dict) else spec
-        if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
-            raise self.fail(key, spec, "must be [[search.enqueue]] tables of search-parameter "
-                            "values")
-        by = {p.name: p for p in space}
-        out: list[dict[str, Any]] = []
-        for i, item in enumerate(items):
-            k = f"{key}[{i}]"
-            if not item:
-                raise self.fail(k, item, "an empty table")
-            values: dict[str, Any] = {}
-            for pname, v in item.items():
-                if pname not in by:
-                    close = difflib.get_close_matches(pname, list(by), n=1)
-                    hint = f" (did you mean {close[0]!r}?)" if close else ""
-                    raise self.fail(f"{k}.{pname}", v, f"not a search parameter{hint}; "
-                                    f"searched: {', '.join(by)}")
-                value = self.coerce(f"{k}.{pname}", pname, v)
-                if not by[pname].contains(value):
-                    p = by[pname]
-                    allowed = (f"one of {list(p.choices)}" if p.kind == "categorical" else
-                               f"in [{p.low}, {p.high}]" + (f" on step {p.step}"
-                                                            if p.step else ""))
-                    raise self.fail(f"{k}.{pname}", v, f"outside the search space: must be "
-                                    f"{allowed}")
-                values[pname] = value
-            full = {p.name: (values[p.name] if p.name in values else
-                             (p.candidates() or [p.low])[0]) for p in space}
-            row = design_row(fixed, full, derive)
-            if speeds is not None:
-                row["speed"] = speeds[0]
-            try:
-                make_designs(**row)
-            except DesignError as exc:
-                raise self.fail(k, item, f"is not a valid design: {exc}") from None
-            out.append(values)
-        return out

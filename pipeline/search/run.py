@@ -37,12 +37,11 @@ from pipeline.search.storage import (
     DRIVER_HEARTBEAT,
     MANIFEST,
     Driver,
-    check_manifest,
     clear_stale_journal_lock,
     live_drivers,
     locked,
+    open_manifest,
     open_storage,
-    read_json,
     storage_label,
     write_trials,
 )
@@ -57,7 +56,7 @@ from pipeline.search.trials import (
     tell,
     trial_of,
 )
-from pipeline.storage import ensure_directory, remove_temporaries, results_dir
+from pipeline.storage import ensure_directory, read_json, remove_temporaries, results_dir
 
 
 def run_search(search: SearchStudy, *, trials: int | None = None, storage: str | None = None,
@@ -117,7 +116,7 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     executor: _Executor | None = None
     try:
         with locked(directory):
-            manifest = check_manifest(search, directory, label, budget)
+            manifest = open_manifest(search, directory, label, budget)
             live = live_drivers(directory, driver.token)
             if not live:
                 remove_temporaries(directory)

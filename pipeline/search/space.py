@@ -123,14 +123,8 @@ def design_row(fixed: Mapping[str, Any], params: Mapping[str, Any], derive: str 
     return {k: v for k, v in row.items() if v is not None}
 
 
-class SpaceParser(TomlChecks):
-    """Checks of parameter values and of the ``[search.space]`` table.
-
-    The base of the search-file parser (:class:`pipeline.search.file._Parser`); every
-    failure is a :meth:`fail` naming the file, the dotted key and the value.
-    """
-
-    # -- parameter values ----------------------------------------------------------
+class _SpaceTables(TomlChecks):
+    """The entries of ``[search.space]``: bounds, steps, log scales, choices, divisors."""
 
     # -- space -------------------------------------------------------------------
 
@@ -219,6 +213,16 @@ class SpaceParser(TomlChecks):
             raise self.fail(key, dict(spec), f"no divisor of n_blades={n_blades} lies in "
                             f"[{low}, {high}]")
         return ParamSpec(pname, "categorical", choices=tuple(values))
+
+
+class SpaceParser(_SpaceTables):
+    """Checks of parameter values and of the ``[search.space]`` table.
+
+    The base of the search-file parser (:class:`pipeline.search.file._Parser`); every
+    failure is a :meth:`fail` naming the file, the dotted key and the value.
+    """
+
+    # -- the space as a whole ---------------------------------------------------------
 
     def structure(self, space: Sequence[ParamSpec], explicit: set[str],
                   fixed: Mapping[str, Any]) -> str | None:

@@ -12,8 +12,9 @@ Results directory layout (``_``-prefixed names are ignored by Parquet readers)::
         chunk-<first trial>-<id>.parquet  one file per evaluated batch
 
 Trial rows are written with :func:`pipeline.storage.write_chunk` (atomic, one file per
-batch) and read back with :func:`stored_trials`; :func:`check_manifest` refuses a
-directory of another definition, package version or storage; :func:`open_storage` opens
+batch) and read back with :func:`stored_trials`; :func:`open_manifest` writes the manifest or refuses a
+directory of another definition, package version or storage
+(:func:`pipeline.storage.check_manifest`); :func:`open_storage` opens
 the optuna storage; :func:`locked` serialises drivers; :class:`Driver` and
 :func:`live_drivers` tell which RUNNING trials still have a live driver.
 """
@@ -21,14 +22,13 @@ the optuna storage; :func:`locked` serialises drivers; :class:`Driver` and
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import re
 import secrets
 import socket
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,7 +42,17 @@ from pipeline.errors import StorageError
 from pipeline.search.evaluate import result_schema
 from pipeline.search.sampler import resolve_sampler
 from pipeline.search.study import SearchStudy
-from pipeline.storage import chunk_files, utc_now, write_chunk, write_json_atomic
+from pipeline.storage import (
+    FileLock,
+    check_manifest,
+    chunk_files,
+    process_alive,
+    process_start,
+    read_json,
+    utc_now,
+    write_chunk,
+    write_json_atomic,
+)
 
 MANIFEST = "_search.json"
 JOURNAL = "_optuna.journal"
@@ -62,46 +72,6 @@ wait for a batch before the driver checks in again)."""
 # ----------------------------------------------------------------------- trial rows
 
 
-@dataclass(frozen=True)
-class _ChunkView:
-    """What :func:`pipeline.storage.write_chunk` needs to know about a search batch."""
-
-    search: SearchStudy
-    first: int
-    stop: int
-
-    @property
-    def name(self) -> str:
-        return self.search.name
-
-    @property
-    def source(self) -> str:
-        return self.search.source
-
-    @property
-    def path(self) -> Path | None:
-        return self.search.path
-
-    @property
-    def file_sha256(self) -> str:
-        return self.search.file_sha256
-
-    @property
-    def definition_hash(self) -> str:
-        return self.search.definition_hash
-
-    @property
-    def model(self) -> dict[str, Any]:
-        return self.search.model
-
-    @property
-    def definition(self) -> Mapping[str, Any]:
-        return self.search.definition
-
-    def chunk_range(self, index: int) -> tuple[int, int]:
-        return self.first, self.stop
-
-
 def write_trials(search: SearchStudy, rows: pd.DataFrame, directory: Path) -> Path | None:
     """Write one batch of trial rows atomically; the file is named after its first trial.
 
@@ -113,9 +83,8 @@ def write_trials(search: SearchStudy, rows: pd.DataFrame, directory: Path) -> Pa
         return None
     numbers = rows["design_id"].to_numpy(dtype=np.int64)
     first, last = int(numbers.min()), int(numbers.max())
-    view = _ChunkView(search, first, last + 1)
-    written = write_chunk(rows, view, first, directory,  # type: ignore[arg-type]
-                          reference=result_schema(search))
+    written = write_chunk(rows, search, first, directory, reference=result_schema(search),
+                          design_range=(first, last + 1))
     return written.path
 
 
@@ -135,39 +104,15 @@ def stored_trials(directory: Path, columns: Sequence[str] | None = None) -> pd.D
 # ------------------------------------------------------------ manifest and storage
 
 
-def read_json(path: Path) -> dict[str, Any] | None:
-    """The JSON object in ``path``; ``None`` if there is no such file (or not an object).
-
-    Raises
-    ------
-    pipeline.storage.StorageError
-        When the file cannot be read or parsed.
-    """
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError) as exc:
-        raise StorageError(f"{path} is damaged ({exc}); delete {path.parent} to start the "
-                           "search afresh") from None
-    return data if isinstance(data, dict) else None
-
-
 @contextlib.contextmanager
 def locked(directory: Path) -> Iterator[None]:
-    """Exclusive ``flock`` on ``_search.lock`` (released by the kernel if we die)."""
-    path = directory / LOCK
+    """Wait for, then hold, the search's ``_search.lock`` (a :class:`FileLock`)."""
+    lock = FileLock(directory / LOCK, "driver of this search")
+    lock.acquire(wait=True)
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise StorageError(f"cannot open {path}: {exc.strerror or exc}") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
         yield
     finally:
-        with contextlib.suppress(OSError):
-            fcntl.flock(fd, fcntl.LOCK_UN)
-        os.close(fd)
+        lock.release()
 
 
 def storage_label(url: str | None, directory: Path) -> str:
@@ -217,11 +162,11 @@ def clear_stale_journal_lock(directory: Path, hold: float = 1.0) -> None:
             lock.unlink()
 
 
-def check_manifest(search: SearchStudy, directory: Path, label: str,
-                    budget: int) -> dict[str, Any]:
+def open_manifest(search: SearchStudy, directory: Path, label: str,
+                  budget: int) -> dict[str, Any]:
     """Create the manifest, or check that the directory holds this search (under lock)."""
     path = directory / MANIFEST
-    manifest = read_json(path)
+    manifest = read_json(path, "search")
     if manifest is None:
         if chunk_files(directory):
             raise StorageError(f"{directory} holds Parquet files but no {MANIFEST}: it is not "
@@ -243,21 +188,7 @@ def check_manifest(search: SearchStudy, directory: Path, label: str,
         }
         write_json_atomic(path, manifest)
         return manifest
-    problems = []
-    if manifest.get("definition_hash") != search.definition_hash:
-        problems.append(f"a different definition of search {manifest.get('study')!r} "
-                        f"(from {manifest.get('study_file')}, created "
-                        f"{manifest.get('created')})")
-    if manifest.get("package_version") != pipeline.__version__:
-        problems.append(f"results of package version {manifest.get('package_version')} "
-                        f"(this is {pipeline.__version__})")
-    if manifest.get("storage") != label:
-        problems.append(f"a search stored in {manifest.get('storage')} (this run would use "
-                        f"{label}; pass the same --storage)")
-    if problems:
-        raise StorageError(f"{directory} holds {'; '.join(problems)}. Searches of different "
-                           f"definitions never mix: delete {directory} to start afresh, or "
-                           "give the changed search a new name (name = \"...\").")
+    check_manifest(search, directory, manifest, kind="search", storage=label)
     return manifest
 
 
@@ -267,15 +198,6 @@ def is_search_results(directory: str | Path) -> bool:
 
 
 # --------------------------------------------------------------------------- drivers
-
-
-def _process_start(pid: int) -> float | None:
-    try:
-        import psutil
-
-        return float(psutil.Process(pid).create_time())
-    except Exception:
-        return None
 
 
 @dataclass
@@ -294,7 +216,7 @@ class Driver:
     def write(self) -> None:
         (self.directory / DRIVERS).mkdir(exist_ok=True)
         write_json_atomic(self.path, {"host": socket.gethostname(), "pid": os.getpid(),
-                                      "start": _process_start(os.getpid()),
+                                      "start": process_start(os.getpid()),
                                       "updated": time.time(), "running": sorted(self.running)})
         self.last_write = time.monotonic()
 
@@ -305,19 +227,6 @@ class Driver:
     def remove(self) -> None:
         with contextlib.suppress(OSError):
             self.path.unlink()
-
-
-def _alive(info: Mapping[str, Any]) -> bool:
-    if info.get("host") != socket.gethostname():
-        return bool(time.time() - float(info.get("updated", 0.0)) < STALE_SECONDS)
-    pid = info.get("pid")
-    if not isinstance(pid, int):
-        return False
-    start = _process_start(pid)
-    recorded = info.get("start")
-    if start is None:
-        return False
-    return not (isinstance(recorded, (int, float)) and abs(start - recorded) > 1.0)
 
 
 def live_drivers(directory: Path, me: str) -> dict[str, dict[str, Any]]:
@@ -334,7 +243,7 @@ def live_drivers(directory: Path, me: str) -> dict[str, dict[str, Any]]:
             info = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             info = {}
-        if isinstance(info, dict) and _alive(info):
+        if isinstance(info, dict) and process_alive(info, STALE_SECONDS):
             live[token] = info
         else:
             with contextlib.suppress(OSError):

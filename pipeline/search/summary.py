@@ -16,9 +16,9 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 
-from pipeline.grid.study import plain_value
 from pipeline.search.storage import stored_trials
 from pipeline.search.study import SearchStudy
+from pipeline.storage import plain_value
 
 
 @dataclass
