@@ -1,8 +1,5 @@
-"""Optuna searches (``python -m pipeline search``): file format, batching, storage, resume.
-
-Every search here runs on a tiny design (12 blades, 3 cantilever modes, 2 stored sets) so
-that one trial costs well under a millisecond of solver time.
-"""
+"""Running searches (:mod:`pipeline.search.run`, ``trials``, ``storage``): batching,
+resume, recovery, several drivers, Dask."""
 
 from __future__ import annotations
 
@@ -20,207 +17,14 @@ import optuna
 import pandas as pd
 import pytest
 
-from pipeline.cli import main
-from pipeline.errors import ExpressionError, SearchError, StorageError
+from pipeline.errors import StorageError
 from pipeline.evaluate import evaluate_frame
-from pipeline.plots.search import plot_search
 from pipeline.search import load_search, parse_search, run_search
 from pipeline.search.evaluate import evaluate_trials, operating_margin
-from pipeline.search.objectives import expression_names, parse_expression
 from pipeline.search.storage import open_storage
 from pipeline.search.summary import pareto_mask
 from pipeline.storage import load
-
-BASE = """
-name = "{name}"
-[parameters]
-n_blades = 12
-[model]
-basis = "cantilever"
-n_modes = 3
-[store]
-n_sets = 2
-resonance_orders = 4
-"""
-
-TINY = BASE + """
-[search]
-trials = {trials}
-seed = {seed}
-batch_size = {batch}
-[search.space]
-n_packets = {{ divisors = true }}
-shroud_position = {{ low = 0.3, high = 1.0 }}
-shroud_stiffness = {{ low = 0.1, high = 1000.0, log = true }}
-[search.operating]
-speed = {{ low = 1.5, high = 2.5, num = 3 }}
-[[search.objectives]]
-metric = "resonance_margin"
-direction = "maximize"
-"""
-
-
-def tiny(tmp_path: Path, name: str = "tiny", trials: int = 20, seed: int = 1,
-         batch: int = 5, extra: str = "") -> Path:
-    path = tmp_path / f"{name}.toml"
-    path.write_text(TINY.format(name=name, trials=trials, seed=seed, batch=batch) + extra)
-    return path
-
-
-def quiet_run(path: Path, root: Path, **kwargs: object) -> object:
-    return run_search(load_search(path), results_root=root, workers=1, progress=False,
-                      out=io.StringIO(), **kwargs)  # type: ignore[arg-type]
-
-
-def cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True,
-                          text=True, timeout=timeout)
-
-
-def journal_trials(directory: Path, name: str) -> list[optuna.trial.FrozenTrial]:
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.load_study(study_name=name, storage=open_storage(None, directory))
-    return study.trials
-
-
-# ------------------------------------------------------------------------ expressions
-
-
-def test_expression_values() -> None:
-    """unit: arithmetic, functions, comparisons and booleans, vectorised over rows."""
-    names = expression_names(2)
-    e = parse_expression("min(resonance_margin, 0.2) - 1e-3 * log(shroud_stiffness) "
-                         "+ (set1_clusters >= 3) + stable", names)
-    assert e.names == ("resonance_margin", "set1_clusters", "shroud_stiffness", "stable")
-    cols = {"resonance_margin": [0.1, 0.5], "shroud_stiffness": [10.0, 100.0],
-            "set1_clusters": [2, 4], "stable": [True, False]}
-    want = np.minimum([0.1, 0.5], 0.2) - 1e-3 * np.log([10.0, 100.0]) + [0, 1] + [1, 0]
-    np.testing.assert_allclose(e.evaluate(cols), want)
-    assert np.isnan(parse_expression("log(0 - set1_min)", names).evaluate({"set1_min": [1.0]})[0])
-    np.testing.assert_allclose(parse_expression("-2 ** 2", names).evaluate({}, 3), [-4.0] * 3)
-    assert "set2_cluster_centres" not in names and "frequencies" not in names
-
-
-@pytest.mark.parametrize("text", [
-    "__import__('os').system('touch PWNED')", "open('x')", "resonance_margin.real",
-    "(1).__class__", "set1_min[0]", "lambda: 1", "1 if stable else 0", "stable and 1",
-    "[1, 2]", "'text'", "2 % 3", "eval('1')", "exec('1')", "globals()", "log(x=1)",
-    "min(*[1, 2])", "(x := 1)", "f'{1}'", "1 << 2", "not stable", "abs", "min(1)",
-    "sqrt(1, 2)", "basis", "frequencies", "resonance_margn", "1 +", "",
-])
-def test_expression_rejects_unsafe_or_unknown(text: str, tmp_path: Path,
-                                              monkeypatch: pytest.MonkeyPatch) -> None:
-    """unit: only the whitelist parses; nothing is executed."""
-    monkeypatch.chdir(tmp_path)
-    with pytest.raises(ExpressionError):
-        parse_expression(text, expression_names(2))
-    assert not (tmp_path / "PWNED").exists()
-
-
-def test_expression_unknown_name_suggests() -> None:
-    """unit: the message names the unknown column and the closest known one."""
-    with pytest.raises(ExpressionError, match=r"resonance_margn.*did you mean 'resonance_margin'"):
-        parse_expression("resonance_margn", expression_names(3))
-
-
-# --------------------------------------------------------------------- file validation
-
-
-BAD_FILES = [
-    ("[serch]\ntrials = 3\n", "serch", "did you mean 'search'"),
-    ("[search]\ntrials = 0\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.trials", "= 0"),
-    ("[search]\n[search.space]\nshroud_position = { low = 0.9, high = 0.3 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.space.shroud_position.high", "0.3"),
-    ("[search]\n[search.space]\nshroud_stiffness = { low = 0.0, high = 10.0, log = true }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.space.shroud_stiffness.low", "log scale"),
-    ("[search]\n[search.space]\nn_packets = { low = 1, high = 6 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.space.n_packets", "5"),
-    ("[search]\n[search.space]\nthickness_taper = { low = 0.0, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.space.thickness_taper", "1.0"),
-    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margn'\ndirection = 'maximize'\n",
-     "search.objectives[0].metric", "resonance_margn"),
-    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nexpr = \"__import__('os').getcwd()\"\ndirection = 'maximize'\n",
-     "search.objectives[0].expr", "__import__"),
-    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'up'\n",
-     "search.objectives[0].direction", "'up'"),
-    ("[search]\nsampler = 'tpee'\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.sampler", "did you mean 'tpe'"),
-    ("[search]\nsampler = { name = 'tpe', n_startup = 3 }\n[search.space]\n"
-     "shroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.sampler.n_startup", "n_startup_trials"),
-    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
-     "[[search.enqueue]]\nshroud_position = 0.1\n", "search.enqueue[0].shroud_position", "0.1"),
-    ("[search]\non_failure = 'penalise'\n[search.space]\n"
-     "shroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.penalty", "one value per objective"),
-    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
-     "[search.operating]\nspeed = [1.0, -2.0]\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
-     "search.operating.speed", "-2.0"),
-    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n",
-     "search.objectives", "is required"),
-    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
-     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
-     "[[search.constraints]]\nexpr = 'shroud_position.real'\n",
-     "search.constraints[0].expr", "attribute access"),
-]
-
-
-@pytest.mark.parametrize(("body", "key", "shown"), BAD_FILES,
-                         ids=[b[1] for b in BAD_FILES])
-def test_bad_search_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                 body: str, key: str, shown: str) -> None:
-    """unit: exit 2, one message naming the file, the key and the value; nothing written."""
-    path = tmp_path / "bad.toml"
-    base = BASE if "n_packets =" in body else BASE.replace("n_blades = 12",
-                                                           "n_blades = 12\nn_packets = 4")
-    path.write_text(base.format(name="bad") + body)
-    root = tmp_path / "results"
-    assert main(["search", str(path), "--workers", "1", "--results", str(root)]) == 2
-    err = capsys.readouterr().err
-    assert str(path) in err and key in err and shown in err, err
-    assert not root.exists()
-
-
-def test_bad_search_file_other_kinds(tmp_path: Path) -> None:
-    """unit: TOML syntax, a list under [parameters], a grid-only key: SearchError, key named."""
-    cases = {
-        "[search\n": "<toml>",
-        "[parameters]\nshroud_position = [0.5, 1.0]\n[search]\n": "parameters.shroud_position",
-        "[[zip]]\nspeed = [1, 2]\n[search]\n": "zip",
-        "[search]\n[search.space]\nshroud_position = [0.5, 1.0]\n[[search.objectives]]\n"
-        "metric = 'resonance_margin'\ndirection = 'max'\n": "search.objectives[0].direction",
-        "[search]\n[search.space]\nshroud_position = [0.5, 1.0]\n[[search.objectives]]\n"
-        "metric = 'set1_min'\ndirection = 'minimize'\n[parameters]\nn_blades = 12\n":
-        "parameters.n_packets",
-    }
-    for body, key in cases.items():
-        with pytest.raises(SearchError) as info:
-            parse_search(body, path=tmp_path / "x.toml")
-        assert info.value.key == key and "x.toml" in str(info.value)
-
-
-def test_cli_bad_search_subprocess(tmp_path: Path) -> None:
-    """unit: the real command line exits 2 with the message on stderr."""
-    path = tiny(tmp_path, extra="")
-    path.write_text(path.read_text().replace("num = 3", "num = 0"))
-    proc = cli("search", str(path), "--workers", "1", "--results", str(tmp_path / "r"))
-    assert proc.returncode == 2
-    assert "search.operating.speed.num" in proc.stderr and "= 0" in proc.stderr
-
+from tests.search.helpers import BASE, cli, journal_trials, quiet_run, tiny
 
 # -------------------------------------------------------------------------- searching
 
@@ -433,28 +237,6 @@ def test_multi_objective_constraints_pareto(tmp_path: Path) -> None:
     assert all(set(t.constraints) == {"pos"} for t in trials)
 
 
-def test_pareto_mask() -> None:
-    """analytic: non-dominated points for mixed directions."""
-    v = np.array([[1.0, 1.0], [2.0, 2.0], [2.0, 1.0], [0.5, 0.5]])
-    assert list(pareto_mask(v, [True, False])) == [False, False, True, True]
-    assert list(pareto_mask(v, [False, False])) == [False, False, False, True]
-
-
-def test_plot_search(tmp_path: Path) -> None:
-    """unit: history, importances, slices, Pareto front and the best design's loci; the
-    figures do not break ``pd.read_parquet`` of the results directory."""
-    body = tiny(tmp_path, trials=12, batch=6).read_text() + (
-        "[[search.objectives]]\nname = 'cost'\nmetric = 'shroud_stiffness'\n"
-        "direction = 'minimize'\n")
-    path = tmp_path / "pl.toml"
-    path.write_text(body.replace('name = "tiny"', 'name = "pl"'))
-    quiet_run(path, tmp_path / "r")
-    names = {p.name for p in plot_search(path, tmp_path / "r")}
-    for want in ("pl-history.png", "pl-slices.png", "pl-pareto.png", "pl-best-set1-loci.png",
-                 "pl-best-campbell.png", "pl-best-margin.png"):
-        assert want in names
-        assert (tmp_path / "r" / "pl" / "_plots" / want).stat().st_size > 1000
-    assert len(pd.read_parquet(tmp_path / "r" / "pl")) == 12
 
 
 # ------------------------------------------------------------ processes, kill, Dask
@@ -520,14 +302,3 @@ def test_dask_local_cluster(tmp_path: Path) -> None:
     frame = load(tmp_path / "r" / "tiny")
     assert list(frame["design_id"]) == list(range(24))
     assert len(journal_trials(tmp_path / "r" / "tiny", "tiny")) == 24
-
-
-def test_search_file_can_fix_the_coupled_model(tmp_path: Path) -> None:
-    """unit: string parameters other than basis (coupling) are accepted as fixed values."""
-    text = TINY.format(name="coupled", trials=4, seed=0, batch=2).replace(
-        "n_blades = 12", 'n_blades = 12\ncoupling = "stretch"\nslenderness = 50.0')
-    search = parse_search(text, path=tmp_path / "coupled.toml")
-    assert search is not None
-    bad = text.replace('coupling = "stretch"', "coupling = 3")
-    with pytest.raises(SearchError, match="coupling"):
-        parse_search(bad, path=tmp_path / "bad.toml")

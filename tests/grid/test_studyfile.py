@@ -13,7 +13,7 @@ import pytest
 from pipeline.errors import StudyError
 from pipeline.grid.studyfile import load_study, parse_study
 
-STUDIES = Path(__file__).resolve().parents[1] / "studies"
+STUDIES = Path(__file__).resolve().parents[2] / "studies"
 SHIPPED = sorted(STUDIES.glob("*.toml"))
 
 

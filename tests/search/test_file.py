@@ -1,0 +1,123 @@
+"""Search files (:mod:`pipeline.search.file`): every key checked, bad files exit 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pipeline.cli import main
+from pipeline.errors import SearchError
+from pipeline.search import parse_search
+from tests.search.helpers import BASE, TINY, cli, tiny
+
+# --------------------------------------------------------------------- file validation
+
+
+BAD_FILES = [
+    ("[serch]\ntrials = 3\n", "serch", "did you mean 'search'"),
+    ("[search]\ntrials = 0\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.trials", "= 0"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.9, high = 0.3 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.space.shroud_position.high", "0.3"),
+    ("[search]\n[search.space]\nshroud_stiffness = { low = 0.0, high = 10.0, log = true }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.space.shroud_stiffness.low", "log scale"),
+    ("[search]\n[search.space]\nn_packets = { low = 1, high = 6 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.space.n_packets", "5"),
+    ("[search]\n[search.space]\nthickness_taper = { low = 0.0, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.space.thickness_taper", "1.0"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margn'\ndirection = 'maximize'\n",
+     "search.objectives[0].metric", "resonance_margn"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nexpr = \"__import__('os').getcwd()\"\ndirection = 'maximize'\n",
+     "search.objectives[0].expr", "__import__"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'up'\n",
+     "search.objectives[0].direction", "'up'"),
+    ("[search]\nsampler = 'tpee'\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler", "did you mean 'tpe'"),
+    ("[search]\nsampler = { name = 'tpe', n_startup = 3 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler.n_startup", "n_startup_trials"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
+     "[[search.enqueue]]\nshroud_position = 0.1\n", "search.enqueue[0].shroud_position", "0.1"),
+    ("[search]\non_failure = 'penalise'\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.penalty", "one value per objective"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[search.operating]\nspeed = [1.0, -2.0]\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.operating.speed", "-2.0"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n",
+     "search.objectives", "is required"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
+     "[[search.constraints]]\nexpr = 'shroud_position.real'\n",
+     "search.constraints[0].expr", "attribute access"),
+]
+
+
+@pytest.mark.parametrize(("body", "key", "shown"), BAD_FILES,
+                         ids=[b[1] for b in BAD_FILES])
+def test_bad_search_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                 body: str, key: str, shown: str) -> None:
+    """unit: exit 2, one message naming the file, the key and the value; nothing written."""
+    path = tmp_path / "bad.toml"
+    base = BASE if "n_packets =" in body else BASE.replace("n_blades = 12",
+                                                           "n_blades = 12\nn_packets = 4")
+    path.write_text(base.format(name="bad") + body)
+    root = tmp_path / "results"
+    assert main(["search", str(path), "--workers", "1", "--results", str(root)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and key in err and shown in err, err
+    assert not root.exists()
+
+
+def test_bad_search_file_other_kinds(tmp_path: Path) -> None:
+    """unit: TOML syntax, a list under [parameters], a grid-only key: SearchError, key named."""
+    cases = {
+        "[search\n": "<toml>",
+        "[parameters]\nshroud_position = [0.5, 1.0]\n[search]\n": "parameters.shroud_position",
+        "[[zip]]\nspeed = [1, 2]\n[search]\n": "zip",
+        "[search]\n[search.space]\nshroud_position = [0.5, 1.0]\n[[search.objectives]]\n"
+        "metric = 'resonance_margin'\ndirection = 'max'\n": "search.objectives[0].direction",
+        "[search]\n[search.space]\nshroud_position = [0.5, 1.0]\n[[search.objectives]]\n"
+        "metric = 'set1_min'\ndirection = 'minimize'\n[parameters]\nn_blades = 12\n":
+        "parameters.n_packets",
+    }
+    for body, key in cases.items():
+        with pytest.raises(SearchError) as info:
+            parse_search(body, path=tmp_path / "x.toml")
+        assert info.value.key == key and "x.toml" in str(info.value)
+
+
+def test_cli_bad_search_subprocess(tmp_path: Path) -> None:
+    """unit: the real command line exits 2 with the message on stderr."""
+    path = tiny(tmp_path, extra="")
+    path.write_text(path.read_text().replace("num = 3", "num = 0"))
+    proc = cli("search", str(path), "--workers", "1", "--results", str(tmp_path / "r"))
+    assert proc.returncode == 2
+    assert "search.operating.speed.num" in proc.stderr and "= 0" in proc.stderr
+
+
+
+
+def test_search_file_can_fix_the_coupled_model(tmp_path: Path) -> None:
+    """unit: string parameters other than basis (coupling) are accepted as fixed values."""
+    text = TINY.format(name="coupled", trials=4, seed=0, batch=2).replace(
+        "n_blades = 12", 'n_blades = 12\ncoupling = "stretch"\nslenderness = 50.0')
+    search = parse_search(text, path=tmp_path / "coupled.toml")
+    assert search is not None
+    bad = text.replace('coupling = "stretch"', "coupling = 3")
+    with pytest.raises(SearchError, match="coupling"):
+        parse_search(bad, path=tmp_path / "bad.toml")
