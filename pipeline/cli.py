@@ -71,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     no_abbrev: dict[str, Any] = {"allow_abbrev": False}
 
-    solve = sub.add_parser("solve", **no_abbrev, help="solve one design (options) or many (--designs)")
+    solve = sub.add_parser("solve", **no_abbrev,
+                           help="solve one design (options) or many (--designs)")
     _add_design_options(solve)
     _add_metric_options(solve)
     solve.add_argument("--json", action="store_true", help="print one JSON object")
@@ -99,7 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     search.add_argument("--results", type=Path, default=None, help="results root directory")
     search.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    plot = sub.add_parser("plot", **no_abbrev, help="draw the figures of a study or results directory")
+    plot = sub.add_parser("plot", **no_abbrev,
+                          help="draw the figures of a study or results directory")
     plot.add_argument("target", type=Path, help="STUDY.toml or results directory")
     plot.add_argument("--results", type=Path, default=None, help="results root directory")
     return parser

@@ -15,6 +15,7 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -214,6 +215,19 @@ class TomlChecks:
         store = {"n_sets": options.n_sets, "cluster_tolerance": options.cluster_tolerance,
                  "resonance_orders": options.resonance_orders, "mode_shapes": shapes}
         return options, store
+
+
+def read_text(path: Path, error: type[StudyError], what: str) -> str:
+    """The UTF-8 text of a study or search file, or ``error`` naming the file."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise error(str(path), "<file>", NO_VALUE,
+                    f"cannot read {what} file: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(str(path), "<file>", NO_VALUE, f"not UTF-8 text: {exc}") from None
 
 
 def _problem(exc: Exception) -> str:

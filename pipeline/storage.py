@@ -71,11 +71,20 @@ COMPRESSION = "zstd"
 class Definition(Protocol):
     """What the storage needs to know about a definition it stores results of."""
 
-    name: str
-    path: Path | None
-    definition: Mapping[str, Any]
-    definition_hash: str
-    file_sha256: str
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def path(self) -> Path | None: ...
+
+    @property
+    def definition(self) -> Mapping[str, Any]: ...
+
+    @property
+    def definition_hash(self) -> str: ...
+
+    @property
+    def file_sha256(self) -> str: ...
 
     @property
     def source(self) -> str: ...
@@ -87,9 +96,14 @@ class Definition(Protocol):
 class Chunked(Definition, Protocol):
     """A definition whose designs are cut into chunks of consecutive design ids."""
 
-    n_designs: int
-    n_enumerated: int
-    chunk_size: int
+    @property
+    def n_designs(self) -> int: ...
+
+    @property
+    def n_enumerated(self) -> int: ...
+
+    @property
+    def chunk_size(self) -> int: ...
 
     @property
     def n_chunks(self) -> int: ...
@@ -324,7 +338,7 @@ class FileLock:
         self.release()
 
 
-def RunLock(directory: Path) -> FileLock:  # noqa: N802 - reads like the class it returns
+def RunLock(directory: Path) -> FileLock:
     """The lock of a study's results directory: ``_run.lock``, one driver at a time."""
     return FileLock(directory / LOCK)
 

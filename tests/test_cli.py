@@ -136,3 +136,47 @@ def test_stretch_coupling_option(tmp_path: Path) -> None:
     assert [len(a) for a in mixed["axial_frequencies"]] == [36, 0, 36]
     np.testing.assert_allclose(mixed["frequencies"][0], out["frequencies"][:18], rtol=1e-12)
     assert mixed["frequencies"][0][0] < mixed["frequencies"][1][0]  # Coriolis coupling softens
+
+
+@pytest.mark.parametrize("command", [[], ["solve"], ["run"], ["search"], ["plot"]])
+def test_every_help_works(command: list[str]) -> None:
+    """unit: ``--help`` of the program and of every sub-command prints and exits 0 (a
+    ``%`` in a help string once crashed argparse's formatter)."""
+    proc = run_cli(*command, "--help")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("usage: python -m pipeline")
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("flag", ["--thickness", "--speed-", "--n-blade", "--json-"])
+def test_abbreviated_flags_are_refused(flag: str, tmp_path: Path) -> None:
+    """unit: an abbreviation of a flag is an error, never the longer flag
+    (``--thickness 0.01`` is not ``--thickness-taper 0.01``)."""
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "solve", flag, "0.01", "--json"],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "unrecognized arguments" in proc.stderr and flag in proc.stderr
+    assert proc.stdout == "" and not any(tmp_path.iterdir())
+
+
+def test_per_mode_lists_named_as_in_parquet(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: ``solve --json`` names its per-mode lists as the Parquet columns do
+    (``harmonics``, ``sets``, ``mode_nodal_diameter``, ``mode_tip_shapes``), with the same
+    values as ``solve --designs``; the contract's short names stay as aliases."""
+    args = ["--n-blades", "12", "--n-packets", "3", "--speed", "2"]
+    assert main(["solve", *args, "--mode-shapes", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    designs = tmp_path / "d.csv"
+    designs.write_text("n_blades,n_packets,speed\n12,3,2\n")
+    assert main(["solve", "--designs", str(designs), "--output",
+                 str(tmp_path / "o.parquet")]) == 0
+    row = pd.read_parquet(tmp_path / "o.parquet").iloc[0]
+    n = len(row["frequencies"])
+    # the mode-shape path (LAPACK) and the eigenvalue path (secular) agree to rounding
+    assert np.allclose(out["frequencies"][:n], row["frequencies"], rtol=1e-10, atol=0)
+    for name in ("harmonics", "sets"):
+        assert list(out[name][:n]) == list(row[name])
+    assert out["harmonic"] == out["harmonics"] and out["set"] == out["sets"]
+    assert out["mode_nodal_diameter"] == out["nodal_diameter"]
+    assert out["mode_tip_shapes"] == out["tip_shapes"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import itertools
 import json
 import os
 import subprocess
@@ -271,7 +272,7 @@ def test_two_lockers_racing_over_a_stale_file(tmp_path: Path) -> None:
     outs = [p.communicate(timeout=60)[0].split() for p in procs]
     held = sorted((int(o[0]), int(o[1])) for o in outs if o != ["refused"])
     assert held, "nobody took the lock"
-    for (_, end), (start, _) in zip(held, held[1:]):
+    for (_, end), (start, _) in itertools.pairwise(held):
         assert start >= end
 
 

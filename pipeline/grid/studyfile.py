@@ -51,6 +51,7 @@ from pipeline.options import (
     MODEL_KEYS,
     STR_PARAMETERS,
     TomlChecks,
+    read_text,
 )
 from pipeline.storage import canonical_json, plain_list, plain_value
 
@@ -66,19 +67,6 @@ def load_study(path: str | Path) -> Study:
     """
     p = Path(path)
     return parse_study(read_text(p, StudyError, "study"), path=p, default_name=p.stem)
-
-
-def read_text(path: Path, error: type[StudyError], what: str) -> str:
-    """The UTF-8 text of a study or search file, or ``error`` naming the file."""
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise error(str(path), "<file>", NO_VALUE,
-                    f"cannot read {what} file: {exc.strerror or exc}") from None
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise error(str(path), "<file>", NO_VALUE, f"not UTF-8 text: {exc}") from None
 
 
 def parse_study(text: str, *, path: str | Path | None = None,

@@ -17,6 +17,8 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from pipeline.errors import DesignError
+
 BASES: tuple[str, ...] = ("cantilever", "enriched")
 """Known assumed-mode bases (see :mod:`pipeline.model.basis`)."""
 
@@ -69,7 +71,6 @@ FIELDS: tuple[Field, ...] = (
     Field("slenderness", "S = sqrt(A0 l²/I0)", "slenderness ratio (coupling = stretch)", 70.0,
           "float", "finite, > 0"),
 )
-from pipeline.errors import DesignError
 
 FIELD_BY_NAME: Mapping[str, Field] = {f.name: f for f in FIELDS}
 PARAMETER_NAMES: tuple[str, ...] = tuple(f.name for f in FIELDS)

@@ -46,7 +46,8 @@ def _solve_mixed(
     designs: DesignBatch, stretch: npt.NDArray[np.bool_], method: str, mode_shapes: bool,
     quadrature_order: int | None,
 ) -> Spectra:
-    """Bending-only designs here, stretch-coupled ones by :func:`pipeline.model.coupled.solve_coupled`;
+    """Bending-only designs by the bending model, stretch-coupled ones by
+    :func:`pipeline.model.coupled.solve_coupled`;
     the bending spectra merged in batch order, the axial ones kept apart."""
     if mode_shapes:
         raise DesignError("coupling", "stretch", "none when mode shapes are requested "

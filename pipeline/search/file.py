@@ -25,10 +25,9 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import NO_VALUE, DesignError, ExpressionError, SearchError
-from pipeline.grid.studyfile import read_text
 from pipeline.metrics import MetricOptions
 from pipeline.model.parameters import make_designs
-from pipeline.options import DERIVED
+from pipeline.options import DERIVED, read_text
 from pipeline.search.objectives import Expression, expression_names, parse_expression
 from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
 from pipeline.search.space import ParamSpec, SpaceParser, design_row
@@ -76,7 +75,7 @@ def load_search(path: str | Path) -> SearchStudy:
     Raises
     ------
     SearchError
-        (a :class:`pipeline.grid.study.StudyError`) for an unreadable file, a TOML syntax
+        (a :class:`pipeline.errors.StudyError`) for an unreadable file, a TOML syntax
         error or any invalid key or value, naming the file, the key and the value. Nothing
         is written.
     """
@@ -107,6 +106,17 @@ def parse_search(text: str, *, path: str | Path | None = None,
 class _Goals(SpaceParser):
     """What a search aims at: operating speeds, objectives, constraints and what a
     failed design scores."""
+
+    explicit_speed: Any = None
+    """The speed fixed under ``[parameters]``, if any (set by the document parser)."""
+
+    # -- small checks ------------------------------------------------------------
+
+    def label(self, key: str, value: object) -> str:
+        if not isinstance(value, str) or not LABEL_RE.match(value):
+            raise self.fail(key, value, "must be an identifier (letters, digits, '_'; "
+                            "not starting with a digit)")
+        return value
 
     # -- operating points ----------------------------------------------------------
 
@@ -353,14 +363,6 @@ class _Parser(_Sampling):
     :class:`SearchError`."""
 
     error = SearchError
-
-    # -- small checks ------------------------------------------------------------
-
-    def label(self, key: str, value: object) -> str:
-        if not isinstance(value, str) or not LABEL_RE.match(value):
-            raise self.fail(key, value, "must be an identifier (letters, digits, '_'; "
-                            "not starting with a digit)")
-        return value
 
     # -- document ----------------------------------------------------------------
 

@@ -102,7 +102,7 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
                                   or value < low):
             raise SearchError(search.source, key, value, f"must be an integer >= {low}")
     out = sys.stdout if out is None else out
-    directory = results_dir(search, results_root)  # type: ignore[arg-type]
+    directory = results_dir(search, results_root)
     ensure_directory(directory)
     if storage is None:  # a re-run without --storage uses the storage of the first run
         recorded = (read_json(directory / MANIFEST) or {}).get("storage")

@@ -12,7 +12,8 @@ Results directory layout (``_``-prefixed names are ignored by Parquet readers)::
         chunk-<first trial>-<id>.parquet  one file per evaluated batch
 
 Trial rows are written with :func:`pipeline.storage.write_chunk` (atomic, one file per
-batch) and read back with :func:`stored_trials`; :func:`open_manifest` writes the manifest or refuses a
+batch) and read back with :func:`stored_trials`; :func:`open_manifest` writes the
+manifest or refuses a
 directory of another definition, package version or storage
 (:func:`pipeline.storage.check_manifest`); :func:`open_storage` opens
 the optuna storage; :func:`locked` serialises drivers; :class:`Driver` and

@@ -59,7 +59,7 @@ class SearchStudy:
     path : the search file (``None`` when parsed from a string)
     definition : canonical JSON-able definition (what is hashed: everything but the trial
         budget and the batch size, which may change between runs of one search)
-    definition_hash : sha256 of :func:`pipeline.grid.study.canonical_json` of ``definition``
+    definition_hash : sha256 of :func:`pipeline.storage.canonical_json` of ``definition``
     file_sha256 : sha256 of the file's bytes (provenance only)
     fixed : values of the parameters that are not searched (``n_modes`` may be absent:
         the basis default is used)

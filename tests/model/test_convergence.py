@@ -19,7 +19,8 @@ from pipeline.model.parameters import make_designs
 from pipeline.model.solver import solve
 from tests.oracle.fem import fem_converged
 
-REFERENCE = json.loads((Path(__file__).resolve().parents[1] / "data" / "fem_reference.json").read_text())
+REFERENCE = json.loads(
+    (Path(__file__).resolve().parents[1] / "data" / "fem_reference.json").read_text())
 CASES = REFERENCE["cases"]
 
 

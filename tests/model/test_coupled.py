@@ -152,29 +152,23 @@ def test_table1_delta5_gamma50_lowest_mode_is_axial() -> None:
     assert not s.ambiguous[0]
 
 
-def test_convergence_table_gamma50(capsys: pytest.CaptureFixture[str]) -> None:
-    """property: convergence in bending modes μ and axial modes μ₁ at γ = 50, S = 70.
-    Prints the table (run with -s). Frequencies never increase when either basis grows
+def test_convergence_table_gamma50() -> None:
+    """property: convergence in bending modes μ and axial modes μ₁ at γ = 50, S = 70
+    (the table itself: ``python benchmarks/convergence_coupled.py``). Frequencies never
+    increase when either basis grows
     (nested bases, Ritz upper bounds); μ₁ = 6 → 16 changes < 1e-7 (relative); the bending
     basis converges slowly (μ = 30 → 40 still changes 3e-4 at δ = 0)."""
     mus = [5, 10, 15, 20, 25, 30, 35, 40]
     nas = [1, 2, 3, 4, 6, 8, 12, 16]
-    lines = []
     for delta in (0.0, 1.0, 5.0):
         designs = _single(50.0, delta, mus)
         table = np.array([[_lowest(s, i) for i in range(len(mus))]
                           for s in (solve_coupled(designs, S_TABLE1, n_axial=na)
                                     for na in nas)])
-        lines.append(f"δ = {delta:g}, γ = 50, S = 70: first frequency; rows μ₁, columns μ")
-        lines.append("μ₁\\μ " + " ".join(f"{m:>10d}" for m in mus))
-        lines += [f"{na:4d} " + " ".join(f"{v:10.6f}" for v in row)
-                  for na, row in zip(nas, table, strict=True)]
         assert np.all(np.diff(table, axis=0) <= 1e-9 * table[1:])
         assert np.all(np.diff(table, axis=1) <= 1e-9 * table[:, 1:])
         i6 = nas.index(DEFAULT_N_AXIAL)
         assert np.all(np.abs(table[i6] - table[-1]) < 1e-7 * table[-1])
-    with capsys.disabled():
-        print("\n" + "\n".join(lines))
 
 
 def test_convergence_in_axial_modes_multi_packet() -> None:
