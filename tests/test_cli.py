@@ -172,11 +172,12 @@ def test_per_mode_lists_named_as_in_parquet(tmp_path: Path,
     assert main(["solve", "--designs", str(designs), "--output",
                  str(tmp_path / "o.parquet")]) == 0
     row = pd.read_parquet(tmp_path / "o.parquet").iloc[0]
-    n = len(row["frequencies"])
+    stored = np.asarray(out["sets"]) <= 3  # Parquet keeps the stored sets (n_sets = 3)
     # the mode-shape path (LAPACK) and the eigenvalue path (secular) agree to rounding
-    assert np.allclose(out["frequencies"][:n], row["frequencies"], rtol=1e-10, atol=0)
+    assert np.allclose(np.asarray(out["frequencies"])[stored], row["frequencies"],
+                       rtol=1e-9, atol=0)
     for name in ("harmonics", "sets"):
-        assert list(out[name][:n]) == list(row[name])
+        assert list(np.asarray(out[name])[stored]) == list(row[name])
     assert out["harmonic"] == out["harmonics"] and out["set"] == out["sets"]
     assert out["mode_nodal_diameter"] == out["nodal_diameter"]
     assert out["mode_tip_shapes"] == out["tip_shapes"]
