@@ -13,6 +13,7 @@ from __future__ import annotations
 import difflib
 import math
 import re
+import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -228,6 +229,17 @@ def read_text(path: Path, error: type[StudyError], what: str) -> str:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise error(str(path), "<file>", NO_VALUE, f"not UTF-8 text: {exc}") from None
+
+
+def parse_toml(text: str, path: str | Path | None, error: type[StudyError]
+               ) -> tuple[dict[str, Any], str]:
+    """The TOML document in ``text`` and the name messages use for it (``path`` or
+    ``"<string>"``); a syntax error is an ``error`` at key ``<toml>``."""
+    source = str(path) if path is not None else "<string>"
+    try:
+        return tomllib.loads(text), source
+    except tomllib.TOMLDecodeError as exc:
+        raise error(source, "<toml>", NO_VALUE, f"TOML syntax error: {exc}") from None
 
 
 def _problem(exc: Exception) -> str:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -51,6 +50,7 @@ from pipeline.options import (
     MODEL_KEYS,
     STR_PARAMETERS,
     TomlChecks,
+    parse_toml,
     read_text,
 )
 from pipeline.storage import canonical_json, plain_list, plain_value
@@ -72,11 +72,7 @@ def load_study(path: str | Path) -> Study:
 def parse_study(text: str, *, path: str | Path | None = None,
                 default_name: str | None = None) -> Study:
     """Validate a study given as TOML text (``path`` is only used in messages)."""
-    source = str(path) if path is not None else "<string>"
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(source, "<toml>", NO_VALUE, f"TOML syntax error: {exc}") from None
+    doc, source = parse_toml(text, path, StudyError)
     if default_name is None and path is not None:
         default_name = Path(path).stem
     parser = _Parser(source)

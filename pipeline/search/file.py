@@ -27,7 +27,7 @@ import numpy as np
 from pipeline.errors import NO_VALUE, DesignError, ExpressionError, SearchError
 from pipeline.metrics import MetricOptions
 from pipeline.model.parameters import make_designs
-from pipeline.options import DERIVED, read_text
+from pipeline.options import DERIVED, parse_toml, read_text
 from pipeline.search.objectives import Expression, expression_names, parse_expression
 from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
 from pipeline.search.space import ParamSpec, SpaceParser, design_row
@@ -92,11 +92,7 @@ def parse_search(text: str, *, path: str | Path | None = None,
     SearchError
         See :func:`load_search`.
     """
-    source = str(path) if path is not None else "<string>"
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SearchError(source, "<toml>", NO_VALUE, f"TOML syntax error: {exc}") from None
+    doc, source = parse_toml(text, path, SearchError)
     if default_name is None and path is not None:
         default_name = Path(path).stem
     return _Parser(source).search(doc, text.encode("utf-8"),
