@@ -11,6 +11,7 @@ nothing; a cluster that cannot run exits with status 1. Flags are never abbrevia
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -176,14 +177,19 @@ def _solve_one(args: argparse.Namespace) -> int:
 
 def _parse_scalar(name: str, text: str) -> Any:
     """Command-line text to a number where the field is numeric (validation comes later)."""
-    kind = next(f.kind for f in FIELDS if f.name == name)
-    if kind == "str":
+    field = next(f for f in FIELDS if f.name == name)
+    if field.kind == "str":
         return text
+    if field.kind == "int":
+        with contextlib.suppress(ValueError):
+            return int(text)  # exact, whatever its size: range checks name it as given
     try:
         number = float(text)
     except ValueError:
-        raise DesignError(name, text, next(f.allowed for f in FIELDS if f.name == name)) from None
-    if kind == "int" and number.is_integer():
+        raise DesignError(name, text, field.allowed) from None
+    if field.kind == "int":
+        if not (number.is_integer() and abs(number) <= 2**31 - 1):
+            raise DesignError(name, text, field.allowed)
         return int(number)
     return number
 

@@ -34,6 +34,26 @@ for ``enriched`` the count converged to 1e-4 for the lowest three sets (README).
 
 MAX_N_MODES = 40
 
+MAX_N_BLADES = 10_000
+"""Largest ring: beyond it the cyclic blocks stay small but labels, shapes and the dense
+reference grow past any useful size. Memory is also estimated before a solve."""
+
+DOMAIN: Mapping[str, tuple[float, float]] = {
+    "speed": (0.0, 1e3), "hub_radius": (0.0, 1e3),
+    "thickness_taper": (0.0, 0.95), "width_taper": (0.0, 0.95),
+    "disc_stiffness": (0.0, 1e10), "shroud_stiffness": (0.0, 1e10),
+    "disc_position": (1e-3, 1.0), "shroud_position": (1e-3, 1.0),
+    "slenderness": (1.0, 1e6),
+}
+"""The model's numerical domain, [low, high] per float parameter (README, "Parameters").
+
+Inside it every design solves in double precision: at γ = 1000, springs of 1e10,
+tapers of 0.95 and positions of 1e-3 the blade Gram matrices stay positive definite and
+the lowest frequencies keep at least five correct digits (rounding u·‖K‖ on ω²). Outside
+it (speeds or stiffnesses near the float limit, positions of 1e-308, tapers that make
+the tip section vanish) the matrices lose definiteness or every digit, so such values
+are refused before any work."""
+
 
 @dataclass(frozen=True)
 class Field:
@@ -48,28 +68,31 @@ class Field:
 
 
 FIELDS: tuple[Field, ...] = (
-    Field("n_blades", "n", "total number of blades", 48, "int", "integer >= 1"),
+    Field("n_blades", "n", "total number of blades", 48, "int",
+          f"integer, 1 <= n <= {MAX_N_BLADES}"),
     Field("n_packets", "n_p", "number of packets (n_blades % n_packets == 0)", 8, "int",
           "integer >= 1 dividing n_blades"),
-    Field("speed", "γ = ΩT", "dimensionless angular speed", 5.0, "float", "finite, >= 0"),
+    Field("speed", "γ = ΩT", "dimensionless angular speed", 5.0, "float", "0 <= γ <= 1000"),
     Field("hub_radius", "δ = r/l", "disc radius over blade length", 0.0, "float",
-          "finite, >= 0"),
-    Field("thickness_taper", "α", "tip thickness is (1-α) h0", 0.0, "float", "0 <= α < 1"),
-    Field("width_taper", "β", "tip width is (1-β) b0", 0.0, "float", "0 <= β < 1"),
+          "0 <= δ <= 1000"),
+    Field("thickness_taper", "α", "tip thickness is (1-α) h0", 0.0, "float",
+          "0 <= α <= 0.95"),
+    Field("width_taper", "β", "tip width is (1-β) b0", 0.0, "float", "0 <= β <= 0.95"),
     Field("disc_stiffness", "β_D = k_D l³/(E I0)", "disc spring stiffness", 2e6, "float",
-          "finite, >= 0"),
+          "0 <= β_D <= 1e10"),
     Field("shroud_stiffness", "β_S = k_S l³/(E I0)", "shroud spring stiffness", 10.0, "float",
-          "finite, >= 0"),
-    Field("disc_position", "ξ_D = a_D/l", "disc spring position", 0.1, "float", "0 < ξ_D <= 1"),
+          "0 <= β_S <= 1e10"),
+    Field("disc_position", "ξ_D = a_D/l", "disc spring position", 0.1, "float",
+          "0.001 <= ξ_D <= 1"),
     Field("shroud_position", "ξ_S = a_S/l", "shroud spring position", 1.0, "float",
-          "0 < ξ_S <= 1"),
+          "0.001 <= ξ_S <= 1"),
     Field("n_modes", "μ", "assumed functions per blade (default depends on basis)", None,
           "int", f"integer, 1 <= μ <= {MAX_N_MODES} (>= 3 for enriched)"),
     Field("basis", "", "assumed-mode basis", DEFAULT_BASIS, "str", " | ".join(BASES)),
     Field("coupling", "", "blade model: bending only or stretch-bending (eq. 8)", "none",
           "str", " | ".join(COUPLINGS)),
     Field("slenderness", "S = sqrt(A0 l²/I0)", "slenderness ratio (coupling = stretch)", 70.0,
-          "float", "finite, > 0"),
+          "float", "1 <= S <= 1e6"),
 )
 
 FIELD_BY_NAME: Mapping[str, Field] = {f.name: f for f in FIELDS}
@@ -135,10 +158,25 @@ def default_n_modes(basis: str) -> int:
     return DEFAULT_N_MODES[basis]
 
 
+INT_LIMIT = 2**31 - 1
+"""Integer inputs beyond this are refused as given (no int64 wrap-around)."""
+
+
 def _as_int(name: str, values: npt.ArrayLike) -> npt.NDArray[np.int64]:
     arr = np.atleast_1d(np.asarray(values))
     if arr.dtype.kind in "iu":
+        # unsigned maxima and anything past int32 are far outside every integer field:
+        # refuse them as given instead of wrapping to negative numbers
+        big = (arr > INT_LIMIT) | (arr < -INT_LIMIT)
+        if big.any():
+            bad = int(np.flatnonzero(big)[0])
+            raise DesignError(name, arr.flat[bad].item(), FIELD_BY_NAME[name].allowed, bad)
         return arr.astype(np.int64)
+    if arr.dtype == object and any(isinstance(v, int) and not isinstance(v, bool)
+                                   and abs(v) > INT_LIMIT for v in arr.flat):
+        bad = next(i for i, v in enumerate(arr.flat) if isinstance(v, int)
+                   and not isinstance(v, bool) and abs(v) > INT_LIMIT)
+        raise DesignError(name, arr.flat[bad], FIELD_BY_NAME[name].allowed, bad)
     if arr.dtype.kind == "b":
         raise DesignError(name, arr.flat[0], FIELD_BY_NAME[name].allowed, 0)
     try:
@@ -146,7 +184,8 @@ def _as_int(name: str, values: npt.ArrayLike) -> npt.NDArray[np.int64]:
     except (TypeError, ValueError):
         bad = _first_unconvertible(arr, float)
         raise DesignError(name, arr.flat[bad], FIELD_BY_NAME[name].allowed, bad) from None
-    bad_mask = ~np.isfinite(as_float) | (as_float != np.round(as_float))
+    bad_mask = ~np.isfinite(as_float) | (as_float != np.round(as_float)) \
+        | (np.abs(as_float) > INT_LIMIT)
     if bad_mask.any():
         bad = int(np.flatnonzero(bad_mask)[0])
         raise DesignError(name, arr.flat[bad], FIELD_BY_NAME[name].allowed, bad)
@@ -234,7 +273,8 @@ def make_designs(**columns: Any) -> DesignBatch:
     _check("n_modes", n_modes, (basis != "enriched") | (n_modes >= 3), allowed)
 
     ints = {k: _as_int(k, full(k)) for k in ("n_blades", "n_packets")}
-    _check("n_blades", ints["n_blades"], ints["n_blades"] >= 1,
+    _check("n_blades", ints["n_blades"],
+           (ints["n_blades"] >= 1) & (ints["n_blades"] <= MAX_N_BLADES),
            FIELD_BY_NAME["n_blades"].allowed)
     _check("n_packets", ints["n_packets"], ints["n_packets"] >= 1,
            FIELD_BY_NAME["n_packets"].allowed)
@@ -247,16 +287,8 @@ def make_designs(**columns: Any) -> DesignBatch:
     floats = {f.name: _as_float(f.name, full(f.name)) for f in FIELDS if f.kind == "float"}
     for name, arr in floats.items():
         f = FIELD_BY_NAME[name]
-        finite = np.isfinite(arr)
-        if name in ("thickness_taper", "width_taper"):
-            ok = finite & (arr >= 0.0) & (arr < 1.0)
-        elif name in ("disc_position", "shroud_position"):
-            ok = finite & (arr > 0.0) & (arr <= 1.0)
-        elif name == "slenderness":
-            ok = finite & (arr > 0.0)
-        else:
-            ok = finite & (arr >= 0.0)
-        _check(name, arr, ok, f.allowed)
+        low, high = DOMAIN[name]
+        _check(name, arr, np.isfinite(arr) & (arr >= low) & (arr <= high), f.allowed)
 
     return DesignBatch(
         n_blades=nb, n_packets=npk, n_modes=n_modes, basis=basis,
