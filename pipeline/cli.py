@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import csv
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -62,6 +64,17 @@ def _add_metric_options(parser: argparse.ArgumentParser) -> None:
                        help="eigensolver path (dense: assembled reference, slow)")
 
 
+def _positive_int(text: str) -> int:
+    """An integer >= 1 (``--workers 0`` never silently means "all cores")."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, not {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, not {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree of all sub-commands."""
     parser = argparse.ArgumentParser(
@@ -86,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("study", type=Path)
     run.add_argument("--scheduler", default=None,
                      help="address of an existing Dask scheduler (or DASK_SCHEDULER_ADDRESS)")
-    run.add_argument("--workers", type=int, default=None,
+    run.add_argument("--workers", type=_positive_int, default=None,
                      help="worker processes of the local cluster (default: all cores)")
     run.add_argument("--results", type=Path, default=None,
                      help="results root directory (default ./results)")
@@ -97,7 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     search.add_argument("--trials", type=int, default=None, help="trial budget (total)")
     search.add_argument("--storage", default=None, help="optuna storage URL")
     search.add_argument("--scheduler", default=None, help="address of a Dask scheduler")
-    search.add_argument("--workers", type=int, default=None, help="parallel batch workers")
+    search.add_argument("--workers", type=_positive_int, default=None,
+                        help="parallel batch workers")
     search.add_argument("--results", type=Path, default=None, help="results root directory")
     search.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -216,19 +230,75 @@ def _short(v: Any) -> str:
     return str(v)
 
 
+MAX_TABLE_BYTES = 2 * 1024**3
+"""Largest design table read (2 GiB); a CSV field may hold at most csv.field_size_limit()."""
+
+
 def read_designs(path: Path) -> pd.DataFrame:
-    """A design table from CSV or Parquet (by extension)."""
+    """A design table from CSV or Parquet (by extension), every row complete.
+
+    Raises
+    ------
+    UsageError
+        Missing, unreadable or oversized file, unknown type, a CSV row with more or fewer
+        cells than the header (naming the line), an over-long field.
+    """
     if not path.is_file():
         raise UsageError(f"--designs: no such file: {path}")
     suffix = path.suffix.lower()
+    if suffix not in (".csv", ".parquet", ".pq"):
+        raise UsageError(f"--designs: unknown file type {suffix!r} of {path} (use .csv or "
+                         ".parquet)")
+    if path.stat().st_size > MAX_TABLE_BYTES:
+        raise UsageError(f"--designs: {path} is {path.stat().st_size / 1024**3:.1f} GiB, more "
+                         f"than the {MAX_TABLE_BYTES / 1024**3:.0f} GiB a design table may be")
     try:
         if suffix == ".csv":
+            _check_csv_rows(path)
             return pd.read_csv(path)
-        if suffix in (".parquet", ".pq"):
-            return pd.read_parquet(path)
+        return pd.read_parquet(path)
+    except UsageError:
+        raise
     except Exception as exc:  # any reader failure is bad input
         raise UsageError(f"--designs: cannot read {path}: {exc}") from None
-    raise UsageError(f"--designs: unknown file type {suffix!r} of {path} (use .csv or .parquet)")
+
+
+def _check_csv_rows(path: Path) -> None:
+    """Every CSV row has as many cells as the header (pandas would shift or pad)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader, None)
+            if header is None:
+                raise UsageError(f"--designs: {path} is empty (no header row)")
+            for row in reader:
+                if row and len(row) != len(header):
+                    raise UsageError(
+                        f"--designs: {path} line {reader.line_num}: {len(row)} cells, but the "
+                        f"header has {len(header)} ({', '.join(header)})")
+        except csv.Error as exc:
+            raise UsageError(f"--designs: {path} line {reader.line_num}: {exc}") from None
+
+
+def check_output(target: Path | None, *, inputs: Sequence[Path] = ()) -> Path:
+    """Refuse an output file before any work: empty name, one of the inputs, an existing
+    directory or device (never replaced), or a directory that cannot be written."""
+    if target is None or str(target) in ("", "."):
+        raise UsageError(f"--output: a file name is needed, not {str(target or '')!r}")
+    for source in inputs:
+        with contextlib.suppress(OSError):
+            if target.exists() and os.path.samefile(target, source):
+                raise UsageError(f"--output {target} is the input file; choose another name")
+    if target.exists() and not target.is_file():
+        raise UsageError(f"--output {target} exists and is not a regular file (a directory "
+                         "or a device); it is never replaced")
+    parent = target.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"--output {target}: cannot write in {parent} (not a writable "
+                         "directory)")
+    return target
 
 
 def _solve_many(args: argparse.Namespace) -> int:
@@ -238,6 +308,7 @@ def _solve_many(args: argparse.Namespace) -> int:
         raise UsageError("--designs needs --output OUT.parquet")
     if _design_columns(args):
         raise UsageError("--designs takes the designs from the file; drop the design options")
+    check_output(args.output, inputs=[args.designs])
     frame = read_designs(args.designs)
     options = _metric_options(args)
     result = evaluate_frame(frame.reset_index(drop=True), options, method=args.method)
@@ -328,6 +399,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RunError as exc:  # the cluster, not the input: no traceback, status 1
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    except BrokenPipeError:  # `... | head`: the reader left; say nothing more
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         print("interrupted: rerun the same command to resume", file=sys.stderr)
         return 130

@@ -6,10 +6,13 @@ Dask worker and a batch of optuna trials all call :func:`evaluate_frame`.
 
 from __future__ import annotations
 
+import difflib
+
 import numpy as np
 import pandas as pd
 
-from pipeline.metrics import MetricOptions, design_metrics
+from pipeline.errors import DesignError
+from pipeline.metrics import MetricOptions, design_metrics, metric_columns
 from pipeline.model.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
 from pipeline.model.solver import solve
 from pipeline.model.spectra import Spectra
@@ -45,6 +48,7 @@ def evaluate_frame(
         On the first invalid field, before any work is done.
     """
     options = options or MetricOptions()
+    check_input_columns(frame, options)
     designs = designs_from_frame(frame)
     spectra = solve(designs, method=method, mode_shapes=mode_shapes,
                     quadrature_order=quadrature_order)
@@ -62,6 +66,38 @@ def evaluate_frame(
         metrics["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)
         metrics["mode_tip_shapes"] = pd.Series(tips, index=frame.index, dtype=object)
     return pd.concat([extra, params, metrics], axis=1)
+
+
+RESULT_ONLY = ("frequencies", "harmonics", "sets", "axial_frequencies", "mode_nodal_diameter",
+               "mode_tip_shapes")
+"""Result columns that are not metrics of :func:`pipeline.metrics.metric_columns`."""
+
+
+def check_input_columns(frame: pd.DataFrame, options: MetricOptions) -> None:
+    """Refuse input columns that would be mistaken: a result's name (``stable``,
+    ``frequencies``, ``set1_min``: the output would hold two columns of that name) or a
+    near-miss of a parameter name (``shroud_stifness``: a typo would silently mean the
+    default). Other columns (ids, labels) are passed through.
+
+    Raises
+    ------
+    DesignError
+        Naming the column.
+    """
+    outputs = set(metric_columns(max(options.n_sets, 1))) | set(RESULT_ONLY)
+    known = [*PARAMETER_NAMES, "blades_per_packet"]
+    for column in frame.columns:
+        name = str(column)
+        if name in known:
+            continue
+        if name in outputs or (name.startswith("set") and name[3:4].isdigit()):
+            raise DesignError(name, "<column>", "an input column, not a result column "
+                              "(rename or drop it)")
+        close = difflib.get_close_matches(name, known, n=1, cutoff=0.8)
+        if close:
+            raise DesignError(name, "<column>", f"a known parameter column (did you mean "
+                              f"{close[0]!r}?); other columns are passed through, so a "
+                              "misspelt parameter would silently take its default")
 
 
 def stored_mode_shapes(

@@ -85,7 +85,7 @@ class TomlChecks:
         return float(value)
 
     def name(self, value: object) -> str:
-        if not isinstance(value, str) or not NAME_RE.match(value):
+        if not isinstance(value, str) or not NAME_RE.fullmatch(value):
             raise self.fail("name", value, "must be 1-128 characters of letters, digits, "
                             "'.', '_' or '-', starting with a letter or digit")
         return value

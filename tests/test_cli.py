@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -181,3 +182,68 @@ def test_per_mode_lists_named_as_in_parquet(tmp_path: Path,
     assert out["harmonic"] == out["harmonics"] and out["set"] == out["sets"]
     assert out["mode_nodal_diameter"] == out["nodal_diameter"]
     assert out["mode_tip_shapes"] == out["tip_shapes"]
+
+
+BAD_TABLES = [
+    ("n_blades,n_packets,speed\n12,3,2\n12,3\n", "line 3: 2 cells"),
+    ("n_blades,n_packets,speed\n12,3,2,5\n", "line 2: 4 cells"),
+    ("n_blades,shroud_stifness\n12,3\n", "did you mean 'shroud_stiffness'"),
+    ("n_blades,stable\n12,1\n", "invalid stable="),
+    ("n_blades,frequencies\n12,1\n", "invalid frequencies="),
+    ("n_blades,set1_min\n12,1\n", "invalid set1_min="),
+    ("n_blades,speed\n" + "1" * 300_000 + "\n", "field larger than field limit"),
+    ("", "empty"),
+]
+
+
+@pytest.mark.parametrize(("text", "message"), BAD_TABLES)
+def test_bad_design_tables_are_refused(text: str, message: str, tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: ragged rows, result-named or misspelt columns, over-long fields and empty
+    files are refused naming the line or column: exit 2, nothing written."""
+    table = tmp_path / "d.csv"
+    table.write_text(text)
+    out = tmp_path / "o.parquet"
+    assert main(["solve", "--designs", str(table), "--output", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["d.csv"]
+
+
+def test_output_targets_checked_before_work(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: --output equal to the input, a device, a directory, or a read-only directory
+    is refused before the solve (exit 2) and never replaced."""
+    table = tmp_path / "d.csv"
+    table.write_text("n_blades,n_packets\n12,3\n")
+    locked = tmp_path / "ro"
+    locked.mkdir()
+    locked.chmod(0o500)
+    cases = [(table, "is the input file"), (Path("/dev/null"), "not a regular file"),
+             (tmp_path, "not a regular file")]
+    if os.geteuid() != 0:  # root writes anywhere
+        cases.append((locked / "o.parquet", "cannot write"))
+    for target, message in cases:
+        assert main(["solve", "--designs", str(table), "--output", str(target)]) == 2
+        assert message in capsys.readouterr().err
+    assert table.read_text() == "n_blades,n_packets\n12,3\n"
+    assert Path("/dev/null").is_char_device()
+
+
+def test_closed_stdout_pipe_exits_quietly() -> None:
+    """unit: ``solve --json | head -c 10`` ends without a traceback (status 141, SIGPIPE's)."""
+    proc = subprocess.run(f"{sys.executable} -m pipeline solve --n-blades 480 --n-packets 8 "
+                          "--json | head -c 10; exit ${PIPESTATUS[0]}", shell=True,
+                          executable="/bin/bash", capture_output=True, text=True, timeout=120)
+    assert proc.stdout == '{"paramete'
+    assert proc.returncode == 141 and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "x"])
+def test_workers_must_be_positive(value: str, tmp_path: Path) -> None:
+    """unit: ``--workers 0`` never silently means all cores; refused before any write."""
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "run",
+                           str(Path(__file__).resolve().parents[1] / "studies" / "table2.toml"),
+                           "--workers", value, "--results", str(tmp_path / "r")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--workers" in proc.stderr
+    assert not (tmp_path / "r").exists()

@@ -133,6 +133,7 @@ class _Axes(TomlChecks):
             if len(set(lengths.values())) != 1:
                 raise self.fail(key, lengths, "zipped columns must all have the same length")
             length = next(iter(lengths.values()))
+            self.check_zip_rows(key, cols, length)
             blocks.append(Block("zip", key, tuple(cols), length, cols))
             canon.append({"zip": dict(sorted(ccols.items()))})
         for pname, value in params.items():
@@ -151,6 +152,19 @@ class _Axes(TomlChecks):
         if DERIVED in seen and "n_blades" in seen:
             raise self.fail(seen[DERIVED], NO_VALUE, "give either n_blades or "
                             f"blades_per_packet, not both (n_blades is at {seen['n_blades']})")
+
+    def check_zip_rows(self, key: str, cols: Mapping[str, np.ndarray], length: int) -> None:
+        """A zipped group may not list the same combination twice (the same design would
+        be stored under two ids)."""
+        seen: dict[tuple[Any, ...], int] = {}
+        names = list(cols)
+        for row in range(length):
+            combo = tuple(plain_value(cols[n][row]) for n in names)
+            if combo in seen:
+                raise self.fail(key, dict(zip(names, combo, strict=True)),
+                                f"rows {seen[combo]} and {row} of the zipped group are the "
+                                "same design: each design would appear twice")
+            seen[combo] = row
 
     def axis(self, key: str, pname: str, value: list[Any] | dict[str, Any], *,
              unique: bool = True) -> tuple[np.ndarray, dict[str, Any]]:

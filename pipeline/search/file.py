@@ -109,7 +109,7 @@ class _Goals(SpaceParser):
     # -- small checks ------------------------------------------------------------
 
     def label(self, key: str, value: object) -> str:
-        if not isinstance(value, str) or not LABEL_RE.match(value):
+        if not isinstance(value, str) or not LABEL_RE.fullmatch(value):
             raise self.fail(key, value, "must be an identifier (letters, digits, '_'; "
                             "not starting with a digit)")
         return value

@@ -282,3 +282,20 @@ def test_search_table_is_kept_not_parsed(tmp_path: Path) -> None:
     assert "search" not in study.definition
     plain = load_study(write(tmp_path, "[parameters]\nspeed = [1.0, 2.0]\n", "plain.toml"))
     assert plain.kind == "grid" and plain.definition_hash != "" and plain.search is None
+
+
+def test_zip_group_may_not_repeat_a_design(tmp_path: Path) -> None:
+    """unit: a [[zip]] group listing the same combination twice is refused (the design
+    would be stored under two ids)."""
+    text = ("name = \"z\"\n[parameters]\nspeed = [1.0, 2.0]\n[[zip]]\n"
+            "thickness_taper = [0.1, 0.2, 0.1]\nwidth_taper = [0.0, 0.3, 0.0]\n")
+    with pytest.raises(StudyError, match=r"zip\[0\].*rows 0 and 2 .*same design"):
+        parse_study(text)
+
+
+@pytest.mark.parametrize("name", ["study\n", "a/b", "", " x", "x" * 129])
+def test_bad_names_are_refused(name: str) -> None:
+    """unit: a study name with a trailing newline (or any character that is not a
+    letter, digit, '.', '_' or '-') never becomes a directory name."""
+    with pytest.raises(StudyError, match="name"):
+        parse_study(f"name = {name!r}\n".replace("'", '"').replace("\n\"", '\\n"'))
