@@ -15,11 +15,12 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import warnings
 from collections.abc import Iterator, Mapping
 from typing import Any
 
-from pipeline.errors import RunError
+from pipeline.errors import RunError, UsageError
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 BLAS_ENV: Mapping[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
@@ -45,6 +46,19 @@ def _pinned_blas() -> Iterator[None]:
                 os.environ[k] = v
 
 
+ADDRESS_RE = re.compile(r"^(?:(?:tcp|tls|ucx|ws|wss)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)"
+                        r":(\d{1,5})$")
+
+
+def check_address(address: str, source: str) -> None:
+    """Refuse a scheduler address that is not ``[PROTOCOL://]HOST:PORT`` before dialling it
+    (distributed would try to resolve ``garbage`` for 40 s)."""
+    m = ADDRESS_RE.match(address)
+    if m is None or not 1 <= int(m.group(1)) <= 65535:
+        raise UsageError(f"{source}={address!r} is not a Dask scheduler address: give "
+                         "tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786)")
+
+
 @contextlib.contextmanager
 def connect(scheduler: str | None, workers: int | None, processes: bool = True,
             timeout: float = 20.0) -> Iterator[tuple[Any, str]]:
@@ -58,9 +72,10 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
 
     address = scheduler or os.environ.get(SCHEDULER_ENV) or None
     if address:
+        check_address(address, "--scheduler" if scheduler else SCHEDULER_ENV)
         try:
             client = Client(address, timeout=timeout, set_as_default=False)
-        except (OSError, TimeoutError) as exc:
+        except Exception as exc:  # OSError, TimeoutError, CommClosedError, ...
             raise RunError(f"cannot connect to the Dask scheduler at {address}: {exc}") from None
         try:
             if workers:

@@ -479,6 +479,10 @@ def ensure_directory(directory: Path) -> None:
     except OSError as exc:
         raise _storage_error(f"cannot create results directory {directory}", exc) from None
     if not os.access(directory, os.W_OK | os.X_OK):
+        with contextlib.suppress(OSError):
+            if os.statvfs(directory).f_flag & os.ST_RDONLY:
+                raise StorageError(f"results directory {directory} is on a read-only file "
+                                   "system; choose another results root")
         raise StorageError(f"results directory {directory} is not writable (permission "
                            f"denied); choose another results root or fix its permissions")
 

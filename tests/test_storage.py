@@ -359,3 +359,27 @@ def test_mode_shapes_are_stored_aligned(tmp_path: Path) -> None:
         shapes = np.stack(list(row["mode_tip_shapes"]))
         assert shapes.shape == (n_modes, row["n_blades"])
         assert np.allclose(np.abs(shapes).max(axis=1), 1.0, atol=1e-5)
+
+
+def test_full_disk_while_taking_the_lock(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: the disk is full when the lock records its holder: a StorageError that says
+    so, and no lock file is left behind."""
+    def full(*args: object) -> int:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(storage.os, "pwrite", full)
+    with pytest.raises(StorageError, match="ENOSPC"):
+        storage.RunLock(tmp_path).acquire()
+    assert not (tmp_path / storage.LOCK).exists()
+
+
+def test_empty_manifest_is_not_another_definition(tmp_path: Path) -> None:
+    """unit: ``_study.json = {}`` is reported as a damaged or foreign manifest, not as
+    "a different definition of study None"."""
+    study = make_study(tmp_path)
+    directory = storage.results_dir(study, tmp_path / "results")
+    directory.mkdir(parents=True)
+    (directory / storage.MANIFEST).write_text("{}")
+    with pytest.raises(StorageError, match="without a definition hash") as info:
+        run(study, tmp_path / "results")
+    assert "None" not in str(info.value)

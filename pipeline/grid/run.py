@@ -243,32 +243,35 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     """
     t_start = time.perf_counter()
     directory = storage.results_dir(study, results_root)
-    lock = storage.RunLock(directory)
-    storage.ensure_directory(directory)
-    with lock:
-        state = storage.open_results(study, directory)
-        missing = _missing_chunks(study, state.done)
-        first = next(missing, None)
-        if first is None:
-            storage.mark_complete(directory, state.rows)
-            return _summary(study, state, _Totals(), t_start, 0.0, 0.0,
-                            "none (nothing to do)", 0)
-        reference = probe_schema(study)
-        t_connect = time.perf_counter()
-        with connect(scheduler, workers, processes, connect_timeout) as (client, where):
+    # everything that can be refused is checked before the first byte is written: the
+    # probe solves a few designs of the study, the connection reaches the cluster
+    reference = probe_schema(study)
+    t_connect = time.perf_counter()
+    with connect(scheduler, workers, processes, connect_timeout) as (client, where):
+        startup = time.perf_counter() - t_connect
+        storage.ensure_directory(directory)
+        with storage.RunLock(directory):
+            state = storage.open_results(study, directory)
+            missing = _missing_chunks(study, state.done)
+            first = next(missing, None)
+            if first is None:
+                storage.mark_complete(directory, state.rows)
+                return _summary(study, state, _Totals(), t_start, startup, 0.0,
+                                "none (nothing to do)", 0)
+            t_warm = time.perf_counter()
             warm_up(client)
             threads = max(1, sum(client.nthreads().values()))
-            startup = time.perf_counter() - t_connect
+            startup += time.perf_counter() - t_warm
             limit = max_in_flight or 2 * threads
             t_compute = time.perf_counter()
-            totals = _drive(client, study, directory, reference,
-                                        _chain(first, missing), limit, max_attempts,
-                                        progress, state.rows)
+            totals = _drive(client, study, directory, reference, _chain(first, missing),
+                            limit, max_attempts, progress, state.rows)
             compute = time.perf_counter() - t_compute
-        storage.remove_temporaries(directory)  # left by a worker killed mid-write
-        summary = _summary(study, state, totals, t_start, startup, compute, where, threads)
-        if summary.complete:
-            storage.mark_complete(directory, summary.rows_total)
+            storage.remove_temporaries(directory)  # left by a worker killed mid-write
+            summary = _summary(study, state, totals, t_start, startup, compute, where,
+                               threads)
+            if summary.complete:
+                storage.mark_complete(directory, summary.rows_total)
     return summary
 
 

@@ -1,0 +1,44 @@
+"""The Dask connection (:mod:`pipeline.cluster`): addresses checked before dialling."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pipeline.cluster import check_address
+from pipeline.errors import UsageError
+
+STUDY = Path(__file__).resolve().parents[1] / "studies" / "table2.toml"
+
+
+@pytest.mark.parametrize("address", ["tcp://10.0.0.5:8786", "127.0.0.1:8786",
+                                     "tls://sched.example.org:443", "tcp://[::1]:8786"])
+def test_well_formed_addresses_pass(address: str) -> None:
+    check_address(address, "--scheduler")
+
+
+@pytest.mark.parametrize("address", ["garbage", "tcp://host", "tcp://host:99999",
+                                     "http://host:80/x", "tcp://a b:1", "", ":8786"])
+def test_garbage_addresses_are_refused(address: str) -> None:
+    """unit: not [PROTOCOL://]HOST:PORT is refused naming where it came from."""
+    with pytest.raises(UsageError, match="--scheduler"):
+        check_address(address, "--scheduler")
+
+
+def test_garbage_environment_address_exits_2_at_once(tmp_path: Path) -> None:
+    """unit: ``DASK_SCHEDULER_ADDRESS=garbage`` is refused (exit 2, named) without the
+    40 s wait of resolving it, and nothing is written."""
+    start = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "run", str(STUDY), "--results",
+                           str(tmp_path / "r"), "--no-progress"], capture_output=True,
+                          text=True, timeout=120,
+                          env={**os.environ, "DASK_SCHEDULER_ADDRESS": "garbage"})
+    assert proc.returncode == 2
+    assert "DASK_SCHEDULER_ADDRESS='garbage'" in proc.stderr and "Traceback" not in proc.stderr
+    assert time.monotonic() - start < 30
+    assert not (tmp_path / "r").exists()
