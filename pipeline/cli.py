@@ -1,4 +1,4 @@
-"""Command line: ``python -m pipeline solve|run|search|plot``, on top of everything.
+"""Command line: ``python -m pipeline solve|run|search|plot|verify``, on top of everything.
 
 The module only calls downward (model, evaluation, storage, grid, search, plots) and
 imports the heavy parts inside the sub-command that needs them, so ``--help`` is fast.
@@ -114,6 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="parallel batch workers")
     search.add_argument("--results", type=Path, default=None, help="results root directory")
     search.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    verify = sub.add_parser("verify", **no_abbrev,
+                            help="check every result chunk against its checksum")
+    verify.add_argument("target", type=Path, help="STUDY.toml or results directory")
+    verify.add_argument("--results", type=Path, default=None, help="results root directory")
 
     plot = sub.add_parser("plot", **no_abbrev,
                           help="draw the figures of a study or results directory")
@@ -363,6 +368,31 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _verify(args: argparse.Namespace) -> int:
+    """``python -m pipeline verify STUDY.toml|RESULTS_DIR``: 0 when every chunk file is
+    sound, 1 when some are damaged (the next run or search recomputes them)."""
+    from pipeline import storage
+    from pipeline.grid import load_study
+    from pipeline.search import is_search_file, load_search
+
+    target: Path = args.target
+    study: Any = None
+    if target.suffix == ".toml":
+        owner = load_search(target) if is_search_file(target) else load_study(target)
+        directory = storage.results_dir(owner, args.results)
+        study = None if is_search_file(target) else owner
+    else:
+        directory = target
+    report = storage.verify_results(directory, study)
+    print(report)
+    if report.damaged:
+        again = "search" if study is None and target.suffix == ".toml" else "run"
+        print(f"rerun `python -m pipeline {again} ...` to recompute the damaged chunks",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
 def write_table_atomic(frame: pd.DataFrame, path: Path, metadata: dict[str, str]) -> None:
     """Write ``frame`` to Parquet at ``path`` atomically (:func:`storage.write_parquet_atomic`),
     with ``metadata`` as JSON under the file's ``pipeline`` key."""
@@ -391,6 +421,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run(args)
         if args.command == "search":
             return _search(args)
+        if args.command == "verify":
+            return _verify(args)
         if args.command == "plot":
             return _plot(args)
     except (DesignError, UsageError, StudyError, StorageError, ExpressionError) as exc:

@@ -65,6 +65,9 @@ METADATA_KEY = b"pipeline"
 CHUNK_RE = re.compile(r"^chunk-(\d{6,})-([0-9a-f]{20})\.parquet$")
 TMP_RE = re.compile(r"^\.chunk-\d{6,}-[0-9a-f]{20}\.parquet\..+\.tmp$")
 RESULTS_ENV = "PIPELINE_RESULTS"
+CHECKSUMS = "_checksums"
+"""Folder of one ``<chunk file>.sha256`` per chunk, written by the chunk's writer right
+after the chunk (a chunk without one, or whose bytes no longer match it, is damaged)."""
 COMPRESSION = "zstd"
 
 
@@ -441,18 +444,19 @@ def open_results(study: Chunked, directory: Path) -> ResultState:
     removed: list[Path] = []
     for path in existing:
         m = CHUNK_RE.match(path.name)
-        index = int(m.group(1)) if m else -1
-        if m is None or index >= study.n_chunks or path.name != chunk_filename(study, index):
+        if m is None:
             raise StorageError(
-                f"{path} does not belong to this definition of study {study.name!r}; "
-                f"delete {directory} to recompute, or move the file away")
-        rows = verify_chunk(path, study, index)
-        if rows is None:
-            with contextlib.suppress(FileNotFoundError):
-                path.unlink()
+                f"{path} is not a chunk of this pipeline; delete {directory} to recompute, "
+                "or move the file away")
+        index = int(m.group(1))
+        belongs = index < study.n_chunks and path.name == chunk_filename(study, index)
+        rows = verify_chunk(path, study, index) if belongs else None
+        if rows is None:  # damaged, or a chunk-named file of no chunk of this study
+            remove_chunk(path)
             removed.append(path)
         else:
             done[index] = rows
+    remove_orphan_checksums(directory)
     if removed:
         _fsync_dir(directory)
     return ResultState(directory, done, tuple(removed), stale)
@@ -488,21 +492,110 @@ def ensure_directory(directory: Path) -> None:
 
 
 def verify_chunk(path: Path, study: Chunked, index: int) -> int | None:
-    """Rows in a chunk file whose footer is sound and matches the study, else ``None``.
+    """Rows in a chunk file that is sound and belongs to the study, else ``None``.
 
-    Reads only the footer (file metadata): a truncated file has no valid footer; a file
-    whose row count or chunk id disagrees with the study is also rejected.
+    Sound: the file's sha256 equals the one its writer recorded (:func:`check_file`), so
+    any flipped bit, zeroed block or truncation is found, and its footer names this chunk
+    id with the expected row count.
     """
-    try:
-        meta = pq.read_metadata(path)
-        prov = json.loads(meta.metadata[METADATA_KEY]) if meta.metadata else {}
-    except (OSError, ValueError, KeyError, pa.ArrowException):
+    rows = check_file(path)
+    if rows is None:
         return None
+    meta = pq.read_metadata(path)
+    prov = json.loads(meta.metadata[METADATA_KEY]) if meta.metadata else {}
     if prov.get("chunk_id") != chunk_id(study, index):
         return None
-    if meta.num_rows != study.chunk_design_count(index):
+    if rows != study.chunk_design_count(index):
+        return None
+    return rows
+
+
+def checksum_path(chunk: Path) -> Path:
+    """Where the sha256 of ``chunk`` is recorded: ``_checksums/<name>.sha256``."""
+    return chunk.parent / CHECKSUMS / f"{chunk.name}.sha256"
+
+
+def file_sha256(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def check_file(path: Path) -> int | None:
+    """Rows of a chunk file whose bytes match its recorded sha256 and whose footer and
+    provenance read; ``None`` for a damaged file (or one whose checksum is missing)."""
+    try:
+        recorded = checksum_path(path).read_text(encoding="ascii").strip()
+        if recorded != file_sha256(path):
+            return None
+        meta = pq.read_metadata(path)
+        if not meta.metadata or METADATA_KEY not in meta.metadata:
+            return None
+        json.loads(meta.metadata[METADATA_KEY])
+    except (OSError, ValueError, UnicodeDecodeError, pa.ArrowException):
         return None
     return int(meta.num_rows)
+
+
+def remove_chunk(path: Path) -> None:
+    """Delete a chunk file and its checksum."""
+    for p in (path, checksum_path(path)):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+
+
+def remove_orphan_checksums(directory: Path) -> None:
+    """Checksums of chunk files that are gone (a writer killed between the two files)."""
+    folder = directory / CHECKSUMS
+    if folder.is_dir():
+        for p in folder.iterdir():
+            if p.name.endswith(".sha256") and not (directory / p.name[:-7]).exists():
+                with contextlib.suppress(OSError):
+                    p.unlink()
+
+
+@dataclass(frozen=True)
+class Verification:
+    """What :func:`verify_results` found: sound chunk files (and their rows), damaged ones."""
+
+    directory: Path
+    sound: tuple[Path, ...]
+    rows: int
+    damaged: tuple[Path, ...]
+
+    def __str__(self) -> str:
+        head = (f"{self.directory}: {len(self.sound)} chunk files sound ({self.rows} rows), "
+                f"{len(self.damaged)} damaged")
+        return "\n".join([head, *(f"  damaged: {p.name}" for p in self.damaged)])
+
+
+def verify_results(directory: Path, study: Chunked | None = None) -> Verification:
+    """Check every chunk file of ``directory`` byte for byte against its checksum (and,
+    given the ``study``, that it is one of the study's chunks with the expected rows).
+    Reads only; the next ``run`` (or ``search``) recomputes what is damaged."""
+    sound, damaged, rows = [], [], 0
+    for path in chunk_files(directory):
+        m = CHUNK_RE.match(path.name)
+        if study is not None and m is not None:
+            index = int(m.group(1))
+            ok = index < study.n_chunks and path.name == chunk_filename(study, index)
+            n = verify_chunk(path, study, index) if ok else None
+        else:
+            n = check_file(path)
+        if n is None:
+            damaged.append(path)
+        else:
+            sound.append(path)
+            rows += n
+    return Verification(directory, tuple(sound), rows, tuple(damaged))
+
+
+def damaged_chunks(directory: Path) -> list[Path]:
+    """The chunk files of ``directory`` that fail :func:`check_file` (reads every byte)."""
+    return [p for p in chunk_files(directory) if check_file(p) is None]
 
 
 # ------------------------------------------------------------------------------ writing
@@ -603,6 +696,11 @@ def write_chunk(frame: pd.DataFrame, study: Definition, index: int, directory: P
     final = directory / chunk_filename(study, index)
     try:
         size = write_parquet_atomic(table, final)
+        # the checksum after the chunk: a writer killed in between leaves a chunk without
+        # one, which resume treats as damaged (recomputed), never as good
+        (directory / CHECKSUMS).mkdir(exist_ok=True)
+        with atomic_file(checksum_path(final), "w") as fh:
+            fh.write(file_sha256(final) + "\n")
     except OSError as exc:
         raise _storage_error(f"cannot write results chunk {final}", exc) from None
     return ChunkWrite(index, table.num_rows, size, final)

@@ -139,7 +139,7 @@ def test_stretch_coupling_option(tmp_path: Path) -> None:
     assert mixed["frequencies"][0][0] < mixed["frequencies"][1][0]  # Coriolis coupling softens
 
 
-@pytest.mark.parametrize("command", [[], ["solve"], ["run"], ["search"], ["plot"]])
+@pytest.mark.parametrize("command", [[], ["solve"], ["run"], ["search"], ["plot"], ["verify"]])
 def test_every_help_works(command: list[str]) -> None:
     """unit: ``--help`` of the program and of every sub-command prints and exits 0 (a
     ``%`` in a help string once crashed argparse's formatter)."""

@@ -87,10 +87,12 @@ def test_write_is_atomic_and_leaves_nothing_on_failure(tmp_path: Path,
     monkeypatch.undo()
     written = storage.write_chunk(result, study, 0, directory)
     assert written.path.name == storage.chunk_filename(study, 0)
-    assert [p.name for p in directory.iterdir()] == [written.path.name]
+    assert sorted(p.name for p in directory.iterdir()) == [storage.CHECKSUMS,
+                                                           written.path.name]
+    assert storage.check_file(written.path) == 20  # its checksum recorded beside it
     # rewriting a chunk replaces the file: same name, same rows, no duplicate
     again = storage.write_chunk(result, study, 0, directory)
-    assert again.path == written.path and len(list(directory.iterdir())) == 1
+    assert again.path == written.path and len(chunk_paths(directory)) == 1
     assert pq.read_metadata(written.path).num_rows == len(result) == 20
 
 
@@ -383,3 +385,64 @@ def test_empty_manifest_is_not_another_definition(tmp_path: Path) -> None:
     with pytest.raises(StorageError, match="without a definition hash") as info:
         run(study, tmp_path / "results")
     assert "None" not in str(info.value)
+
+
+def _flip_bit(data: bytes) -> bytes:
+    b = bytearray(data)
+    b[len(b) // 2] ^= 0x10
+    return bytes(b)
+
+
+def _invert_16(data: bytes) -> bytes:
+    b = bytearray(data)
+    at = len(b) // 3
+    b[at:at + 16] = bytes(x ^ 0xFF for x in b[at:at + 16])
+    return bytes(b)
+
+
+def _zero_block(data: bytes) -> bytes:
+    b = bytearray(data)
+    at = min(4096, max(0, len(b) - 4096 - 8))
+    b[at:at + 4096] = bytes(min(4096, len(b) - at))
+    return bytes(b[:len(data)])
+
+
+DAMAGES = {"bit flip": _flip_bit, "16 inverted bytes": _invert_16,
+           "zeroed 4 KiB": _zero_block, "truncation": lambda d: d[: len(d) - 100]}
+
+
+def test_every_kind_of_damage_is_found_and_recomputed(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    """fault: a flipped bit, 16 inverted bytes, a zeroed 4 KiB block, truncation, a
+    foreign file under a chunk's name and a chunk whose checksum is missing are all found
+    by ``verify`` (exit 1, read only) and recomputed by the next run (only those), and the
+    final data equals the uninterrupted run's bit for bit."""
+    from pipeline.cli import main
+
+    study = make_study(tmp_path)
+    root = tmp_path / "results"
+    directory = run(study, root).directory  # type: ignore[attr-defined]
+    files = chunk_paths(directory)
+    reference = storage.load(directory)
+    for path, damage in zip(files, DAMAGES.values(), strict=False):
+        path.write_bytes(damage(path.read_bytes()))
+    other = make_study(tmp_path, SMALL.replace("n_modes = 3", "n_modes = 4"), "other.toml")
+    foreign = run(other, tmp_path / "other").directory  # type: ignore[attr-defined]
+    files[4].write_bytes(chunk_paths(foreign)[4].read_bytes())  # another study's chunk
+    assert main(["verify", str(study.path), "--results", str(root)]) == 1
+    out = capsys.readouterr().out
+    assert "0 chunk files sound" in out and "5 damaged" in out
+    assert all(p.name in out for p in files)
+    summary = run(study, root)
+    assert summary.chunks_repaired == 5 and summary.chunks_computed == 5  # type: ignore[attr-defined]
+    pd.testing.assert_frame_equal(storage.load(directory), reference)
+    for path in chunk_paths(directory):
+        assert pq.read_table(path).equals(pq.read_table(path))  # readable
+    assert main(["verify", str(directory)]) == 0
+    # a chunk whose writer died before recording its checksum is not trusted either
+    storage.checksum_path(files[2]).unlink()
+    assert storage.damaged_chunks(directory) == [files[2]]
+    summary = run(study, root)
+    assert summary.chunks_computed == 1  # type: ignore[attr-defined]
+    pd.testing.assert_frame_equal(storage.load(directory), reference)

@@ -48,7 +48,7 @@ def search_figures(search: SearchStudy, directory: Path) -> list[Path]:
     pipeline.storage.StorageError
         When no trial is stored yet.
     """
-    frame = stored_trials(directory)
+    frame = stored_trials(directory, verified=True)
     if frame.empty:
         raise StorageError(f"no trials stored in {directory}: run the search first "
                            f"(python -m pipeline search {search.source})")

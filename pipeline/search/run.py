@@ -56,7 +56,15 @@ from pipeline.search.trials import (
     tell,
     trial_of,
 )
-from pipeline.storage import ensure_directory, read_json, remove_temporaries, results_dir
+from pipeline.storage import (
+    damaged_chunks,
+    ensure_directory,
+    read_json,
+    remove_chunk,
+    remove_orphan_checksums,
+    remove_temporaries,
+    results_dir,
+)
 
 
 def run_search(search: SearchStudy, *, trials: int | None = None, storage: str | None = None,
@@ -120,6 +128,11 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
             live = live_drivers(directory, driver.token)
             if not live:
                 remove_temporaries(directory)
+                # damaged trial chunks (bit flips, truncation) go; their rows are
+                # rewritten below from the optuna storage like any missing row
+                for damaged in damaged_chunks(directory):
+                    remove_chunk(damaged)
+                remove_orphan_checksums(directory)
                 if storage is None:
                     clear_stale_journal_lock(directory)
             store = open_storage(storage, directory)

@@ -29,6 +29,7 @@ import re
 import secrets
 import socket
 import time
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +48,7 @@ from pipeline.storage import (
     FileLock,
     check_manifest,
     chunk_files,
+    damaged_chunks,
     process_alive,
     process_start,
     read_json,
@@ -89,12 +91,24 @@ def write_trials(search: SearchStudy, rows: pd.DataFrame, directory: Path) -> Pa
     return written.path
 
 
-def stored_trials(directory: Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
-    """The trial rows on disk (only ``columns`` if given), or an empty frame."""
+def stored_trials(directory: Path, columns: Sequence[str] | None = None, *,
+                  verified: bool = False) -> pd.DataFrame:
+    """The trial rows on disk (only ``columns`` if given), or an empty frame.
+
+    With ``verified``, chunk files that fail their checksum are left out with a warning
+    (readers such as ``plot`` never crash on a damaged file; the next search run repairs
+    it).
+    """
     try:
         files = chunk_files(directory)
     except StorageError:
         return pd.DataFrame(columns=list(columns or ["design_id"]))
+    if verified:
+        bad = set(damaged_chunks(directory))
+        for path in sorted(bad):
+            warnings.warn(f"{path} is damaged (checksum or footer): left out; run the "
+                          "search again to repair it", stacklevel=2)
+        files = [f for f in files if f not in bad]
     if not files:
         return pd.DataFrame(columns=list(columns or ["design_id"]))
     dataset = ds.dataset([str(f) for f in files], format="parquet")

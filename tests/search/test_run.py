@@ -168,6 +168,31 @@ def test_missing_rows_are_rewritten(tmp_path: Path) -> None:
                                    before["objective_resonance_margin"])
 
 
+def test_damaged_trial_chunks_are_repaired(tmp_path: Path) -> None:
+    """fault: a truncated and a bit-flipped trial chunk make neither the rerun nor
+    ``plot`` crash: plot leaves them out with a warning, the rerun removes them and
+    rewrites their rows from the optuna storage (each trial once, values unchanged)."""
+    from pipeline.plots import plot_search
+
+    path = tiny(tmp_path, trials=15, batch=5)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    before = load(root / "tiny")
+    files = sorted((root / "tiny").glob("chunk-*.parquet"))
+    data = files[0].read_bytes()
+    files[0].write_bytes(data[: len(data) // 2])
+    flipped = bytearray(files[2].read_bytes())
+    flipped[len(flipped) // 2] ^= 1
+    files[2].write_bytes(bytes(flipped))
+    with pytest.warns(UserWarning, match="damaged"):
+        assert plot_search(path, root)
+    assert quiet_run(path, root).ran == 0  # type: ignore[attr-defined]
+    after = load(root / "tiny")
+    assert list(after["design_id"]) == list(range(15))
+    pd.testing.assert_series_equal(after["objective_resonance_margin"],
+                                   before["objective_resonance_margin"])
+
+
 def test_changed_definition_is_refused(tmp_path: Path) -> None:
     """unit: a changed search never mixes with the stored one (exit 2, says what to do)."""
     path = tiny(tmp_path, trials=4, batch=4)
