@@ -44,7 +44,9 @@ DEFAULT_CHUNK_SIZE = 2000
 MAX_CHUNK_SIZE = 1_000_000
 MAX_AXIS_LENGTH = 10_000_000
 MAX_LHS_POINTS = 2_000_000
-MAX_DESIGNS = 10**12
+MAX_DESIGNS = 10**9
+"""Designs a study may have unless ``$PIPELINE_MAX_DESIGNS`` raises it (10⁹ designs are
+about a core-day at 10,000 designs/s)."""
 POLICIES: tuple[str, ...] = ("reject", "skip")
 SAMPLE_METHODS: tuple[str, ...] = ("random", "sobol", "lhs")
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,23 @@ from pipeline.options import (
     read_text,
 )
 from pipeline.storage import canonical_json, plain_list, plain_value
+
+MAX_DESIGNS_ENV = "PIPELINE_MAX_DESIGNS"
+
+
+def max_designs() -> int:
+    """The largest study accepted: ``$PIPELINE_MAX_DESIGNS``, else ``MAX_DESIGNS`` (10⁹)."""
+    text = os.environ.get(MAX_DESIGNS_ENV)
+    if not text:
+        return MAX_DESIGNS
+    try:
+        value = int(text)
+    except ValueError:
+        raise StudyError(MAX_DESIGNS_ENV, "<environment>", text,
+                         "must be an integer number of designs") from None
+    if not 1 <= value <= 2**62:
+        raise StudyError(MAX_DESIGNS_ENV, "<environment>", text, "must be in 1..2**62")
+    return value
 
 
 def load_study(path: str | Path) -> Study:
@@ -332,9 +350,12 @@ class _Parser(_Axes):
         if DERIVED in fixed and "n_packets" in fixed:
             fixed["n_blades"] = fixed[DERIVED] * fixed["n_packets"]
         n_enumerated = math.prod(b.length for b in blocks)
-        if n_enumerated > MAX_DESIGNS:
+        limit = max_designs()
+        if n_enumerated > limit:
             raise self.fail("parameters", n_enumerated,
-                            f"the study has more than {MAX_DESIGNS} designs")
+                            f"the study has more than {limit:,} designs (at ~10,000 designs/s "
+                            f"per core that is {n_enumerated / 1e4 / 86400:,.0f} core-days); "
+                            f"set {MAX_DESIGNS_ENV} to raise the limit")
         n_designs = self.count_designs(blocks, fixed, policy, n_enumerated)
 
         definition: dict[str, Any] = {

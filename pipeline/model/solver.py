@@ -35,11 +35,80 @@ def solve(
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
+    check_memory(designs, method, mode_shapes)
     stretch = designs.coupling == "stretch"
     if np.any(stretch):
         return _solve_mixed(designs, stretch, method, mode_shapes, quadrature_order)
     return solve_bending(designs, method=method, mode_shapes=mode_shapes,
                          quadrature_order=quadrature_order)
+
+
+MEMORY_ENV = "PIPELINE_MAX_MEMORY_GIB"
+"""Environment variable that sets the memory one design's solve may take (GiB)."""
+
+
+def design_memory(designs: DesignBatch, method: str = "cyclic", mode_shapes: bool = False
+                  ) -> npt.NDArray[np.float64]:
+    """Estimated peak bytes of each design's solve, (B,).
+
+    Dense: the assembled K and M of size nμ (plus the eigensolver's workspace, about five
+    such matrices). Cyclic: ⌊n_p/2⌋ + 1 harmonic problems of size mμ (six working copies),
+    the n·μ labelled frequencies, and with mode shapes the complex harmonic vectors and
+    the tip displacement of all n blades in every mode (n·μ × n).
+    """
+    n, mu, n_p = (designs.n_blades.astype(np.float64), designs.n_modes.astype(np.float64),
+                  designs.n_packets.astype(np.float64))
+    size = n * mu
+    if method == "dense":
+        return 5.0 * 8.0 * size**2 + 24.0 * size
+    block = (n / n_p) * mu
+    out = (np.floor(n_p / 2) + 1) * 6.0 * 8.0 * block**2 + 24.0 * size
+    if mode_shapes:
+        out += (np.floor(n_p / 2) + 1) * 2.0 * 16.0 * block**2 + 8.0 * size * n
+    stretch = designs.coupling == "stretch"
+    return np.where(stretch, 4.0 * out, out)  # the coupled first-order form is twice the size
+
+
+def memory_limit() -> float:
+    """Bytes one design's solve may take: ``$PIPELINE_MAX_MEMORY_GIB``, else half the
+    machine's memory."""
+    import os
+
+    text = os.environ.get(MEMORY_ENV)
+    if text:
+        try:
+            gib = float(text)
+        except ValueError:
+            raise DesignError(MEMORY_ENV, text, "a number of GiB") from None
+        if not (gib > 0 and np.isfinite(gib)):
+            raise DesignError(MEMORY_ENV, text, "a number of GiB > 0")
+        return gib * 1024**3
+    try:
+        import psutil
+
+        return float(psutil.virtual_memory().total) / 2
+    except Exception:  # pragma: no cover - psutil ships with distributed
+        return 8.0 * 1024**3
+
+
+def check_memory(designs: DesignBatch, method: str, mode_shapes: bool) -> None:
+    """Refuse, before allocating anything, a design whose solve would not fit.
+
+    Raises
+    ------
+    DesignError
+        Naming ``n_blades`` of the largest such design and the estimate.
+    """
+    need = design_memory(designs, method, mode_shapes)
+    limit = memory_limit()
+    if np.any(need > limit):
+        i = int(np.argmax(need))
+        raise DesignError(
+            "n_blades", int(designs.n_blades[i]),
+            f"small enough to solve: with n_modes={int(designs.n_modes[i])}, "
+            f"method={method}{', mode shapes' if mode_shapes else ''} one design needs "
+            f"about {need[i] / 1024**3:.1f} GiB, more than the {limit / 1024**3:.1f} GiB "
+            f"allowed (set {MEMORY_ENV} to raise the limit)", i)
 
 
 def _solve_mixed(

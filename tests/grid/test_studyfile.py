@@ -299,3 +299,18 @@ def test_bad_names_are_refused(name: str) -> None:
     letter, digit, '.', '_' or '-') never becomes a directory name."""
     with pytest.raises(StudyError, match="name"):
         parse_study(f"name = {name!r}\n".replace("'", '"').replace("\n\"", '\\n"'))
+
+
+def test_absurd_study_sizes_are_refused_up_front(monkeypatch: pytest.MonkeyPatch) -> None:
+    """unit: 10¹² designs are counted, not enumerated, and refused at once unless the
+    limit is raised explicitly ($PIPELINE_MAX_DESIGNS)."""
+    text = ('name = "big"\n[parameters]\nspeed = { linspace = [0.0, 10.0, 10000] }\n'
+            "hub_radius = { linspace = [0.0, 5.0, 10000] }\n"
+            "shroud_stiffness = { linspace = [1.0, 100.0, 10000] }\n")
+    with pytest.raises(StudyError, match="more than 1,000,000,000 designs"):
+        parse_study(text)
+    monkeypatch.setenv("PIPELINE_MAX_DESIGNS", str(10**12))
+    assert parse_study(text).n_designs == 10**12
+    monkeypatch.setenv("PIPELINE_MAX_DESIGNS", "lots")
+    with pytest.raises(StudyError, match="PIPELINE_MAX_DESIGNS"):
+        parse_study(text)

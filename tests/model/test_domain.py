@@ -48,3 +48,37 @@ def test_outside_the_domain_is_refused_as_given(field: str, value: float) -> Non
         make_designs(**{field: value}, **extra)
     assert info.value.field == field
     assert info.value.value == value
+
+
+@pytest.mark.parametrize(("kwargs", "method", "shapes"), [
+    ({"n_blades": 10_000, "n_packets": 10}, "cyclic", True),
+    ({"n_blades": 10_000, "n_packets": 10, "n_modes": 40, "basis": "cantilever"}, "cyclic",
+     False),
+    ({"n_blades": 10_000, "n_packets": 1000}, "dense", False),
+])
+def test_solves_that_cannot_fit_are_refused_with_the_estimate(
+        kwargs: dict[str, object], method: str, shapes: bool,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """unit: a design whose solve would need more memory than allowed is refused before
+    anything is allocated, naming n_blades and the estimate; the limit can be raised."""
+    monkeypatch.setenv("PIPELINE_MAX_MEMORY_GIB", "4")
+    designs = make_designs(**kwargs)
+    with pytest.raises(DesignError, match=r"needs about [\d.]+ GiB, more than the 4.0 GiB"):
+        solve(designs, method=method, mode_shapes=shapes)
+
+
+def test_memory_estimate_is_an_upper_bound_of_real_use() -> None:
+    """property: the estimate is above the measured peak of a real solve (tracemalloc
+    sees numpy's allocations) and within a factor of 100 of it."""
+    import tracemalloc
+
+    from pipeline.model.solver import design_memory
+
+    designs = make_designs(n_blades=240, n_packets=4, basis="cantilever", n_modes=5)
+    solve(designs)  # warm caches (quadrature, roots) outside the measurement
+    tracemalloc.start()
+    solve(designs, mode_shapes=True)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    estimate = float(design_memory(designs, "cyclic", True)[0])
+    assert peak <= estimate <= 100 * peak
