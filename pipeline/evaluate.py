@@ -10,9 +10,10 @@ import difflib
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.metrics import MetricOptions, design_metrics, metric_columns
+from pipeline.metrics import MetricOptions, design_metrics, metric_columns, metric_schema
 from pipeline.model.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
 from pipeline.model.solver import solve
 from pipeline.model.spectra import Spectra
@@ -50,8 +51,20 @@ def evaluate_frame(
     options = options or MetricOptions()
     check_input_columns(frame, options)
     designs = designs_from_frame(frame)
-    spectra = solve(designs, method=method, mode_shapes=mode_shapes,
-                    quadrature_order=quadrature_order)
+    try:
+        spectra = solve(designs, method=method, mode_shapes=mode_shapes,
+                        quadrature_order=quadrature_order)
+    except SOLVE_FAILURES as exc:
+        # a design inside the model's domain whose solve still fails is a flagged row,
+        # never the end of its batch: halve the batch until the culprits are alone
+        if len(frame) == 1:
+            return failed_rows(frame, designs, options, f"{type(exc).__name__}: {exc}",
+                               mode_shapes)
+        half = len(frame) // 2
+        return pd.concat([evaluate_frame(part, options, method=method,
+                                         quadrature_order=quadrature_order,
+                                         mode_shapes=mode_shapes)
+                          for part in (frame.iloc[:half], frame.iloc[half:])])
     params = designs.to_frame()
     params.index = frame.index
     extra = frame[[c for c in frame.columns
@@ -65,11 +78,46 @@ def evaluate_frame(
         nodal, tips = stored_mode_shapes(spectra, designs, options.n_sets)
         metrics["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)
         metrics["mode_tip_shapes"] = pd.Series(tips, index=frame.index, dtype=object)
+    metrics["solve_error"] = ""
+    return pd.concat([extra, params, metrics], axis=1)
+
+
+SOLVE_FAILURES: tuple[type[BaseException], ...] = (np.linalg.LinAlgError, ArithmeticError)
+"""Numerical failures of a solve (``scipy.linalg.LinAlgError`` is numpy's)."""
+
+
+def failed_rows(frame: pd.DataFrame, designs: DesignBatch, options: MetricOptions,
+                reason: str, mode_shapes: bool) -> pd.DataFrame:
+    """Result rows for designs whose solve failed: their parameters, ``solve_error`` the
+    reason, no frequencies, NaN metrics, -1 for integer metrics, ``stable`` false."""
+    params = designs.to_frame()
+    params.index = frame.index
+    extra = frame[[c for c in frame.columns
+                   if c not in PARAMETER_NAMES and c != "blades_per_packet"]]
+    n = len(frame)
+    data: dict[str, object] = {}
+    for field in metric_schema(options.n_sets):
+        if pa.types.is_list(field.type):
+            empty = np.empty(0, dtype=field.type.value_type.to_pandas_dtype())
+            data[field.name] = [empty] * n
+        elif pa.types.is_boolean(field.type):
+            data[field.name] = np.zeros(n, dtype=bool)
+        elif pa.types.is_integer(field.type):
+            data[field.name] = np.full(n, -1, dtype=np.int64)
+        else:
+            data[field.name] = np.full(n, np.nan)
+    data["cluster_tolerance"] = np.full(n, options.cluster_tolerance)
+    data["axial_frequencies"] = [np.empty(0)] * n
+    if mode_shapes:
+        data["mode_nodal_diameter"] = [np.empty(0, dtype=np.int64)] * n
+        data["mode_tip_shapes"] = [[]] * n
+    data["solve_error"] = [reason] * n
+    metrics = pd.DataFrame(data, index=frame.index)
     return pd.concat([extra, params, metrics], axis=1)
 
 
 RESULT_ONLY = ("frequencies", "harmonics", "sets", "axial_frequencies", "mode_nodal_diameter",
-               "mode_tip_shapes")
+               "mode_tip_shapes", "solve_error")
 """Result columns that are not metrics of :func:`pipeline.metrics.metric_columns`."""
 
 
