@@ -31,6 +31,7 @@ from pipeline.errors import (
     UsageError,
 )
 from pipeline.model.parameters import BASES, COUPLINGS, FIELDS
+from pipeline.model.units import PHYSICAL_NAMES, QUANTITIES
 
 EXIT_BAD_INPUT = 2
 
@@ -47,6 +48,20 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
         if f.name == "coupling":
             kwargs["choices"] = COUPLINGS
         group.add_argument(flag, metavar=f.kind.upper(), **kwargs)
+    _add_physical_options(parser)
+
+
+def _add_physical_options(parser: argparse.ArgumentParser) -> None:
+    """Engineering units (:mod:`pipeline.model.units`), each in place of its counterpart."""
+    group = parser.add_argument_group(
+        "physical design options (SI numbers or strings with units, e.g. '0.5 m', "
+        "'210 GPa', '3000 rpm'; a physical design gives blade length, chord, thickness, "
+        "Young's modulus and density; each other option replaces its dimensionless "
+        "counterpart)")
+    for q in QUANTITIES:
+        text = f"{q.meaning}, {q.unit} (e.g. {q.example!r})".replace("%", "%%")
+        group.add_argument("--" + q.name.replace("_", "-"), dest=q.name, default=None,
+                           metavar="QTY", help=text)
 
 
 def _add_metric_options(parser: argparse.ArgumentParser) -> None:
@@ -108,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _design_columns(args: argparse.Namespace) -> dict[str, Any]:
-    return {f.name: getattr(args, f.name) for f in FIELDS if getattr(args, f.name) is not None}
+    names = [*(f.name for f in FIELDS), *PHYSICAL_NAMES]
+    return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
 
 
 def _metric_options(args: argparse.Namespace) -> Any:
@@ -139,12 +155,12 @@ def _jsonable(value: Any) -> Any:
 
 def _solve_one(args: argparse.Namespace) -> int:
     from pipeline.metrics import design_metrics
-    from pipeline.model.parameters import make_designs
     from pipeline.model.solver import solve
+    from pipeline.model.units import physical_designs
 
     raw = _design_columns(args)
-    columns = {k: _parse_scalar(k, v) for k, v in raw.items()}
-    designs = make_designs(**columns)
+    columns = {k: v if k in PHYSICAL_NAMES else _parse_scalar(k, v) for k, v in raw.items()}
+    designs, physical = physical_designs(**columns)
     options = _metric_options(args)
     spectra = solve(designs, method=args.method, mode_shapes=args.mode_shapes)
     row = design_metrics(spectra, designs, options).iloc[0].to_dict()
@@ -154,6 +170,11 @@ def _solve_one(args: argparse.Namespace) -> int:
     # per-mode lists under their Parquet names; the short names of the JSON contract
     # (harmonic, set, nodal_diameter, tip_shapes) stay as aliases for this release
     out["frequencies"] = one["frequency"]
+    if physical is not None:  # engineering units beside the dimensionless values
+        out["frequencies_hz"] = physical.hertz([one["frequency"]])[0]
+        out["rpm"] = float(physical.columns["rpm"][0])
+        out["time_scale_s"] = float(physical.time_scale_s[0])
+        out["physical"] = physical.row(0)
     out["harmonics"] = out["harmonic"] = one["harmonic"]
     out["sets"] = out["set"] = one["set"]
     if args.mode_shapes:
@@ -196,6 +217,13 @@ def _print_human(out: dict[str, Any]) -> None:
         sel = sets == s
         body = " ".join(f"{f:.4f}(h{h})" for f, h in zip(freq[sel], harm[sel], strict=True))
         print(f"set {s}: {body}")
+    if "physical" in out:
+        ph = out["physical"]
+        print("physical: " + ", ".join(f"{k}={v:.6g}" for k, v in ph.items()))
+        hz, rpm = np.asarray(out["frequencies_hz"]), out["rpm"]
+        print(f"at {rpm:.6g} rpm (T = {out['time_scale_s']:.6g} s), in Hz:")
+        for s in np.unique(sets):
+            print(f"set {s}: " + " ".join(f"{f:.2f}" for f in hz[sets == s]))
     m = out["metrics"]
     print(f"stable: {out['stable']}  sets overlap: {out['sets_overlap']}")
     keys = [k for k in m if k.startswith("set1_") or k.startswith("resonance")]

@@ -13,6 +13,7 @@ from pipeline.metrics import MetricOptions, design_metrics
 from pipeline.model.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
 from pipeline.model.solver import solve
 from pipeline.model.spectra import Spectra
+from pipeline.model.units import PHYSICAL_NAMES, frame_designs
 
 
 def evaluate_frame(
@@ -24,7 +25,9 @@ def evaluate_frame(
     Parameters
     ----------
     frame : one design per row; parameter columns by name (missing ones take defaults),
-        other columns (ids, labels) are passed through unchanged
+        physical columns (:mod:`pipeline.model.units`: metres, pascals, rpm, N/m, or
+        strings with units) in place of their dimensionless counterparts, other columns
+        (ids, labels) are passed through unchanged
     options : what to store and measure (sets, cluster tolerance, engine orders)
     method : "cyclic" or "dense"
     quadrature_order : Gauss points for the blade integrals (default: resolved)
@@ -37,7 +40,11 @@ def evaluate_frame(
     DataFrame with the same index and row order: every parameter column (defaults filled
     in, ``blades_per_packet`` derived), the passed-through columns, then the metrics of
     :func:`pipeline.metrics.design_metrics` (``frequencies`` list column included) and
-    ``axial_frequencies`` (empty unless ``coupling = "stretch"``).
+    ``axial_frequencies`` (empty unless ``coupling = "stretch"``). When ``frame`` has a
+    physical column, the physical columns of :data:`pipeline.model.units.OUTPUT_NAMES`
+    (SI, ``rpm``, ``time_scale_s`` = T) follow the parameters and ``frequencies_hz``
+    (ωT / (2πT)) comes last; rows that give no physical value have NaN there and a null
+    ``frequencies_hz``.
 
     Raises
     ------
@@ -45,13 +52,15 @@ def evaluate_frame(
         On the first invalid field, before any work is done.
     """
     options = options or MetricOptions()
-    designs = designs_from_frame(frame)
+    model_frame, physical = frame_designs(frame)
+    designs = designs_from_frame(model_frame)
     spectra = solve(designs, method=method, mode_shapes=mode_shapes,
                     quadrature_order=quadrature_order)
     params = designs.to_frame()
     params.index = frame.index
     extra = frame[[c for c in frame.columns
-                   if c not in PARAMETER_NAMES and c != "blades_per_packet"]]
+                   if c not in PARAMETER_NAMES and c != "blades_per_packet"
+                   and c not in PHYSICAL_NAMES]]
     metrics = design_metrics(spectra, designs, options)
     metrics.index = frame.index
     # axial frequencies of stretch-coupled designs, apart from the bending metrics
@@ -61,7 +70,11 @@ def evaluate_frame(
         nodal, tips = stored_mode_shapes(spectra, designs, options.n_sets)
         metrics["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)
         metrics["mode_tip_shapes"] = pd.Series(tips, index=frame.index, dtype=object)
-    return pd.concat([extra, params, metrics], axis=1)
+    if physical is None:
+        return pd.concat([extra, params, metrics], axis=1)
+    metrics["frequencies_hz"] = pd.Series(physical.hertz(list(metrics["frequencies"])),
+                                          index=frame.index, dtype=object)
+    return pd.concat([extra, params, physical.frame(frame.index), metrics], axis=1)
 
 
 def stored_mode_shapes(

@@ -30,10 +30,18 @@ from pipeline.model.parameters import (
     PARAMETER_NAMES,
     make_designs,
 )
+from pipeline.model.units import (
+    BLADE,
+    COUNTERPARTS,
+    PHYSICAL_NAMES,
+    quantities,
+    quantity,
+    replaced_by_physical,
+)
 
 DERIVED = "blades_per_packet"
 """The one derived parameter a file may give instead of ``n_blades`` (m = n / n_p)."""
-STUDY_PARAMETERS: tuple[str, ...] = (*PARAMETER_NAMES, DERIVED)
+STUDY_PARAMETERS: tuple[str, ...] = (*PARAMETER_NAMES, DERIVED, *PHYSICAL_NAMES)
 INT_PARAMETERS = frozenset({f.name for f in FIELDS if f.kind == "int"} | {DERIVED})
 STR_PARAMETERS = frozenset(f.name for f in FIELDS if f.kind == "str")
 
@@ -70,7 +78,13 @@ class TomlChecks:
     # -- types -------------------------------------------------------------------
 
     def coerce(self, key: str, pname: str, value: object) -> Any:
-        """A parameter value of the right type (range checks come later)."""
+        """A parameter value of the right type (range checks come later); a physical
+        value (number or string with units) in its SI unit."""
+        if pname in PHYSICAL_NAMES:
+            try:
+                return quantity(pname, value)
+            except DesignError as exc:
+                raise self.fail(key, value, f"must be {exc.allowed}") from None
         if pname in STR_PARAMETERS:
             if not isinstance(value, str):
                 raise self.fail(key, value, f"must be a string: {FIELD_BY_NAME[pname].allowed}")
@@ -129,7 +143,9 @@ class TomlChecks:
         """Check values (a sequence or array) against the parameter's allowed range, via
         :func:`pipeline.model.make_designs`; returns them unchanged."""
         try:
-            if pname == "n_packets":
+            if pname in PHYSICAL_NAMES:
+                quantities(pname, values)
+            elif pname == "n_packets":
                 make_designs(n_packets=values, n_blades=values)
             elif pname == "n_blades":
                 make_designs(n_blades=values, n_packets=1)
@@ -149,6 +165,26 @@ class TomlChecks:
     def scalar(self, key: str, pname: str, value: object) -> Any:
         """A validated single value of parameter ``pname``."""
         return self.validate(key, pname, np.array([self.coerce(key, pname, value)]))[0].item()
+
+    def check_physical(self, given: Mapping[str, str]) -> set[str]:
+        """Physical fields among ``given`` (parameter name -> its dotted key): none given
+        both ways, the whole blade given with any of them. Returns the dimensionless
+        names they replace (no default is filled in for those)."""
+        for name, dimless in COUNTERPARTS.items():
+            if name in given and dimless in given:
+                raise self.fail(given[name], NO_VALUE, f"{name} and {dimless} (at "
+                                f"{given[dimless]}) are the same quantity in two units: "
+                                "give one")
+        physical = [n for n in PHYSICAL_NAMES if n in given]
+        if physical and "slenderness" in given:
+            raise self.fail(given["slenderness"], NO_VALUE, "a physical design's "
+                            "slenderness S = l sqrt(A0/I0) follows from blade_length and "
+                            f"thickness: remove slenderness (or {physical[0]})")
+        missing = [n for n in BLADE if n not in given]
+        if physical and missing:
+            raise self.fail(given[physical[0]], NO_VALUE, f"a physical design gives the "
+                            f"whole blade ({', '.join(BLADE)}); missing: {', '.join(missing)}")
+        return replaced_by_physical(given)
 
     # -- option tables -------------------------------------------------------------
 

@@ -49,7 +49,10 @@ POLICIES: tuple[str, ...] = ("reject", "skip")
 SAMPLE_METHODS: tuple[str, ...] = ("random", "sobol", "lhs")
 
 TOP_KEYS = ("name", "description", "chunk_size", "indivisible", "parameters", "zip",
-            "sample", "model", "store", "search")
+            "sample", "model", "store", "search", "operating")
+OPERATING_KEYS = ("rpm", "speed", "band")
+"""``[operating]``: the operating point (``rpm`` or ``speed``, contained exactly in the
+sweep) and an optional ``band = [low, high]`` shaded on the figures (not hashed)."""
 SAMPLE_KEYS = ("method", "n", "seed", "ranges")
 RANGE_FORMS = ("values", "linspace", "logspace", "from")
 RANDOM_PAGE = 4096
@@ -183,6 +186,8 @@ class Study:
     mode_shapes : store nodal diameters and tip shapes too
     policy : ``"reject"`` or ``"skip"`` (designs whose n_packets does not divide n_blades)
     search : the raw ``[search]`` table, if any (not validated here; not hashed)
+    operating : ``{"name": "rpm" | "speed", "point": x, "band": (low, high)}`` from
+        ``[operating]``, or ``None`` (for figures; not hashed)
     """
 
     name: str
@@ -201,6 +206,7 @@ class Study:
     mode_shapes: bool
     policy: str
     search: Any = None
+    operating: Mapping[str, Any] | None = None
 
     @property
     def kind(self) -> str:
@@ -255,7 +261,9 @@ class Study:
         values = self._decode(ids, STUDY_PARAMETERS)
         keep = _divisible(values, len(ids))
         data: dict[str, Any] = {"design_id": ids[keep]}
-        for name in PARAMETER_NAMES:
+        for name in STUDY_PARAMETERS:
+            if name not in values or name == DERIVED:
+                continue
             col = values[name][keep]
             data[name] = col.astype(object if name in STR_PARAMETERS else col.dtype)
         frame = pd.DataFrame(data)

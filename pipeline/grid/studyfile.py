@@ -28,6 +28,7 @@ from pipeline.grid.study import (
     MAX_CHUNK_SIZE,
     MAX_DESIGNS,
     MAX_LHS_POINTS,
+    OPERATING_KEYS,
     POLICIES,
     RANGE_FORMS,
     SAMPLE_KEYS,
@@ -45,6 +46,7 @@ from pipeline.model.parameters import (
     FIELD_BY_NAME,
     PARAMETER_NAMES,
 )
+from pipeline.model.units import PHYSICAL_NAMES
 from pipeline.options import (
     DERIVED,
     INT_PARAMETERS,
@@ -87,6 +89,9 @@ def parse_study(text: str, *, path: str | Path | None = None,
 class _Axes(TomlChecks):
     """The design space of a study file: ``[parameters]`` values and axes, ``[[zip]]``
     groups and ``[sample]``, as :class:`Block` factors, every value range-checked."""
+
+    replaced: set[str] = set()
+    """Dimensionless fields given in engineering units (no default filled in)."""
 
     # -- design space ------------------------------------------------------------
 
@@ -149,6 +154,7 @@ class _Axes(TomlChecks):
             else:
                 fixed[pname] = self.scalar(key, pname, value)
         self.check_derived(seen)
+        self.replaced = self.check_physical(seen)
         return blocks, fixed, canon
 
     def check_derived(self, seen: Mapping[str, str]) -> None:
@@ -206,6 +212,9 @@ class _Axes(TomlChecks):
         if not isinstance(spec, list) or len(spec) != 3:
             raise self.fail(key, spec, "must be [start, stop, num] or {start, stop, num}")
         start, stop, num = spec
+        if pname in PHYSICAL_NAMES:  # endpoints may carry units ("4000 rpm")
+            start, stop = (self.coerce(f"{key}.{k}", pname, v)
+                           for k, v in (("start", start), ("stop", stop)))
         for k, v in (("start", start), ("stop", stop)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise self.fail(f"{key}.{k}", v, "must be a finite number")
@@ -316,6 +325,8 @@ class _Parser(_Axes):
                              and k not in _varied(blocks)}}
         options, store = self.store(self.table("store", doc.get("store", {})), blocks, fixed)
         for pname in PARAMETER_NAMES:
+            if pname in self.replaced:  # given in engineering units
+                continue
             if pname not in fixed and pname not in _varied(blocks) and not (
                     pname == "n_blades" and DERIVED in _varied(blocks) | fixed.keys()):
                 fixed[pname] = FIELD_BY_NAME[pname].default
@@ -347,7 +358,50 @@ class _Parser(_Axes):
             options=options, method=model["method"],
             quadrature_order=model["quadrature_order"], mode_shapes=store["mode_shapes"],
             policy=policy, search=doc.get("search"),
+            operating=self.operating(doc.get("operating"), blocks, fixed),
         )
+
+    def operating(self, spec: object, blocks: Sequence[Block], fixed: Mapping[str, Any]
+                  ) -> dict[str, Any] | None:
+        """``[operating]``: a point the speed sweep contains exactly, and a band."""
+        if spec is None:
+            return None
+        table = self.table("operating", spec)
+        self.check_keys("operating.", table, OPERATING_KEYS)
+        names = [k for k in ("rpm", "speed") if k in table]
+        if len(names) != 1:
+            raise self.fail("operating", table, "give exactly one of rpm or speed (the "
+                            "operating point)")
+        name = names[0]
+        key = f"operating.{name}"
+        point = self.scalar(key, name, table[name])
+        swept = [b for b in blocks if name in b.names]
+        if not swept and name not in fixed:
+            raise self.fail(key, table[name], f"the study gives no {name}: the operating "
+                            f"point must be one of its {name} values")
+        if swept and swept[0].sample is None:
+            values = np.asarray(swept[0].columns[name], dtype=float)
+            if not np.any(values == point):
+                near = values[np.argsort(np.abs(values - point))[:2]]
+                raise self.fail(key, table[name], f"the {name} sweep does not contain the "
+                                f"operating point exactly (nearest {plain_list(near)}): "
+                                "choose a sweep through it, e.g. linspace with a step "
+                                "dividing it")
+        elif not swept and fixed[name] != point:
+            raise self.fail(key, table[name], f"differs from the study's {name} = "
+                            f"{fixed[name]}")
+        band = (point, point)
+        if "band" in table:
+            raw = table["band"]
+            if not isinstance(raw, list) or len(raw) != 2:
+                raise self.fail("operating.band", raw, "must be [low, high]")
+            low, high = (self.scalar(f"operating.band[{i}]", name, v)
+                         for i, v in enumerate(raw))
+            if not low <= point <= high:
+                raise self.fail("operating.band", raw, f"must satisfy low <= {name} "
+                                f"({point:g}) <= high")
+            band = (low, high)
+        return {"name": name, "point": point, "band": band}
 
     # -- options -----------------------------------------------------------------
 
