@@ -101,7 +101,7 @@ def design_frame(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str, A
         for p, speed in enumerate(speeds):
             row = dict(base)
             if speed is not None:
-                row["speed"] = speed
+                row[search.speed_name] = speed
             row["design_id"] = int(number)
             row["_point"] = p
             rows.append(row)

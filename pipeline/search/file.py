@@ -26,7 +26,7 @@ import numpy as np
 
 from pipeline.errors import NO_VALUE, DesignError, ExpressionError, SearchError
 from pipeline.metrics import MetricOptions
-from pipeline.model.parameters import make_designs
+from pipeline.model.units import physical_designs
 from pipeline.options import DERIVED, read_text
 from pipeline.search.objectives import Expression, expression_names, parse_expression
 from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
@@ -54,7 +54,7 @@ SEARCH_KEYS = ("trials", "seed", "sampler", "batch_size", "space", "objectives",
                "constraints", "operating", "enqueue", "on_failure", "penalty")
 OBJECTIVE_KEYS = ("name", "metric", "expr", "direction", "aggregate")
 CONSTRAINT_KEYS = ("name", "metric", "expr", "aggregate")
-OPERATING_KEYS = ("speed",)
+OPERATING_KEYS = ("speed", "rpm")
 
 LABEL_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 
@@ -109,6 +109,8 @@ class _Goals(SpaceParser):
 
     explicit_speed: Any = None
     """The speed fixed under ``[parameters]``, if any (set by the document parser)."""
+    speed_name: str = "speed"
+    """The field the operating speeds set (``speed`` or ``rpm``)."""
 
     # -- small checks ------------------------------------------------------------
 
@@ -126,24 +128,28 @@ class _Goals(SpaceParser):
             return None
         table = self.table("search.operating", spec)
         self.check_keys("search.operating.", table, OPERATING_KEYS)
-        if "speed" not in table:
+        names = [k for k in OPERATING_KEYS if k in table]
+        if len(names) != 1:
             raise self.fail("search.operating.speed", NO_VALUE, "is required: a list of "
-                            "speeds or {low, high, num}")
-        if "speed" in explicit:
-            raise self.fail("parameters.speed", self.explicit_speed, "the operating speeds "
-                            "(search.operating.speed) replace parameters.speed: remove one")
-        if any(p.name == "speed" for p in space):
-            raise self.fail("search.space.speed", NO_VALUE, "speed is given by "
-                            "search.operating.speed: remove one")
-        key = "search.operating.speed"
-        value = table["speed"]
+                            "speeds or {low, high, num} (or rpm = ... in rpm, one of the two)")
+        name = self.speed_name = names[0]
+        if name in explicit:
+            raise self.fail(f"parameters.{name}", self.explicit_speed, "the operating speeds "
+                            f"(search.operating.{name}) replace parameters.{name}: "
+                            "remove one")
+        if any(p.name == name for p in space):
+            raise self.fail(f"search.space.{name}", NO_VALUE, f"{name} is given by "
+                            f"search.operating.{name}: remove one")
+        key = f"search.operating.{name}"
+        value = table[name]
         if isinstance(value, dict):
             self.check_keys(key + ".", value, ("low", "high", "num"))
             for k in ("low", "high", "num"):
                 if k not in value:
                     raise self.fail(f"{key}.{k}", NO_VALUE, "is required")
-            low = self.number(f"{key}.low", value["low"])
-            high = self.number(f"{key}.high", value["high"])
+            low = self.number(f"{key}.low", self.unit_value(f"{key}.low", name, value["low"]))
+            high = self.number(f"{key}.high",
+                               self.unit_value(f"{key}.high", name, value["high"]))
             num = self.integer(f"{key}.num", value["num"], 1, MAX_OPERATING_POINTS)
             if high < low:
                 raise self.fail(f"{key}.high", value["high"], f"must be >= low ({low:g})")
@@ -151,13 +157,19 @@ class _Goals(SpaceParser):
         elif isinstance(value, list):
             if not value or len(value) > MAX_OPERATING_POINTS:
                 raise self.fail(key, value, f"give 1 to {MAX_OPERATING_POINTS} speeds")
-            speeds = [self.number(f"{key}[{i}]", v) for i, v in enumerate(value)]
+            speeds = [self.number(f"{key}[{i}]", self.unit_value(f"{key}[{i}]", name, v))
+                      for i, v in enumerate(value)]
         else:
             raise self.fail(key, value, "must be a list of speeds or {low, high, num}")
         if len(set(speeds)) != len(speeds):
             raise self.fail(key, value, "speeds repeat")
-        self.validate(key, "speed", speeds)
+        self.validate(key, name, speeds)
         return tuple(speeds)
+
+    def unit_value(self, key: str, name: str, value: object) -> object:
+        """An rpm given as a string with units, in rpm (other values unchanged)."""
+        return self.coerce(key, name, value) if name == "rpm" and isinstance(value, str) \
+            else value
 
     # -- objectives, constraints ---------------------------------------------------
 
@@ -349,9 +361,9 @@ class _Sampling(_Goals):
                              (p.candidates() or [p.low])[0]) for p in space}
             row = design_row(fixed, full, derive)
             if speeds is not None:
-                row["speed"] = speeds[0]
+                row[self.speed_name] = speeds[0]
             try:
-                make_designs(**row)
+                physical_designs(**row)
             except DesignError as exc:
                 raise self.fail(k, item, f"is not a valid design: {exc}") from None
             out.append(values)
@@ -386,7 +398,7 @@ class _Parser(_Sampling):
         model_t = self.table("model", doc.get("model", {}))
         store_t = self.table("store", doc.get("store", {}))
         fixed, explicit = self.fixed(params, model_t)
-        self.explicit_speed = fixed.get("speed")
+        self.explicit_speed = fixed.get("speed", fixed.get("rpm"))
         model = self.model(model_t, fixed)
         options = self.store(store_t)
 
@@ -399,6 +411,11 @@ class _Parser(_Sampling):
         space = [self.param(f"search.space.{k}", k, v, explicit, fixed)
                  for k, v in space_t.items()]
         speeds = self.operating(s.get("operating"), explicit, space)
+        given = {k: f"parameters.{k}" for k in explicit}
+        given.update({p.name: f"search.space.{p.name}" for p in space})
+        if speeds is not None:
+            given[self.speed_name] = f"search.operating.{self.speed_name}"
+        self.replaced = self.check_physical(given)
         derive = self.structure(space, explicit, fixed)
         fixed = self.trim_fixed(fixed, space, derive, explicit, speeds)
         self.check_modes(space, fixed, options)
@@ -429,7 +446,7 @@ class _Parser(_Sampling):
             "model": model,
             "store": {"n_sets": options.n_sets, "cluster_tolerance": options.cluster_tolerance,
                       "resonance_orders": options.resonance_orders, "mode_shapes": False},
-            "operating": None if speeds is None else {"speed": list(speeds)},
+            "operating": None if speeds is None else {self.speed_name: list(speeds)},
             "objectives": [{"name": o.name, "expr": o.expression.text,
                             "direction": o.direction, "aggregate": o.aggregate}
                            for o in objectives],
@@ -449,7 +466,8 @@ class _Parser(_Sampling):
             speeds=speeds, options=options, method=model["method"],
             quadrature_order=model["quadrature_order"], sampler=sampler,
             sampler_options=sampler_options, seed=seed, trials=trials, batch_size=batch,
-            on_failure=on_failure, penalty=penalty, enqueue=tuple(enqueue))
+            on_failure=on_failure, penalty=penalty, enqueue=tuple(enqueue),
+            speed_name=self.speed_name)
 
     # -- fixed values, model, store ----------------------------------------------
 

@@ -18,7 +18,8 @@ from typing import Any
 
 from pipeline.errors import NO_VALUE, DesignError
 from pipeline.metrics import MetricOptions
-from pipeline.model.parameters import BASES, DEFAULT_N_MODES, FIELD_BY_NAME, make_designs
+from pipeline.model.parameters import BASES, DEFAULT_N_MODES, FIELD_BY_NAME
+from pipeline.model.units import physical_designs
 from pipeline.options import DERIVED, INT_PARAMETERS, STUDY_PARAMETERS, TomlChecks
 
 SEARCH_PARAMETERS: tuple[str, ...] = STUDY_PARAMETERS
@@ -125,6 +126,11 @@ def design_row(fixed: Mapping[str, Any], params: Mapping[str, Any], derive: str 
 
 class _SpaceTables(TomlChecks):
     """The entries of ``[search.space]``: bounds, steps, log scales, choices, divisors."""
+
+    replaced: set[str] = set()
+    """Dimensionless fields given in engineering units (no default filled in)."""
+    speed_name: str = "speed"
+    """The field the operating speeds set (``speed`` or ``rpm``)."""
 
     # -- space -------------------------------------------------------------------
 
@@ -283,6 +289,8 @@ class SpaceParser(_SpaceTables):
         """
         out = dict(fixed)
         for f in FIELD_BY_NAME.values():
+            if f.name in self.replaced:  # given in engineering units
+                continue
             if f.name not in out and f.default is not None:
                 out[f.name] = f.default
         searched = {p.name for p in space}
@@ -297,7 +305,7 @@ class SpaceParser(_SpaceTables):
         if "n_modes" not in out and "basis" not in searched:
             out["n_modes"] = DEFAULT_N_MODES[str(out["basis"])]
         if speeds is not None:
-            out.pop("speed", None)
+            out.pop(self.speed_name, None)
         return out
 
     def check_modes(self, space: Sequence[ParamSpec], fixed: Mapping[str, Any],
@@ -332,9 +340,9 @@ class SpaceParser(_SpaceTables):
             params[p.name] = cands[0] if cands else p.low
         row = design_row(fixed, params, derive)
         if speeds is not None:
-            row["speed"] = speeds[0]
+            row[self.speed_name] = speeds[0]
         try:
-            make_designs(**row)
+            physical_designs(**row)
         except DesignError as exc:
             f = exc.field
             if any(p.name == f for p in space):

@@ -69,6 +69,7 @@ class SearchStudy:
         and something must be derived from it; ``None`` otherwise
     objectives, constraints : see :class:`Objective`, :class:`Constraint`
     speeds : operating speeds (every trial is solved at each), or ``None`` (one point)
+    speed_name : the field the operating speeds set: ``"speed"`` (γ) or ``"rpm"``
     options : stored sets, cluster tolerance, engine orders K
     method, quadrature_order : eigensolver options
     sampler, sampler_options : sampler name (``"auto"`` resolved at the first run) and
@@ -103,6 +104,7 @@ class SearchStudy:
     penalty: tuple[float, ...] | None
     enqueue: tuple[Mapping[str, Any], ...]
     kind: str = "search"
+    speed_name: str = "speed"
 
     @property
     def source(self) -> str:

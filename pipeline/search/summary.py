@@ -128,6 +128,8 @@ def print_summary(search: SearchStudy, summary: SearchSummary, out: IO[str]) -> 
                      if n not in shown and n not in names]
             metrics = ", ".join(f"{m}={_fmt(row[m])}" for m in [*shown, *dict.fromkeys(extra)])
             at = f" at speed {_fmt(row['speed'])}" if search.speeds is not None else ""
+            if at and search.speed_name == "rpm" and "rpm" in row.index:
+                at = f" at {_fmt(row['rpm'])} rpm (speed {_fmt(row['speed'])})"
             p(f"    metrics{at}: {metrics}\n")
         if len(summary.best) > 10:
             p(f"  ... {len(summary.best) - 10} more on the front\n")
