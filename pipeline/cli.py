@@ -171,7 +171,7 @@ def _solve_one(args: argparse.Namespace) -> int:
     # (harmonic, set, nodal_diameter, tip_shapes) stay as aliases for this release
     out["frequencies"] = one["frequency"]
     if physical is not None:  # engineering units beside the dimensionless values
-        out["frequencies_hz"] = physical.hertz([one["frequency"]])[0]
+        out["frequencies_hz"] = physical.hertz([np.asarray(one["frequency"], dtype=float)])[0]
         out["rpm"] = float(physical.columns["rpm"][0])
         out["time_scale_s"] = float(physical.time_scale_s[0])
         out["physical"] = physical.row(0)

@@ -148,10 +148,11 @@ def test_every_help_works(command: list[str]) -> None:
     assert "Traceback" not in proc.stderr
 
 
-@pytest.mark.parametrize("flag", ["--thickness", "--speed-", "--n-blade", "--json-"])
+@pytest.mark.parametrize("flag", ["--thickness-tap", "--speed-", "--n-blade", "--json-"])
 def test_abbreviated_flags_are_refused(flag: str, tmp_path: Path) -> None:
     """unit: an abbreviation of a flag is an error, never the longer flag
-    (``--thickness 0.01`` is not ``--thickness-taper 0.01``)."""
+    (``--thickness-tap 0.01`` is not ``--thickness-taper 0.01``; ``--thickness`` is the
+    root thickness h₀, tested in tests/model/test_units.py)."""
     proc = subprocess.run([sys.executable, "-m", "pipeline", "solve", flag, "0.01", "--json"],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 2

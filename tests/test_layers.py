@@ -34,7 +34,7 @@ LAYERS: list[tuple[str, ...]] = [
 
 SIBLINGS = [("pipeline.grid", "pipeline.search")]
 
-MODEL_ORDER = ["parameters", "section", "basis", "blade", "assembly", "secular", "spectra",
+MODEL_ORDER = ["parameters", "units", "section", "basis", "blade", "assembly", "secular", "spectra",
                "bending", "coupled", "solver"]
 
 

@@ -27,9 +27,6 @@ import pandas as pd
 from scipy.stats import qmc
 
 from pipeline.metrics import MetricOptions
-from pipeline.model.parameters import (
-    PARAMETER_NAMES,
-)
 from pipeline.options import (
     DERIVED,
     INT_PARAMETERS,

@@ -90,7 +90,7 @@ class _Axes(TomlChecks):
     """The design space of a study file: ``[parameters]`` values and axes, ``[[zip]]``
     groups and ``[sample]``, as :class:`Block` factors, every value range-checked."""
 
-    replaced: set[str] = set()
+    replaced: frozenset[str] = frozenset()
     """Dimensionless fields given in engineering units (no default filled in)."""
 
     # -- design space ------------------------------------------------------------
@@ -154,7 +154,7 @@ class _Axes(TomlChecks):
             else:
                 fixed[pname] = self.scalar(key, pname, value)
         self.check_derived(seen)
-        self.replaced = self.check_physical(seen)
+        self.replaced = frozenset(self.check_physical(seen))
         return blocks, fixed, canon
 
     def check_derived(self, seen: Mapping[str, str]) -> None:

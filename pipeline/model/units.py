@@ -158,7 +158,7 @@ def registry() -> Any:
     """The pint unit registry (built once; ``rev`` and ``RPM`` added as spellings)."""
     import pint
 
-    ureg = pint.UnitRegistry()
+    ureg: Any = pint.UnitRegistry()
     ureg.define("rev = turn")
     ureg.define("RPM = revolutions_per_minute")
     return ureg
@@ -332,11 +332,12 @@ def to_model(columns: Mapping[str, Any]) -> tuple[dict[str, Any], PhysicalColumn
         return dict(columns), None
     size = 1
     for k, v in columns.items():
-        n = 1 if isinstance(v, str) or np.ndim(v) == 0 else len(v)
-        if n != 1:
-            if size not in (1, n):
-                raise DesignError(k, f"<{n} values>", f"of the same length as the others ({size})")
-            size = n
+        count = 1 if isinstance(v, str) or np.ndim(v) == 0 else len(v)
+        if count != 1:
+            if size not in (1, count):
+                raise DesignError(k, f"<{count} values>",
+                                  f"of the same length as the others ({size})")
+            size = count
     phys = {n: np.broadcast_to(quantities(n, columns[n]), (size,)).copy() for n in physical}
     mask = np.zeros(size, dtype=bool)
     for arr in phys.values():
@@ -347,8 +348,8 @@ def to_model(columns: Mapping[str, Any]) -> tuple[dict[str, Any], PhysicalColumn
         missing = mask & np.isnan(blade[n])
         if missing.any():
             i = int(np.flatnonzero(missing)[0])
-            given = next(p for p in physical if not np.isnan(phys[p][i]))
-            raise DesignError(n, None, f"given with {given}: a physical design gives the whole "
+            first = next(p for p in physical if not np.isnan(phys[p][i]))
+            raise DesignError(n, None, f"given with {first}: a physical design gives the whole "
                               f"blade ({', '.join(BLADE)})", i)
 
     out: dict[str, Any] = {k: v for k, v in columns.items() if k not in PHYSICAL_NAMES}

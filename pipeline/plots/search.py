@@ -263,8 +263,8 @@ def best_design_figures(search: SearchStudy, row: pd.Series, out: Path) -> list[
 
     params = {p.name: _py(row[p.name]) for p in search.space}
     design = design_row(search.fixed, params, search.derive)
-    speeds = sweep_speeds(search, float(row["speed"]))
-    frame = pd.DataFrame([{**design, "speed": s} for s in speeds])
+    speeds = sweep_speeds(search, float(row[search.speed_name]))
+    frame = pd.DataFrame([{**design, search.speed_name: s} for s in speeds])
     result = evaluate_frame(frame, search.options, method=search.method,
                             quadrature_order=search.quadrature_order)
     name = search.name
@@ -274,9 +274,12 @@ def best_design_figures(search: SearchStudy, row: pd.Series, out: Path) -> list[
     for s in range(1, search.options.n_sets + 1):
         written.append(loci_figure(result, s, f"{name} best (trial {trial}): set {s}\n{label}",
                                    out / f"{name}-best-set{s}-loci.png"))
+    band: dict[str, object] | None = None if search.speeds is None else {
+        "name": search.speed_name, "point": None,
+        "band": (min(search.speeds), max(search.speeds))}
     written.append(campbell_figure(result, f"{name} best (trial {trial})\n{label}",
                                    out / f"{name}-best-campbell.png",
-                                   orders=search.options.resonance_orders))
+                                   orders=search.options.resonance_orders, operating=band))
     written.append(margin_figure(search, result, trial, label,
                                  out / f"{name}-best-margin.png"))
     return written
@@ -286,7 +289,7 @@ def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: 
                   path: Path) -> Path:
     """Resonance margin of one design against speed, operating range shaded."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    x = result["speed"].to_numpy(dtype=float)
+    x = result[search.speed_name].to_numpy(dtype=float)
     y = result["resonance_margin"].to_numpy(dtype=float)
     ax.plot(x, y, "-", color="tab:blue", lw=1.2)
     if search.speeds is not None:
@@ -295,7 +298,7 @@ def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: 
         at = np.isin(x, np.asarray(search.speeds))
         ax.plot(x[at], y[at], "o", ms=4, color="tab:orange")
         ax.legend(fontsize=8)
-    ax.set_xlabel("γ = ΩT")
+    ax.set_xlabel("rotor speed (rpm)" if search.speed_name == "rpm" else "γ = ΩT")
     ax.set_ylabel(f"resonance margin (orders 1..{search.options.resonance_orders})")
     ax.set_title(f"{search.name} best (trial {trial})\n{label}", fontsize=9)
     fig.tight_layout()

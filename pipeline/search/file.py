@@ -415,7 +415,7 @@ class _Parser(_Sampling):
         given.update({p.name: f"search.space.{p.name}" for p in space})
         if speeds is not None:
             given[self.speed_name] = f"search.operating.{self.speed_name}"
-        self.replaced = self.check_physical(given)
+        self.replaced = frozenset(self.check_physical(given))
         derive = self.structure(space, explicit, fixed)
         fixed = self.trim_fixed(fixed, space, derive, explicit, speeds)
         self.check_modes(space, fixed, options)

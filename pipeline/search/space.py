@@ -127,7 +127,7 @@ def design_row(fixed: Mapping[str, Any], params: Mapping[str, Any], derive: str 
 class _SpaceTables(TomlChecks):
     """The entries of ``[search.space]``: bounds, steps, log scales, choices, divisors."""
 
-    replaced: set[str] = set()
+    replaced: frozenset[str] = frozenset()
     """Dimensionless fields given in engineering units (no default filled in)."""
     speed_name: str = "speed"
     """The field the operating speeds set (``speed`` or ``rpm``)."""
