@@ -154,8 +154,10 @@ def test_shipped_studies_load() -> None:
     assert {"table2", "fig04-speed", "fig07-disc-stiffness", "fig08-shroud-stiffness",
             "fig09-shroud-position", "fig10-hub-radius", "fig11-taper-separate",
             "fig12-taper-together", "fig13-packets", "fig14-blades", "grid-million"} <= names
-    for path in SHIPPED:
-        study = load_study(path)
+    from pipeline.search import is_search_file, load_search
+
+    for path in SHIPPED:  # a search file is read by the search parser
+        study = load_search(path) if is_search_file(path) else load_study(path)
         assert study.name == path.stem
     t2 = load_study(STUDIES / "table2.toml")
     assert t2.model["basis"] == "cantilever" and t2.model["n_modes"] == 5
