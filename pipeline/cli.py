@@ -31,7 +31,7 @@ from pipeline.errors import (
     UsageError,
 )
 from pipeline.model.parameters import BASES, COUPLINGS, FIELDS
-from pipeline.model.units import PHYSICAL_NAMES, QUANTITIES
+from pipeline.model.units import COUNTERPARTS, PHYSICAL_NAMES, QUANTITIES
 
 EXIT_BAD_INPUT = 2
 
@@ -203,7 +203,12 @@ def _parse_scalar(name: str, text: str) -> Any:
     try:
         number = float(text)
     except ValueError:
-        raise DesignError(name, text, next(f.allowed for f in FIELDS if f.name == name)) from None
+        allowed = next(f.allowed for f in FIELDS if f.name == name)
+        physical = [p for p, d in COUNTERPARTS.items() if d == name]
+        if physical:  # "--speed 3000rpm": say where values with units go
+            allowed += (f" (dimensionless; a value with units goes to "
+                        f"--{physical[0].replace('_', '-')})")
+        raise DesignError(name, text, allowed) from None
     if kind == "int" and number.is_integer():
         return int(number)
     return number

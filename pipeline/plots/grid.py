@@ -98,7 +98,7 @@ def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path,
             ax.legend(fontsize=6, loc="upper left")
         if keys:
             ax.set_title(_label(keys, vals) + "\n" + ax.get_title(), fontsize=8)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(title, fontsize=10, wrap=True)  # long parameter lists fit the width
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

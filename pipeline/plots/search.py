@@ -271,12 +271,12 @@ def best_design_figures(search: SearchStudy, row: pd.Series, out: Path) -> list[
     trial = int(row["trial"])
     label = textwrap.fill(", ".join(f"{k}={_short(v)}" for k, v in params.items()), 80)
     written = []
-    for s in range(1, search.options.n_sets + 1):
-        written.append(loci_figure(result, s, f"{name} best (trial {trial}): set {s}\n{label}",
-                                   out / f"{name}-best-set{s}-loci.png"))
     band: dict[str, object] | None = None if search.speeds is None else {
         "name": search.speed_name, "point": None,
         "band": (min(search.speeds), max(search.speeds))}
+    for s in range(1, search.options.n_sets + 1):
+        written.append(loci_figure(result, s, f"{name} best (trial {trial}): set {s}\n{label}",
+                                   out / f"{name}-best-set{s}-loci.png", operating=band))
     written.append(campbell_figure(result, f"{name} best (trial {trial})\n{label}",
                                    out / f"{name}-best-campbell.png",
                                    orders=search.options.resonance_orders, operating=band))

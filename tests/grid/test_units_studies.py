@@ -202,3 +202,28 @@ def test_physical_figures(tmp_path: Path) -> None:
                                              "u-set2-loci.png"]
     assert all(p.parent == out / PLOTS_DIR and p.stat().st_size > 10_000 for p in paths)
     assert len(pd.read_parquet(out)) == 9
+
+
+def test_readme_steam_row_recipe_runs(tmp_path: Path) -> None:
+    """unit: the README's pandas analysis of the steam row runs as printed, on a reduced
+    version of the study (12 blades, 2800-3200 rpm, cantilever μ = 4)."""
+    import re
+
+    text = (STUDIES / "steam-row.toml").read_text()
+    text = text.replace("n_blades = 90", "n_blades = 12")
+    text = text.replace("n_packets = [18, 15, 10]", "n_packets = [2, 3]")
+    text = text.replace("rpm = { linspace = [0, 4000, 41] }",
+                        "rpm = { linspace = [2800, 3200, 5] }")
+    text = text.replace('basis = "enriched"', 'basis = "cantilever"\nn_modes = 4')
+    study = parse_study(text, path=tmp_path / "steam-row.toml")
+    out = tmp_path / "results" / "steam-row"
+    out.mkdir(parents=True)
+    evaluate_chunk(study, 0).to_parquet(out / "part-0.parquet")
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme[readme.index("#### Shipped physical study"):]
+    code = re.findall(r"```python\n(.*?)```", section, flags=re.S)[0]
+    code = code.replace("results/steam-row", str(out))
+    namespace: dict[str, object] = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # the README's own code
+    assert len(namespace["table"]) == 4  # type: ignore[arg-type]
+    assert len(namespace["worst"]) == 4  # type: ignore[arg-type]
