@@ -96,7 +96,7 @@ def test_resume_after_driver_sigkill(tmp_path: Path) -> None:
     script = textwrap.dedent("""
         import sys
         from pipeline.grid.run import run_study
-        from pipeline.grid.study import load_study
+        from pipeline.grid.studyfile import load_study
         run_study(load_study(sys.argv[1]), workers=2, progress=False, results_root=sys.argv[2])
     """)
     proc = subprocess.Popen([sys.executable, "-c", script, str(study.path), str(root)],
