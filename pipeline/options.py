@@ -186,6 +186,17 @@ class TomlChecks:
                             f"whole blade ({', '.join(BLADE)}); missing: {', '.join(missing)}")
         return replaced_by_physical(given)
 
+    def check_on_blade(self, key: str, name: str, distance: Any, length: Any) -> None:
+        """A spring distance from the root (m) must not exceed the blade length
+        (``distance`` and ``length`` broadcast: pairs that occur together)."""
+        a, ell = np.broadcast_arrays(np.asarray(distance, dtype=float),
+                                     np.asarray(length, dtype=float))
+        bad = a > ell
+        if bad.any():
+            i = int(np.flatnonzero(bad.reshape(-1))[0])
+            raise self.fail(key, float(a.reshape(-1)[i]), f"{name} must lie on the blade: "
+                            f"at most blade_length ({float(ell.reshape(-1)[i]):g} m)")
+
     # -- option tables -------------------------------------------------------------
 
     def model_table(self, table: Mapping[str, Any], given: Sequence[str]) -> ModelTable:

@@ -155,7 +155,37 @@ class _Axes(TomlChecks):
                 fixed[pname] = self.scalar(key, pname, value)
         self.check_derived(seen)
         self.replaced = frozenset(self.check_physical(seen))
+        self.springs_on_blade(blocks, fixed, seen)
         return blocks, fixed, canon
+
+    def springs_on_blade(self, blocks: Sequence[Block], fixed: Mapping[str, Any],
+                         seen: Mapping[str, str]) -> None:
+        """Every spring distance of the study within its blade length (a <= l): per
+        point when both vary together, else the largest distance against the shortest
+        blade (a full-factorial product pairs them all)."""
+        for name in ("disc_spring_distance", "shroud_spring_distance"):
+            if name not in seen:
+                continue
+            together = [b for b in blocks if {name, "blade_length"} <= set(b.names)]
+            if together and together[0].sample is None and together[0].length <= 10**6:
+                vals = together[0].all_values()
+                self.check_on_blade(seen[name], name, vals[name], vals["blade_length"])
+                continue
+            self.check_on_blade(seen[name], name, max(self.range_of(blocks, fixed, name)),
+                                min(self.range_of(blocks, fixed, "blade_length")))
+
+    def range_of(self, blocks: Sequence[Block], fixed: Mapping[str, Any], name: str
+                 ) -> list[float]:
+        """The extreme values parameter ``name`` takes in the study."""
+        if name in fixed:
+            return [float(fixed[name])]
+        for b in blocks:
+            if name in b.names:
+                if b.sample is not None:
+                    return [float(v) for v in b.sample.bounds[name][:2]]
+                col = np.asarray(b.columns[name], dtype=float)
+                return [float(col.min()), float(col.max())]
+        return []
 
     def check_derived(self, seen: Mapping[str, str]) -> None:
         if DERIVED in seen and "n_blades" in seen:

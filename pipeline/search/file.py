@@ -166,6 +166,23 @@ class _Goals(SpaceParser):
         self.validate(key, name, speeds)
         return tuple(speeds)
 
+    def springs_on_blade(self, space: Sequence[ParamSpec], fixed: Mapping[str, Any],
+                         given: Mapping[str, str]) -> None:
+        """The largest spring distance of the search within the shortest blade."""
+        by = {p.name: p for p in space}
+
+        def extreme(name: str, pick: Any) -> float:
+            if name in fixed:
+                return float(fixed[name])
+            p = by[name]
+            return float(pick(p.choices) if p.kind == "categorical" else
+                         (p.high if pick is max else p.low))
+
+        for name in ("disc_spring_distance", "shroud_spring_distance"):
+            if name in given and "blade_length" in given:
+                self.check_on_blade(given[name], name, extreme(name, max),
+                                    extreme("blade_length", min))
+
     def unit_value(self, key: str, name: str, value: object) -> object:
         """An rpm given as a string with units, in rpm (other values unchanged)."""
         return self.coerce(key, name, value) if name == "rpm" and isinstance(value, str) \
@@ -416,6 +433,7 @@ class _Parser(_Sampling):
         if speeds is not None:
             given[self.speed_name] = f"search.operating.{self.speed_name}"
         self.replaced = frozenset(self.check_physical(given))
+        self.springs_on_blade(space, fixed, given)
         derive = self.structure(space, explicit, fixed)
         fixed = self.trim_fixed(fixed, space, derive, explicit, speeds)
         self.check_modes(space, fixed, options)

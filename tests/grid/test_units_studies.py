@@ -227,3 +227,27 @@ def test_readme_steam_row_recipe_runs(tmp_path: Path) -> None:
     exec(compile(code, "README.md", "exec"), namespace)  # the README's own code
     assert len(namespace["table"]) == 4  # type: ignore[arg-type]
     assert len(namespace["worst"]) == 4  # type: ignore[arg-type]
+
+
+def test_springs_beyond_the_blade_refused_at_load() -> None:
+    """unit: a spring distance longer than a blade of the study is refused when the file
+    is read (naming the key), not when a chunk runs: fixed, across axes, zipped, and in a
+    search space."""
+    with pytest.raises(StudyError) as err:
+        parse_study(study_text('shroud_spring_distance = "0.6 m"'))
+    assert err.value.key == "parameters.shroud_spring_distance"
+    assert "blade_length (0.5 m)" in str(err.value)
+    short = BLADE.replace('blade_length = "0.5 m"', 'blade_length = [0.3, 0.5]')
+    with pytest.raises(StudyError, match=r"blade_length \(0.3 m\)"):
+        parse_study(study_text('shroud_spring_distance = [0.2, 0.4]', blade=short))
+    zipped = BLADE.replace('blade_length = "0.5 m"\n', "")
+    ok = parse_study(study_text("", "[[zip]]\nblade_length = [0.3, 0.5]\n"
+                                    "shroud_spring_distance = [0.3, 0.4]\n", blade=zipped))
+    assert ok.n_designs == 2
+    with pytest.raises(StudyError) as err:
+        parse_study(study_text("", "[[zip]]\nblade_length = [0.3, 0.5]\n"
+                                   "shroud_spring_distance = [0.4, 0.4]\n", blade=zipped))
+    assert err.value.key == "zip[0].shroud_spring_distance"
+    with pytest.raises(SearchError) as err:
+        parse_search(study_text("", SEARCH.replace('high = "0.5 m"', 'high = "0.6 m"')))
+    assert err.value.key == "search.space.shroud_spring_distance"
