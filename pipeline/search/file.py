@@ -175,8 +175,9 @@ class _Goals(SpaceParser):
             if name in fixed:
                 return float(fixed[name])
             p = by[name]
-            return float(pick(p.choices) if p.kind == "categorical" else
-                         (p.high if pick is max else p.low))
+            value: Any = pick(p.choices) if p.kind == "categorical" else (
+                p.high if pick is max else p.low)
+            return float(value)
 
         for name in ("disc_spring_distance", "shroud_spring_distance"):
             if name in given and "blade_length" in given:
