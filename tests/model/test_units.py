@@ -15,12 +15,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from pipeline.cli import main
 from pipeline.errors import DesignError
 from pipeline.evaluate import evaluate_frame
 from pipeline.model import make_designs, solve
 from pipeline.model.units import (
+    COUNTERPARTS,
     bending_stiffness,
     hertz,
     mass_per_length,
@@ -29,6 +32,7 @@ from pipeline.model.units import (
     slenderness,
     time_scale,
     to_model,
+    to_physical,
 )
 
 BLADE = {"blade_length": "0.5 m", "chord": "0.1 m", "thickness": "10 mm",
@@ -271,3 +275,25 @@ def test_designs_table_physical(tmp_path: Path) -> None:
     proc = run_cli("solve", "--designs", str(tmp_path / "mix.parquet"), "--output", str(bad))
     assert proc.returncode == 2 and "rpm" in proc.stderr and "speed" in proc.stderr
     assert not bad.exists()
+
+
+@given(length=st.floats(0.05, 2.0), chord=st.floats(0.005, 0.3),
+       thickness=st.floats(0.001, 0.05), modulus=st.floats(1e9, 4e11),
+       density=st.floats(1e3, 2e4), radius=st.floats(0.0, 3.0), rpm=st.floats(0.0, 2e4),
+       rate=st.floats(0.0, 1e9), where=st.floats(0.05, 1.0))
+def test_conversions_invert(length: float, chord: float, thickness: float, modulus: float,
+                            density: float, radius: float, rpm: float, rate: float,
+                            where: float) -> None:
+    """property: converting a physical design to γ, δ, β, ξ and back gives the physical
+    values again (to rounding), for any blade."""
+    given_values = {"disc_radius": radius, "rpm": rpm, "disc_spring_rate": rate,
+                    "shroud_spring_rate": rate / 3, "disc_spring_distance": where * length,
+                    "shroud_spring_distance": length}
+    model, phys = to_model({"blade_length": length, "chord": chord, "thickness": thickness,
+                            "youngs_modulus": modulus, "density": density, **given_values})
+    assert phys is not None
+    ei0, t = phys.columns["bending_stiffness"], phys.time_scale_s
+    for name, value in given_values.items():
+        back = to_physical(name, np.asarray(model[COUNTERPARTS[name]]), length, ei0, t)
+        np.testing.assert_allclose(back, value, rtol=1e-12, atol=1e-300)
+    assert phys.columns["rpm"][0] == rpm  # the given value itself is reported
