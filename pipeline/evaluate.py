@@ -17,6 +17,7 @@ from pipeline.metrics import MetricOptions, design_metrics, metric_columns, metr
 from pipeline.model.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
 from pipeline.model.solver import solve
 from pipeline.model.spectra import Spectra
+from pipeline.model.units import PHYSICAL_NAMES, PhysicalColumns, frame_designs
 
 
 def evaluate_frame(
@@ -28,7 +29,9 @@ def evaluate_frame(
     Parameters
     ----------
     frame : one design per row; parameter columns by name (missing ones take defaults),
-        other columns (ids, labels) are passed through unchanged
+        physical columns (:mod:`pipeline.model.units`: metres, pascals, rpm, N/m, or
+        strings with units) in place of their dimensionless counterparts, other columns
+        (ids, labels) are passed through unchanged
     options : what to store and measure (sets, cluster tolerance, engine orders)
     method : "cyclic" or "dense"
     quadrature_order : Gauss points for the blade integrals (default: resolved)
@@ -41,7 +44,11 @@ def evaluate_frame(
     DataFrame with the same index and row order: every parameter column (defaults filled
     in, ``blades_per_packet`` derived), the passed-through columns, then the metrics of
     :func:`pipeline.metrics.design_metrics` (``frequencies`` list column included) and
-    ``axial_frequencies`` (empty unless ``coupling = "stretch"``).
+    ``axial_frequencies`` (empty unless ``coupling = "stretch"``). When ``frame`` has a
+    physical column, the physical columns of :data:`pipeline.model.units.OUTPUT_NAMES`
+    (SI, ``rpm``, ``time_scale_s`` = T) follow the parameters and ``frequencies_hz``
+    (ωT / (2πT)) comes last; rows that give no physical value have NaN there and a null
+    ``frequencies_hz``.
 
     Raises
     ------
@@ -50,7 +57,8 @@ def evaluate_frame(
     """
     options = options or MetricOptions()
     check_input_columns(frame, options)
-    designs = designs_from_frame(frame)
+    model_frame, physical = frame_designs(frame)
+    designs = designs_from_frame(model_frame)
     try:
         spectra = solve(designs, method=method, mode_shapes=mode_shapes,
                         quadrature_order=quadrature_order)
@@ -59,7 +67,7 @@ def evaluate_frame(
         # never the end of its batch: halve the batch until the culprits are alone
         if len(frame) == 1:
             return failed_rows(frame, designs, options, f"{type(exc).__name__}: {exc}",
-                               mode_shapes)
+                               mode_shapes, physical)
         half = len(frame) // 2
         return pd.concat([evaluate_frame(part, options, method=method,
                                          quadrature_order=quadrature_order,
@@ -68,7 +76,8 @@ def evaluate_frame(
     params = designs.to_frame()
     params.index = frame.index
     extra = frame[[c for c in frame.columns
-                   if c not in PARAMETER_NAMES and c != "blades_per_packet"]]
+                   if c not in PARAMETER_NAMES and c != "blades_per_packet"
+                   and c not in PHYSICAL_NAMES]]
     metrics = design_metrics(spectra, designs, options)
     metrics.index = frame.index
     # axial frequencies of stretch-coupled designs, apart from the bending metrics
@@ -79,21 +88,34 @@ def evaluate_frame(
         metrics["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)
         metrics["mode_tip_shapes"] = pd.Series(tips, index=frame.index, dtype=object)
     metrics["solve_error"] = ""
-    return pd.concat([extra, params, metrics], axis=1)
+    return _with_physical(extra, params, metrics, physical, frame.index)
 
 
 SOLVE_FAILURES: tuple[type[BaseException], ...] = (np.linalg.LinAlgError, ArithmeticError)
 """Numerical failures of a solve (``scipy.linalg.LinAlgError`` is numpy's)."""
 
 
+def _with_physical(extra: pd.DataFrame, params: pd.DataFrame, metrics: pd.DataFrame,
+                   physical: PhysicalColumns | None, index: pd.Index) -> pd.DataFrame:
+    """The result frame: passed-through columns, parameters, then (physical designs) the
+    physical columns, then the metrics with ``frequencies_hz`` last."""
+    if physical is None:
+        return pd.concat([extra, params, metrics], axis=1)
+    metrics["frequencies_hz"] = pd.Series(physical.hertz(list(metrics["frequencies"])),
+                                          index=index, dtype=object)
+    return pd.concat([extra, params, physical.frame(index), metrics], axis=1)
+
+
 def failed_rows(frame: pd.DataFrame, designs: DesignBatch, options: MetricOptions,
-                reason: str, mode_shapes: bool) -> pd.DataFrame:
+                reason: str, mode_shapes: bool,
+                physical: PhysicalColumns | None = None) -> pd.DataFrame:
     """Result rows for designs whose solve failed: their parameters, ``solve_error`` the
     reason, no frequencies, NaN metrics, -1 for integer metrics, ``stable`` false."""
     params = designs.to_frame()
     params.index = frame.index
     extra = frame[[c for c in frame.columns
-                   if c not in PARAMETER_NAMES and c != "blades_per_packet"]]
+                   if c not in PARAMETER_NAMES and c != "blades_per_packet"
+                   and c not in PHYSICAL_NAMES]]
     n = len(frame)
     data: dict[str, object] = {}
     for field in metric_schema(options.n_sets):
@@ -113,11 +135,12 @@ def failed_rows(frame: pd.DataFrame, designs: DesignBatch, options: MetricOption
         data["mode_tip_shapes"] = [[]] * n
     data["solve_error"] = [reason] * n
     metrics = pd.DataFrame(data, index=frame.index)
-    return pd.concat([extra, params, metrics], axis=1)
+    return _with_physical(extra, params, metrics, physical, frame.index)
 
 
 RESULT_ONLY = ("frequencies", "harmonics", "sets", "axial_frequencies", "mode_nodal_diameter",
-               "mode_tip_shapes", "solve_error")
+               "mode_tip_shapes", "solve_error", "frequencies_hz", "bending_stiffness",
+               "mass_per_length", "time_scale_s")
 """Result columns that are not metrics of :func:`pipeline.metrics.metric_columns`."""
 
 
@@ -133,7 +156,7 @@ def check_input_columns(frame: pd.DataFrame, options: MetricOptions) -> None:
         Naming the column.
     """
     outputs = set(metric_columns(max(options.n_sets, 1))) | set(RESULT_ONLY)
-    known = [*PARAMETER_NAMES, "blades_per_packet"]
+    known = [*PARAMETER_NAMES, "blades_per_packet", *PHYSICAL_NAMES]
     for column in frame.columns:
         name = str(column)
         if name in known:

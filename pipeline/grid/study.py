@@ -27,9 +27,6 @@ import pandas as pd
 from scipy.stats import qmc
 
 from pipeline.metrics import MetricOptions
-from pipeline.model.parameters import (
-    PARAMETER_NAMES,
-)
 from pipeline.options import (
     DERIVED,
     INT_PARAMETERS,
@@ -51,7 +48,10 @@ POLICIES: tuple[str, ...] = ("reject", "skip")
 SAMPLE_METHODS: tuple[str, ...] = ("random", "sobol", "lhs")
 
 TOP_KEYS = ("name", "description", "chunk_size", "indivisible", "parameters", "zip",
-            "sample", "model", "store", "search")
+            "sample", "model", "store", "search", "operating")
+OPERATING_KEYS = ("rpm", "speed", "band")
+"""``[operating]``: the operating point (``rpm`` or ``speed``, contained exactly in the
+sweep) and an optional ``band = [low, high]`` shaded on the figures (not hashed)."""
 SAMPLE_KEYS = ("method", "n", "seed", "ranges")
 RANGE_FORMS = ("values", "linspace", "logspace", "from")
 RANDOM_PAGE = 4096
@@ -185,6 +185,8 @@ class Study:
     mode_shapes : store nodal diameters and tip shapes too
     policy : ``"reject"`` or ``"skip"`` (designs whose n_packets does not divide n_blades)
     search : the raw ``[search]`` table, if any (not validated here; not hashed)
+    operating : ``{"name": "rpm" | "speed", "point": x, "band": (low, high)}`` from
+        ``[operating]``, or ``None`` (for figures; not hashed)
     """
 
     name: str
@@ -203,6 +205,7 @@ class Study:
     mode_shapes: bool
     policy: str
     search: Any = None
+    operating: Mapping[str, Any] | None = None
 
     @property
     def kind(self) -> str:
@@ -257,7 +260,9 @@ class Study:
         values = self._decode(ids, STUDY_PARAMETERS)
         keep = _divisible(values, len(ids))
         data: dict[str, Any] = {"design_id": ids[keep]}
-        for name in PARAMETER_NAMES:
+        for name in STUDY_PARAMETERS:
+            if name not in values or name == DERIVED:
+                continue
             col = values[name][keep]
             data[name] = col.astype(object if name in STR_PARAMETERS else col.dtype)
         frame = pd.DataFrame(data)
