@@ -37,6 +37,7 @@ from pipeline.model.parameters import BASES, COUPLINGS, FIELDS
 from pipeline.model.units import COUNTERPARTS, PHYSICAL_NAMES, QUANTITIES
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
 
 
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
@@ -470,6 +471,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 141
     except KeyboardInterrupt:
         print("interrupted: rerun the same command to resume", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     parser.error(f"unknown command {args.command}")
     return EXIT_BAD_INPUT

@@ -16,6 +16,7 @@ import contextlib
 import logging
 import os
 import re
+import signal
 import warnings
 from collections.abc import Iterator, Mapping
 from typing import Any
@@ -60,6 +61,22 @@ def check_address(address: str, source: str) -> None:
 
 
 @contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """Block SIGINT while the local workers are spawned, so that they inherit it blocked:
+    Ctrl-C reaches the driver only (which then closes the cluster) instead of every worker
+    printing its own traceback. A Ctrl-C meanwhile is delivered as soon as the cluster
+    exists, so it is closed cleanly."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
 def connect(scheduler: str | None, workers: int | None, processes: bool = True,
             timeout: float = 20.0) -> Iterator[tuple[Any, str]]:
     """A Dask client: to ``scheduler`` / ``$DASK_SCHEDULER_ADDRESS``, else a LocalCluster.
@@ -93,7 +110,7 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
     if n < 1:
         raise RunError(f"workers must be >= 1, got {n}")
     kwargs: dict[str, Any] = {"env": dict(BLAS_ENV)} if processes else {}
-    with _pinned_blas():
+    with _pinned_blas(), _sigint_blocked():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
                                dashboard_address=None, silence_logs=logging.ERROR, **kwargs)
     try:

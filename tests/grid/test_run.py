@@ -204,3 +204,20 @@ def test_unreachable_scheduler_is_a_run_error(tmp_path: Path) -> None:
     with pytest.raises(RunError, match="cannot connect to the Dask scheduler"):
         run_study(study, scheduler="tcp://127.0.0.1:9", progress=False,
                   results_root=tmp_path / "results", connect_timeout=2.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", [0.3, 1.0, 2.5])
+def test_early_ctrl_c_prints_no_traceback(delay: float, tmp_path: Path) -> None:
+    """fault: Ctrl-C in the first seconds (importing, starting the local cluster, the
+    first chunks) ends the run with one line and no traceback from the driver or its
+    workers; status 130 (a shell also shows 130 for death by SIGINT, -2 here)."""
+    study = Path(__file__).resolve().parents[2] / "studies" / "grid-million.toml"
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", str(study), "--results",
+                             str(tmp_path / "r"), "--no-progress"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode in (130, -signal.SIGINT)
+    assert "Traceback" not in out and "interrupted: rerun the same command" in out
