@@ -177,8 +177,8 @@ def _as_int(name: str, values: npt.ArrayLike) -> npt.NDArray[np.int64]:
         bad = next(i for i, v in enumerate(arr.flat) if isinstance(v, int)
                    and not isinstance(v, bool) and abs(v) > INT_LIMIT)
         raise DesignError(name, arr.flat[bad], FIELD_BY_NAME[name].allowed, bad)
-    if arr.dtype.kind == "b":
-        raise DesignError(name, arr.flat[0], FIELD_BY_NAME[name].allowed, 0)
+    if arr.dtype.kind in "bmM":
+        raise DesignError(name, str(arr.flat[0]), FIELD_BY_NAME[name].allowed, 0)
     try:
         as_float = arr.astype(np.float64)
     except (TypeError, ValueError):
@@ -194,8 +194,8 @@ def _as_int(name: str, values: npt.ArrayLike) -> npt.NDArray[np.int64]:
 
 def _as_float(name: str, values: npt.ArrayLike) -> npt.NDArray[np.float64]:
     arr = np.atleast_1d(np.asarray(values))
-    if arr.dtype.kind == "b":
-        raise DesignError(name, arr.flat[0], FIELD_BY_NAME[name].allowed, 0)
+    if arr.dtype.kind in "bmMSU":  # booleans, times and durations, text: never numbers
+        raise DesignError(name, str(arr.flat[0]), FIELD_BY_NAME[name].allowed, 0)
     try:
         return arr.astype(np.float64)
     except (TypeError, ValueError):
