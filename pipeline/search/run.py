@@ -33,6 +33,7 @@ import pandas as pd
 from pipeline.errors import SearchError, StorageError
 from pipeline.search.evaluate import evaluate_trials, failed_trials
 from pipeline.search.sampler import build_sampler, default_batch_size
+from pipeline.search.shared import Claims, connection_errors, open_claims, unreachable
 from pipeline.search.storage import (
     DRIVER_HEARTBEAT,
     MANIFEST,
@@ -50,6 +51,7 @@ from pipeline.search.summary import SearchSummary, print_summary, summarize
 from pipeline.search.trials import (
     ask,
     check_study,
+    claim_stale,
     driver_seed,
     recover_trials,
     repair_missing_rows,
@@ -114,54 +116,95 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     driver = Driver(directory)
     executor: _Executor | None = None
+    claims: Claims | None = None
     try:
-        with locked(directory):
-            manifest = open_manifest(search, directory, label, budget)
-            live = live_drivers(directory, driver.token)
-            if not live:
-                remove_temporaries(directory)
-                if storage is None:
-                    clear_stale_journal_lock(directory)
-            store = open_storage(storage, directory)
-            study = optuna.create_study(study_name=search.name, storage=store,
-                                        directions=search.directions,  # type: ignore[arg-type]
-                                        load_if_exists=True)
-            check_study(search, study)
-            existing = study.get_trials(deepcopy=False)
-            if not existing and not study.user_attrs.get("enqueued"):
-                for params in search.enqueue:
-                    study.enqueue_trial(dict(params), user_attrs={"enqueued": True})
-                study.set_user_attr("enqueued", True)
-            sampler_name = manifest["sampler"]["name"]
-            sampler_options = manifest["sampler"]["options"]
-            study.sampler = build_sampler(
-                sampler_name, sampler_options,
-                driver_seed(search.seed, sampler_name, len(existing), bool(live),
-                            driver.token),
-                len(search.objectives), bool(search.constraints))
-            owned = {n for info in live.values() for n in info.get("running", [])}
-            stale = [t for t in existing
-                     if t.state == optuna.trial.TrialState.RUNNING and t.number not in owned]
-            driver.running |= {t.number for t in stale}
-            driver.write()
+        claims = open_claims(storage, search, directory, driver)
+        study, store, manifest, stale, live = _open_study(search, storage, directory,
+                                                          label, budget, driver, claims)
+        sampler_name = manifest["sampler"]["name"]
+        sampler_options = manifest["sampler"]["options"]
         dims = len(search.space)
         batch = batch_size or search.batch_size or default_batch_size(
             sampler_name, sampler_options, budget, dims)
         names = [p.name for p in search.space]
-        pending = recover_trials(search, study, directory, stale, names, driver, batch)
+        pending = recover_trials(search, study, directory, stale, names, driver, batch,
+                                 claims)
         executor = _executor(search, scheduler, workers)
-        ran = _loop(search, study, directory, driver, executor, budget, batch, pending,
-                    progress)
-        repair_missing_rows(search, study, directory, names)
+        ran = _loop(search, study, store, claims, directory, driver, executor, budget,
+                    batch, pending, progress)
+        repair_missing_rows(search, study, directory, names, claims)
+    except connection_errors() as exc:
+        raise unreachable(storage, directory, exc) from None
     finally:
         if executor is not None:
             executor.close()
+        if claims is not None:
+            claims.close()
         driver.remove()
         optuna.logging.set_verbosity(verbosity)
-    summary = summarize(search, directory, study, label, ran,
-                        f"{sampler_name} ({manifest['sampler'].get('why', '')})")
+    try:
+        summary = summarize(search, directory, study, label, ran,
+                            f"{sampler_name} ({manifest['sampler'].get('why', '')})")
+    except connection_errors() as exc:
+        raise unreachable(storage, directory, exc) from None
     print_summary(search, summary, out)
     return summary
+
+
+SHARED_POLL = 2.0
+"""Seconds between two looks at the trials other drivers are running (shared storage)."""
+
+
+def _others_running(study: Any) -> bool:
+    from optuna.trial import TrialState
+
+    return any(t.state == TrialState.RUNNING for t in study.get_trials(deepcopy=False))
+
+
+def _open_study(search: SearchStudy, storage: str | None, directory: Path, label: str,
+                budget: int, driver: Driver, claims: Claims
+                ) -> tuple[Any, Any, dict[str, Any], list[Any], dict[str, Any]]:
+    """Open or create the study under the directory's lock and the claims lock, seed the
+    sampler, and claim the RUNNING trials no live driver owns.
+
+    Returns the study, its storage, the manifest, the claimed stale trials and the other
+    live drivers of this directory.
+    """
+    import optuna
+
+    with locked(directory), (claims.lock() if claims.shared else contextlib.nullcontext()):
+        manifest = open_manifest(search, directory, label, budget)
+        live = live_drivers(directory, driver.token)
+        if not live:
+            remove_temporaries(directory)
+            if storage is None:
+                clear_stale_journal_lock(directory)
+        with claims.schema():
+            store = open_storage(storage, directory)
+            study = optuna.create_study(study_name=search.name, storage=store,
+                                        directions=search.directions,  # type: ignore[arg-type]
+                                        load_if_exists=True)
+        check_study(search, study)
+        existing = study.get_trials(deepcopy=False)
+        if not existing and not study.user_attrs.get("enqueued"):
+            for params in search.enqueue:
+                study.enqueue_trial(dict(params), user_attrs={"enqueued": True})
+            study.set_user_attr("enqueued", True)
+        others = bool(live)
+        if claims.shared:  # drivers elsewhere are not in this directory's registry
+            started = int(study.user_attrs.get("drivers_started", 0))
+            study.set_user_attr("drivers_started", started + 1)
+            others = others or started > 0
+        sampler_name = manifest["sampler"]["name"]
+        study.sampler = build_sampler(
+            sampler_name, manifest["sampler"]["options"],
+            driver_seed(search.seed, sampler_name, len(existing), others, driver.token),
+            len(search.objectives), bool(search.constraints))
+        stale = claims.stale(existing)
+        claims.claim(store, stale)
+        driver.running |= {t.number for t in stale}
+        driver.write()
+    return study, store, manifest, stale, live
 
 
 class _Progress:
@@ -211,10 +254,16 @@ class _Progress:
         self.bar.close()
 
 
-def _loop(search: SearchStudy, study: Any, directory: Path, driver: Driver,
-          executor: _Executor, budget: int, batch: int,
+def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory: Path,
+          driver: Driver, executor: _Executor, budget: int, batch: int,
           pending: list[list[tuple[int, dict[str, Any]]]], progress: bool) -> int:
-    """Keep ``executor.slots`` batches in flight until the budget is asked and told."""
+    """Keep ``executor.slots`` batches in flight until the budget is asked and told.
+
+    On a shared storage a driver that finds the budget asked claims the trials of
+    drivers that died meanwhile (:func:`claim_stale`) and runs them too, and it ends only
+    when every trial is finished (polling every :data:`SHARED_POLL` seconds), so that its
+    results directory can be completed with the rows of the other machines.
+    """
     bar = _Progress(search, study, budget, progress)
     in_flight: dict[Any, tuple[list[tuple[int, dict[str, Any]]], dict[int, Any]]] = {}
     ran = 0
@@ -226,8 +275,15 @@ def _loop(search: SearchStudy, study: Any, directory: Path, driver: Driver,
                     items = pending.pop(0)
                     handles = {n: None for n, _ in items}
                 else:
-                    asked = ask(search, study, directory, driver, budget, batch)
+                    asked = ask(search, study, store, claims, driver, budget, batch)
                     if not asked:
+                        if claims.shared:
+                            stale = claim_stale(study, store, claims, driver)
+                            pending += recover_trials(search, study, directory, stale,
+                                                      [p.name for p in search.space],
+                                                      driver, batch, claims)
+                            if pending:
+                                continue
                         exhausted = True
                         break
                     items = [(t.number, dict(t.params)) for t in asked]
@@ -235,6 +291,11 @@ def _loop(search: SearchStudy, study: Any, directory: Path, driver: Driver,
                 fut = executor.submit(search, items)
                 in_flight[fut] = (items, handles)
             if not in_flight:
+                if claims.shared and _others_running(study):
+                    time.sleep(SHARED_POLL)  # wait for them: they may die and need us
+                    driver.heartbeat()
+                    exhausted = False
+                    continue
                 break
             done = executor.wait(list(in_flight), timeout=DRIVER_HEARTBEAT)
             driver.heartbeat()
@@ -246,6 +307,7 @@ def _loop(search: SearchStudy, study: Any, directory: Path, driver: Driver,
                     rows = failed_trials(search, items, f"evaluation task failed: "
                                          f"{type(exc).__name__}: {exc}")
                 write_trials(search, rows, directory)
+                claims.save_rows(search, rows)
                 frozen = None
                 for _, row in rows.iterrows():
                     number = int(row["design_id"])

@@ -1,6 +1,7 @@
 """The optuna side of a search: asking, telling, and mending trials left behind.
 
-:func:`ask` draws new trials under the search lock, never beyond the budget; :func:`tell`
+:func:`ask` draws new trials under the claims lock (:mod:`pipeline.search.shared`), never
+beyond the budget; :func:`tell`
 records an evaluated trial from its result row (values, constraints, failure reason);
 :func:`recover_trials` finishes the RUNNING trials of a dead driver (from their stored
 rows, or by handing them back for evaluation); :func:`repair_missing_rows` writes rows for
@@ -22,6 +23,7 @@ import pipeline
 from pipeline.errors import StorageError
 from pipeline.search.evaluate import evaluate_trials, failed_trials
 from pipeline.search.sampler import HAS_SET_CONSTRAINT
+from pipeline.search.shared import Claims
 from pipeline.search.storage import Driver, locked, stored_trials, write_trials
 from pipeline.search.study import SearchStudy
 
@@ -63,13 +65,25 @@ def driver_seed(seed: int, sampler: str, n_existing: int, others: bool, token: s
 
 
 def recover_trials(search: SearchStudy, study: Any, directory: Path, stale: Sequence[Any],
-                   names: Sequence[str], driver: Driver, batch: int
-                   ) -> list[list[tuple[int, dict[str, Any]]]]:
-    """Finish trials a dead driver left RUNNING: from their Parquet rows if stored, else
-    return them (in batches) for evaluation."""
+                   names: Sequence[str], driver: Driver, batch: int,
+                   claims: Claims | None = None) -> list[list[tuple[int, dict[str, Any]]]]:
+    """Finish trials a dead driver left RUNNING (claimed by this driver): from their
+    Parquet rows if stored here or (shared storage) in the database, else return them
+    (in batches) for evaluation."""
     if not stale:
         return []
     stored = stored_trials(directory)
+    if claims is not None and claims.shared:
+        local = set(stored["design_id"].astype(int)) if "design_id" in stored else set()
+        elsewhere = claims.load_rows(search, [t.number for t in stale
+                                              if t.number not in local])
+        if not elsewhere.empty:
+            write_trials(search, elsewhere, directory)
+        here = stored[stored["design_id"].astype(int).isin([t.number for t in stale])] \
+            if "design_id" in stored else stored
+        claims.save_rows(search, here)  # rows written here before the driver died
+        stored = pd.concat([stored, elsewhere], ignore_index=True) if not elsewhere.empty \
+            else stored
     have = set(stored["design_id"].astype(int)) if "design_id" in stored else set()
     todo: list[tuple[int, dict[str, Any]]] = []
     from optuna.trial import TrialState
@@ -86,6 +100,8 @@ def recover_trials(search: SearchStudy, study: Any, directory: Path, stale: Sequ
             rows = failed_trials(search, [(frozen.number, dict(frozen.params))], reason,
                                  penalise=False)
             write_trials(search, rows, directory)
+            if claims is not None:
+                claims.save_rows(search, rows)
             trial = trial_of(study, frozen)
             trial.set_user_attr("fail_reason", reason)
             study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
@@ -94,6 +110,17 @@ def recover_trials(search: SearchStudy, study: Any, directory: Path, stale: Sequ
         todo.append((frozen.number, params))
     driver.write()
     return [todo[i:i + batch] for i in range(0, len(todo), batch)]
+
+
+def claim_stale(study: Any, store: Any, claims: Claims, driver: Driver) -> list[Any]:
+    """The RUNNING trials no live driver owns, claimed by this one (takes the lock)."""
+    with claims.lock():
+        stale = claims.stale(study.get_trials(deepcopy=False))
+        if stale:
+            claims.claim(store, stale)
+            driver.running |= {t.number for t in stale}
+            driver.write()
+    return stale
 
 
 def trial_of(study: Any, frozen: Any) -> Any:
@@ -129,13 +156,14 @@ def tell(search: SearchStudy, study: Any, trial: Any, row: Mapping[str, Any] | p
         study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
 
 
-def ask(search: SearchStudy, study: Any, directory: Path, driver: Driver, budget: int,
-        k: int) -> list[Any]:
-    """Up to ``k`` new trials, never more than the budget allows (under the lock)."""
+def ask(search: SearchStudy, study: Any, store: Any, claims: Claims, driver: Driver,
+        budget: int, k: int) -> list[Any]:
+    """Up to ``k`` new trials, never more than the budget allows (under the claims lock:
+    the directory's lock, or the database's for a shared storage)."""
     from optuna.trial import TrialState
 
     distributions = search.distributions
-    with locked(directory):
+    with claims.lock():
         trials = study.get_trials(deepcopy=False)
         waiting = sum(t.state == TrialState.WAITING for t in trials)
         room = budget - len(trials) + waiting
@@ -147,24 +175,36 @@ def ask(search: SearchStudy, study: Any, directory: Path, driver: Driver, budget
             warnings.simplefilter("ignore")
             for _ in range(k):
                 asked.append(study.ask(distributions))
+        claims.claim(store, asked)
         driver.running |= {t.number for t in asked}
         driver.write()
     return asked
 
 
 def repair_missing_rows(search: SearchStudy, study: Any, directory: Path,
-                        names: Sequence[str]) -> None:
-    """Write rows for finished trials that have none (e.g. deleted chunk files).
+                        names: Sequence[str], claims: Claims | None = None) -> None:
+    """Write rows for finished trials that have none here: copied from the database for
+    a shared storage (trials other machines evaluated), else evaluated again (e.g. deleted
+    chunk files).
 
     The finished trials are listed *before* the rows are read: a trial is told only after
-    its row is on disk, so every trial finished at the first moment has its row visible at
-    the second, and a batch that another driver tells in between is not mistaken for a
-    missing one (and written twice).
+    its row is on disk (and, shared, in the database), so every trial finished at the
+    first moment has its row visible at the second, and a batch that another driver tells
+    in between is not mistaken for a missing one (and written twice). Drivers of one
+    directory do this under its lock.
     """
-    finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
-    stored = stored_trials(directory, ["design_id"])
-    have = set(stored["design_id"].astype(int)) if not stored.empty else set()
-    missing = [t for t in finished if t.number not in have]
-    items = [(t.number, p) for t in missing if (p := trial_params(t, names)) is not None]
-    for i in range(0, len(items), 256):
-        write_trials(search, evaluate_trials(search, items[i:i + 256]), directory)
+    with locked(directory):
+        finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
+        stored = stored_trials(directory, ["design_id"])
+        have = set(stored["design_id"].astype(int)) if not stored.empty else set()
+        missing = sorted((t for t in finished if t.number not in have),
+                         key=lambda t: t.number)
+        if claims is not None and claims.shared and missing:
+            copied = claims.load_rows(search, [t.number for t in missing])
+            for i in range(0, len(copied), 256):
+                write_trials(search, copied.iloc[i:i + 256], directory)
+            got = set(copied["design_id"].astype(int)) if not copied.empty else set()
+            missing = [t for t in missing if t.number not in got]
+        items = [(t.number, p) for t in missing if (p := trial_params(t, names)) is not None]
+        for i in range(0, len(items), 256):
+            write_trials(search, evaluate_trials(search, items[i:i + 256]), directory)

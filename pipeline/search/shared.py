@@ -1,0 +1,302 @@
+"""Who may ask, run and recover which trials: claims kept locally or in PostgreSQL.
+
+A search's drivers must agree on three things: how many trials are asked (the exact
+budget), which RUNNING trials still have a live driver (the others are recovered), and
+where each trial's result row is. :func:`open_claims` returns the object that answers
+them for a storage:
+
+- :class:`LocalClaims` (journal files, SQLite, ``:memory:``, other RDB URLs): drivers on
+  one machine sharing one results directory. The lock is the directory's
+  ``_search.lock`` (:func:`pipeline.search.storage.locked`), the live drivers and their
+  trials are the ``_drivers/`` registry.
+- :class:`PostgresClaims` (``postgresql://`` URLs): drivers on any number of machines,
+  each with its own results directory. Everything lives in the database:
+
+  * **the lock** is a PostgreSQL advisory lock on the study name, held while counting and
+    asking trials, recovering stale ones and setting the study up; the server releases it
+    when the holding session ends, so a killed driver never leaves it behind;
+  * **liveness**: each driver holds a second advisory lock on its own random id for as
+    long as it runs, and tags each trial it asks or recovers with that id (trial system
+    attribute :data:`OWNER`). A RUNNING trial is stale when its owner's lock is free
+    (the session is gone: at once for a killed process, after the TCP keepalive for a
+    machine that vanished, about a minute) or when it has no owner;
+  * **schema creation** (optuna's tables and ours) runs under a third advisory lock, so
+    drivers started together never create the schema twice;
+  * **result rows**: every evaluated row is also stored in the table
+    :data:`ROWS_TABLE` (one Arrow IPC record per trial) before the trial is told, so each
+    machine copies the rows of trials evaluated elsewhere into its own results
+    directory at the end of a run instead of recomputing them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import secrets
+import zlib
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import pandas as pd
+import pyarrow as pa
+
+from pipeline.errors import RunError
+from pipeline.search.evaluate import result_schema
+from pipeline.search.storage import Driver, live_drivers, locked, storage_label
+from pipeline.search.study import SearchStudy
+from pipeline.storage import to_table
+
+OWNER = "pipeline_driver"
+"""Trial system attribute: the id of the driver that asked or recovered the trial."""
+
+ROWS_TABLE = "pipeline_trial_rows"
+"""Table of the result rows of a shared search (study name, trial number, Arrow IPC)."""
+
+_NS_DRIVER = 0x50420001
+_NS_CLAIM = 0x50420002
+_NS_SCHEMA = 0x50420003
+"""First keys of the advisory locks (the second is a driver id, a study key or 0)."""
+
+KEEPALIVE = {"tcp_keepalives_idle": 30, "tcp_keepalives_interval": 10,
+             "tcp_keepalives_count": 3}
+"""Server-side TCP keepalive of a driver's session: the server drops the session (and its
+locks) of a machine that vanished about a minute after it went silent."""
+
+
+def is_postgres(url: str | None) -> bool:
+    """True for a PostgreSQL storage URL (``postgresql://``, ``postgresql+psycopg2://``)."""
+    return url is not None and url.split(":", 1)[0].split("+", 1)[0] in ("postgresql",
+                                                                         "postgres")
+
+
+def connection_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions that mean the database went away (or could not be reached)."""
+    import optuna
+    import sqlalchemy.exc
+
+    return (sqlalchemy.exc.OperationalError, sqlalchemy.exc.InterfaceError,
+            optuna.exceptions.StorageInternalError)
+
+
+def unreachable(url: str | None, directory: Path, exc: BaseException) -> RunError:
+    """The error shown when the storage is lost: what happened, what is kept, what to do."""
+    first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+    detail = first[0] if first else type(exc).__name__
+    return RunError(f"lost the optuna storage {storage_label(url, directory)} ({detail}); "
+                    f"every row evaluated so far is kept in {directory}; run the same "
+                    "command again once the database is reachable: the search resumes")
+
+
+class Claims(Protocol):
+    """What the search loop needs from its coordination (see the module docstring)."""
+
+    shared: bool
+
+    def lock(self) -> contextlib.AbstractContextManager[None]: ...
+
+    def schema(self) -> contextlib.AbstractContextManager[None]: ...
+
+    def claim(self, store: Any, trials: Sequence[Any]) -> None: ...
+
+    def stale(self, trials: Sequence[Any]) -> list[Any]: ...
+
+    def save_rows(self, search: SearchStudy, rows: pd.DataFrame) -> None: ...
+
+    def load_rows(self, search: SearchStudy, numbers: Sequence[int]) -> pd.DataFrame: ...
+
+    def close(self) -> None: ...
+
+
+class LocalClaims:
+    """Drivers of one results directory: its lock and its ``_drivers/`` registry."""
+
+    shared = False
+
+    def __init__(self, directory: Path, driver: Driver):
+        self.directory = directory
+        self.driver = driver
+
+    def lock(self) -> contextlib.AbstractContextManager[None]:
+        return locked(self.directory)
+
+    def schema(self) -> contextlib.AbstractContextManager[None]:
+        return contextlib.nullcontext()
+
+    def claim(self, store: Any, trials: Sequence[Any]) -> None:
+        self.driver.running |= {t.number for t in trials}
+        self.driver.write()
+
+    def stale(self, trials: Sequence[Any]) -> list[Any]:
+        from optuna.trial import TrialState
+
+        live = live_drivers(self.directory, self.driver.token)
+        owned = {n for info in live.values() for n in info.get("running", [])}
+        owned |= self.driver.running
+        return [t for t in trials if t.state == TrialState.RUNNING and t.number not in owned]
+
+    def save_rows(self, search: SearchStudy, rows: pd.DataFrame) -> None:
+        pass
+
+    def load_rows(self, search: SearchStudy, numbers: Sequence[int]) -> pd.DataFrame:
+        return pd.DataFrame()
+
+    def close(self) -> None:
+        pass
+
+
+class PostgresClaims:
+    """Drivers on any machines sharing a PostgreSQL storage (see the module docstring)."""
+
+    shared = True
+
+    def __init__(self, url: str, search: SearchStudy):
+        import sqlalchemy
+        from sqlalchemy.pool import NullPool
+
+        self.url = url
+        self.search = search
+        self.key = _int4(zlib.crc32(search.name.encode()))
+        self.engine = sqlalchemy.create_engine(url, poolclass=NullPool)
+        self.conn = self.engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+        for name, value in KEEPALIVE.items():
+            self._sql("SELECT set_config(:n, :v, false)", n=name, v=str(int(value)))
+        while True:  # a random id no live driver holds
+            self.id = _int4(secrets.randbits(32))
+            if self._sql("SELECT pg_try_advisory_lock(:a, :b)", a=_NS_DRIVER, b=self.id):
+                break
+        self._rows: Any = None
+
+    def _sql(self, text: str, **params: Any) -> Any:
+        import sqlalchemy
+
+        return self.conn.execute(sqlalchemy.text(text), params).scalar()
+
+    @contextlib.contextmanager
+    def _advisory(self, ns: int, key: int) -> Iterator[None]:
+        self._sql("SELECT pg_advisory_lock(:a, :b)", a=ns, b=key)
+        try:
+            yield
+        finally:
+            with contextlib.suppress(*connection_errors()):
+                self._sql("SELECT pg_advisory_unlock(:a, :b)", a=ns, b=key)
+
+    def lock(self) -> contextlib.AbstractContextManager[None]:
+        return self._advisory(_NS_CLAIM, self.key)
+
+    @contextlib.contextmanager
+    def schema(self) -> Iterator[None]:
+        """Hold the schema lock: optuna's tables and the rows table are created once."""
+        with self._advisory(_NS_SCHEMA, 0):
+            self._rows_table().create(self.engine, checkfirst=True)
+            yield
+
+    def _rows_table(self) -> Any:
+        if self._rows is None:
+            import sqlalchemy as sa
+
+            self._rows = sa.Table(ROWS_TABLE, sa.MetaData(),
+                                  sa.Column("study", sa.String(512), primary_key=True),
+                                  sa.Column("number", sa.Integer, primary_key=True),
+                                  sa.Column("row", sa.LargeBinary, nullable=False))
+        return self._rows
+
+    def claim(self, store: Any, trials: Sequence[Any]) -> None:
+        for t in trials:
+            store.set_trial_system_attr(t._trial_id, OWNER, self.id)
+
+    def stale(self, trials: Sequence[Any]) -> list[Any]:
+        """RUNNING trials without a live owner (call under :meth:`lock`)."""
+        from optuna.trial import TrialState
+
+        dead: dict[int, bool] = {}
+        out = []
+        for t in trials:
+            if t.state != TrialState.RUNNING:
+                continue
+            owner = t.system_attrs.get(OWNER)
+            if not isinstance(owner, int):
+                out.append(t)  # asked and left before it was tagged (tags are set under lock)
+                continue
+            if owner == self.id:
+                continue
+            if owner not in dead:
+                free = bool(self._sql("SELECT pg_try_advisory_lock(:a, :b)", a=_NS_DRIVER,
+                                      b=owner))
+                if free:
+                    self._sql("SELECT pg_advisory_unlock(:a, :b)", a=_NS_DRIVER, b=owner)
+                dead[owner] = free
+            if dead[owner]:
+                out.append(t)
+        return out
+
+    def save_rows(self, search: SearchStudy, rows: pd.DataFrame) -> None:
+        """Store the rows (one per trial) in :data:`ROWS_TABLE`, replacing older ones."""
+        if rows.empty:
+            return
+        table = to_table(rows, result_schema(search)).replace_schema_metadata(None)
+        numbers = [int(n) for n in table.column("design_id").to_pylist()]
+        blobs = [_ipc(table.slice(i, 1)) for i in range(table.num_rows)]
+        t = self._rows_table()
+        with self.engine.begin() as conn:
+            conn.execute(t.delete().where(t.c.study == search.name, t.c.number.in_(numbers)))
+            conn.execute(t.insert(), [{"study": search.name, "number": n, "row": b}
+                                      for n, b in zip(numbers, blobs, strict=True)])
+
+    def load_rows(self, search: SearchStudy, numbers: Sequence[int]) -> pd.DataFrame:
+        """The stored rows of trials ``numbers`` (those that have one), as a frame."""
+        if not numbers:
+            return pd.DataFrame()
+        t = self._rows_table()
+        tables = []
+        with self.engine.connect() as conn:
+            wanted = [int(n) for n in numbers]
+            for i in range(0, len(wanted), 1000):
+                result = conn.execute(t.select().where(t.c.study == search.name,
+                                                       t.c.number.in_(wanted[i:i + 1000])))
+                tables += [pa.ipc.open_stream(bytes(r.row)).read_all() for r in result]
+        if not tables:
+            return pd.DataFrame()
+        return pa.concat_tables(tables).to_pandas()
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.conn.close()
+        with contextlib.suppress(Exception):
+            self.engine.dispose()
+
+
+def open_claims(url: str | None, search: SearchStudy, directory: Path,
+                driver: Driver) -> Claims:
+    """:class:`PostgresClaims` for a PostgreSQL URL, else :class:`LocalClaims`.
+
+    Raises
+    ------
+    RunError
+        The database cannot be reached.
+    """
+    if not is_postgres(url):
+        return LocalClaims(directory, driver)
+    assert url is not None
+    try:
+        return PostgresClaims(url, search)
+    except ModuleNotFoundError as exc:
+        raise RunError(f"--storage {storage_label(url, directory)} needs the PostgreSQL "
+                       f"driver ({exc.name} is not installed): pip install "
+                       "'packet-blades[postgres]'") from None
+    except connection_errors() as exc:
+        first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+        raise RunError(f"cannot reach the optuna storage {storage_label(url, directory)}: "
+                       f"{first[0] if first else exc}") from None
+
+
+def _int4(value: int) -> int:
+    """``value`` folded into a signed 32-bit integer (an advisory lock key)."""
+    value &= 0xFFFFFFFF
+    return value - (1 << 32) if value >= 1 << 31 else value
+
+
+def _ipc(table: pa.Table) -> bytes:
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return bytes(sink.getvalue().to_pybytes())

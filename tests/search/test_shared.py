@@ -1,0 +1,220 @@
+"""Searches shared between machines on a PostgreSQL storage (:mod:`pipeline.search.shared`),
+against a real throw-away server (:mod:`tests.search.postgres`). Two results roots stand
+for two machines that share no disk."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+
+from pipeline.search.shared import OWNER, is_postgres
+from pipeline.storage import load
+from tests.search.helpers import tiny
+from tests.search.postgres import Server, fresh_database, start_server, stop_server
+
+
+def _server() -> Server:
+    try:
+        return start_server()
+    except FileNotFoundError as exc:  # .ci/run installs them: CI never skips
+        pytest.skip(f"{exc} not installed (apt-get install postgresql-15)")
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[Server]:
+    s = _server()
+    yield s
+    stop_server(s)
+
+
+@pytest.fixture
+def url(server: Server, request: pytest.FixtureRequest) -> str:
+    return fresh_database(server, request.node.name.lower()[:60])
+
+
+def _args(path: Path, root: Path, url: str) -> list[str]:
+    return [sys.executable, "-m", "pipeline", "search", str(path), "--workers", "1",
+            "--results", str(root), "--no-progress", "--storage", url]
+
+
+def _driver(path: Path, root: Path, url: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(_args(path, root, url), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _rerun(path: Path, root: Path, url: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(_args(path, root, url), capture_output=True, text=True,
+                          timeout=300)
+
+
+def _trials(url: str, name: str = "tiny") -> list[optuna.trial.FrozenTrial]:
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    storage = optuna.storages.RDBStorage(url, engine_kwargs={"poolclass": _nullpool()})
+    try:
+        return optuna.load_study(study_name=name, storage=storage).trials
+    finally:
+        storage.engine.dispose()
+
+
+def _nullpool() -> type:
+    from sqlalchemy.pool import NullPool
+
+    return NullPool
+
+
+def _chunks(root: Path) -> int:
+    return len(list((root / "tiny").glob("chunk-*.parquet")))
+
+
+def _ran(stdout: str) -> int:
+    return int(stdout.split(";")[1].split()[0])
+
+
+def test_is_postgres() -> None:
+    """unit: which storage URLs are coordinated through PostgreSQL."""
+    assert is_postgres("postgresql://u@h/db") and is_postgres("postgresql+psycopg2://h/db")
+    assert not is_postgres(None) and not is_postgres("sqlite:///x.db")
+    assert not is_postgres("journal:/tmp/x.journal") and not is_postgres(":memory:")
+
+
+@pytest.mark.slow
+def test_two_machines_three_drivers_one_killed(tmp_path: Path, url: str) -> None:
+    """property: the issue's scenario. Two working copies (two results roots, no shared
+    disk), three drivers (two on copy A, one on B), B's driver SIGKILLed mid-search, then
+    B re-runs: the storage ends with exactly the budget, every trial finished once, and
+    each copy's results directory holds every trial exactly once with equal values."""
+    budget = 90
+    path = tiny(tmp_path, trials=budget, batch=2)
+    a, b = tmp_path / "A", tmp_path / "B"
+    procs = [_driver(path, a, url), _driver(path, a, url), _driver(path, b, url)]
+    deadline = time.monotonic() + 120
+    while _chunks(b) < 3:
+        assert time.monotonic() < deadline and procs[2].poll() is None
+        time.sleep(0.02)
+    os.kill(procs[2].pid, signal.SIGKILL)
+    procs[2].communicate()
+    outs = [p.communicate(timeout=300) for p in procs[:2]]
+    assert all(p.returncode == 0 for p in procs[:2]), outs
+    # the live drivers waited for every trial and recovered the killed driver's ones
+    trials = _trials(url)
+    assert len(trials) == budget and all(t.state.is_finished() for t in trials)
+    again = _rerun(path, b, url)
+    assert again.returncode == 0, again.stderr
+    assert _ran(again.stdout) == 0  # nothing left to evaluate: B only gathers
+    trials = _trials(url)
+    assert len(trials) == budget and all(t.state.is_finished() for t in trials)
+    frames = [load(root / "tiny") for root in (a, b)]
+    for frame in frames:
+        assert list(frame["design_id"]) == list(range(budget))
+    col = "objective_resonance_margin"
+    np.testing.assert_array_equal(frames[0][col].to_numpy(), frames[1][col].to_numpy())
+    told = np.array([t.values[0] if t.values else np.nan for t in trials])
+    np.testing.assert_array_equal(frames[0][col].to_numpy(), told)
+    assert len({tuple(sorted(t.params.items())) for t in trials}) == budget
+
+
+@pytest.mark.slow
+def test_killed_machine_recovered_by_rerun_elsewhere(tmp_path: Path, url: str) -> None:
+    """property: the only driver, on copy A, is SIGKILLed; a run on copy B resumes the
+    search (A's RUNNING trials are re-run, not double-counted); A re-runs and gathers:
+    both directories end with every trial once."""
+    budget = 60
+    path = tiny(tmp_path, trials=budget, batch=3)
+    a, b = tmp_path / "A", tmp_path / "B"
+    proc = _driver(path, a, url)
+    deadline = time.monotonic() + 120
+    while _chunks(a) < 4:
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    before = _trials(url)
+    assert 0 < len(before) < budget
+    finished = sum(t.state.is_finished() for t in before)
+    other = _rerun(path, b, url)
+    assert other.returncode == 0, other.stderr
+    assert budget - len(before) <= _ran(other.stdout) <= budget - finished
+    back = _rerun(path, a, url)
+    assert back.returncode == 0, back.stderr
+    assert _ran(back.stdout) == 0
+    trials = _trials(url)
+    assert len(trials) == budget and all(t.state.is_finished() for t in trials)
+    for root in (a, b):
+        assert list(load(root / "tiny")["design_id"]) == list(range(budget))
+
+
+@pytest.mark.slow
+def test_concurrent_first_starts(tmp_path: Path, url: str) -> None:
+    """property: five drivers started at once on an empty database (optuna's schema not
+    yet created) all succeed and the budget is exact."""
+    path = tiny(tmp_path, trials=20, batch=2)
+    procs = [_driver(path, tmp_path / f"r{i}", url) for i in range(5)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]
+    assert not any("Traceback" in o[1] for o in outs)
+    assert sum(_ran(o[0]) for o in outs) == 20
+    trials = _trials(url)
+    assert len(trials) == 20 and all(t.state.is_finished() for t in trials)
+    assert all(isinstance(t.system_attrs.get(OWNER), int) for t in trials)
+    for i in range(5):
+        assert list(load(tmp_path / f"r{i}" / "tiny")["design_id"]) == list(range(20))
+
+
+@pytest.mark.slow
+def test_server_going_away_mid_search(tmp_path: Path) -> None:
+    """property: the database stops mid-search: the driver exits with status 1 and a
+    one-line error (no traceback), the rows on disk are intact; once the server is back
+    the same command resumes and ends with every trial once."""
+    server = _server()
+    try:
+        url = fresh_database(server, "away")
+        budget = 200
+        path = tiny(tmp_path, trials=budget, batch=2)
+        root = tmp_path / "r"
+        proc = _driver(path, root, url)
+        deadline = time.monotonic() + 120
+        while _chunks(root) < 5:
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.02)
+        server.stop("fast")
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 1, (out, err)
+        assert "Traceback" not in err
+        assert "lost the optuna storage" in err and "run the same command again" in err
+        kept = load(root / "tiny")
+        assert kept["design_id"].is_unique and len(kept) >= 10
+        server.start()
+        again = subprocess.run(proc.args, capture_output=True, text=True, timeout=300)
+        assert again.returncode == 0, again.stderr
+        trials = _trials(url)
+        assert len(trials) == budget and all(t.state.is_finished() for t in trials)
+        final = load(root / "tiny")
+        assert list(final["design_id"]) == list(range(budget))
+        merged = final.set_index("design_id").loc[kept["design_id"]]
+        np.testing.assert_array_equal(merged["objective_resonance_margin"].to_numpy(),
+                                      kept["objective_resonance_margin"].to_numpy())
+    finally:
+        stop_server(server)
+
+
+def test_unreachable_server_is_a_clear_error(tmp_path: Path) -> None:
+    """unit: a storage URL nobody answers: exit status 1, one message, no traceback,
+    nothing in Parquet."""
+    from tests.search.postgres import free_port
+
+    path = tiny(tmp_path, trials=4, batch=2)
+    url = f"postgresql+psycopg2://pb@127.0.0.1:{free_port()}/none"
+    proc = _rerun(path, tmp_path / "r", url)
+    assert proc.returncode == 1, proc.stderr
+    assert "cannot reach the optuna storage" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not list((tmp_path / "r").rglob("*.parquet"))
