@@ -119,8 +119,8 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     claims: Claims | None = None
     try:
         claims = open_claims(storage, search, directory, driver)
-        study, store, manifest, stale, live = _open_study(search, storage, directory,
-                                                          label, budget, driver, claims)
+        study, store, manifest, stale = _open_study(search, storage, directory, label,
+                                                    budget, driver, claims)
         sampler_name = manifest["sampler"]["name"]
         sampler_options = manifest["sampler"]["options"]
         dims = len(search.space)
@@ -163,12 +163,11 @@ def _others_running(study: Any) -> bool:
 
 def _open_study(search: SearchStudy, storage: str | None, directory: Path, label: str,
                 budget: int, driver: Driver, claims: Claims
-                ) -> tuple[Any, Any, dict[str, Any], list[Any], dict[str, Any]]:
+                ) -> tuple[Any, Any, dict[str, Any], list[Any]]:
     """Open or create the study under the directory's lock and the claims lock, seed the
     sampler, and claim the RUNNING trials no live driver owns.
 
-    Returns the study, its storage, the manifest, the claimed stale trials and the other
-    live drivers of this directory.
+    Returns the study, its storage, the manifest and the claimed stale trials.
     """
     import optuna
 
@@ -204,7 +203,7 @@ def _open_study(search: SearchStudy, storage: str | None, directory: Path, label
         claims.claim(store, stale)
         driver.running |= {t.number for t in stale}
         driver.write()
-    return study, store, manifest, stale, live
+    return study, store, manifest, stale
 
 
 class _Progress:
