@@ -87,8 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="address of an existing Dask scheduler (or DASK_SCHEDULER_ADDRESS)")
     run.add_argument("--workers", type=int, default=None,
                      help="worker processes of the local cluster (default: all cores)")
-    run.add_argument("--results", type=Path, default=None,
-                     help="results root directory (default ./results)")
+    run.add_argument("--results", type=str, default=None,
+                     help="results root: directory or fsspec URL such as s3://bucket/prefix "
+                          "(default ./results)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     search = sub.add_parser("search", **no_abbrev, help="run an optuna frequency-placement search")
@@ -97,13 +98,13 @@ def build_parser() -> argparse.ArgumentParser:
     search.add_argument("--storage", default=None, help="optuna storage URL")
     search.add_argument("--scheduler", default=None, help="address of a Dask scheduler")
     search.add_argument("--workers", type=int, default=None, help="parallel batch workers")
-    search.add_argument("--results", type=Path, default=None, help="results root directory")
+    search.add_argument("--results", type=str, default=None, help="results root directory")
     search.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     plot = sub.add_parser("plot", **no_abbrev,
                           help="draw the figures of a study or results directory")
     plot.add_argument("target", type=Path, help="STUDY.toml or results directory")
-    plot.add_argument("--results", type=Path, default=None, help="results root directory")
+    plot.add_argument("--results", type=str, default=None, help="results root directory")
     return parser
 
 

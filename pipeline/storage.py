@@ -117,10 +117,19 @@ class Chunked(Definition, Protocol):
 
 
 def results_root(root: str | Path | None = None) -> Path:
-    """Where results directories live: ``root``, else ``$PIPELINE_RESULTS``, else ``results``."""
-    if root is not None:
-        return Path(root)
-    return Path(os.environ.get(RESULTS_ENV, "results"))
+    """Where results directories live: ``root``, else ``$PIPELINE_RESULTS``, else ``results``.
+
+    A ``file://`` URL is its local path. Other URLs (``s3://...``) are object stores,
+    which only ``run`` writes to (:mod:`pipeline.objstore`): :class:`StorageError` here.
+    """
+    value = str(root) if root is not None else os.environ.get(RESULTS_ENV, "results")
+    if value.startswith("file://"):
+        return Path(value.removeprefix("file://"))
+    if "://" in value:
+        raise StorageError(f"results root {value}: object-store URLs are supported by "
+                           "'run' (grid studies) only; searches and figures need a local "
+                           "or shared directory")
+    return Path(value)
 
 
 def results_dir(study: Definition, root: str | Path | None = None) -> Path:
@@ -483,7 +492,7 @@ def ensure_directory(directory: Path) -> None:
                            f"denied); choose another results root or fix its permissions")
 
 
-def verify_chunk(path: Path, study: Chunked, index: int) -> int | None:
+def verify_chunk(path: Path | BinaryIO, study: Chunked, index: int) -> int | None:
     """Rows in a chunk file whose footer is sound and matches the study, else ``None``.
 
     Reads only the footer (file metadata): a truncated file has no valid footer; a file
@@ -589,19 +598,27 @@ def write_chunk(frame: pd.DataFrame, study: Definition, index: int, directory: P
     StorageError
         On any OS error (disk full, permission, ...); no partial file is left behind.
     """
-    table = to_table(frame, reference)
-    meta = dict(table.schema.metadata or {})
-    if design_range is None:
-        design_range = study.chunk_range(index)  # type: ignore[attr-defined]
-    prov = provenance(study, index, table.num_rows, design_range)
-    meta[METADATA_KEY] = json.dumps(prov).encode()
-    table = table.replace_schema_metadata(meta)
+    table = chunk_table(frame, study, index, reference, design_range)
     final = directory / chunk_filename(study, index)
     try:
         size = write_parquet_atomic(table, final)
     except OSError as exc:
         raise _storage_error(f"cannot write results chunk {final}", exc) from None
     return ChunkWrite(index, table.num_rows, size, final)
+
+
+def chunk_table(frame: pd.DataFrame, study: Definition, index: int,
+                reference: pa.Schema | None = None,
+                design_range: tuple[int, int] | None = None) -> pa.Table:
+    """The Arrow table of chunk ``index`` as stored: conformed to ``reference``, with its
+    provenance (:func:`provenance`) in the schema metadata."""
+    table = to_table(frame, reference)
+    meta = dict(table.schema.metadata or {})
+    if design_range is None:
+        design_range = study.chunk_range(index)  # type: ignore[attr-defined]
+    prov = provenance(study, index, table.num_rows, design_range)
+    meta[METADATA_KEY] = json.dumps(prov).encode()
+    return table.replace_schema_metadata(meta)
 
 
 def _write_parquet(table: pa.Table, fh: BinaryIO) -> None:
@@ -612,6 +629,15 @@ def _write_parquet(table: pa.Table, fh: BinaryIO) -> None:
                if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)]
     pq.write_table(table, fh, compression=COMPRESSION, use_dictionary=strings,
                    write_page_checksum=True)
+
+
+def parquet_bytes(table: pa.Table) -> bytes:
+    """``table`` serialised as a Parquet file in memory (for one PUT to an object store)."""
+    import io
+
+    buffer = io.BytesIO()
+    _write_parquet(table, buffer)
+    return buffer.getvalue()
 
 
 def write_parquet_atomic(table: pa.Table, final: Path) -> int:

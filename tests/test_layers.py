@@ -25,7 +25,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("pipeline", "pipeline.errors"),
     ("pipeline.model",),
     ("pipeline.metrics", "pipeline.evaluate", "pipeline.options"),
-    ("pipeline.storage", "pipeline.cluster"),
+    ("pipeline.storage", "pipeline.objstore", "pipeline.cluster"),
     ("pipeline.grid", "pipeline.search"),
     ("pipeline.plots",),
     ("pipeline.cli", "pipeline.__main__"),

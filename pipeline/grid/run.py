@@ -37,7 +37,7 @@ from typing import Any
 import pandas as pd
 import pyarrow as pa
 
-from pipeline import storage
+from pipeline import objstore, storage
 from pipeline.cluster import connect, warm_up
 from pipeline.errors import RunError, StorageError, StudyError
 from pipeline.grid.study import Study
@@ -86,7 +86,10 @@ def compute_chunk(study: Study, index: int, directory: str,
     t0 = time.perf_counter()
     result = evaluate_chunk(study, index)
     t1 = time.perf_counter()
-    written = storage.write_chunk(result, study, index, Path(directory), reference)
+    if objstore.is_remote(directory):
+        written = objstore.write_chunk(result, study, index, directory, reference)
+    else:
+        written = storage.write_chunk(result, study, index, Path(directory), reference)
     t2 = time.perf_counter()
     return ChunkStats(index, written.rows, t1 - t0, t2 - t1, written.bytes, _worker_name())
 
@@ -242,15 +245,26 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
         Passed on after the cluster is shut down; finished chunks are kept.
     """
     t_start = time.perf_counter()
-    directory = storage.results_dir(study, results_root)
-    lock = storage.RunLock(directory)
-    storage.ensure_directory(directory)
+    remote = objstore.remote_root(results_root)
+    directory: Any
+    lock: Any
+    opener: Any
+    complete: Any
+    if remote is not None:  # an object store: lease object instead of flock
+        directory = f"{remote}/{study.name}"
+        lock = objstore.Lease(directory)
+        opener, complete = objstore.open_results, objstore.mark_complete
+    else:
+        directory = storage.results_dir(study, results_root)
+        lock = storage.RunLock(directory)
+        storage.ensure_directory(directory)
+        opener, complete = storage.open_results, storage.mark_complete
     with lock:
-        state = storage.open_results(study, directory)
+        state = opener(study, directory)
         missing = _missing_chunks(study, state.done)
         first = next(missing, None)
         if first is None:
-            storage.mark_complete(directory, state.rows)
+            complete(directory, state.rows)
             return _summary(study, state, _Totals(), t_start, 0.0, 0.0,
                             "none (nothing to do)", 0)
         reference = probe_schema(study)
@@ -265,10 +279,14 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
                                         _chain(first, missing), limit, max_attempts,
                                         progress, state.rows)
             compute = time.perf_counter() - t_compute
-        storage.remove_temporaries(directory)  # left by a worker killed mid-write
+        if remote is None:
+            storage.remove_temporaries(directory)  # left by a worker killed mid-write
+        elif lock.lost:
+            raise StorageError(f"the lease {lock.url} was taken over by another driver "
+                               "during this run; re-run to check the results")
         summary = _summary(study, state, totals, t_start, startup, compute, where, threads)
         if summary.complete:
-            storage.mark_complete(directory, summary.rows_total)
+            complete(directory, summary.rows_total)
     return summary
 
 

@@ -1,0 +1,199 @@
+"""Grid results on an object store (:mod:`pipeline.objstore`), against a real
+S3-compatible server (moto's standalone server) started on loopback by the tests."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+
+from pipeline import objstore, storage
+from pipeline.errors import StorageError
+from pipeline.grid.run import run_study
+from pipeline.grid.study import Study
+from pipeline.grid.studyfile import load_study
+from tests.grid.test_run import MEDIUM
+
+pytest.importorskip("s3fs", reason="s3fs (the dev extra) is needed for s3:// results")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def s3() -> Iterator[str]:
+    """A moto S3 server on a free loopback port; its endpoint URL. The environment points
+    the pipeline (driver and Dask workers) and pandas at it."""
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p",
+                             str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    endpoint = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 1):
+            break
+        assert time.monotonic() < deadline and proc.poll() is None, "moto did not start"
+        time.sleep(0.1)
+    env = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing",
+           "AWS_DEFAULT_REGION": "us-east-1",
+           objstore.OPTIONS_ENV: json.dumps({"client_kwargs": {"endpoint_url": endpoint}})}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    import s3fs
+
+    s3fs.S3FileSystem.clear_instance_cache()
+    s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint}).mkdir("bucket")
+    try:
+        yield endpoint
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def _study(tmp_path: Path, name: str, n_speed: int) -> Study:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(textwrap.dedent(MEDIUM.format(name=name, n_speed=n_speed)))
+    return load_study(path)
+
+
+def _fs() -> Any:
+    import s3fs
+
+    return s3fs.S3FileSystem(**objstore.storage_options())
+
+
+def _chunks(prefix: str) -> list[str]:
+    fs = _fs()
+    fs.invalidate_cache()
+    with contextlib.suppress(FileNotFoundError):
+        return [p for p in fs.ls(prefix, detail=False)
+                if p.rsplit("/", 1)[-1].startswith("chunk-")]
+    return []
+
+
+def test_run_to_s3_and_read_back(tmp_path: Path, s3: str) -> None:
+    """property: a run with --results s3://... stores one row per design, readable by
+    pd.read_parquet("s3://...") and DuckDB; a second run computes nothing; a changed study
+    of the same name is refused."""
+    study = _study(tmp_path, "s3e2e", 250)  # 1000 designs in 3 chunks
+    summary = run_study(study, workers=2, progress=False,
+                        results_root="s3://bucket/runs")
+    assert summary.complete and summary.chunks_computed == 3
+    url = "s3://bucket/runs/s3e2e"
+    frame = pd.read_parquet(url, storage_options=objstore.storage_options())
+    assert sorted(frame["design_id"]) == list(range(1000))
+    local = run_study(study, workers=1, progress=False,
+                      results_root=tmp_path / "local")
+    ref = storage.load(local.directory)
+    got = frame.sort_values("design_id").reset_index(drop=True)
+    pd.testing.assert_series_equal(got["set1_min"], ref["set1_min"])
+    again = run_study(study, workers=1, progress=False,
+                      results_root="s3://bucket/runs")
+    assert again.chunks_computed == 0 and again.chunks_reused == 3
+    manifest = json.loads(_fs().cat_file("bucket/runs/s3e2e/_study.json"))
+    assert manifest["complete"] is True and manifest["rows"] == 1000
+    changed = _study(tmp_path, "s3e2e", 260)
+    with pytest.raises(StorageError, match="different definition"):
+        run_study(changed, workers=1, progress=False,
+                  results_root="s3://bucket/runs")
+
+
+def test_lease_keeps_a_second_driver_off_the_prefix(s3: str) -> None:
+    """unit: a live lease refuses a second driver; a dead holder's lease is taken over."""
+    first = objstore.Lease("s3://bucket/lease")
+    first.acquire()
+    try:
+        with pytest.raises(StorageError, match="another run of this study is active"):
+            objstore.Lease("s3://bucket/lease").acquire()
+    finally:
+        first.release()
+    dead = {"token": "x", "host": socket.gethostname(), "pid": 2**22 + 12345, "start": 1.0,
+            "updated": time.time()}
+    _fs().pipe_file("bucket/lease/_run.lock", json.dumps(dead).encode())
+    taker = objstore.Lease("s3://bucket/lease")
+    taker.acquire()
+    holder = json.loads(_fs().cat_file("bucket/lease/_run.lock"))
+    assert holder["token"] == taker.token
+    taker.release()
+    assert not _fs().exists("bucket/lease/_run.lock")
+
+
+def test_damaged_chunk_object_is_recomputed(tmp_path: Path, s3: str) -> None:
+    """property: a truncated chunk object is deleted and recomputed on resume."""
+    study = _study(tmp_path, "s3damaged", 250)
+    run_study(study, workers=1, progress=False,
+              results_root="s3://bucket/dmg")
+    name = _chunks("bucket/dmg/s3damaged")[1]
+    data = _fs().cat_file(name)
+    _fs().pipe_file(name, data[: len(data) // 2])
+    summary = run_study(study, workers=1, progress=False,
+                        results_root="s3://bucket/dmg")
+    assert summary.chunks_repaired == 1 and summary.chunks_computed == 1
+    frame = pd.read_parquet("s3://bucket/dmg/s3damaged",
+                            storage_options=objstore.storage_options())
+    assert sorted(frame["design_id"]) == list(range(1000))
+
+
+@pytest.mark.slow
+def test_s3_resume_after_driver_sigkill(tmp_path: Path, s3: str) -> None:
+    """property: the driver is SIGKILLed mid-run; the rerun (same host: the dead pid's
+    lease is taken over at once) reuses the finished chunk objects and ends with one row
+    per design."""
+    study = _study(tmp_path, "s3killed", 2500)  # 10,000 designs in 25 chunks
+    script = textwrap.dedent("""
+        import sys
+        from pipeline.grid.run import run_study
+        from pipeline.grid.studyfile import load_study
+        run_study(load_study(sys.argv[1]), workers=2, progress=False, results_root=sys.argv[2])
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script, str(study.path),
+                             "s3://bucket/kill"], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    prefix = "bucket/kill/s3killed"
+    try:
+        deadline = time.monotonic() + 180
+        while len(_chunks(prefix)) < 3:
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
+            time.sleep(0.1)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    done = len(_chunks(prefix))
+    assert done < study.n_chunks
+    assert _fs().exists(f"{prefix}/_run.lock")
+    summary = run_study(study, workers=2, progress=False,
+                        results_root="s3://bucket/kill")
+    assert summary.complete and summary.chunks_reused >= 3
+    assert summary.chunks_reused + summary.chunks_computed == study.n_chunks
+    frame = pd.read_parquet("s3://" + prefix, storage_options=objstore.storage_options())
+    assert len(frame) == 10_000 and frame["design_id"].is_unique
+    assert not _fs().exists(f"{prefix}/_run.lock")
+
+
+def test_search_refuses_an_object_store_root(tmp_path: Path) -> None:
+    """unit: searches and figures need a directory: an s3:// root is a clear error."""
+    with pytest.raises(StorageError, match="supported by 'run'"):
+        storage.results_root("s3://bucket/x")
+    assert storage.results_root("file:///tmp/x") == Path("/tmp/x")
