@@ -96,7 +96,9 @@ class Claims(Protocol):
 
     def schema(self) -> contextlib.AbstractContextManager[None]: ...
 
-    def claim(self, store: Any, trials: Sequence[Any]) -> None: ...
+    def claim(self, store: Any, trials: Sequence[Any]) -> None:
+        """Mark ``trials`` as this driver's (call under :meth:`lock`; the caller also adds
+        them to its :class:`~pipeline.search.storage.Driver` registry entry)."""
 
     def stale(self, trials: Sequence[Any]) -> list[Any]: ...
 
@@ -123,8 +125,7 @@ class LocalClaims:
         return contextlib.nullcontext()
 
     def claim(self, store: Any, trials: Sequence[Any]) -> None:
-        self.driver.running |= {t.number for t in trials}
-        self.driver.write()
+        """Nothing to record beyond ``driver.running`` (the caller's registry entry)."""
 
     def stale(self, trials: Sequence[Any]) -> list[Any]:
         from optuna.trial import TrialState

@@ -156,9 +156,9 @@ def test_damaged_chunk_object_is_recomputed(tmp_path: Path, s3: str) -> None:
 
 @pytest.mark.slow
 def test_s3_resume_after_driver_sigkill(tmp_path: Path, s3: str) -> None:
-    """property: the driver is SIGKILLed mid-run; the rerun (same host: the dead pid's
-    lease is taken over at once) reuses the finished chunk objects and ends with one row
-    per design."""
+    """property: while a driver runs, a second one is refused (the lease); the driver is
+    SIGKILLed mid-run; the rerun (same host: the dead pid's lease is taken over at once)
+    reuses the finished chunk objects and ends with one row per design."""
     study = _study(tmp_path, "s3killed", 2500)  # 10,000 designs in 25 chunks
     script = textwrap.dedent("""
         import sys
@@ -175,6 +175,8 @@ def test_s3_resume_after_driver_sigkill(tmp_path: Path, s3: str) -> None:
         while len(_chunks(prefix)) < 3:
             assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
             time.sleep(0.1)
+        with pytest.raises(StorageError, match="another run of this study is active"):
+            run_study(study, workers=1, progress=False, results_root="s3://bucket/kill")
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
