@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import duckdb
 import pandas as pd
 import pytest
 
@@ -93,8 +94,8 @@ def _chunks(prefix: str) -> list[str]:
 
 def test_run_to_s3_and_read_back(tmp_path: Path, s3: str) -> None:
     """property: a run with --results s3://... stores one row per design, readable by
-    pd.read_parquet("s3://...") and DuckDB; a second run computes nothing; a changed study
-    of the same name is refused."""
+    pd.read_parquet("s3://...") and DuckDB (through fsspec), equal to a local run; a
+    second run computes nothing; a changed study of the same name is refused."""
     study = _study(tmp_path, "s3e2e", 250)  # 1000 designs in 3 chunks
     summary = run_study(study, workers=2, progress=False,
                         results_root="s3://bucket/runs")
@@ -107,6 +108,12 @@ def test_run_to_s3_and_read_back(tmp_path: Path, s3: str) -> None:
     ref = storage.load(local.directory)
     got = frame.sort_values("design_id").reset_index(drop=True)
     pd.testing.assert_series_equal(got["set1_min"], ref["set1_min"])
+    con = duckdb.connect()
+    con.register_filesystem(_fs())  # DuckDB reads through the same fsspec filesystem
+    [(rows, ids)] = con.sql("select count(*), count(distinct design_id) from "
+                            "read_parquet('s3://bucket/runs/s3e2e/chunk-*.parquet')"
+                            ).fetchall()
+    assert rows == ids == 1000
     again = run_study(study, workers=1, progress=False,
                       results_root="s3://bucket/runs")
     assert again.chunks_computed == 0 and again.chunks_reused == 3
