@@ -92,12 +92,12 @@ def test_two_machines_three_drivers_one_killed(tmp_path: Path, url: str) -> None
     disk), three drivers (two on copy A, one on B), B's driver SIGKILLed mid-search, then
     B re-runs: the storage ends with exactly the budget, every trial finished once, and
     each copy's results directory holds every trial exactly once with equal values."""
-    budget = 90
+    budget = 120
     path = tiny(tmp_path, trials=budget, batch=2)
     a, b = tmp_path / "A", tmp_path / "B"
     procs = [_driver(path, a, url), _driver(path, a, url), _driver(path, b, url)]
     deadline = time.monotonic() + 120
-    while _chunks(b) < 3:
+    while _chunks(b) < 3:  # killed mid-search, once it has stored rows of its own
         assert time.monotonic() < deadline and procs[2].poll() is None
         time.sleep(0.02)
     os.kill(procs[2].pid, signal.SIGKILL)
