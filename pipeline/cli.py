@@ -95,7 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     search = sub.add_parser("search", **no_abbrev, help="run an optuna frequency-placement search")
     search.add_argument("study", type=Path)
     search.add_argument("--trials", type=int, default=None, help="trial budget (total)")
-    search.add_argument("--storage", default=None, help="optuna storage URL")
+    search.add_argument("--storage", default=None,
+                        help="optuna storage URL (postgresql+psycopg2://... shares the "
+                             "search between machines)")
     search.add_argument("--scheduler", default=None, help="address of a Dask scheduler")
     search.add_argument("--workers", type=int, default=None, help="parallel batch workers")
     search.add_argument("--results", type=str, default=None, help="results root directory")
