@@ -117,18 +117,21 @@ def build_parser() -> argparse.ArgumentParser:
                      help="address of an existing Dask scheduler (or DASK_SCHEDULER_ADDRESS)")
     run.add_argument("--workers", type=_positive_int, default=None,
                      help="worker processes of the local cluster (default: all cores)")
-    run.add_argument("--results", type=Path, default=None,
-                     help="results root directory (default ./results)")
+    run.add_argument("--results", type=str, default=None,
+                     help="results root: directory or fsspec URL such as s3://bucket/prefix "
+                          "(default ./results)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     search = sub.add_parser("search", **no_abbrev, help="run an optuna frequency-placement search")
     search.add_argument("study", type=Path)
     search.add_argument("--trials", type=int, default=None, help="trial budget (total)")
-    search.add_argument("--storage", default=None, help="optuna storage URL")
+    search.add_argument("--storage", default=None,
+                        help="optuna storage URL (postgresql+psycopg2://... shares the "
+                             "search between machines)")
     search.add_argument("--scheduler", default=None, help="address of a Dask scheduler")
     search.add_argument("--workers", type=_positive_int, default=None,
                         help="parallel batch workers")
-    search.add_argument("--results", type=Path, default=None, help="results root directory")
+    search.add_argument("--results", type=str, default=None, help="results root directory")
     search.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     verify = sub.add_parser("verify", **no_abbrev,
@@ -139,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", **no_abbrev,
                           help="draw the figures of a study or results directory")
     plot.add_argument("target", type=Path, help="STUDY.toml or results directory")
-    plot.add_argument("--results", type=Path, default=None, help="results root directory")
+    plot.add_argument("--results", type=str, default=None, help="results root directory")
     return parser
 
 

@@ -120,10 +120,19 @@ class Chunked(Definition, Protocol):
 
 
 def results_root(root: str | Path | None = None) -> Path:
-    """Where results directories live: ``root``, else ``$PIPELINE_RESULTS``, else ``results``."""
-    if root is not None:
-        return Path(root)
-    return Path(os.environ.get(RESULTS_ENV, "results"))
+    """Where results directories live: ``root``, else ``$PIPELINE_RESULTS``, else ``results``.
+
+    A ``file://`` URL is its local path. Other URLs (``s3://...``) are object stores,
+    which only ``run`` writes to (:mod:`pipeline.objstore`): :class:`StorageError` here.
+    """
+    value = str(root) if root is not None else os.environ.get(RESULTS_ENV, "results")
+    if value.startswith("file://"):
+        return Path(value.removeprefix("file://"))
+    if "://" in value:
+        raise StorageError(f"results root {value}: object-store URLs are supported by "
+                           "'run' (grid studies) only; searches and figures need a local "
+                           "or shared directory")
+    return Path(value)
 
 
 def results_dir(study: Definition, root: str | Path | None = None) -> Path:
@@ -495,19 +504,27 @@ def verify_chunk(path: Path, study: Chunked, index: int) -> int | None:
     """Rows in a chunk file that is sound and belongs to the study, else ``None``.
 
     Sound: the file's sha256 equals the one its writer recorded (:func:`check_file`), so
-    any flipped bit, zeroed block or truncation is found, and its footer names this chunk
-    id with the expected row count.
+    any flipped bit, zeroed block or truncation is found; it belongs: its footer names
+    this chunk id with the expected row count (:func:`chunk_rows`).
     """
-    rows = check_file(path)
-    if rows is None:
+    if check_file(path) is None:
         return None
-    meta = pq.read_metadata(path)
-    prov = json.loads(meta.metadata[METADATA_KEY]) if meta.metadata else {}
+    return chunk_rows(path, study, index)
+
+
+def chunk_rows(source: Path | BinaryIO, study: Chunked, index: int) -> int | None:
+    """Rows of a chunk (a file or an open binary stream) whose footer is readable and
+    names chunk ``index`` of ``study`` with its expected row count, else ``None``."""
+    try:
+        meta = pq.read_metadata(source)
+        prov = json.loads(meta.metadata[METADATA_KEY]) if meta.metadata else {}
+    except (OSError, ValueError, KeyError, pa.ArrowException):
+        return None
     if prov.get("chunk_id") != chunk_id(study, index):
         return None
-    if rows != study.chunk_design_count(index):
+    if meta.num_rows != study.chunk_design_count(index):
         return None
-    return rows
+    return int(meta.num_rows)
 
 
 def checksum_path(chunk: Path) -> Path:
@@ -686,13 +703,7 @@ def write_chunk(frame: pd.DataFrame, study: Definition, index: int, directory: P
     StorageError
         On any OS error (disk full, permission, ...); no partial file is left behind.
     """
-    table = to_table(frame, reference)
-    meta = dict(table.schema.metadata or {})
-    if design_range is None:
-        design_range = study.chunk_range(index)  # type: ignore[attr-defined]
-    prov = provenance(study, index, table.num_rows, design_range)
-    meta[METADATA_KEY] = json.dumps(prov).encode()
-    table = table.replace_schema_metadata(meta)
+    table = chunk_table(frame, study, index, reference, design_range)
     final = directory / chunk_filename(study, index)
     try:
         size = write_parquet_atomic(table, final)
@@ -706,6 +717,20 @@ def write_chunk(frame: pd.DataFrame, study: Definition, index: int, directory: P
     return ChunkWrite(index, table.num_rows, size, final)
 
 
+def chunk_table(frame: pd.DataFrame, study: Definition, index: int,
+                reference: pa.Schema | None = None,
+                design_range: tuple[int, int] | None = None) -> pa.Table:
+    """The Arrow table of chunk ``index`` as stored: conformed to ``reference``, with its
+    provenance (:func:`provenance`) in the schema metadata."""
+    table = to_table(frame, reference)
+    meta = dict(table.schema.metadata or {})
+    if design_range is None:
+        design_range = study.chunk_range(index)  # type: ignore[attr-defined]
+    prov = provenance(study, index, table.num_rows, design_range)
+    meta[METADATA_KEY] = json.dumps(prov).encode()
+    return table.replace_schema_metadata(meta)
+
+
 def _write_parquet(table: pa.Table, fh: BinaryIO) -> None:
     """Serialise ``table`` into an open binary file (patched in tests to simulate ENOSPC)."""
     # dictionary encoding only pays for the few string columns: trying it on the float
@@ -714,6 +739,15 @@ def _write_parquet(table: pa.Table, fh: BinaryIO) -> None:
                if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)]
     pq.write_table(table, fh, compression=COMPRESSION, use_dictionary=strings,
                    write_page_checksum=True)
+
+
+def parquet_bytes(table: pa.Table) -> bytes:
+    """``table`` serialised as a Parquet file in memory (for one PUT to an object store)."""
+    import io
+
+    buffer = io.BytesIO()
+    _write_parquet(table, buffer)
+    return buffer.getvalue()
 
 
 def write_parquet_atomic(table: pa.Table, final: Path) -> int:
