@@ -332,6 +332,20 @@ class _Sampling(_Goals):
                     hint = f" (did you mean {close[0]!r}?)" if close else ""
                     raise self.fail(f"{key}.{k}", v, f"not an option of {cls.__name__}"
                                     f"{hint}; options: {', '.join(allowed)}")
+            params = inspect.signature(cls).parameters
+            for k, v in options.items():
+                default = params[k].default
+                if default is None or default is inspect.Parameter.empty:
+                    # no default to compare with: the annotation, when it is a plain kind
+                    kinds = {"bool": False, "int": 0, "float": 0.0}
+                    words = str(params[k].annotation).replace("|", " ").split()
+                    plain = [w for w in words if w not in ("None", "Optional")]
+                    if len(plain) != 1 or plain[0] not in kinds:
+                        continue
+                    default = kinds[plain[0]]
+                if not _same_kind(v, default):
+                    raise self.fail(f"{key}.{k}", v, f"must be a {type(default).__name__}, "
+                                    f"as {cls.__name__} expects")
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
@@ -521,3 +535,13 @@ class _Parser(_Sampling):
 
     def store(self, table: Mapping[str, Any]) -> MetricOptions:
         return self.store_table(table, max_sets=None, mode_shapes=False)[0]
+
+
+def _same_kind(value: object, default: object) -> bool:
+    """A sampler option of the type its default has (an int may stand for a float; a
+    boolean is no number): what optuna would otherwise only trip over mid-search."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, float):
+        return isinstance(value, (int, float))
+    return isinstance(value, type(default))

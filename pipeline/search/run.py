@@ -38,6 +38,7 @@ from pipeline.search.storage import (
     DRIVER_HEARTBEAT,
     MANIFEST,
     Driver,
+    check_storage,
     clear_stale_journal_lock,
     live_drivers,
     locked,
@@ -113,6 +114,7 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
             raise SearchError(search.source, key, value, f"must be an integer >= {low}")
     out = sys.stdout if out is None else out
     directory = results_dir(search, results_root)
+    check_storage(storage, search, directory)
     ensure_directory(directory)
     if storage is None:  # a re-run without --storage uses the storage of the first run
         recorded = (read_json(directory / MANIFEST) or {}).get("storage")

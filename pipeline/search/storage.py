@@ -40,7 +40,7 @@ import pandas as pd
 import pyarrow.dataset as ds
 
 import pipeline
-from pipeline.errors import StorageError
+from pipeline.errors import SearchError, StorageError
 from pipeline.search.evaluate import result_schema
 from pipeline.search.sampler import resolve_sampler
 from pipeline.search.study import SearchStudy
@@ -135,6 +135,83 @@ def storage_label(url: str | None, directory: Path) -> str:
     if url is None:
         return f"journal:{directory / JOURNAL}"
     return re.sub(r"://([^:/@]+):[^@/]*@", r"://\1:***@", url)
+
+
+def check_storage(url: str | None, search: SearchStudy, directory: Path) -> None:
+    """Refuse a ``--storage`` that cannot work, before anything is created or recorded.
+
+    Empty or unparsable URLs, a missing database driver, an SQLite file in a missing or
+    read-only directory, and a journal path that is a directory are input errors
+    (:class:`SearchError`, exit 2); a server that does not answer is a
+    :class:`pipeline.errors.RunError` (exit 1). Nothing is written either way.
+    """
+    if url is None or url == ":memory:":
+        return
+    label = storage_label(url, directory)
+
+    def bad(problem: str) -> SearchError:
+        return SearchError(search.source, "--storage", label, problem)
+
+    if not url.strip():
+        raise bad("give an optuna storage URL (sqlite:///PATH, postgresql://..., "
+                  "journal:PATH) or leave it out for the journal file in the results")
+    if url.startswith("journal:") or url.endswith((".journal", ".log")):
+        _check_file_target(Path(url.removeprefix("journal:")).absolute(), bad)
+        return
+    import sqlalchemy
+    import sqlalchemy.exc
+
+    try:
+        parsed = sqlalchemy.engine.make_url(url)
+    except (sqlalchemy.exc.ArgumentError, ValueError, TypeError):
+        raise bad("not a storage URL: give sqlite:///PATH, postgresql://USER@HOST/DB, "
+                  "a journal:PATH or a path ending in .journal") from None
+    try:
+        parsed.get_dialect()
+    except (ValueError, TypeError) as exc:
+        raise bad(f"not a usable storage URL ({exc})") from None
+    except (sqlalchemy.exc.NoSuchModuleError, ImportError) as exc:
+        hint = "for PostgreSQL: pip install 'packet-blades[postgres]' and write " \
+               "postgresql+psycopg2://USER@HOST/DB"
+        raise bad(f"no database driver for {parsed.drivername!r} ({exc}); {hint}") from None
+    if parsed.get_backend_name() == "sqlite":
+        if parsed.database in (None, "", ":memory:"):
+            raise bad("an in-memory SQLite database cannot hold a search (use :memory:)")
+        _check_file_target(Path(parsed.database).absolute(), bad)
+        return
+    from pipeline.errors import RunError
+
+    try:
+        engine = sqlalchemy.create_engine(
+            url, connect_args={"connect_timeout": 10} if "postgres" in parsed.drivername
+            else {})
+        with engine.connect():
+            pass
+        engine.dispose()
+    except (ImportError, ModuleNotFoundError) as exc:
+        raise bad(f"no database driver ({exc}); for PostgreSQL: pip install "
+                  "'packet-blades[postgres]' and write postgresql+psycopg2://USER@HOST/DB"
+                  ) from None
+    except (ValueError, TypeError, sqlalchemy.exc.ArgumentError) as exc:
+        raise bad(f"not a usable storage URL ({exc})") from None
+    except sqlalchemy.exc.SQLAlchemyError as exc:
+        first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+        raise RunError(f"cannot reach the optuna storage {label}: "
+                       f"{first[0] if first else type(exc).__name__}; nothing was "
+                       "written") from None
+
+
+def _check_file_target(path: Path, bad: Any) -> None:
+    """A storage file must be a (new or existing) regular file in a writable directory."""
+    if path.is_dir():
+        raise bad(f"{path} is a directory, not a storage file")
+    if path.exists() and not path.is_file():
+        raise bad(f"{path} is not a regular file")
+    if not path.parent.is_dir():
+        raise bad(f"the directory {path.parent} does not exist")
+    if not os.access(path.parent, os.W_OK | os.X_OK) or (
+            path.exists() and not os.access(path, os.W_OK)):
+        raise bad(f"cannot write {path} (read-only or no permission)")
 
 
 def open_storage(url: str | None, directory: Path) -> Any:
