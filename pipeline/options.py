@@ -28,6 +28,7 @@ from pipeline.model.parameters import (
     DEFAULT_N_MODES,
     FIELD_BY_NAME,
     FIELDS,
+    MAX_N_BLADES,
     PARAMETER_NAMES,
     make_designs,
 )
@@ -152,9 +153,10 @@ class TomlChecks:
                 make_designs(n_blades=values, n_packets=1)
             elif pname == DERIVED:
                 arr = np.asarray(values)
-                if np.any(arr < 1):
-                    raise DesignError(pname, arr[np.flatnonzero(arr < 1)[0]].item(),
-                                      "integer >= 1")
+                bad = (arr < 1) | (arr > MAX_N_BLADES)
+                if np.any(bad):
+                    raise DesignError(pname, arr[np.flatnonzero(bad)[0]].item(),
+                                      f"integer, 1 <= m <= {MAX_N_BLADES}")
             elif pname == "n_modes":
                 make_designs(n_modes=values, basis="cantilever")
             else:

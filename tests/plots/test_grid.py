@@ -37,3 +37,18 @@ def test_plot_results_directory(tmp_path: Path) -> None:
                     "fig-set2-loci.png", "fig-set3-loci.png"]
     assert all((out / PLOTS_DIR / p).stat().st_size > 10_000 for p in pngs)
     assert len(pd.read_parquet(out)) == len(frame)
+
+
+def test_plot_honours_pipeline_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: ``plot STUDY.toml`` looks for the results under $PIPELINE_RESULTS, as ``run``
+    writes them, when --results is not given."""
+    study = tmp_path / "p.toml"
+    study.write_text('name = "p"\n[model]\nbasis = "cantilever"\nn_modes = 3\n'
+                     "[parameters]\nn_blades = 12\nn_packets = 3\nspeed = [0.0, 2.0, 4.0]\n")
+    monkeypatch.setenv("PIPELINE_RESULTS", str(tmp_path / "elsewhere"))
+    assert main(["run", str(study), "--workers", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["plot", str(study)]) == 0
+    out = capsys.readouterr().out
+    assert str(tmp_path / "elsewhere" / "p" / "_plots") in out
