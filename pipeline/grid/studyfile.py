@@ -3,7 +3,7 @@
 :func:`load_study` / :func:`parse_study` are the entry points. Every validation error is a
 :class:`pipeline.errors.StudyError` that names the file, the dotted key and the offending
 value; nothing is written for a bad study. The checks are in two layers: the axes
-(:class:`_Axes`: lists, ranges, zipped groups, samples, each value against the model's
+(:class:`_Samples` and :class:`_Axes`: samples, lists, ranges, zipped groups, each value against the model's
 ranges) and the document (:class:`_Parser`: top-level keys, ``[model]``, ``[store]``,
 counting the designs and building the canonical definition that is hashed).
 """
@@ -100,7 +100,59 @@ def parse_study(text: str, *, path: str | Path | None = None,
                         default_name)
 
 
-class _Axes(TomlChecks):
+class _Samples(TomlChecks):
+    """``[sample]`` tables: random, Sobol or Latin-hypercube points within checked bounds."""
+
+    def sample(self, key: str, spec: Mapping[str, Any],
+               claim: Callable[[str, str], None]) -> tuple[Block, dict[str, Any]]:
+        self.check_keys(key + ".", spec, SAMPLE_KEYS)
+        for k in ("method", "n", "seed", "ranges"):
+            if k not in spec:
+                raise self.fail(f"{key}.{k}", NO_VALUE, "is required"
+                                + (" (a sample must be reproducible)" if k == "seed" else ""))
+        method = spec["method"]
+        if method not in SAMPLE_METHODS:
+            raise self.fail(f"{key}.method", method, f"must be one of {', '.join(SAMPLE_METHODS)}")
+        cap = MAX_LHS_POINTS if method == "lhs" else MAX_AXIS_LENGTH
+        n = self.integer(f"{key}.n", spec["n"], 1, cap)
+        seed = self.integer(f"{key}.seed", spec["seed"], 0, 2**63 - 1)
+        ranges = self.table(f"{key}.ranges", spec["ranges"])
+        if not ranges:
+            raise self.fail(f"{key}.ranges", ranges, "give at least one parameter range")
+        bounds: dict[str, tuple[float, float, str]] = {}
+        for pname, r in ranges.items():
+            rkey = f"{key}.ranges.{pname}"
+            claim(pname, rkey)
+            bounds[pname] = self.bounds(rkey, pname, r)
+        sample = SampleSpec(method, n, seed, bounds)
+        canon = {"sample": method, "n": n, "seed": seed,
+                 "ranges": {k: list(v) for k, v in sorted(bounds.items())}}
+        return Block("sample", key, tuple(bounds), n, sample=sample), canon
+
+    def bounds(self, key: str, pname: str, r: object) -> tuple[float, float, str]:
+        if pname in STR_PARAMETERS:
+            raise self.fail(key, r, f"{pname} cannot be sampled: use a list axis")
+        scale = "linear"
+        if isinstance(r, dict):
+            self.check_keys(key + ".", r, ("low", "high", "scale"))
+            if "low" not in r or "high" not in r:
+                raise self.fail(key, r, "needs low and high")
+            scale = r.get("scale", "linear")
+            if scale not in ("linear", "log"):
+                raise self.fail(f"{key}.scale", scale, "must be linear or log")
+            r = [r["low"], r["high"]]
+        if not isinstance(r, list) or len(r) != 2:
+            raise self.fail(key, r, "must be [low, high] or {low, high, scale}")
+        low, high = (self.coerce(f"{key}[{i}]", pname, v) for i, v in enumerate(r))
+        if not low <= high:
+            raise self.fail(key, r, "low must not exceed high")
+        if scale == "log" and (low <= 0 or pname in INT_PARAMETERS):
+            raise self.fail(key, r, "log scale needs low > 0 and a continuous parameter")
+        self.validate(key, pname, np.array([low, high]))
+        return (low, high, scale)
+
+
+class _Axes(_Samples):
     """The design space of a study file: ``[parameters]`` values and axes, ``[[zip]]``
     groups and ``[sample]``, as :class:`Block` factors, every value range-checked."""
 
@@ -310,54 +362,6 @@ class _Axes(TomlChecks):
             raise self.fail(key, dict(spec), f"more than {MAX_AXIS_LENGTH} values")
         return (np.arange(start, stop + 1, step, dtype=np.int64),
                 {"from": start, "to": stop, "step": step})
-
-    def sample(self, key: str, spec: Mapping[str, Any],
-               claim: Callable[[str, str], None]) -> tuple[Block, dict[str, Any]]:
-        self.check_keys(key + ".", spec, SAMPLE_KEYS)
-        for k in ("method", "n", "seed", "ranges"):
-            if k not in spec:
-                raise self.fail(f"{key}.{k}", NO_VALUE, "is required"
-                                + (" (a sample must be reproducible)" if k == "seed" else ""))
-        method = spec["method"]
-        if method not in SAMPLE_METHODS:
-            raise self.fail(f"{key}.method", method, f"must be one of {', '.join(SAMPLE_METHODS)}")
-        cap = MAX_LHS_POINTS if method == "lhs" else MAX_AXIS_LENGTH
-        n = self.integer(f"{key}.n", spec["n"], 1, cap)
-        seed = self.integer(f"{key}.seed", spec["seed"], 0, 2**63 - 1)
-        ranges = self.table(f"{key}.ranges", spec["ranges"])
-        if not ranges:
-            raise self.fail(f"{key}.ranges", ranges, "give at least one parameter range")
-        bounds: dict[str, tuple[float, float, str]] = {}
-        for pname, r in ranges.items():
-            rkey = f"{key}.ranges.{pname}"
-            claim(pname, rkey)
-            bounds[pname] = self.bounds(rkey, pname, r)
-        sample = SampleSpec(method, n, seed, bounds)
-        canon = {"sample": method, "n": n, "seed": seed,
-                 "ranges": {k: list(v) for k, v in sorted(bounds.items())}}
-        return Block("sample", key, tuple(bounds), n, sample=sample), canon
-
-    def bounds(self, key: str, pname: str, r: object) -> tuple[float, float, str]:
-        if pname in STR_PARAMETERS:
-            raise self.fail(key, r, f"{pname} cannot be sampled: use a list axis")
-        scale = "linear"
-        if isinstance(r, dict):
-            self.check_keys(key + ".", r, ("low", "high", "scale"))
-            if "low" not in r or "high" not in r:
-                raise self.fail(key, r, "needs low and high")
-            scale = r.get("scale", "linear")
-            if scale not in ("linear", "log"):
-                raise self.fail(f"{key}.scale", scale, "must be linear or log")
-            r = [r["low"], r["high"]]
-        if not isinstance(r, list) or len(r) != 2:
-            raise self.fail(key, r, "must be [low, high] or {low, high, scale}")
-        low, high = (self.coerce(f"{key}[{i}]", pname, v) for i, v in enumerate(r))
-        if not low <= high:
-            raise self.fail(key, r, "low must not exceed high")
-        if scale == "log" and (low <= 0 or pname in INT_PARAMETERS):
-            raise self.fail(key, r, "log scale needs low > 0 and a continuous parameter")
-        self.validate(key, pname, np.array([low, high]))
-        return (low, high, scale)
 
 
 class _Parser(_Axes):
