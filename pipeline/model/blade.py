@@ -45,6 +45,9 @@ class BladeMatrices:
         φ(ξ_D), φ(ξ_S): a spring κ at ξ_c adds κ φ(ξ_c) φ(ξ_c)ᵀ blocks.
     at_tip : (B, μ)
         φ(1), for tip displacements of mode shapes.
+    load : (B, μ)
+        ∫₀¹ φ dξ: the work of a unit spanwise-uniform load, for engine-order excitation
+        (:mod:`pipeline.model.excitation`).
     """
 
     mass: FloatArray
@@ -54,6 +57,7 @@ class BladeMatrices:
     at_disc: FloatArray
     at_shroud: FloatArray
     at_tip: FloatArray
+    load: FloatArray
 
     def geometric(self, hub_radius: FloatArray) -> FloatArray:
         """K^G for hub radii δ, shape (B,) -> (B, μ, μ)."""
@@ -90,6 +94,7 @@ def blade_matrices_from_basis(
         at_disc=np.ascontiguousarray(values.at_disc),
         at_shroud=np.ascontiguousarray(values.at_shroud),
         at_tip=np.ascontiguousarray(values.at_tip),
+        load=np.einsum("bq,bqi->bi", values.weights, values.phi),
     )
 
 

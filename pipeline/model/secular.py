@@ -66,6 +66,8 @@ CHUNK_ENTRIES = 1 << 20
 START_NEWTON = 2
 #: The (root, pole) sums are formed in blocks of at most this many entries (in cache).
 BLOCK_ENTRIES = 1 << 16
+#: Newton steps refining each root relative to its nearest pole (eigenvectors).
+REFINE_STEPS = 2
 
 
 def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
@@ -495,3 +497,163 @@ def _finish(rows: _Stragglers, roots: FloatArray) -> None:
                 index, rs, iterations = index[keep], rs.take(keep), iterations[keep]
                 poles, w, alive = poles[keep], w[keep], alive[keep]
     roots[rows.problem, rows.root] = out
+
+
+def rank_one_projections(
+    poles: FloatArray, weights: FloatArray, values: FloatArray, project: FloatArray,
+    n_roots: int | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Projections of the eigenvectors of diag(δ) + z zᵀ, from their eigenvalues.
+
+    The eigenvector of λ_k is v_k ∝ (diag(δ) − λ_k)⁻¹ ẑ. Its accuracy rests on the
+    differences δ_i − λ_k, so each root is first re-expressed relative to its nearest pole
+    δ_o, λ_k = δ_o + η_k, and η_k is refined by two safeguarded Newton steps on
+    η(1 + Σ_{i≠o} z_i²/(δ_i − δ_o − η)) − z_o² (smooth at δ_o); the differences
+    (δ_i − δ_o) − η_k then have high relative accuracy also for roots next to a pole
+    (tiny weights) and between poles closer than the roundoff of λ. As in Gu & Eisenstat
+    (1994) the weights are then recomputed from the eigenvalues,
+    ẑ_i² = Π_k (λ_k − δ_i) / Π_{k≠i} (δ_k − δ_i) (in logarithms, so no product over- or
+    underflows): the vectors are exact eigenvectors of a matrix with the computed
+    eigenvalues and are orthogonal to working accuracy. Only the signs of z come from the
+    problem (fold them into ``project``). A root on a pole (a zero weight) has the unit
+    vector of that pole.
+
+    Parameters
+    ----------
+    poles : (P, d)
+        δ, any order.
+    weights : (P, H, d)
+        z_i² ≥ 0 (H problems sharing each row of poles).
+    values : (P, H, d)
+        Their eigenvalues, ascending (:func:`rank_one_eigenvalues`).
+    project : (P, d, c)
+        Row i: what a unit amplitude of coordinate i contributes (sign of z_i included).
+    n_roots : the lowest ``n_roots`` eigenvectors only (default all d)
+
+    Returns
+    -------
+    projections : (P, H, r, c)
+        Σ_i project_i v_ki of the unit eigenvectors v_k, k < r.
+    norms : (P, H, r)
+        ‖(diag(δ) − λ_k)⁻¹ ẑ‖ before normalisation (1 for unit-vector roots).
+    """
+    p, n_sets, d = weights.shape
+    r = d if n_roots is None else max(0, min(int(n_roots), d))
+    c = project.shape[2]
+    out = np.empty((p, n_sets, r, c))
+    norms = np.empty((p, n_sets, r))
+    if p == 0 or d == 0:
+        return out, norms
+    order = np.argsort(poles, axis=1, kind="stable")
+    poles = np.take_along_axis(poles, order, axis=1)
+    weights = np.take_along_axis(weights, order[:, None, :], axis=2)
+    project = np.take_along_axis(project, order[:, :, None], axis=1)
+    weights, project4, values = _deflate_close(poles, weights, project, values)
+    step = max(1, BLOCK_ENTRIES // max(1, n_sets * d * d))
+    i = np.arange(d)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for s in range(0, p, step):
+            e = min(p, s + step)
+            q = e - s
+            delta = poles[s:e]  # (q, d)
+            w = weights[s:e]  # (q, H, d)
+            rows_project = project4[s:e]  # (q, H or 1, d, c)
+            pole_diff = delta[:, None, :] - delta[:, :, None]  # δ_i − δ_o, (q, o, i)
+            pole_gap = np.abs(pole_diff)
+            pole_gap[:, i, i] = 1.0
+            log_poles = np.log(pole_gap).sum(axis=1)  # Σ_{k≠i} log|δ_k − δ_i|, (q, d)
+            lam = values[s:e]  # (q, H, d)
+            raw = delta[:, None, None, :] - lam[:, :, :, None]  # (q, H, k, i)
+            near = np.argmin(np.abs(raw), axis=3)  # nearest pole o of each root, (q, H, k)
+            rows = np.arange(q)[:, None, None]
+            diff = pole_diff[rows, near]  # δ_i − δ_o, (q, H, k, i)
+            eta = lam - delta[rows, near]
+            w_near = np.take_along_axis(w, near, axis=2)
+            others = np.where(diff == 0.0, 0.0, 1.0)  # drops the term of δ_o itself
+            wk = w[:, :, None, :] * others
+            for _ in range(REFINE_STEPS):
+                t = 1.0 / (diff - eta[..., None])
+                t = np.where(others > 0.0, t, 0.0)
+                psi = np.einsum("qhki,qhki->qhk", wk, t)
+                dpsi = np.einsum("qhki,qhki->qhk", wk, t * t)
+                big_f = eta * (1.0 + psi) - w_near
+                new = eta - big_f / (1.0 + psi + eta * dpsi)
+                # keep a step only if it stays on the same side of the other poles
+                ok = np.isfinite(new) & np.all((diff - new[..., None]) * (diff - eta[..., None])
+                                               > 0.0, axis=3, where=others > 0.0)
+                eta = np.where(ok, new, eta)
+            gap = diff - eta[..., None]  # δ_i − λ_k, accurate, (q, H, k, i)
+            log_roots = np.log(np.abs(gap)).sum(axis=2)  # Σ_k log|λ_k − δ_i|, (q, H, d)
+            z2 = np.exp(log_roots - log_poles[:, None, :])
+            # equal poles (no information in the product): keep the problem's weight
+            z2 = np.where(np.isfinite(z2), z2, w)
+            gap = gap[:, :, :r, :]
+            y = np.sqrt(z2)[:, :, None, :] / gap  # (q, H, r, d)
+            hit = gap == 0.0
+            at_pole = hit.any(axis=3)  # (q, H, r)
+            y = np.where(at_pole[..., None], 0.0, y)
+            norm = np.sqrt(np.einsum("qhki,qhki->qhk", y, y))
+            first = np.argmax(hit, axis=3)  # the pole a unit-vector root sits on
+            y = y / np.where(norm > 0.0, norm, 1.0)[..., None]
+            proj = y @ rows_project  # (q, H, r, c)
+            full = np.broadcast_to(rows_project, (q, n_sets, d, c))
+            pole_rows = full[np.arange(q)[:, None, None], np.arange(n_sets)[None, :, None],
+                             first]  # (q, H, r, c)
+            out[s:e] = np.where(at_pole[..., None], pole_rows, proj)
+            norms[s:e] = np.where(at_pole, 1.0, norm)
+    return out, norms
+
+
+def _deflate_close(
+    poles: FloatArray, weights: FloatArray, project: FloatArray, values: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Rotate away the weight of poles closer than the roundoff level (as LAPACK's dlaed2).
+
+    Adjacent sorted poles δ_i, δ_{i+1} within 2·:data:`DEFLATION_FACTOR`·u·‖A‖ (where the
+    eigenvalue solver returns the lower pole for the root between them) are combined by a
+    plane rotation: the coordinate (|z_{i+1}| e_i − |z_i| e_{i+1})/ρ gets weight 0 (its
+    root sits on δ_i) and (|z_i| e_i + |z_{i+1}| e_{i+1})/ρ the weight ρ² = z_i² + z_{i+1}²,
+    which may combine with the next pole in turn. The root between them (root i, by
+    interlacing) is put on δ_i, where the rotated problem has it.
+
+    Parameters
+    ----------
+    poles : (P, d) ascending; weights : (P, H, d); project : (P, d, c);
+    values : (P, H, d) ascending eigenvalues
+
+    Returns
+    -------
+    weights (P, H, d), project (P, 1, d, c) or (P, H, d, c) where rotations happened, and
+    values (P, H, d)
+    """
+    total = weights.sum(axis=2)
+    tol = 2.0 * DEFLATION_FACTOR * _EPS * (np.abs(poles).max(axis=1)[:, None] + total)
+    close = np.diff(poles, axis=1)[:, None, :] <= tol[:, :, None]  # (P, H, d-1)
+    if not close.any():
+        return weights, project[:, None], values
+    rows = np.flatnonzero(close.any(axis=(1, 2)))
+    w = weights[rows].copy()
+    lam = values[rows].copy()
+    proj = np.repeat(project[rows][:, None], weights.shape[1], axis=1)  # (R, H, d, c)
+    for k in np.flatnonzero(close[rows].any(axis=(0, 1))):
+        at = close[rows][:, :, k]  # (R, H)
+        a, b = np.sqrt(w[:, :, k]), np.sqrt(w[:, :, k + 1])
+        rho = np.sqrt(a * a + b * b)
+        at &= rho > 0.0
+        if not at.any():
+            continue
+        ca = np.where(at, a / np.where(rho > 0, rho, 1.0), 0.0)[..., None]
+        cb = np.where(at, b / np.where(rho > 0, rho, 1.0), 1.0)[..., None]
+        pk, pn = proj[:, :, k].copy(), proj[:, :, k + 1].copy()
+        proj[:, :, k] = np.where(at[..., None], cb * pk - ca * pn, pk)
+        proj[:, :, k + 1] = np.where(at[..., None], ca * pk + cb * pn, pn)
+        w[:, :, k + 1] = np.where(at, rho * rho, w[:, :, k + 1])
+        w[:, :, k] = np.where(at, 0.0, w[:, :, k])
+        lam[:, :, k] = np.where(at, poles[rows][:, None, k], lam[:, :, k])
+    weights = weights.copy()
+    weights[rows] = w
+    values = values.copy()
+    values[rows] = lam
+    out = np.repeat(project[:, None], weights.shape[1], axis=1)
+    out[rows] = proj
+    return weights, out, values
