@@ -125,6 +125,21 @@ def path_modes(m: int) -> tuple[FloatArray, FloatArray]:
 
 
 def packet_modes(system: BladeSystem, m: int) -> tuple[FloatArray, FloatArray]:
+    """Poles and weights of :func:`packet_mode_vectors` (without the vectors)."""
+    theta, weight, _ = packet_mode_vectors(system, m)
+    return theta, weight
+
+
+def path_vectors(m: int) -> FloatArray:
+    """The orthonormal DCT-II path modes q_j(b) ∝ cos(πj(b + ½)/m), shape (m blades, m modes)."""
+    b = np.arange(m)[:, None] + 0.5
+    j = np.arange(m)[None, :]
+    q = np.cos(np.pi * j * b / m)
+    return np.asarray(q / np.linalg.norm(q, axis=0), dtype=np.float64)
+
+
+def packet_mode_vectors(system: BladeSystem, m: int
+                        ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Split K_h into a block-diagonal part shared by all harmonics and a rank-one rest.
 
     Inside a packet the shroud and disc springs both follow the path of its m blades, so
@@ -137,14 +152,15 @@ def packet_modes(system: BladeSystem, m: int) -> tuple[FloatArray, FloatArray]:
 
     Returns
     -------
-    poles Θ (B, m, μ) and weights q_j(0)² (P_jᵀ D P_j)_{ii} (B, m, μ)
+    poles Θ (B, m, μ), weights q_j(0)² (P_jᵀ D P_j)_{ii} (B, m, μ) and the block
+    eigenvectors P_j (B, m, μ, μ) (columns)
     """
     sigma, end = path_modes(m)
     springs = system.disc + system.shroud
     blocks = system.stiffness[:, None] + sigma[None, :, None, None] * springs[:, None]
     theta, vectors = np.linalg.eigh(blocks)
     coupling = np.sum(vectors * (system.disc[:, None] @ vectors), axis=-2)  # diag PᵀDP
-    return theta, end[None, :, None] * np.maximum(coupling, 0.0)
+    return theta, end[None, :, None] * np.maximum(coupling, 0.0), vectors
 
 
 def harmonic_weights(

@@ -21,6 +21,7 @@ Arrow list array, so design ``i`` owns ``frequency[offsets[i]:offsets[i+1]]``.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -32,15 +33,17 @@ from pipeline.model.assembly import (
     harmonic_real,
     harmonic_weights,
     mirror_bases,
+    packet_mode_vectors,
     packet_modes,
     packet_stiffness,
+    path_vectors,
     standing_halves,
     unmirror,
     whiten,
 )
 from pipeline.model.blade import BladeMatrices, blade_matrices
 from pipeline.model.parameters import DesignBatch
-from pipeline.model.secular import rank_one_eigenvalues
+from pipeline.model.secular import rank_one_eigenvalues, rank_one_projections
 from pipeline.model.spectra import Spectra, signed_sqrt
 
 FloatArray = npt.NDArray[np.float64]
@@ -51,17 +54,20 @@ METHODS: tuple[str, ...] = ("cyclic", "dense")
 
 def solve_bending(
     designs: DesignBatch, *, method: str = "cyclic", mode_shapes: bool = False,
-    quadrature_order: int | None = None,
+    quadrature_order: int | None = None, load_sets: int = 0,
 ) -> Spectra:
     """All n·μ natural frequencies of bending-only designs (eq. 30), labelled.
 
     Parameters as :func:`pipeline.model.solve`; every design must have ``coupling = "none"``.
+    ``load_sets`` > 0 also gives the blade loads of the modes of sets 1..load_sets
+    (:attr:`Spectra.packet_load`; cyclic: from the closed-form eigenvectors of the
+    diagonal-plus-rank-one problems, :func:`harmonic_values`).
     """
     parts: list[_Part] = []
     for index, blade in design_blade_matrices(designs, quadrature_order).values():
         sub = designs.take(index)
         if method == "dense":
-            parts.extend(_solve_dense(sub, blade, index, mode_shapes))
+            parts.extend(_solve_dense(sub, blade, index, mode_shapes, load_sets))
             continue
         m_all = sub.blades_per_packet
         for m in np.unique(m_all):
@@ -69,8 +75,8 @@ def solve_bending(
             blade_sel = BladeMatrices(**{k: getattr(blade, k)[sel]
                                          for k in blade.__dataclass_fields__})
             parts.extend(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
-                                       mode_shapes))
-    return _merge(parts, len(designs), mode_shapes)
+                                       mode_shapes, load_sets))
+    return _merge(parts, len(designs), mode_shapes, load_sets > 0)
 
 
 def design_blade_matrices(
@@ -114,9 +120,12 @@ class _Part:
     sets_overlap: npt.NDArray[np.bool_]  # (b,)
     nodal_diameter: IntArray | None = None  # (b, N)
     tip_shapes: list[FloatArray] | None = None  # b arrays (N, n)
+    packet_load: npt.NDArray[np.complex128] | None = None  # (b, N, L)
+    load_class: IntArray | None = None  # (b, N)
 
 
-def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool) -> Spectra:
+def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool, loads: bool = False
+           ) -> Spectra:
     """Scatter parts back into the batch order."""
     counts = np.zeros(n_designs, dtype=np.int64)
     stable = np.ones(n_designs, dtype=bool)
@@ -151,10 +160,22 @@ def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool) -> Spectra:
             if part.tip_shapes is not None:
                 for i, shape in zip(part.index, part.tip_shapes, strict=True):
                     shapes[int(i)] = shape
+    packet_load: list[npt.NDArray[np.complex128]] | None = None
+    load_class = None
+    if loads:
+        packet_load = [np.empty((0, 0), dtype=np.complex128)] * n_designs
+        load_class = np.full(total, -1, dtype=np.int64)
+        for part in parts:
+            if part.packet_load is None or part.load_class is None:
+                continue
+            for row, i in enumerate(part.index):
+                packet_load[int(i)] = part.packet_load[row]
+                load_class[offsets[i]:offsets[i + 1]] = part.load_class[row]
     return Spectra(
         offsets=offsets, frequency=signed_sqrt(eigenvalue), eigenvalue=eigenvalue,
         harmonic=harmonic, set=set_, stable=stable, sets_overlap=overlap,
         nodal_diameter=nodal, tip_shapes=shapes if mode_shapes else None,
+        packet_load=packet_load, load_class=load_class,
     )
 
 
@@ -166,7 +187,8 @@ def harmonic_copies(n_packets: int) -> IntArray:
 
 
 def _solve_cyclic(
-    designs: DesignBatch, blade: BladeMatrices, m: int, index: IntArray, mode_shapes: bool
+    designs: DesignBatch, blade: BladeMatrices, m: int, index: IntArray, mode_shapes: bool,
+    load_sets: int = 0,
 ) -> list[_Part]:
     """Designs sharing m and μ (any n_p): one batched eigensolve per problem class."""
     system = whiten(blade, designs.speed, designs.hub_radius, designs.disc_stiffness,
@@ -183,8 +205,18 @@ def _solve_cyclic(
     theta = 2.0 * np.pi * h / n_p[owner]
     real = (h == 0) | (2 * h == n_p[owner])
 
+    n_roots = min(d, load_sets * m)
+    load_w = np.einsum("bji,bj->bi", system.back, blade.load)  # L⁻¹ℓ, whitened load
+    loads: npt.NDArray[np.complex128] | None = None
     if mode_shapes:
         values, vectors = harmonic_modes(system, m, owner, theta, real)
+        if n_roots:
+            x = vectors[:, :, :n_roots].reshape(-1, m, mu, n_roots)
+            loads = np.swapaxes(np.einsum("pbir,pi->pbr", x, load_w[owner]), 1, 2)
+    elif n_roots:
+        values, loads = harmonic_values(system, m, owner, h, n_p[owner], load=load_w,
+                                        n_roots=n_roots)
+        vectors = None
     else:
         values, vectors = harmonic_values(system, m, owner, h, n_p[owner]), None
 
@@ -196,8 +228,11 @@ def _solve_cyclic(
         top = vals[:, :, m - 1::m].max(axis=1)  # (b, μ): highest value of each set
         bottom = vals[:, :, 0::m].min(axis=1)  # lowest value of each set
         nd = shapes = None
+        pl = pc = None
         if vectors is None:
             eigenvalue, harmonic, set_ = _merged_spectrum(vals, int(npk), m)
+            if loads is not None:
+                pl, pc = _merged_loads(vals, loads[problems], int(npk))
         else:  # the two copies of a harmonic differ in their mode shapes: sort them all
             copies = harmonic_copies(int(npk))
             spectrum = vals[:, copies, :].reshape(sel.shape[0], -1)
@@ -210,12 +245,71 @@ def _solve_cyclic(
             nd = np.stack([p[0] for p in patterns])
             nd = np.take_along_axis(nd, order, axis=1)
             shapes = [p[1][o] for p, o in zip(patterns, order, strict=True)]
+            if loads is not None:
+                pl, pc = _copied_loads(loads[problems], copies, order, d, int(npk))
         parts.append(_Part(
             index=index[sel], eigenvalue=eigenvalue, harmonic=harmonic, set=set_,
             stable=bottom[:, 0] >= 0.0, sets_overlap=np.any(top[:, :-1] > bottom[:, 1:], axis=1),
-            nodal_diameter=nd, tip_shapes=shapes,
+            nodal_diameter=nd, tip_shapes=shapes, packet_load=pl, load_class=pc,
         ))
     return parts
+
+
+def _padded(loads: npt.NDArray[np.complex128], d: int) -> npt.NDArray[np.complex128]:
+    """Loads of the lowest r roots (b, H, r, m) padded with NaN to all d roots."""
+    b, n_harm, r, m = loads.shape
+    out = np.full((b, n_harm, d, m), np.nan + 0j)
+    out[:, :, :r] = loads
+    return out
+
+
+def _merged_loads(values: FloatArray, loads: npt.NDArray[np.complex128], n_packets: int
+                  ) -> tuple[npt.NDArray[np.complex128], IntArray]:
+    """Packet loads in the order of :func:`_merged_spectrum`, with their load class.
+
+    Harmonic h's travelling wave (class h) carries the load c; its copy n_p − h carries
+    conj(c) (class n_p − h). Rows of roots without loads are NaN.
+
+    Parameters
+    ----------
+    values : (b, H, d); loads : (b, H, r, m)
+
+    Returns
+    -------
+    loads (b, n_p·d, m), class (b, n_p·d)
+    """
+    b, n_harm, d = values.shape
+    m = loads.shape[3]
+    full = _padded(loads, d).reshape(b, n_harm * d, m)
+    h = np.arange(n_harm)
+    order = np.argsort(values.reshape(b, -1), axis=1, kind="stable")
+    twice = np.where((h == 0) | (2 * h == n_packets), 1, 2)
+    copies = np.repeat(twice, d)[order].ravel()
+    first = np.concatenate([[0], np.cumsum(copies)[:-1]])
+    taken = np.take_along_axis(full, order[:, :, None], axis=1).reshape(-1, m)
+    out = np.repeat(taken, copies, axis=0)
+    cls = np.repeat(np.repeat(h, d)[order].ravel(), copies)
+    second = np.ones(out.shape[0], dtype=bool)
+    second[first] = False
+    out[second] = np.conj(out[second])
+    cls[second] = n_packets - cls[second]
+    return out.reshape(b, -1, m), cls.reshape(b, -1)
+
+
+def _copied_loads(loads: npt.NDArray[np.complex128], copies: IntArray, order: IntArray,
+                  d: int, n_packets: int) -> tuple[npt.NDArray[np.complex128], IntArray]:
+    """Packet loads of all n_p copies (second copy of a harmonic: conjugate, class n_p − h),
+    in the sort order ``order`` (b, n_p·d) of the mode-shape path."""
+    b = loads.shape[0]
+    m = loads.shape[3]
+    full = _padded(loads, d)[:, copies]  # (b, n_p, d, m)
+    second = np.zeros(copies.shape[0], dtype=bool)
+    second[1:] = copies[1:] == copies[:-1]
+    full[:, second] = np.conj(full[:, second])
+    cls = np.where(second, n_packets - copies, copies)
+    flat = full.reshape(b, -1, m)
+    return (np.take_along_axis(flat, order[:, :, None], axis=1),
+            np.repeat(cls, d)[order])
 
 
 def _merged_spectrum(values: FloatArray, n_packets: int, m: int
@@ -293,8 +387,9 @@ def harmonic_modes(
 
 
 def harmonic_values(
-    system: BladeSystem, m: int, owner: IntArray, h: IntArray, n_packets: IntArray
-) -> FloatArray:
+    system: BladeSystem, m: int, owner: IntArray, h: IntArray, n_packets: IntArray,
+    load: FloatArray | None = None, n_roots: int = 0,
+) -> Any:
     """Eigenvalues of K_h for each problem (design owner[p], harmonic h[p]), ascending.
 
     Diagonal plus rank one in the path modes of the packet (:func:`packet_modes`): the
@@ -305,19 +400,50 @@ def harmonic_values(
     only the other half is solved. Problems of size ≥ :data:`SECULAR_MIN_SIZE` go to
     the secular-equation solver, smaller ones to LAPACK.
 
+    With ``load``, also the packet loads of the lowest ``n_roots`` modes: the eigenvector
+    of root λ in path-mode coordinates is y_ji ∝ u_ji / (Θ_ji − λ), u_ji =
+    q_j(0)((−1)^j − z) (P_jᵀd)_i (:func:`pipeline.model.secular.rank_one_projections`,
+    no dense eigenvectors), and blade b of the packet carries
+    c_b = Σ_j q_j(b) Σ_i (P_jᵀ ℓ)_i y_ji for the whitened load ℓ of each design.
+
     Parameters
     ----------
     system : whitened blade system of B designs; m : blades per packet
     owner, h, n_packets : (P,) design, harmonic and n_p of each problem
+    load : (B, μ) whitened blade load L⁻¹∫φ dξ, or None (eigenvalues only)
+    n_roots : loads of this many lowest roots per problem
 
     Returns
     -------
-    array, shape (P, mμ), ascending per row
+    array, shape (P, mμ), ascending per row; with ``load`` also the loads
+    (P, n_roots, m) complex, of the travelling wave of class h (packet p is e^{−2πihp/n_p}
+    times packet 0, :mod:`pipeline.model.excitation`)
     """
-    theta, weight = packet_modes(system, m)  # (B, m, μ) each
+    if load is None:
+        theta, weight = packet_modes(system, m)  # (B, m, μ) each
+        vectors = None
+    else:
+        theta, weight, vectors = packet_mode_vectors(system, m)
     mu = theta.shape[2]
+    d = m * mu
     even = np.arange(m) % 2 == 0
-    values = np.empty((owner.shape[0], m * mu))
+    values = np.empty((owner.shape[0], d))
+    loads = None
+    if vectors is not None and load is not None:
+        r = min(d, int(n_roots))
+        loads = np.empty((owner.shape[0], r, m), dtype=np.complex128)
+        disc = system.disc
+        pivot = np.argmax(np.einsum("bii->bi", disc), axis=1)
+        col = np.take_along_axis(disc, pivot[:, None, None], axis=2)[:, :, 0]
+        top = np.sqrt(np.maximum(np.take_along_axis(col, pivot[:, None], axis=1), 0.0))
+        dvec = col / np.where(top > 0.0, top, 1.0)  # D = d dᵀ
+        t = np.einsum("bjki,bk->bji", vectors, dvec)  # (B, m, μ), signed P_jᵀd
+        sl = np.einsum("bjki,bk->bji", vectors, load)  # P_jᵀℓ
+        row = sl * np.where(t < 0.0, -1.0, 1.0)
+        project = np.zeros((theta.shape[0], m, mu, m))
+        project[:, np.arange(m), :, np.arange(m)] = np.swapaxes(row, 0, 1)
+        project = project.reshape(-1, d, m)
+        q = path_vectors(m)  # (m blades, m modes)
     standing = (h == 0) | (2 * h == n_packets)
     # the general harmonics of a design share its poles: solved together, H at a time
     general = np.flatnonzero(~standing)
@@ -328,19 +454,43 @@ def harmonic_values(
         problems = general[first[rows][:, None] + np.arange(n_sets)]  # (rows, H)
         w = harmonic_weights(weight[owner[problems.ravel()]], h[problems.ravel()],
                              n_packets[problems.ravel()])
-        values[problems] = _rank_one(theta[designs[rows]].reshape(-1, m * mu),
-                                     w.reshape(rows.size, n_sets, m * mu))
+        poles = theta[designs[rows]].reshape(-1, m * mu)
+        w3 = w.reshape(rows.size, n_sets, m * mu)
+        vals = _rank_one(poles, w3)
+        values[problems] = vals
+        if loads is not None:
+            proj, _ = rank_one_projections(poles, w3, vals, project[designs[rows]], r)
+            z = np.exp(2j * np.pi * h[problems] / n_packets[problems])  # (rows, H)
+            phase = np.where(even, 1.0, -1.0) - z[..., None]  # (rows, H, m)
+            phase = phase / np.abs(phase)
+            loads[problems] = (proj * phase[:, :, None, :]) @ q.T
     for zero_h, active in ((True, ~even), (False, even)):
         sel = np.flatnonzero(standing & ((h == 0) == zero_h))
         if sel.size == 0:
             continue
-        t = theta[owner[sel]]
-        free = t[:, ~active].reshape(sel.size, -1)
+        t_sel = theta[owner[sel]]
+        free = t_sel[:, ~active].reshape(sel.size, -1)
+        w_act = 4.0 * weight[owner[sel]][:, active].reshape(sel.size, -1)
         if active.any():
-            solved = _rank_one(t[:, active].reshape(sel.size, -1),
-                               4.0 * weight[owner[sel]][:, active].reshape(sel.size, -1))
+            solved = _rank_one(t_sel[:, active].reshape(sel.size, -1), w_act)
             free = np.concatenate([solved, free], axis=1)
-        values[sel] = np.sort(free, axis=1)
+        order = np.argsort(free, axis=1, kind="stable")
+        values[sel] = np.take_along_axis(free, order, axis=1)
+        if loads is not None:
+            p_sel = project[owner[sel]].reshape(sel.size, m, mu, m)
+            # free poles: unit vectors (the path mode j alone), no sign
+            free_rows = np.abs(p_sel[:, ~active].reshape(sel.size, -1, m))
+            if active.any():
+                act_rows = p_sel[:, active].reshape(sel.size, -1, m)
+                proj, _ = rank_one_projections(
+                    t_sel[:, active].reshape(sel.size, -1), w_act[:, None], solved[:, None],
+                    act_rows)
+                sign = -1.0 if zero_h else 1.0  # (−1)^j − z on the active path modes
+                free_rows = np.concatenate([sign * proj[:, 0], free_rows], axis=1)
+            chosen = np.take_along_axis(free_rows, order[:, :r, None], axis=1)
+            loads[sel] = chosen @ q.T
+    if loads is not None:
+        return values, loads
     return values
 
 
@@ -409,9 +559,12 @@ def _tip_patterns(
 
 
 def _solve_dense(
-    designs: DesignBatch, blade: BladeMatrices, index: IntArray, mode_shapes: bool
+    designs: DesignBatch, blade: BladeMatrices, index: IntArray, mode_shapes: bool,
+    load_sets: int = 0,
 ) -> list[_Part]:
-    """Reference path: assemble each design's full system and call scipy.linalg.eigh."""
+    """Reference path: assemble each design's full system and call scipy.linalg.eigh.
+
+    With ``load_sets``, every mode's blade loads over all n blades (load class −1)."""
     parts = []
     for i in range(len(designs)):
         one = BladeMatrices(**{k: getattr(blade, k)[i:i + 1] for k in blade.__dataclass_fields__})
@@ -438,5 +591,9 @@ def _solve_dense(
             norm = np.max(np.abs(tip), axis=1, keepdims=True)
             part = replace(part, nodal_diameter=np.minimum(kmax, n - kmax)[None],
                            tip_shapes=[tip / np.where(norm > 0, norm, 1.0)])
+        if load_sets:
+            blade_loads = (v.T.reshape(-1, n, mu) @ one.load[0]).astype(np.complex128)
+            part = replace(part, packet_load=blade_loads[None],
+                           load_class=np.full((1, w.shape[0]), -1, dtype=np.int64))
         parts.append(part)
     return parts

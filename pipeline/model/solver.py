@@ -18,7 +18,7 @@ from pipeline.model.spectra import FloatArray, IntArray, Spectra, signed_sqrt
 
 def solve(
     designs: DesignBatch, *, method: str = "cyclic", mode_shapes: bool = False,
-    quadrature_order: int | None = None,
+    quadrature_order: int | None = None, load_sets: int = 0,
 ) -> Spectra:
     """All n·μ natural frequencies of every design, with harmonic and set labels.
 
@@ -32,6 +32,9 @@ def solve(
     method : "cyclic" (batched, symmetry-reduced) or "dense" (assembled reference)
     mode_shapes : also return tip displacements per blade and nodal diameters
     quadrature_order : Gauss points for the blade integrals (default resolves mode μ)
+    load_sets : also the blade loads of the modes of sets 1..load_sets
+        (:attr:`Spectra.packet_load`, for :mod:`pipeline.model.excitation`); not for
+        stretch-coupled designs (their entries stay empty)
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
@@ -39,7 +42,7 @@ def solve(
     if np.any(stretch):
         return _solve_mixed(designs, stretch, method, mode_shapes, quadrature_order)
     return solve_bending(designs, method=method, mode_shapes=mode_shapes,
-                         quadrature_order=quadrature_order)
+                         quadrature_order=quadrature_order, load_sets=load_sets)
 
 
 def _solve_mixed(

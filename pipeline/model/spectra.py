@@ -43,6 +43,13 @@ class Spectra:
         to 0..⌊n/2⌋), when mode shapes were requested.
     tip_shapes : list of B arrays (N_i, n_i) or None
         Tip displacement of every blade in each mode (real, max |u| = 1).
+    packet_load : list of B arrays (N_i, L_i) complex, or None
+        Blade loads q_rj = ∫₀¹ w_rj dξ of each mode (:mod:`pipeline.model.excitation`),
+        when requested: for the cyclic path the L = m loads c_b of packet 0 of a
+        travelling wave of class t (packet p carries e^{−2πitp/n_p} c), NaN rows for modes
+        of sets not requested; for the dense path the L = n loads of every blade.
+    load_class : (T,) or None
+        The class t ∈ 0..n_p−1 of each mode's packet load, −1 for loads over all blades.
     axial_offsets, axial_frequency : (B+1,), (T_a,) or None
         Axial-dominated frequencies of stretch-coupled designs (none for the others),
         kept apart from the bending sets (:mod:`pipeline.model.coupled`).
@@ -57,6 +64,8 @@ class Spectra:
     sets_overlap: npt.NDArray[np.bool_]
     nodal_diameter: IntArray | None = None
     tip_shapes: list[FloatArray] | None = None
+    packet_load: list[npt.NDArray[np.complex128]] | None = None
+    load_class: IntArray | None = None
     axial_offsets: IntArray | None = None
     axial_frequency: FloatArray | None = None
 
@@ -69,10 +78,10 @@ class Spectra:
             return np.empty(0)
         return self.axial_frequency[int(self.axial_offsets[i]):int(self.axial_offsets[i + 1])]
 
-    def design(self, i: int) -> dict[str, FloatArray | IntArray]:
+    def design(self, i: int) -> dict[str, npt.NDArray[np.generic]]:
         """Arrays of design ``i``: frequency, eigenvalue, harmonic, set (+ shapes)."""
         sl = slice(int(self.offsets[i]), int(self.offsets[i + 1]))
-        out: dict[str, FloatArray | IntArray] = {
+        out: dict[str, npt.NDArray[np.generic]] = {
             "frequency": self.frequency[sl], "eigenvalue": self.eigenvalue[sl],
             "harmonic": self.harmonic[sl], "set": self.set[sl],
         }
@@ -80,6 +89,9 @@ class Spectra:
             out["nodal_diameter"] = self.nodal_diameter[sl]
         if self.tip_shapes is not None:
             out["tip_shapes"] = self.tip_shapes[i]
+        if self.packet_load is not None and self.load_class is not None:
+            out["packet_load"] = self.packet_load[i]
+            out["load_class"] = self.load_class[sl]
         return out
 
     def rectangular(self) -> Iterator[tuple[IntArray, FloatArray, IntArray, IntArray]]:

@@ -1,0 +1,181 @@
+"""Engine-order excitation of the modes: modal force factors F_k of mode groups.
+
+For mode r let q_rj = ∫₀¹ w_rj(ξ) dξ be the work of a unit spanwise-uniform load on blade
+j = 0..n−1 (:attr:`pipeline.model.spectra.Spectra.packet_load`). Engine order k loads
+blade j with e_kj = e^{−2πikj/n}/√n. The force factor of a group G of modes (every mode
+of one frequency, to a relative :data:`GROUP_TOLERANCE`) is
+
+    F_k(G) = ‖P_span{q_r : r ∈ G} e_k‖ ∈ [0, 1],
+
+the length of the orthogonal projection of e_k onto the span of the group's load
+vectors in ℂⁿ; it does not depend on the basis chosen inside the group.
+
+Cyclic structure. A travelling wave of class t has packet p equal to e^{−2πitp/n_p} times
+packet 0, whose m blades carry the loads c (:func:`pipeline.model.bending.harmonic_values`).
+Its load vector is orthogonal to e_k unless t ≡ k (mod n_p), and then
+
+    |⟨q, e_k⟩| / ‖q‖ = |⟨c, g_k⟩| / ‖c‖,  g_kb = e^{−2πikb/n}/√m  (b = 0..m−1),
+
+so engine order k can only excite packet harmonic h(k) = min(k mod n_p, n_p − k mod n_p)
+(:func:`excited_harmonic`), and how strongly depends on how the within-packet loads match
+the phase pattern across the packet's blades. Load vectors of different classes are
+orthogonal, so a group with at most one mode per class has F_k² = Σ_r |⟨c_r, g_k⟩|²/‖c_r‖²
+over its modes of class k mod n_p; groups with several modes of one class (coincidences inside
+a harmonic) are projected exactly. Loads over all n blades (the dense path) are projected
+literally.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+ComplexArray = npt.NDArray[np.complex128]
+
+GROUP_TOLERANCE = 1e-8
+"""Modes whose frequencies differ by at most this fraction of |f| form one group."""
+
+RANK_TOLERANCE = 1e-10
+"""Singular values below this fraction of the largest are dropped when a group's load
+vectors (each normalised) are orthonormalised."""
+
+
+def excited_harmonic(orders: npt.ArrayLike, n_packets: int) -> IntArray:
+    """Packet harmonic h in 0..⌊n_p/2⌋ that engine order k can excite: h ≡ ±k (mod n_p)."""
+    k = np.mod(np.asarray(orders, dtype=np.int64), n_packets)
+    return np.minimum(k, n_packets - k)
+
+
+def order_class(orders: npt.ArrayLike, n_packets: npt.ArrayLike) -> IntArray:
+    """Load class t ≡ k (mod n_p) of the travelling waves engine order k can excite.
+
+    orders (K,), n_packets (b,) -> (b, K)
+    """
+    k = np.asarray(orders, dtype=np.int64)[None, :]
+    n_p = np.asarray(n_packets, dtype=np.int64).reshape(-1, 1)
+    return np.mod(k, n_p)
+
+
+def mode_groups(frequency: FloatArray, tolerance: float = GROUP_TOLERANCE) -> IntArray:
+    """0-based group label of every mode: runs of equal frequency (to a relative tolerance).
+
+    frequency (b, N), ascending per row -> labels (b, N), non-decreasing per row
+    """
+    f = np.asarray(frequency, dtype=np.float64)
+    labels = np.zeros(f.shape, dtype=np.int64)
+    if f.shape[-1] > 1:
+        scale = np.maximum(np.abs(f[..., 1:]), np.abs(f[..., :-1]))
+        with np.errstate(invalid="ignore"):
+            split = ~(np.abs(np.diff(f, axis=-1)) <= tolerance * scale)
+        np.cumsum(split, axis=-1, out=labels[..., 1:])
+    return labels
+
+
+def force_factors(
+    frequency: FloatArray, load: ComplexArray, load_class: IntArray, n_blades: IntArray,
+    n_packets: IntArray, orders: npt.ArrayLike, tolerance: float = GROUP_TOLERANCE,
+) -> FloatArray:
+    """F_k of the group of every mode, for b designs of equal spectrum length and m.
+
+    Parameters
+    ----------
+    frequency : (b, N)
+        Ascending frequencies.
+    load : (b, N, L) complex
+        Packet loads c (L = m, classes ≥ 0) or loads over all blades (L = n, class −1);
+        NaN rows for modes without loads.
+    load_class : (b, N)
+        Class t of each packet load, or −1 (all rows of a design alike).
+    n_blades, n_packets : (b,)
+    orders : (K,) engine orders k ≥ 1
+    tolerance : relative frequency tolerance of a group
+
+    Returns
+    -------
+    array (b, N, K): F_k of each mode's group in [0, 1]; NaN for modes without loads
+    """
+    f = np.asarray(frequency, dtype=np.float64)
+    c = np.asarray(load, dtype=np.complex128)
+    cls = np.asarray(load_class, dtype=np.int64)
+    k = np.asarray(orders, dtype=np.int64).reshape(-1)
+    b, n_modes = f.shape
+    out = np.full((b, n_modes, k.size), np.nan)
+    if b == 0 or n_modes == 0 or k.size == 0:
+        return out
+    labels = mode_groups(f, tolerance)
+    full = cls[:, 0] < 0
+    for i in np.flatnonzero(full):
+        out[i] = _full_factors(c[i], labels[i], int(n_blades[i]), k)
+    rows = np.flatnonzero(~full)
+    if rows.size:
+        out[rows] = _packet_factors(c[rows], cls[rows], labels[rows],
+                                    np.asarray(n_blades)[rows], np.asarray(n_packets)[rows], k)
+    return out
+
+
+def _packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: IntArray,
+                    n_packets: IntArray, k: IntArray) -> FloatArray:
+    """F_k from packet loads (b, N, m): amplitudes per mode, summed in squares per group."""
+    b, n_modes, m = c.shape
+    blade = np.arange(m)
+    # g_kb = e^{−2πikb/n}/√m, (b, K, m)
+    g = np.exp(-2j * np.pi * k[None, :, None] * blade[None, None, :]
+               / n_blades[:, None, None]) / np.sqrt(m)
+    norm = np.linalg.norm(c, axis=2)  # (b, N), NaN rows stay NaN
+    with np.errstate(invalid="ignore", divide="ignore"):
+        amp = np.abs(np.conj(c) @ np.swapaxes(g, 1, 2)) / norm[..., None]  # (b, N, K)
+    amp = np.where(norm[..., None] > 0.0, amp, 0.0)
+    match = cls[:, :, None] == order_class(k, n_packets)[:, None, :]
+    valid = np.isfinite(norm)
+    amp2 = np.where(match & valid[..., None], amp * amp, 0.0)
+    # sum of squares per group (classes are orthogonal), scattered back to the modes
+    flat = (labels + np.arange(b)[:, None] * n_modes).reshape(-1)
+    sums = np.zeros((b * n_modes, k.size))
+    np.add.at(sums, flat, amp2.reshape(-1, k.size))
+    factor = np.sqrt(np.minimum(sums[flat], 1.0)).reshape(b, n_modes, k.size)
+    # groups with several valid modes of one class: project exactly
+    key = (flat * (int(n_packets.max()) + 1) + cls.reshape(-1))[valid.reshape(-1)]
+    uniq, counts = np.unique(key, return_counts=True)
+    repeated = np.unique(uniq[counts > 1] // (int(n_packets.max()) + 1))
+    for group in repeated:
+        row, _ = divmod(int(group), n_modes)
+        members = np.flatnonzero(flat == group)
+        local = members - row * n_modes
+        local = local[valid[row, local]]
+        fk = np.zeros(k.size)
+        for t in np.unique(cls[row, local]):
+            sel = local[cls[row, local] == t]
+            basis = _orthonormal(c[row, sel].T)  # (m, rank)
+            proj = np.linalg.norm(np.conj(basis.T) @ g[row].T, axis=0)  # (K,)
+            hit = order_class(k, n_packets[row:row + 1])[0] == t
+            fk += np.where(hit, proj * proj, 0.0)
+        factor[row, local] = np.sqrt(np.minimum(fk, 1.0))
+    return np.where(valid[..., None], factor, np.nan)
+
+
+def _orthonormal(vectors: ComplexArray) -> ComplexArray:
+    """Orthonormal basis (L, rank) of the span of the columns (each normalised first)."""
+    norms = np.linalg.norm(vectors, axis=0)
+    keep = norms > 0.0
+    if not keep.any():
+        return np.zeros((vectors.shape[0], 0), dtype=np.complex128)
+    u, sv, _ = np.linalg.svd(vectors[:, keep] / norms[keep], full_matrices=False)
+    return np.asarray(u[:, sv > RANK_TOLERANCE * sv[0]], dtype=np.complex128)
+
+
+def _full_factors(loads: ComplexArray, labels: IntArray, n_blades: int, k: IntArray
+                  ) -> FloatArray:
+    """F_k from loads over all n blades (N, n), by the literal projection, group by group."""
+    j = np.arange(n_blades)
+    e = np.exp(-2j * np.pi * np.outer(k, j) / n_blades) / np.sqrt(n_blades)  # (K, n)
+    out = np.full((loads.shape[0], k.size), np.nan)
+    valid = np.all(np.isfinite(loads), axis=1)
+    for label in np.unique(labels):
+        members = np.flatnonzero((labels == label) & valid)
+        if members.size == 0:
+            continue
+        basis = _orthonormal(loads[members].T)  # (n, rank)
+        out[members] = np.linalg.norm(np.conj(basis.T) @ e.T, axis=0)[None, :]
+    return out
