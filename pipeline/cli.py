@@ -146,7 +146,8 @@ def _solve_one(args: argparse.Namespace) -> int:
     columns = {k: _parse_scalar(k, v) for k, v in raw.items()}
     designs = make_designs(**columns)
     options = _metric_options(args)
-    spectra = solve(designs, method=args.method, mode_shapes=args.mode_shapes)
+    spectra = solve(designs, method=args.method, mode_shapes=args.mode_shapes,
+                    load_sets=options.n_sets + 1)
     row = design_metrics(spectra, designs, options).iloc[0].to_dict()
     one = spectra.design(0)
     out: dict[str, Any] = {"parameters": designs.row(0) | {

@@ -46,8 +46,10 @@ def evaluate_frame(
     """
     options = options or MetricOptions()
     designs = designs_from_frame(frame)
+    # loads of one set more than stored: a group reaching above the last stored set
+    load_sets = options.n_sets + 1
     spectra = solve(designs, method=method, mode_shapes=mode_shapes,
-                    quadrature_order=quadrature_order)
+                    quadrature_order=quadrature_order, load_sets=load_sets)
     params = designs.to_frame()
     params.index = frame.index
     extra = frame[[c for c in frame.columns

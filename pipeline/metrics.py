@@ -43,6 +43,7 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
+from pipeline.model.excitation import force_factors
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
 
@@ -87,6 +88,62 @@ def _check_positive_int(value: object, name: str) -> int:
     return int(value)
 
 
+DEFAULT_EXCITATION_THRESHOLD = 0.1
+"""F_k at or above which a mode group counts as excited by engine order k (SAFE margin)."""
+
+ORDERS_ALLOWED = ("an integer K >= 1 (orders 1..K) or a non-empty list of distinct "
+                  "integers >= 1")
+
+
+def check_orders(value: object, name: str = "resonance_orders") -> int | tuple[int, ...]:
+    """``resonance_orders``: K (meaning 1..K) or an explicit list, returned as a tuple.
+
+    Raises
+    ------
+    DesignError
+        Naming ``name`` and the value.
+    """
+    if isinstance(value, (list, tuple, np.ndarray)):
+        items = list(value)
+        if not items or any(isinstance(v, (bool, np.bool_))
+                            or not isinstance(v, numbers.Integral) or int(v) < 1
+                            for v in items):
+            raise DesignError(name, value, ORDERS_ALLOWED)
+        orders = tuple(int(v) for v in items)
+        if len(set(orders)) != len(orders):
+            raise DesignError(name, value, ORDERS_ALLOWED + " (an order is repeated)")
+        return tuple(sorted(orders))
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < 1:
+        raise DesignError(name, value, ORDERS_ALLOWED)
+    return int(value)
+
+
+def engine_orders(orders: int | tuple[int, ...]) -> IntArray:
+    """The engine orders of a ``resonance_orders`` value, ascending, shape (K,)."""
+    value = check_orders(orders)
+    if isinstance(value, tuple):
+        return np.asarray(value, dtype=np.int64)
+    return np.arange(1, value + 1, dtype=np.int64)
+
+
+def orders_label(orders: int | tuple[int, ...]) -> str:
+    """Short text of the engine orders: ``1..8`` or ``1, 2, 92, 184``."""
+    value = check_orders(orders)
+    if isinstance(value, int):
+        return f"1..{value}"
+    return ", ".join(str(k) for k in value)
+
+
+def _check_threshold(value: object) -> float:
+    allowed = "a finite number with 0 <= value <= 1"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise DesignError("excitation_threshold", value, allowed)
+    out = float(value)
+    if not (math.isfinite(out) and 0.0 <= out <= 1.0):
+        raise DesignError("excitation_threshold", value, allowed)
+    return out
+
+
 @dataclass(frozen=True)
 class MetricOptions:
     """What to store and measure per design.
@@ -99,8 +156,14 @@ class MetricOptions:
     cluster_tolerance : float
         Relative gap, as a fraction of the set's mean frequency, above which two
         consecutive frequencies of a set belong to different clusters; 0 < value < 1.
-    resonance_orders : int
-        Engine orders k = 1..K considered by the resonance margin.
+    resonance_orders : int or tuple of int
+        Engine orders of the resonance and SAFE margins: K means k = 1..K; a tuple lists
+        them (e.g. nozzle-passing orders), stored sorted.
+    excitation_threshold : float
+        F_k at or above which a mode group counts as excited (``safe_*`` columns),
+        0 <= value <= 1; 0 makes the SAFE margin the conservative one.
+    mode_forces : bool
+        Also store, per stored mode, F_k for every engine order (``mode_forces``).
 
     Raises
     ------
@@ -110,13 +173,24 @@ class MetricOptions:
 
     n_sets: int = 3
     cluster_tolerance: float = DEFAULT_CLUSTER_TOLERANCE
-    resonance_orders: int = 8
+    resonance_orders: int | tuple[int, ...] = 8
+    excitation_threshold: float = DEFAULT_EXCITATION_THRESHOLD
+    mode_forces: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n_sets", _check_positive_int(self.n_sets, "n_sets"))
         object.__setattr__(self, "cluster_tolerance", _check_tolerance(self.cluster_tolerance))
-        object.__setattr__(self, "resonance_orders",
-                           _check_positive_int(self.resonance_orders, "resonance_orders"))
+        object.__setattr__(self, "resonance_orders", check_orders(self.resonance_orders))
+        object.__setattr__(self, "excitation_threshold",
+                           _check_threshold(self.excitation_threshold))
+        if not isinstance(self.mode_forces, (bool, np.bool_)):
+            raise DesignError("mode_forces", self.mode_forces, "true or false")
+        object.__setattr__(self, "mode_forces", bool(self.mode_forces))
+
+    @property
+    def orders(self) -> IntArray:
+        """The engine orders, ascending, shape (K,)."""
+        return engine_orders(self.resonance_orders)
 
 
 # --------------------------------------------------------------------------- clustering
@@ -318,11 +392,12 @@ def set_metrics(
 
 
 def resonance(
-    frequency: npt.ArrayLike, speed: npt.ArrayLike, orders: int
+    frequency: npt.ArrayLike, speed: npt.ArrayLike, orders: int | tuple[int, ...]
 ) -> tuple[FloatArray, IntArray, IntArray]:
     """Smallest relative distance between a frequency and an engine-order line.
 
-    margin = min over stored f > 0 and k = 1..K of ``|f - k·speed| / f``.
+    margin = min over stored f > 0 and k = 1..K (or k in the given list) of
+    ``|f - k·speed| / f``.
 
     Parameters
     ----------
@@ -330,8 +405,8 @@ def resonance(
         Stored frequencies of each design (NaN entries and f <= 0 are ignored).
     speed : (b,) float
         Dimensionless speed γ >= 0 (the excitation frequency of order k is k·γ).
-    orders : int
-        K >= 1.
+    orders : int or tuple of int
+        K >= 1 (orders 1..K), or the list of orders.
 
     Returns
     -------
@@ -345,7 +420,10 @@ def resonance(
         0-based column of ``frequency`` where it occurs (lowest on ties); 0 at speed 0;
         -1 if no stored frequency is positive.
     """
-    k_max = _check_positive_int(orders, "resonance_orders")
+    value = check_orders(orders)
+    if isinstance(value, tuple):
+        return _resonance_listed(frequency, speed, np.asarray(value, dtype=np.int64))
+    k_max = value
     f = np.asarray(frequency, dtype=np.float64)
     sp = np.asarray(speed, dtype=np.float64).reshape(-1)
     if f.ndim != 2 or sp.shape[0] != f.shape[0]:
@@ -388,6 +466,75 @@ def resonance(
     return margin, order, mode
 
 
+def _resonance_listed(frequency: npt.ArrayLike, speed: npt.ArrayLike, orders: IntArray
+                      ) -> tuple[FloatArray, IntArray, IntArray]:
+    """:func:`resonance` for an explicit list of orders: every (mode, order) pair."""
+    f = np.asarray(frequency, dtype=np.float64)
+    sp = np.asarray(speed, dtype=np.float64).reshape(-1)
+    margin, order, mode, _ = safe_resonance(f, sp, orders, np.ones((*f.shape, orders.size)),
+                                            0.0)
+    margin = np.where(np.isinf(margin), np.nan, margin)
+    return margin, order, mode
+
+
+def safe_resonance(
+    frequency: npt.ArrayLike, speed: npt.ArrayLike, orders: npt.ArrayLike,
+    factors: npt.ArrayLike, threshold: float,
+) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
+    """Resonance margin over the excited (mode, engine order) pairs only (SAFE margin).
+
+    margin = min of ``|f - k·speed| / f`` over stored f > 0 and orders k whose force
+    factor F_k (:func:`pipeline.model.excitation.force_factors`) is ``>= threshold``.
+
+    Parameters
+    ----------
+    frequency : (b, S) float, NaN entries ignored
+    speed : (b,) float, >= 0
+    orders : (K,) int, the engine orders
+    factors : (b, S, K) float, F_k of each stored mode (NaN: not known, never excited)
+    threshold : float, 0 <= threshold <= 1
+
+    Returns
+    -------
+    margin : (b,) float64
+        As :func:`resonance` (1.0 at speed 0), over the excited pairs; +inf when
+        positive frequencies exist but no pair is excited; NaN when no stored
+        frequency is positive.
+    order : (b,) int64
+        k of the minimum (lowest mode, then smallest k on ties); 0 if none.
+    mode : (b,) int64
+        0-based column of ``frequency``; -1 if none.
+    force : (b,) float64
+        F_k of that pair; NaN if none.
+    """
+    f = np.asarray(frequency, dtype=np.float64)
+    sp = np.asarray(speed, dtype=np.float64).reshape(-1)
+    k = np.asarray(orders, dtype=np.int64).reshape(-1)
+    fac = np.asarray(factors, dtype=np.float64)
+    if f.ndim != 2 or sp.shape[0] != f.shape[0] or fac.shape != (*f.shape, k.size):
+        raise ValueError(f"shapes must be frequency (b, S), speed (b,), factors (b, S, K); "
+                         f"got {f.shape}, {sp.shape}, {fac.shape}")
+    b, n_stored = f.shape
+    positive = f > 0.0
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        rel = np.abs(f[:, :, None] - k[None, None, :] * sp[:, None, None]) / f[:, :, None]
+        excited = positive[:, :, None] & (fac >= threshold)
+    rel = np.where(excited, rel, np.inf).reshape(b, -1)
+    if rel.shape[1] == 0:
+        at = np.zeros(b, dtype=np.int64)
+        best = np.full(b, np.inf)
+    else:
+        at = np.argmin(rel, axis=1)
+        best = rel[np.arange(b), at]
+    found = np.isfinite(best)
+    margin = np.where(positive.any(axis=1), best, np.nan)
+    mode = np.where(found, at // max(k.size, 1), -1).astype(np.int64)
+    order = np.where(found, k[at % max(k.size, 1)] if k.size else 0, 0).astype(np.int64)
+    flat = fac.reshape(b, -1)
+    force = np.where(found, flat[np.arange(b), at] if flat.shape[1] else np.nan, np.nan)
+    return margin, order, mode, force
+
+
 # --------------------------------------------------------------------------- table
 
 
@@ -396,8 +543,13 @@ def metric_columns(n_sets: int = 3) -> tuple[str, ...]:
     n_sets = _check_positive_int(n_sets, "n_sets")
     per_set = [f"set{s}_{suffix}" for s in range(1, n_sets + 1) for suffix in SET_METRICS]
     return ("frequencies", "harmonics", "sets", *per_set, "resonance_margin",
-            "resonance_order", "resonance_mode", "resonance_set", "stable", "sets_overlap",
-            "n_unstable", "cluster_tolerance")
+            "resonance_order", "resonance_mode", "resonance_set", *SAFE_COLUMNS, "stable",
+            "sets_overlap", "n_unstable", "cluster_tolerance")
+
+
+SAFE_COLUMNS: tuple[str, ...] = ("safe_margin", "safe_order", "safe_mode", "safe_set",
+                                 "safe_force", "excitation_threshold")
+"""The excitation-aware resonance columns (:func:`safe_resonance`), after ``resonance_*``."""
 
 
 def metric_schema(n_sets: int = 3) -> pa.Schema:
@@ -405,7 +557,8 @@ def metric_schema(n_sets: int = 3) -> pa.Schema:
     types: dict[str, pa.DataType] = {
         "frequencies": pa.list_(pa.float64()), "harmonics": pa.list_(pa.int64()),
         "sets": pa.list_(pa.int64()), "resonance_order": pa.int64(),
-        "resonance_mode": pa.int64(), "resonance_set": pa.int64(), "stable": pa.bool_(),
+        "resonance_mode": pa.int64(), "resonance_set": pa.int64(), "safe_order": pa.int64(),
+        "safe_mode": pa.int64(), "safe_set": pa.int64(), "stable": pa.bool_(),
         "sets_overlap": pa.bool_(), "n_unstable": pa.int64(),
     }
     suffix_types = {"overlaps_next": pa.bool_(), "clusters": pa.int64(),
@@ -494,6 +647,12 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
     - ``resonance_margin`` float64, ``resonance_order`` int64 (k), ``resonance_mode`` int64
       (0-based position in ``frequencies``), ``resonance_set`` int64 (its set; 0 if no
       stored frequency is positive), see :func:`resonance`;
+    - ``safe_margin`` float64, ``safe_order``, ``safe_mode``, ``safe_set`` int64,
+      ``safe_force`` float64: the same over the (mode, order) pairs whose force factor F_k
+      is at least ``excitation_threshold`` (:func:`safe_resonance`; needs the spectra's
+      packet loads, NaN / 0 / -1 without them), and ``excitation_threshold`` float64;
+    - with ``options.mode_forces``, a last column ``mode_forces``: per stored mode (in the
+      order of ``frequencies``) the list of F_k over the engine orders;
     - ``stable`` bool, ``sets_overlap`` bool (from ``spectra``), ``n_unstable`` int64
       (count of ω² < 0 in the full spectrum), ``cluster_tolerance`` float64.
 
@@ -517,6 +676,8 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
     ragged = {name: _Ragged([], [], []) for name in list_names}
     m_all = designs.blades_per_packet
     speed_all = designs.speed
+    orders = options.orders
+    forces: list[np.ndarray] = [np.empty((0, orders.size))] * n_designs
 
     for index, freq, harm, labels in spectra.rectangular():
         per_set = set_metrics(freq, labels, n_sets, tol, m_all[index])
@@ -538,9 +699,20 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
         f_stored, s_stored = _compact(stored, [freq, labels], [np.nan, 0])
         margin, order, mode = resonance(f_stored, speed_all[index], k_max)
         res_set = np.where(mode >= 0, s_stored[np.arange(mode.size), np.maximum(mode, 0)], 0)
+        factors = stored_factors(spectra, designs, index, freq, stored, orders)  # (b, S, K)
+        s_margin, s_order, s_mode, s_force = safe_resonance(
+            f_stored, speed_all[index], orders, factors, options.excitation_threshold)
+        s_set = np.where(s_mode >= 0, s_stored[np.arange(s_mode.size), np.maximum(s_mode, 0)],
+                         0)
+        if options.mode_forces:
+            for row, i in enumerate(index):
+                forces[int(i)] = factors[row, :int(counts[row])]
         for name, value in (("resonance_margin", margin), ("resonance_order", order),
                             ("resonance_mode", mode),
-                            ("resonance_set", res_set.astype(np.int64))):
+                            ("resonance_set", res_set.astype(np.int64)),
+                            ("safe_margin", s_margin), ("safe_order", s_order),
+                            ("safe_mode", s_mode), ("safe_set", s_set.astype(np.int64)),
+                            ("safe_force", s_force)):
             if name not in scalar:
                 scalar[name] = np.empty(n_designs, dtype=value.dtype)
             scalar[name][index] = value
@@ -551,6 +723,11 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
     scalar["stable"] = np.asarray(spectra.stable, dtype=bool)
     scalar["sets_overlap"] = np.asarray(spectra.sets_overlap, dtype=bool)
     scalar["cluster_tolerance"] = np.full(n_designs, tol)
+    scalar["excitation_threshold"] = np.full(n_designs, options.excitation_threshold)
+    for name in SAFE_COLUMNS[:-1]:  # no design at all
+        if name not in scalar:
+            kind = np.int64 if name in ("safe_order", "safe_mode", "safe_set") else np.float64
+            scalar[name] = np.empty(n_designs, dtype=kind)
 
     schema = metric_schema(n_sets)
     data: dict[str, object] = {}
@@ -565,4 +742,43 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
             data[name] = np.empty(0, dtype=schema.field(name).type.to_pandas_dtype())
         else:
             data[name] = scalar[name]
+    if options.mode_forces:
+        data["mode_forces"] = np.array([list(f) for f in forces] + [None], dtype=object)[:-1]
+        columns = (*columns, "mode_forces")
     return pd.DataFrame(data, index=pd.RangeIndex(n_designs), columns=list(columns))
+
+
+def stored_factors(spectra: Spectra, designs: DesignBatch, index: IntArray, freq: FloatArray,
+                   stored: BoolArray, orders: IntArray) -> FloatArray:
+    """F_k of the stored modes of designs ``index`` (equal spectrum length N).
+
+    Parameters
+    ----------
+    spectra, designs : the batch; index : (b,) designs; freq : (b, N) their frequencies
+    stored : (b, N) the stored modes; orders : (K,)
+
+    Returns
+    -------
+    array (b, S, K): F_k of each stored mode in the order of ``frequencies`` (S = the most
+    stored modes of a row; padding and modes without loads are NaN)
+    """
+    b, n_modes = freq.shape
+    width = int(stored.sum(axis=1).max()) if b else 0
+    out = np.full((b, width, orders.size), np.nan)
+    if spectra.packet_load is None or spectra.load_class is None or width == 0:
+        return out
+    loads = [spectra.packet_load[int(i)] for i in index]
+    shape = np.array([ld.shape[1] if ld.shape[0] == n_modes else -1 for ld in loads])
+    rows_in = spectra.offsets[index][:, None] + np.arange(n_modes)
+    cls_all = spectra.load_class[rows_in]
+    # stored modes moved to the front of each row, in order
+    pos = np.argsort(~stored, axis=1, kind="stable")[:, :width]
+    keep = np.take_along_axis(stored, pos, axis=1)
+    for size in np.unique(shape[shape > 0]):
+        sel = np.flatnonzero(shape == size)
+        c = np.stack([loads[i] for i in sel])
+        factors = force_factors(freq[sel], c, cls_all[sel], designs.n_blades[index[sel]],
+                                designs.n_packets[index[sel]], orders)
+        picked = np.take_along_axis(factors, pos[sel][:, :, None], axis=1)
+        out[sel] = np.where(keep[sel][:, :, None], picked, np.nan)
+    return out
