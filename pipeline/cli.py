@@ -55,8 +55,12 @@ def _add_metric_options(parser: argparse.ArgumentParser) -> None:
                        help="frequency sets stored and measured (default 3)")
     group.add_argument("--cluster-tolerance", type=float, default=None,
                        help="relative gap that separates frequency clusters")
-    group.add_argument("--resonance-orders", type=int, default=None,
-                       help="engine orders k = 1..K for the resonance margin (default 8)")
+    group.add_argument("--resonance-orders", default=None, metavar="ORDERS",
+                       help="engine orders of the resonance and SAFE margins: K (orders "
+                            "1..K, default 8) or a comma list with ranges, e.g. 1-8,92,184")
+    group.add_argument("--excitation-threshold", type=float, default=None,
+                       help="force factor F_k at which a mode counts as excited "
+                            "(safe_* columns; default 0.1)")
     group.add_argument("--method", choices=("cyclic", "dense"), default="cyclic",
                        help="eigensolver path (dense: assembled reference, slow)")
 
@@ -114,12 +118,46 @@ def _design_columns(args: argparse.Namespace) -> dict[str, Any]:
 def _metric_options(args: argparse.Namespace) -> Any:
     from pipeline.metrics import MetricOptions
 
-    given = {k: getattr(args, k) for k in ("n_sets", "cluster_tolerance", "resonance_orders")
+    given = {k: getattr(args, k) for k in ("n_sets", "cluster_tolerance", "resonance_orders",
+                                            "excitation_threshold")
              if getattr(args, k) is not None}
     try:
+        if "resonance_orders" in given:
+            given["resonance_orders"] = parse_orders(given["resonance_orders"])
         return MetricOptions(**given)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+
+
+def parse_orders(text: str) -> int | tuple[int, ...]:
+    """``--resonance-orders``: ``K`` (orders 1..K) or ``a-b,c,...`` (an explicit list).
+
+    Raises
+    ------
+    DesignError
+        Naming ``resonance_orders`` and the text.
+    """
+    from pipeline.errors import DesignError
+    from pipeline.metrics import ORDERS_ALLOWED
+
+    allowed = ORDERS_ALLOWED + ", written K or a comma list with ranges a-b"
+    body = text.strip()
+    try:
+        if body.isdigit():
+            return int(body)
+        out: list[int] = []
+        for part in body.split(","):
+            lo, sep, hi = part.strip().partition("-")
+            if sep:
+                a, b = int(lo), int(hi)
+                if b < a:
+                    raise ValueError(part)
+                out.extend(range(a, b + 1))
+            else:
+                out.append(int(lo))
+    except ValueError:
+        raise DesignError("resonance_orders", text, allowed) from None
+    return tuple(out)
 
 
 def _jsonable(value: Any) -> Any:

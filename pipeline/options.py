@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import NO_VALUE, DesignError, StudyError
-from pipeline.metrics import MetricOptions
+from pipeline.metrics import DEFAULT_EXCITATION_THRESHOLD, MetricOptions
 from pipeline.model.bending import METHODS
 from pipeline.model.parameters import (
     DEFAULT_N_MODES,
@@ -38,7 +38,8 @@ INT_PARAMETERS = frozenset({f.name for f in FIELDS if f.kind == "int"} | {DERIVE
 STR_PARAMETERS = frozenset(f.name for f in FIELDS if f.kind == "str")
 
 MODEL_KEYS = ("basis", "n_modes", "method", "quadrature_order")
-STORE_KEYS = ("n_sets", "cluster_tolerance", "resonance_orders", "mode_shapes")
+STORE_KEYS = ("n_sets", "cluster_tolerance", "resonance_orders", "mode_shapes",
+              "excitation_threshold", "mode_forces")
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
 
@@ -196,12 +197,23 @@ class TomlChecks:
             raise self.fail("store.mode_shapes", shapes,
                             "searches do not store mode shapes (must be false)")
         kwargs: dict[str, Any] = {}
-        for k in ("n_sets", "resonance_orders"):
+        if "n_sets" in table:
+            kwargs["n_sets"] = self.integer("store.n_sets", table["n_sets"], 1)
+        if "resonance_orders" in table:
+            orders = table["resonance_orders"]
+            if isinstance(orders, list):
+                kwargs["resonance_orders"] = [self.integer(f"store.resonance_orders[{i}]", v, 1)
+                                              for i, v in enumerate(orders)]
+            else:
+                kwargs["resonance_orders"] = self.integer("store.resonance_orders", orders, 1)
+        for k in ("cluster_tolerance", "excitation_threshold"):
             if k in table:
-                kwargs[k] = self.integer(f"store.{k}", table[k], 1)
-        if "cluster_tolerance" in table:
-            kwargs["cluster_tolerance"] = self.number("store.cluster_tolerance",
-                                                      table["cluster_tolerance"])
+                kwargs[k] = self.number(f"store.{k}", table[k])
+        if "mode_forces" in table:
+            if not isinstance(table["mode_forces"], bool):
+                raise self.fail("store.mode_forces", table["mode_forces"],
+                                "must be true or false")
+            kwargs["mode_forces"] = table["mode_forces"]
         for k, v in kwargs.items():
             try:
                 MetricOptions(**{k: v})
@@ -212,9 +224,24 @@ class TomlChecks:
             raise self.fail("store.n_sets", options.n_sets,
                             f"cannot exceed n_modes ({max_sets}): a design has only "
                             f"n_modes frequency sets")
-        store = {"n_sets": options.n_sets, "cluster_tolerance": options.cluster_tolerance,
-                 "resonance_orders": options.resonance_orders, "mode_shapes": shapes}
+        store = canonical_store(options, shapes)
         return options, store
+
+
+def canonical_store(options: MetricOptions, mode_shapes: bool) -> dict[str, Any]:
+    """The ``[store]`` part of a definition. Engine orders are K or their list; the
+    excitation threshold and ``mode_forces`` appear only when not at their defaults, so
+    files that do not use them keep their definition hash."""
+    orders = options.resonance_orders
+    store: dict[str, Any] = {
+        "n_sets": options.n_sets, "cluster_tolerance": options.cluster_tolerance,
+        "resonance_orders": list(orders) if isinstance(orders, tuple) else orders,
+        "mode_shapes": mode_shapes}
+    if options.excitation_threshold != DEFAULT_EXCITATION_THRESHOLD:
+        store["excitation_threshold"] = options.excitation_threshold
+    if options.mode_forces:
+        store["mode_forces"] = True
+    return store
 
 
 def read_text(path: Path, error: type[StudyError], what: str) -> str:

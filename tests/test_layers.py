@@ -35,7 +35,7 @@ LAYERS: list[tuple[str, ...]] = [
 SIBLINGS = [("pipeline.grid", "pipeline.search")]
 
 MODEL_ORDER = ["parameters", "section", "basis", "blade", "assembly", "secular", "spectra",
-               "bending", "coupled", "solver"]
+               "bending", "excitation", "coupled", "solver"]
 
 
 def module_name(path: Path) -> str:

@@ -43,12 +43,14 @@ def contract_columns(n_sets: int) -> list[str]:
     for s in range(1, n_sets + 1):
         cols += [f"set{s}_{x}" for x in PER_SET]
     tail = ["resonance_margin", "resonance_order", "resonance_mode", "resonance_set",
-            "stable", "sets_overlap", "n_unstable", "cluster_tolerance"]
+            "safe_margin", "safe_order", "safe_mode", "safe_set", "safe_force",
+            "excitation_threshold", "stable", "sets_overlap", "n_unstable", "cluster_tolerance"]
     return [*cols, *tail]
 
 
 LIST_TYPES = {"frequencies": np.float64, "harmonics": np.int64, "sets": np.int64}
-INT_COLUMNS = {"resonance_order", "resonance_mode", "resonance_set", "n_unstable"}
+INT_COLUMNS = {"resonance_order", "resonance_mode", "resonance_set", "n_unstable",
+               "safe_order", "safe_mode", "safe_set"}
 BOOL_COLUMNS = {"stable", "sets_overlap"}
 
 

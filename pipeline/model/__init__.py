@@ -9,7 +9,8 @@ The workflow, bottom up (each module uses only those before it)::
     assembly     cyclic reduction: harmonic problems, path modes, mirror splits
     secular      batched diagonal-plus-rank-one eigenvalues (the fast path)
     spectra      Spectra: frequencies with harmonic and set labels, ragged per design
-    bending      the bending model (eq. 30), cyclic and dense
+    bending      the bending model (eq. 30), cyclic and dense (also blade loads of the modes)
+    excitation   engine-order force factors F_k of mode groups (SAFE / interference)
     coupled      the stretch-bending model with Coriolis terms (eq. 8)
     solver       solve(): one call for any mix of designs
 

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import StorageError
+from pipeline.metrics import orders_label
 from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt
 from pipeline.search import SearchStudy, stored_trials
 from pipeline.search.file import load_search
@@ -296,7 +297,7 @@ def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: 
         ax.plot(x[at], y[at], "o", ms=4, color="tab:orange")
         ax.legend(fontsize=8)
     ax.set_xlabel("γ = ΩT")
-    ax.set_ylabel(f"resonance margin (orders 1..{search.options.resonance_orders})")
+    ax.set_ylabel(f"resonance margin (orders {orders_label(search.options.resonance_orders)})")
     ax.set_title(f"{search.name} best (trial {trial})\n{label}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

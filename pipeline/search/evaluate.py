@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from pipeline.metrics import metric_schema
+from pipeline.metrics import engine_orders, metric_schema
 from pipeline.model.parameters import FIELD_BY_NAME, PARAMETER_NAMES
 from pipeline.options import DERIVED
 from pipeline.search.space import design_row
@@ -128,8 +128,8 @@ def _evaluate(search: SearchStudy, frame: pd.DataFrame) -> tuple[pd.DataFrame | 
     return (pd.concat(parts) if parts else None), errors
 
 
-def operating_margin(out: pd.DataFrame, n_trials: int, n_points: int, orders: int
-                     ) -> np.ndarray:
+def operating_margin(out: pd.DataFrame, n_trials: int, n_points: int,
+                     orders: int | tuple[int, ...]) -> np.ndarray:
     """``resonance_margin`` per row, but 0 where a locus crosses an engine order between
     this operating speed and a neighbouring one.
 
@@ -143,7 +143,7 @@ def operating_margin(out: pd.DataFrame, n_trials: int, n_points: int, orders: in
     speed = out["speed"].to_numpy(dtype=float).reshape(n_trials, n_points)
     order = np.argsort(speed, axis=1)
     freqs = out["frequencies"].to_numpy()
-    k = np.arange(1, orders + 1, dtype=float)
+    k = engine_orders(orders).astype(float)
     for t in range(n_trials):
         rows = [np.sort(np.asarray(freqs[t * n_points + i], dtype=float)) for i in order[t]]
         width = min(len(r) for r in rows)

@@ -27,7 +27,7 @@ import numpy as np
 from pipeline.errors import NO_VALUE, DesignError, ExpressionError, SearchError
 from pipeline.metrics import MetricOptions
 from pipeline.model.parameters import make_designs
-from pipeline.options import DERIVED, read_text
+from pipeline.options import DERIVED, canonical_store, read_text
 from pipeline.search.objectives import Expression, expression_names, parse_expression
 from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
 from pipeline.search.space import ParamSpec, SpaceParser, design_row
@@ -427,8 +427,7 @@ class _Parser(_Sampling):
             "space": {p.name: p.canonical() for p in sorted(space, key=lambda p: p.name)},
             "derive": derive,
             "model": model,
-            "store": {"n_sets": options.n_sets, "cluster_tolerance": options.cluster_tolerance,
-                      "resonance_orders": options.resonance_orders, "mode_shapes": False},
+            "store": canonical_store(options, False),
             "operating": None if speeds is None else {"speed": list(speeds)},
             "objectives": [{"name": o.name, "expr": o.expression.text,
                             "direction": o.direction, "aggregate": o.aggregate}
