@@ -305,7 +305,8 @@ def _copied_loads(loads: npt.NDArray[np.complex128], copies: IntArray, order: In
     full = _padded(loads, d)[:, copies]  # (b, n_p, d, m)
     second = np.zeros(copies.shape[0], dtype=bool)
     second[1:] = copies[1:] == copies[:-1]
-    full[:, second] = np.conj(full[:, second])
+    # the mode-shape path's harmonic vectors are the conjugate travelling wave
+    full[:, ~second] = np.conj(full[:, ~second])
     cls = np.where(second, n_packets - copies, copies)
     flat = full.reshape(b, -1, m)
     return (np.take_along_axis(flat, order[:, :, None], axis=1),

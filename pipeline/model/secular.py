@@ -507,8 +507,9 @@ def rank_one_projections(
 
     The eigenvector of λ_k is v_k ∝ (diag(δ) − λ_k)⁻¹ ẑ. Its accuracy rests on the
     differences δ_i − λ_k, so each root is first re-expressed relative to its nearest pole
-    δ_o, λ_k = δ_o + η_k, and η_k is refined by two safeguarded Newton steps on
-    η(1 + Σ_{i≠o} z_i²/(δ_i − δ_o − η)) − z_o² (smooth at δ_o); the differences
+    δ_o, λ_k = δ_o + η_k, and η_k is refined by safeguarded Newton steps on
+    η(g − η) f(δ_o + η) (g = δ_n − δ_o for the next-nearest pole δ_n: smooth at both); the
+    differences
     (δ_i − δ_o) − η_k then have high relative accuracy also for roots next to a pole
     (tiny weights) and between poles closer than the roundoff of λ. As in Gu & Eisenstat
     (1994) the weights are then recomputed from the eigenvalues,
@@ -569,15 +570,23 @@ def rank_one_projections(
             diff = pole_diff[rows, near]  # δ_i − δ_o, (q, H, k, i)
             eta = lam - delta[rows, near]
             w_near = np.take_along_axis(w, near, axis=2)
-            others = np.where(diff == 0.0, 0.0, 1.0)  # drops the term of δ_o itself
-            wk = w[:, :, None, :] * others
+            others = np.where(i[None, None, None, :] == near[..., None], 0.0, 1.0)  # not δ_o
+            # the next-nearest pole δ_n (distance g = δ_n − δ_o) is kept exactly as well
+            second = np.argmin(np.where(others > 0.0, np.abs(diff), np.inf), axis=3)
+            g = np.take_along_axis(diff, second[..., None], axis=3)[..., 0]
+            w_second = np.take_along_axis(w, second, axis=2)
+            far = others * np.where(i[None, None, None, :] == second[..., None], 0.0, 1.0)
+            wk = w[:, :, None, :] * far
             for _ in range(REFINE_STEPS):
-                t = 1.0 / (diff - eta[..., None])
-                t = np.where(others > 0.0, t, 0.0)
+                # Newton on G(η) = η(g − η)·f(δ_o + η), smooth at both near poles:
+                # G = η(g − η)(1 + ψ) − w_o(g − η) + w_n η, ψ the far terms
+                t = np.where(far > 0.0, 1.0 / (diff - eta[..., None]), 0.0)
                 psi = np.einsum("qhki,qhki->qhk", wk, t)
                 dpsi = np.einsum("qhki,qhki->qhk", wk, t * t)
-                big_f = eta * (1.0 + psi) - w_near
-                new = eta - big_f / (1.0 + psi + eta * dpsi)
+                span = eta * (g - eta)
+                big_g = span * (1.0 + psi) - w_near * (g - eta) + w_second * eta
+                slope = (g - 2.0 * eta) * (1.0 + psi) + span * dpsi + w_near + w_second
+                new = eta - big_g / slope
                 # keep a step only if it stays on the same side of the other poles
                 ok = np.isfinite(new) & np.all((diff - new[..., None]) * (diff - eta[..., None])
                                                > 0.0, axis=3, where=others > 0.0)
