@@ -550,65 +550,75 @@ def rank_one_projections(
     weights = np.take_along_axis(weights, order[:, None, :], axis=2)
     project = np.take_along_axis(project, order[:, :, None], axis=1)
     weights, project4, values = _deflate_close(poles, weights, project, values)
-    step = max(1, BLOCK_ENTRIES // max(1, n_sets * d * d))
+    scale = np.abs(poles).max(axis=1)[:, None] + weights.sum(axis=2)  # ≥ ‖A‖, (P, H)
+    step = max(1, (BLOCK_ENTRIES << 2) // max(1, n_sets * d * d))
     i = np.arange(d)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for s in range(0, p, step):
             e = min(p, s + step)
             q = e - s
-            delta = poles[s:e]  # (q, d)
+            delta = poles[s:e]  # (q, d), ascending
             w = weights[s:e]  # (q, H, d)
             rows_project = project4[s:e]  # (q, H or 1, d, c)
-            pole_diff = delta[:, None, :] - delta[:, :, None]  # δ_i − δ_o, (q, o, i)
-            pole_gap = np.abs(pole_diff)
+            pole_gap = np.abs(delta[:, None, :] - delta[:, :, None])  # |δ_i − δ_k|, (q, k, i)
             pole_gap[:, i, i] = 1.0
-            log_poles = np.log(pole_gap).sum(axis=1)  # Σ_{k≠i} log|δ_k − δ_i|, (q, d)
             lam = values[s:e]  # (q, H, d)
-            raw = delta[:, None, None, :] - lam[:, :, :, None]  # (q, H, k, i)
-            near = np.argmin(np.abs(raw), axis=3)  # nearest pole o of each root, (q, H, k)
-            rows = np.arange(q)[:, None, None]
-            diff = pole_diff[rows, near]  # δ_i − δ_o, (q, H, k, i)
-            eta = lam - delta[rows, near]
-            w_near = np.take_along_axis(w, near, axis=2)
-            others = np.where(i[None, None, None, :] == near[..., None], 0.0, 1.0)  # not δ_o
-            # the next-nearest pole δ_n (distance g = δ_n − δ_o) is kept exactly as well
-            second = np.argmin(np.where(others > 0.0, np.abs(diff), np.inf), axis=3)
-            g = np.take_along_axis(diff, second[..., None], axis=3)[..., 0]
-            w_second = np.take_along_axis(w, second, axis=2)
-            far = others * np.where(i[None, None, None, :] == second[..., None], 0.0, 1.0)
-            wk = w[:, :, None, :] * far
+            # nearest pole δ_o: by interlacing root k lies in [δ_k, δ_{k+1}]; the other end
+            # of that interval is δ_n (for the top root, the pole below)
+            up = np.minimum(i + 1, d - 1)
+            lower, upper = delta[:, None, :], delta[:, None, up]
+            top_root = i == d - 1
+            to_upper = (np.abs(upper - lam) < np.abs(lam - lower)) & ~top_root
+            near = np.where(to_upper, up, i)  # (q, H, d)
+            other = np.where(to_upper, i, np.where(top_root, max(d - 2, 0), up))
+            pole_o = np.take_along_axis(delta[:, None, :], near, axis=2)
+            pole_n = np.take_along_axis(delta[:, None, :], other, axis=2)
+            eta = lam - pole_o
+            offset = delta[:, None, None, :] - pole_o[..., None]  # δ_i − δ_o, (q, H, k, i)
+            g = pole_n - pole_o
+            w_o = np.take_along_axis(w, near, axis=2)
+            w_n = np.where(other == near, 0.0, np.take_along_axis(w, other, axis=2))
+            # η stays between the poles next to δ_o (δ_o itself may be crossed: a root
+            # computed on the wrong side of its pole by rounding)
+            lo_b = np.where(near > 0, np.take_along_axis(
+                delta[:, None, :], np.maximum(near - 1, 0), axis=2) - pole_o, -np.inf)
+            hi_b = np.where(near < d - 1, np.take_along_axis(
+                delta[:, None, :], np.minimum(near + 1, d - 1), axis=2) - pole_o, np.inf)
             for _ in range(REFINE_STEPS):
-                # Newton on G(η) = η(g − η)·f(δ_o + η), smooth at both near poles:
-                # G = η(g − η)(1 + ψ) − w_o(g − η) + w_n η, ψ the far terms
-                t = np.where(far > 0.0, 1.0 / (diff - eta[..., None]), 0.0)
-                psi = np.einsum("qhki,qhki->qhk", wk, t)
-                dpsi = np.einsum("qhki,qhki->qhk", wk, t * t)
+                # Newton on G(η) = η(g − η) f(δ_o + η), smooth at δ_o and δ_n:
+                # G = η(g − η)(1 + ψ) − z_o²(g − η) + z_n² η, ψ the other terms
+                t = 1.0 / (offset - eta[..., None])
+                np.put_along_axis(t, near[..., None], 0.0, axis=3)
+                np.put_along_axis(t, other[..., None], 0.0, axis=3)
+                psi = (t @ w[..., None])[..., 0]
+                dpsi = ((t * t) @ w[..., None])[..., 0]
                 span = eta * (g - eta)
-                big_g = span * (1.0 + psi) - w_near * (g - eta) + w_second * eta
-                slope = (g - 2.0 * eta) * (1.0 + psi) + span * dpsi + w_near + w_second
+                big_g = span * (1.0 + psi) - w_o * (g - eta) + w_n * eta
+                slope = (g - 2.0 * eta) * (1.0 + psi) + span * dpsi + w_o + w_n
                 new = eta - big_g / slope
-                # keep a step only if it stays on the same side of the other poles
-                ok = np.isfinite(new) & np.all((diff - new[..., None]) * (diff - eta[..., None])
-                                               > 0.0, axis=3, where=others > 0.0)
+                ok = np.isfinite(new) & (new > lo_b) & (new < hi_b)
                 eta = np.where(ok, new, eta)
-            gap = diff - eta[..., None]  # δ_i − λ_k, accurate, (q, H, k, i)
-            log_roots = np.log(np.abs(gap)).sum(axis=2)  # Σ_k log|λ_k − δ_i|, (q, H, d)
-            z2 = np.exp(log_roots - log_poles[:, None, :])
+            gap = offset - eta[..., None]  # δ_i − λ_k, accurate, (q, H, k, i)
+            # Gu-Eisenstat: ẑ_i² = |λ_i − δ_i| Π_{k≠i} |λ_k − δ_i| / |δ_k − δ_i|
+            ratio = np.abs(gap) / pole_gap[:, None]
+            z2 = np.prod(ratio, axis=2)
             # equal poles (no information in the product): keep the problem's weight
             z2 = np.where(np.isfinite(z2), z2, w)
             gap = gap[:, :, :r, :]
             y = np.sqrt(z2)[:, :, None, :] / gap  # (q, H, r, d)
             hit = gap == 0.0
             at_pole = hit.any(axis=3)  # (q, H, r)
-            y = np.where(at_pole[..., None], 0.0, y)
+            y[at_pole] = 0.0
             norm = np.sqrt(np.einsum("qhki,qhki->qhk", y, y))
             first = np.argmax(hit, axis=3)  # the pole a unit-vector root sits on
-            y = y / np.where(norm > 0.0, norm, 1.0)[..., None]
+            y /= np.where(norm > 0.0, norm, 1.0)[..., None]
             proj = y @ rows_project  # (q, H, r, c)
-            full = np.broadcast_to(rows_project, (q, n_sets, d, c))
-            pole_rows = full[np.arange(q)[:, None, None], np.arange(n_sets)[None, :, None],
-                             first]  # (q, H, r, c)
-            out[s:e] = np.where(at_pole[..., None], pole_rows, proj)
+            if at_pole.any():
+                full = np.broadcast_to(rows_project, (q, n_sets, d, c))
+                pole_rows = full[np.arange(q)[:, None, None], np.arange(n_sets)[None, :, None],
+                                 first]  # (q, H, r, c)
+                proj = np.where(at_pole[..., None], pole_rows, proj)
+            out[s:e] = proj
             norms[s:e] = np.where(at_pole, 1.0, norm)
     return out, norms
 
@@ -666,3 +676,4 @@ def _deflate_close(
     out = np.repeat(project[:, None], weights.shape[1], axis=1)
     out[rows] = proj
     return weights, out, values
+

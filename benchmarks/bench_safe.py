@@ -1,0 +1,80 @@
+"""Cost of the SAFE metrics (mode vectors and force factors) against eigenvalues only.
+
+    python benchmarks/bench_safe.py [--designs 2000]
+
+For batches of designs varying in every continuous parameter (default enriched basis,
+μ = 8; and the paper's cantilever basis, μ = 5), best of 3 on one core, in the same run:
+
+- ``eigenvalues``: :func:`pipeline.model.solve` as the metrics used it before the SAFE
+  columns (eigenvalue-only cyclic path);
+- ``+ loads``: the same solve with the packet loads of sets 1..4 (closed-form eigenvectors
+  of the diagonal-plus-rank-one problems, :func:`pipeline.model.secular.rank_one_projections`);
+- ``+ factors``: and the force factors F_k (k = 1..8) of the stored modes
+  (:func:`pipeline.metrics.stored_factors`): everything the SAFE columns need;
+- ``evaluate``: :func:`pipeline.evaluate.evaluate_frame` end to end (all metrics), for scale.
+
+The ratio ``(+ factors) / eigenvalues`` is the cost of the SAFE metrics (target ≤ 1.3).
+"""
+
+from __future__ import annotations
+
+from _timing import best_of, pin_blas_threads
+
+pin_blas_threads()
+
+import argparse  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from pipeline.evaluate import evaluate_frame  # noqa: E402
+from pipeline.metrics import stored_factors  # noqa: E402
+from pipeline.model.parameters import DesignBatch, make_designs  # noqa: E402
+from pipeline.model.solver import solve  # noqa: E402
+
+N_SETS = 3
+
+
+def random_designs(count: int, n: int, n_p: int, basis: str, mu: int, seed: int = 0
+                   ) -> DesignBatch:
+    """Designs varying in every continuous parameter (as benchmarks/bench_solver.py)."""
+    rng = np.random.default_rng(seed)
+    return make_designs(
+        n_blades=n, n_packets=n_p, basis=basis, n_modes=mu,
+        speed=rng.uniform(0, 10, count), hub_radius=rng.uniform(0, 5, count),
+        thickness_taper=rng.uniform(0, 0.7, count), width_taper=rng.uniform(0, 0.7, count),
+        disc_stiffness=10 ** rng.uniform(4, 7, count), shroud_stiffness=rng.uniform(1, 30, count),
+        disc_position=rng.uniform(0.05, 0.3, count), shroud_position=rng.uniform(0.5, 1, count))
+
+
+def factors_of(designs: DesignBatch) -> None:
+    spectra = solve(designs, load_sets=N_SETS + 1)
+    orders = np.arange(1, 9)
+    for index, freq, _, labels in spectra.rectangular():
+        stored_factors(spectra, designs, index, freq, labels <= N_SETS, orders)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--designs", type=int, default=2000)
+    args = parser.parse_args()
+    print(f"{args.designs} designs per batch, best of 3, one core")
+    print("| n | n_p | basis, μ | eigenvalues | + loads | + factors | evaluate | "
+          "+loads / eig | +factors / eig |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for n, n_p, basis, mu in ((48, 8, "enriched", 8), (48, 8, "cantilever", 5),
+                              (90, 15, "enriched", 8)):
+        designs = random_designs(args.designs, n, n_p, basis, mu)
+        frame = designs.to_frame()
+        solve(designs.take(np.arange(50)), load_sets=N_SETS + 1)  # warm up
+        t_eig = best_of(lambda d=designs: solve(d))
+        t_load = best_of(lambda d=designs: solve(d, load_sets=N_SETS + 1))
+        t_fac = best_of(lambda d=designs: factors_of(d))
+        t_eval = best_of(lambda f=frame: evaluate_frame(f))
+        rate = [args.designs / t for t in (t_eig, t_load, t_fac, t_eval)]
+        print(f"| {n} | {n_p} | {basis}, {mu} | {rate[0]:,.0f} /s | {rate[1]:,.0f} /s | "
+              f"{rate[2]:,.0f} /s | {rate[3]:,.0f} /s | {t_load / t_eig:.2f} | "
+              f"{t_fac / t_eig:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
