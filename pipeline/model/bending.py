@@ -279,20 +279,23 @@ def _merged_loads(values: FloatArray, loads: npt.NDArray[np.complex128], n_packe
     loads (b, n_p·d, m), class (b, n_p·d)
     """
     b, n_harm, d = values.shape
-    m = loads.shape[3]
-    full = _padded(loads, d).reshape(b, n_harm * d, m)
+    r, m = loads.shape[2], loads.shape[3]
     h = np.arange(n_harm)
     order = np.argsort(values.reshape(b, -1), axis=1, kind="stable")
     twice = np.where((h == 0) | (2 * h == n_packets), 1, 2)
     copies = np.repeat(twice, d)[order].ravel()
-    first = np.concatenate([[0], np.cumsum(copies)[:-1]])
-    taken = np.take_along_axis(full, order[:, :, None], axis=1).reshape(-1, m)
-    out = np.repeat(taken, copies, axis=0)
-    cls = np.repeat(np.repeat(h, d)[order].ravel(), copies)
-    second = np.ones(out.shape[0], dtype=bool)
-    second[first] = False
-    out[second] = np.conj(out[second])
-    cls[second] = n_packets - cls[second]
+    src_h = np.repeat((order // d).ravel(), copies)
+    src_k = np.repeat((order % d).ravel(), copies)
+    owner = np.repeat(np.repeat(np.arange(b), n_harm * d), copies)
+    second = np.ones(src_h.shape[0], dtype=bool)
+    second[np.concatenate([[0], np.cumsum(copies)[:-1]])] = False
+    out = np.full((src_h.shape[0], m), np.nan + 0j)
+    have = src_k < r
+    taken = loads[owner[have], src_h[have], src_k[have]]
+    flip = second[have]
+    taken[flip] = np.conj(taken[flip])
+    out[have] = taken
+    cls = np.where(second, n_packets - src_h, src_h)
     return out.reshape(b, -1, m), cls.reshape(b, -1)
 
 

@@ -130,20 +130,27 @@ def _packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: 
     match = cls[:, :, None] == order_class(k, n_packets)[:, None, :]
     valid = np.isfinite(norm)
     amp2 = np.where(match & valid[..., None], amp * amp, 0.0)
-    # sum of squares per group (classes are orthogonal), scattered back to the modes
-    flat = (labels + np.arange(b)[:, None] * n_modes).reshape(-1)
-    sums = np.zeros((b * n_modes, k.size))
-    np.add.at(sums, flat, amp2.reshape(-1, k.size))
-    factor = np.sqrt(np.minimum(sums[flat], 1.0)).reshape(b, n_modes, k.size)
+    # sum of squares per group (classes are orthogonal): groups are runs along each row,
+    # so a group's sum is a difference of cumulative sums at its ends
+    start = np.ones((b, n_modes), dtype=bool)
+    start[:, 1:] = labels[:, 1:] != labels[:, :-1]
+    end = np.ones((b, n_modes), dtype=bool)
+    end[:, :-1] = start[:, 1:]
+    csum = np.cumsum(amp2, axis=1)
+    row_of = np.repeat(np.arange(b), n_modes).reshape(b, n_modes)
+    first = np.maximum.accumulate(np.where(start, np.arange(n_modes), 0), axis=1)
+    last = np.minimum.accumulate(np.where(end, np.arange(n_modes), n_modes)[:, ::-1],
+                                 axis=1)[:, ::-1]
+    before = np.where((first > 0)[..., None], csum[row_of, np.maximum(first - 1, 0)], 0.0)
+    factor = np.sqrt(np.clip(csum[row_of, last] - before, 0.0, 1.0))
     # groups with several valid modes of one class: project exactly
-    key = (flat * (int(n_packets.max()) + 1) + cls.reshape(-1))[valid.reshape(-1)]
-    uniq, counts = np.unique(key, return_counts=True)
-    repeated = np.unique(uniq[counts > 1] // (int(n_packets.max()) + 1))
-    for group in repeated:
-        row, _ = divmod(int(group), n_modes)
-        members = np.flatnonzero(flat == group)
-        local = members - row * n_modes
-        local = local[valid[row, local]]
+    width = int(n_packets.max()) + 1
+    key = np.where(valid, labels * width + cls, -1 - np.arange(n_modes))
+    ordered = np.sort(key, axis=1)
+    dup = (ordered[:, 1:] == ordered[:, :-1]) & (ordered[:, 1:] >= 0)
+    for row, col in zip(*np.nonzero(dup), strict=True):
+        group_label = int(ordered[row, col]) // width
+        local = np.flatnonzero((labels[row] == group_label) & valid[row])
         fk = np.zeros(k.size)
         for t in np.unique(cls[row, local]):
             sel = local[cls[row, local] == t]
@@ -151,7 +158,7 @@ def _packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: 
             proj = np.linalg.norm(np.conj(basis.T) @ g[row].T, axis=0)  # (K,)
             hit = order_class(k, n_packets[row:row + 1])[0] == t
             fk += np.where(hit, proj * proj, 0.0)
-        factor[row, local] = np.sqrt(np.minimum(fk, 1.0))
+        factor[row, local] = np.sqrt(np.minimum(fk, 1.0))[None, :]
     return np.where(valid[..., None], factor, np.nan)
 
 
