@@ -99,6 +99,11 @@ def test_bad_design_file_exits_2_and_writes_nothing(tmp_path: Path, column: str,
     (["--n-packets", "7"], "n_packets"), (["--speed", "-1"], "speed"),
     (["--width-taper", "1"], "width_taper"), (["--n-blades", "4.5"], "n_blades"),
     (["--hub-radius", "inf"], "hub_radius"), (["--basis", "x"], "basis"),
+    (["--resonance-orders", "0"], "resonance_orders"),
+    (["--resonance-orders", "1-x,3"], "resonance_orders"),
+    (["--resonance-orders", "5-2"], "resonance_orders"),
+    (["--resonance-orders", "1,2,2"], "resonance_orders"),
+    (["--excitation-threshold", "1.5"], "excitation_threshold"),
 ])
 def test_bad_options_exit_2(args: list[str], field: str) -> None:
     """unit: bad design options exit 2 naming the option, without a traceback."""
@@ -181,3 +186,27 @@ def test_per_mode_lists_named_as_in_parquet(tmp_path: Path,
     assert out["harmonic"] == out["harmonics"] and out["set"] == out["sets"]
     assert out["mode_nodal_diameter"] == out["nodal_diameter"]
     assert out["mode_tip_shapes"] == out["tip_shapes"]
+
+
+def test_solve_safe_columns_and_order_lists(capsys: pytest.CaptureFixture[str],
+                                            tmp_path: Path) -> None:
+    """unit: ``--resonance-orders 1-8,92,184`` is the list 1..8, 92, 184; ``solve --json``
+    metrics carry the safe_* keys, equal to those of ``solve --designs`` for the same
+    design and options; safe_margin >= resonance_margin."""
+    args = ["--n-blades", "40", "--n-packets", "8", "--speed", "4",
+            "--resonance-orders", "1-8,92,184"]
+    assert main(["solve", *args, "--json"]) == 0
+    one = json.loads(capsys.readouterr().out)["metrics"]
+    for key in ("safe_margin", "safe_order", "safe_mode", "safe_set", "safe_force",
+                "excitation_threshold"):
+        assert key in one
+    assert one["safe_margin"] >= one["resonance_margin"]
+    src = tmp_path / "d.csv"
+    pd.DataFrame({"n_blades": [40], "n_packets": [8], "speed": [4.0]}).to_csv(src, index=False)
+    out = tmp_path / "o.parquet"
+    assert main(["solve", "--designs", str(src), "--output", str(out),
+                 "--resonance-orders", "1-8,92,184"]) == 0
+    row = pd.read_parquet(out).iloc[0]
+    assert row["safe_margin"] == pytest.approx(one["safe_margin"], rel=1e-12)
+    assert int(row["safe_order"]) == one["safe_order"]
+    assert int(row["safe_mode"]) == one["safe_mode"]

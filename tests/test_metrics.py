@@ -18,6 +18,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from pipeline.errors import DesignError
 from pipeline.metrics import (
     DEFAULT_CLUSTER_TOLERANCE,
     MetricOptions,
@@ -502,3 +503,86 @@ def test_paper_law_sets_2_and_3(law: tuple[DesignBatch, Spectra, pd.DataFrame]) 
     law2 = df["set2_cluster_law"].to_numpy()
     assert law2[designs.n_packets == 8].all()
     assert not law2.all()
+
+
+# --------------------------------------------------------------------------- SAFE margin
+
+
+def _safe_designs(seed: int, count: int = 12):
+    rng = np.random.default_rng(seed)
+    shapes = [(48, 8), (24, 4), (30, 5), (12, 12), (36, 6), (40, 8)]
+    pick = [shapes[int(j)] for j in rng.integers(0, len(shapes), count)]
+    return make_designs(n_blades=[p[0] for p in pick], n_packets=[p[1] for p in pick],
+                        speed=rng.uniform(0.0, 10.0, count),
+                        shroud_stiffness=rng.uniform(0.0, 40.0, count),
+                        disc_stiffness=10 ** rng.uniform(3.0, 6.5, count),
+                        hub_radius=rng.uniform(0.0, 4.0, count))
+
+
+def _with_loads(designs, method: str = "cyclic", n_sets: int = 3):
+    return solve(designs, method=method, load_sets=n_sets + 1)
+
+
+@pytest.mark.parametrize("orders", [8, 20, (1, 2, 3, 4, 5, 6, 7, 8, 92, 184)])
+def test_safe_margin_at_least_resonance_margin(orders):
+    """property: safe_margin >= resonance_margin always (it looks at a subset of the
+    pairs), and equal, with the same order and mode, when the threshold is 0."""
+    designs = _safe_designs(1)
+    spectra = _with_loads(designs)
+    df = design_metrics(spectra, designs, MetricOptions(resonance_orders=orders))
+    assert np.all(df["safe_margin"] >= df["resonance_margin"])
+    assert np.all(df["safe_force"].between(0.1, 1.0))
+    zero = design_metrics(spectra, designs, MetricOptions(resonance_orders=orders,
+                                                          excitation_threshold=0.0))
+    np.testing.assert_array_equal(zero["safe_margin"], zero["resonance_margin"])
+    np.testing.assert_array_equal(zero["safe_mode"], zero["resonance_mode"])
+    np.testing.assert_array_equal(zero["safe_order"], zero["resonance_order"])
+    assert np.all(zero["excitation_threshold"] == 0.0)
+
+
+def test_safe_metrics_against_dense_route():
+    """exactness: the SAFE columns from the fast path's closed-form eigenvectors equal
+    those from the dense assembled system's eigenvectors (both bases)."""
+    for basis, mu in (("enriched", 8), ("cantilever", 5)):
+        rng = np.random.default_rng(17)
+        designs = make_designs(n_blades=[24, 30, 16], n_packets=[4, 5, 8], basis=basis,
+                               n_modes=mu, speed=rng.uniform(1.0, 8.0, 3),
+                               shroud_stiffness=rng.uniform(1.0, 30.0, 3),
+                               disc_stiffness=10 ** rng.uniform(2.0, 4.0, 3))
+        options = MetricOptions(resonance_orders=16)
+        fast = design_metrics(_with_loads(designs), designs, options)
+        dense = design_metrics(_with_loads(designs, "dense"), designs, options)
+        np.testing.assert_allclose(fast["safe_margin"], dense["safe_margin"], rtol=1e-9)
+        np.testing.assert_array_equal(fast["safe_order"], dense["safe_order"])
+        np.testing.assert_array_equal(fast["safe_set"], dense["safe_set"])
+        np.testing.assert_allclose(fast["safe_force"], dense["safe_force"], atol=1e-6)
+
+
+def test_safe_columns_without_loads_and_mode_forces():
+    """unit: without packet loads nothing is excited (safe_margin +inf, order 0, mode -1,
+    force NaN); with mode_forces every stored mode gets its K factors, in [0, 1], and the
+    stored safe_force is the factor of the governing mode and order."""
+    designs = _safe_designs(4, 3)
+    bare = design_metrics(solve(designs), designs, MetricOptions())
+    assert np.all(np.isinf(bare["safe_margin"])) and np.all(bare["safe_mode"] == -1)
+    assert np.all(bare["safe_order"] == 0) and bare["safe_force"].isna().all()
+    opt = MetricOptions(mode_forces=True, resonance_orders=(2, 5, 9))
+    df = design_metrics(_with_loads(designs), designs, opt)
+    for _, row in df.iterrows():
+        forces = np.array([list(f) for f in row["mode_forces"]])
+        assert forces.shape == (len(row["frequencies"]), 3)
+        assert np.all((forces >= 0.0) & (forces <= 1.0 + 1e-12))
+        k = [2, 5, 9].index(row["safe_order"])
+        assert forces[row["safe_mode"], k] == pytest.approx(row["safe_force"])
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("resonance_orders", []), ("resonance_orders", [1, 1]), ("resonance_orders", [0, 3]),
+    ("resonance_orders", [2.5]), ("excitation_threshold", -0.1),
+    ("excitation_threshold", 1.5), ("excitation_threshold", "0.1"), ("mode_forces", 1)])
+def test_bad_safe_options_are_refused(field, value):
+    """unit: bad engine-order lists, thresholds and flags raise DesignError naming the
+    field and the value."""
+    with pytest.raises(DesignError) as err:
+        MetricOptions(**{field: value})
+    assert field in str(err.value)

@@ -225,6 +225,14 @@ BAD = {
     "integer-linspace": ("[parameters]\nn_packets = { linspace = [2, 12, 4] }",
                          "parameters.n_packets.linspace", "[2, 12, 4]"),
     "unknown-store-key": ("[store]\nmodes = true", "store.modes", "mode_shapes"),
+    "orders-list-zero": ("[store]\nresonance_orders = [1, 0, 92]",
+                         "store.resonance_orders[1]", "0"),
+    "orders-repeated": ("[store]\nresonance_orders = [1, 2, 2]", "store.resonance_orders",
+                        "repeated"),
+    "orders-empty": ("[store]\nresonance_orders = []", "store.resonance_orders", "[]"),
+    "threshold-high": ("[store]\nexcitation_threshold = 2.0", "store.excitation_threshold",
+                       "2.0"),
+    "mode-forces-text": ("[store]\nmode_forces = 'yes'", "store.mode_forces", "yes"),
     "nothing-left": ('indivisible = "skip"\n[parameters]\nn_blades = 7\nn_packets = [2, 3]',
                      "indivisible", "no design"),
 }
@@ -282,3 +290,23 @@ def test_search_table_is_kept_not_parsed(tmp_path: Path) -> None:
     assert "search" not in study.definition
     plain = load_study(write(tmp_path, "[parameters]\nspeed = [1.0, 2.0]\n", "plain.toml"))
     assert plain.kind == "grid" and plain.definition_hash != "" and plain.search is None
+
+
+def test_store_engine_order_lists_and_safe_options(tmp_path: Path) -> None:
+    """unit: ``resonance_orders`` takes K (1..K) or a list (kept sorted in the
+    definition); the excitation threshold and ``mode_forces`` enter the definition (and
+    the hash) only when not at their defaults."""
+    base = "name = \"x\"\n[parameters]\nspeed = [1.0, 2.0]\n"
+    plain = load_study(write(tmp_path, base, "p.toml"))
+    listed = load_study(write(tmp_path, base + "[store]\nresonance_orders = [92, 1, 2]\n",
+                              "l.toml"))
+    same = load_study(write(tmp_path, base + "[store]\nexcitation_threshold = 0.1\n",
+                            "s.toml"))
+    other = load_study(write(tmp_path, base + "[store]\nexcitation_threshold = 0.2\n"
+                             "mode_forces = true\n", "o.toml"))
+    assert listed.options.resonance_orders == (1, 2, 92)
+    assert listed.definition["store"]["resonance_orders"] == [1, 2, 92]
+    assert "excitation_threshold" not in plain.definition["store"]
+    assert same.definition_hash == plain.definition_hash
+    assert other.definition_hash != plain.definition_hash
+    assert other.options.excitation_threshold == 0.2 and other.options.mode_forces
