@@ -9,6 +9,7 @@ into panels (the paper's (a)/(b) variants).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -19,10 +20,11 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from pipeline.evaluate import evaluate_frame
 from pipeline.grid import load_study
-from pipeline.metrics import cluster_labels
+from pipeline.metrics import MetricOptions, cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
-from pipeline.storage import load, results_dir
+from pipeline.storage import load, read_json, results_dir
 
 PLOTS_DIR = "_plots"
 """Figures go to results/<study>/_plots/ (ignored by Parquet readers)."""
@@ -39,6 +41,19 @@ def panel_keys(frame: pd.DataFrame, x: str = "speed") -> list[str]:
     """Parameters other than ``x`` that vary across the stored designs."""
     return [p for p in PARAMETER_NAMES
             if p != x and p in frame.columns and frame[p].nunique() > 1]
+
+
+SHORT = {"n_blades": "n", "n_packets": "np", "speed": "g", "hub_radius": "d",
+         "thickness_taper": "a", "width_taper": "b", "disc_stiffness": "kD",
+         "shroud_stiffness": "kS", "disc_position": "xD", "shroud_position": "xS",
+         "n_modes": "mu"}
+"""Short parameter names for file names (``n90-np15-g6``)."""
+
+
+def panel_tag(keys: Sequence[str], values: Sequence[object]) -> str:
+    """A file-name fragment of parameter values: ``np12-kS20``."""
+    return "-".join(f"{SHORT.get(k, k)}{v:g}" if isinstance(v, (int, float, np.number))
+                    else f"{SHORT.get(k, k)}{v}" for k, v in zip(keys, values, strict=True))
 
 
 def _label(keys: Sequence[str], values: Sequence[object]) -> str:
@@ -78,8 +93,13 @@ def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path) -> Path:
     """One panel per combination of the varying parameters; set ``s`` against speed."""
     keys = panel_keys(frame)
     groups = list(frame.groupby(keys, sort=True)) if keys else [((), frame)]
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.6), squeeze=False)
-    for ax, (values, group) in zip(axes[0], groups, strict=True):
+    cols = min(3, len(groups))
+    rows = -(-len(groups) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.6 * rows + 0.6),
+                             squeeze=False)
+    for ax in axes.ravel()[len(groups):]:
+        ax.set_visible(False)
+    for ax, (values, group) in zip(axes.ravel(), groups, strict=False):
         vals = values if isinstance(values, tuple) else (values,)
         draw_loci(ax, group, s)
         if keys:
@@ -113,25 +133,80 @@ def crossings(
     return sorted(out)
 
 
-def campbell_figure(frame: pd.DataFrame, title: str, path: Path, orders: int = 8) -> Path:
-    """Campbell diagram: stored frequencies against speed, engine orders k·γ, crossings."""
+def with_mode_forces(rows: pd.DataFrame, options: MetricOptions,
+                     mode_shapes: bool = False) -> pd.DataFrame:
+    """Design rows re-solved with per-mode force factors (``mode_forces``) and, with
+    ``mode_shapes``, nodal diameters: a few rows, for the excitation figures."""
+    params = rows[[c for c in PARAMETER_NAMES if c in rows.columns]].reset_index(drop=True)
+    opts = replace(options, mode_forces=True)
+    return evaluate_frame(params, opts, mode_shapes=mode_shapes)
+
+
+CAMPBELL_BAND = 0.05
+"""Half-width of the shaded band around each engine-order line, as a fraction of kγ."""
+
+
+def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
+                    orders: int | tuple[int, ...] = 8,
+                    operating: tuple[float, float] | None = None,
+                    options: MetricOptions | None = None) -> Path:
+    """Campbell diagram: stored frequencies against speed and the engine orders kγ.
+
+    The lines kγ carry a ±:data:`CAMPBELL_BAND` band; crossings of a locus with an
+    order line are marked boldly when that order excites the mode there (F_k at or above
+    the excitation threshold at one of the two neighbouring speeds, from the rows'
+    ``mode_forces``, recomputed when absent) and faintly otherwise; the operating speed
+    range, when given, is shaded.
+    """
     frame = frame.sort_values("speed")
+    options = options or MetricOptions(resonance_orders=orders)
+    if "mode_forces" not in frame.columns:
+        frame = with_mode_forces(frame, options)
     speed = frame["speed"].to_numpy(dtype=float)
     freq = np.vstack([np.asarray(f) for f in frame["frequencies"]])  # (S, stored)
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    forces = np.stack([np.array([list(x) for x in f], dtype=float).reshape(freq.shape[1], -1)
+                       for f in frame["mode_forces"]])  # (S, stored, K)
+    excited = forces >= options.excitation_threshold
+    ks = options.orders
+    fig, ax = plt.subplots(figsize=(7.4, 5.8))
+    if operating is not None:
+        ax.axvspan(operating[0], operating[1], color="tab:green", alpha=0.15,
+                   label="operating range")
     ax.plot(speed, freq, color="0.35", lw=0.5)
+    ax.plot([], [], color="0.35", lw=0.5, label="natural frequencies (stored sets)")
     top = float(np.nanmax(freq)) * 1.05
-    for k in range(1, orders + 1):
-        ax.plot(speed, k * speed, ls="--", lw=0.8, color="tab:red", alpha=0.6)
-        if k * speed[-1] > 0:
-            ax.annotate(f"{k}E", (speed[-1], min(k * speed[-1], top)), fontsize=7)
-        pts = [p for i in range(freq.shape[1]) for p in crossings(speed, freq[:, i], k)]
-        if pts:
-            ax.plot(*np.array(pts).T, "o", ms=3, color="tab:red")
+    marked = {True: False, False: False}
+    for j, k in enumerate(ks):
+        if k * speed[0] > top:
+            continue
+        line = k * speed
+        ax.fill_between(speed, line * (1 - CAMPBELL_BAND), line * (1 + CAMPBELL_BAND),
+                        color="tab:red", alpha=0.08, lw=0,
+                        label=f"±{100 * CAMPBELL_BAND:g} % of kγ" if j == 0 else None)
+        ax.plot(speed, line, ls="--", lw=0.8, color="tab:red", alpha=0.7,
+                label="engine orders kγ" if j == 0 else None)
+        end = int(np.searchsorted(line, top)) - 1
+        if end >= 0 and line[end] > 0:
+            ax.annotate(f"{k}E", (speed[end], line[end]), fontsize=7, color="tab:red",
+                        textcoords="offset points", xytext=(2, 2))
+        for i in range(freq.shape[1]):
+            for sx, sf in crossings(speed, freq[:, i], int(k)):
+                at = min(int(np.searchsorted(speed, sx)), speed.size - 1)
+                hit = bool(excited[max(at - 1, 0), i, j] or excited[at, i, j])
+                style = dict(ms=5, color="tab:red") if hit else dict(ms=3, color="0.6",
+                                                                     alpha=0.5)
+                label = None
+                if not marked[hit]:
+                    label = "excited crossing" if hit else "crossing, not excited"
+                    marked[hit] = True
+                ax.plot([sx], [sf], "o", label=label, **style)
+    ax.set_xlim(speed[0], speed[-1])
     ax.set_ylim(0, top)
-    ax.set_xlabel("γ = ΩT")
-    ax.set_ylabel("ωT")
-    ax.set_title(title, fontsize=10)
+    ax.set_xlabel("γ = ΩT (dimensionless speed)")
+    ax.set_ylabel("ωT (dimensionless frequency)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3,
+              frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -156,26 +231,33 @@ def spectrum_figure(frame: pd.DataFrame, title: str, path: Path, count: int = 16
     return path
 
 
-def study_figures(frame: pd.DataFrame, name: str, out_dir: Path) -> list[Path]:
+def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
+                  options: MetricOptions | None = None) -> list[Path]:
     """All figures for a grid study's results; returns the files written."""
+    from pipeline.plots.safe import excitation_figures
+
+    options = options or MetricOptions()
     out_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     n_sets = int(max(max(k) for k in frame["sets"])) if len(frame) else 0
+    keys = panel_keys(frame)
     if frame["speed"].nunique() > 1:
         for s in range(1, n_sets + 1):
             written.append(loci_figure(frame, s, f"{name}: set {s} frequency loci",
                                        out_dir / f"{name}-set{s}-loci.png"))
-        keys = panel_keys(frame)
         groups = list(frame.groupby(keys)) if keys else [((), frame)]
-        for i, (values, group) in enumerate(groups):
+        for values, group in groups:
             vals = values if isinstance(values, tuple) else (values,)
-            suffix = f"-{i}" if keys else ""
             label = _label(keys, vals) if keys else ""
-            written.append(campbell_figure(group, f"{name} Campbell diagram {label}",
-                                           out_dir / f"{name}-campbell{suffix}.png"))
+            suffix = "-" + panel_tag(keys, vals) if keys else ""
+            written.append(campbell_figure(group, f"{name} Campbell diagram\n{label}",
+                                           out_dir / f"{name}-campbell{suffix}.png",
+                                           options=options))
     else:
         written.append(spectrum_figure(frame, f"{name}: lowest frequencies",
                                        out_dir / f"{name}-spectrum.png"))
+    if n_sets:
+        written.extend(excitation_figures(frame, options, name, out_dir, keys))
     return written
 
 
@@ -187,10 +269,15 @@ def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path]
     Returns the files written.
     """
     target = Path(target)
+    options = None
     if target.suffix == ".toml":
         study = load_study(target)
         results, name = results_dir(study, root), study.name
+        options = study.options
     else:
         results, name = target, target.name
+        store = read_json(results / "_study.json").get("definition", {}).get("store", {})
+        keys = ("n_sets", "cluster_tolerance", "resonance_orders", "excitation_threshold")
+        options = MetricOptions(**{k: store[k] for k in keys if k in store})
     frame = load(results)
-    return study_figures(frame, name, results / PLOTS_DIR)
+    return study_figures(frame, name, results / PLOTS_DIR, options)

@@ -275,9 +275,11 @@ def best_design_figures(search: SearchStudy, row: pd.Series, out: Path) -> list[
     for s in range(1, search.options.n_sets + 1):
         written.append(loci_figure(result, s, f"{name} best (trial {trial}): set {s}\n{label}",
                                    out / f"{name}-best-set{s}-loci.png"))
+    operating = None if search.speeds is None else (min(search.speeds), max(search.speeds))
     written.append(campbell_figure(result, f"{name} best (trial {trial})\n{label}",
                                    out / f"{name}-best-campbell.png",
-                                   orders=search.options.resonance_orders))
+                                   orders=search.options.resonance_orders,
+                                   operating=operating, options=search.options))
     written.append(margin_figure(search, result, trial, label,
                                  out / f"{name}-best-margin.png"))
     return written

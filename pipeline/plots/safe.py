@@ -1,0 +1,177 @@
+"""Excitation figures of single designs: SAFE and interference (ZZENF) diagrams.
+
+Both re-evaluate the designs they show (a few rows, with per-mode force factors and
+nodal diameters, :func:`pipeline.evaluate.evaluate_frame`): stored results need not carry
+``mode_forces``.
+
+- SAFE diagram (Singh's "Safe diagram" for packeted rows): natural frequency against
+  packet harmonic h = 0..⌊n_p/2⌋; engine order k excites harmonic h(k) ≡ ±k (mod n_p)
+  at the frequency kγ, drawn there; mode markers are scaled by their largest force factor
+  F_k, and (mode, order) pairs with F_k ≥ the threshold whose frequencies lie within the
+  highlight band are ringed and labelled with their margin.
+- Interference (ZZENF) diagram: natural frequency against blade-level nodal diameter
+  0..⌊n/2⌋, with the zig-zag line of the engine orders (order k sits at nodal diameter
+  k folded into 0..n/2, at frequency kγ).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from pipeline.metrics import MetricOptions
+from pipeline.model.excitation import excited_harmonic
+from pipeline.plots.grid import SYMBOLS, panel_tag, plt, with_mode_forces
+
+HIGHLIGHT_BAND = 0.05
+"""Relative distance |f − kγ|/f below which an excited pair is highlighted."""
+
+MAX_DESIGNS = 12
+"""Studies with more designs get the figures of their governing designs only."""
+
+
+def design_tag(row: pd.Series, keys: list[str]) -> str:
+    """A file-name fragment naming the design: ``n90-np15-g6`` (+ varying parameters)."""
+    names = ["n_blades", "n_packets", "speed", *[k for k in keys if k not in
+                                                 ("n_blades", "n_packets", "speed")]]
+    return panel_tag(names, [row[k] for k in names])
+
+
+def design_label(row: pd.Series) -> str:
+    """Readable parameters of a design for titles."""
+    keys = ["n_blades", "n_packets", "speed", "shroud_stiffness", "shroud_position",
+            "thickness_taper", "width_taper", "hub_radius"]
+    return ", ".join(f"{SYMBOLS.get(k, k)} = {row[k]:g}" for k in keys if k in row)
+
+
+def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) -> Path:
+    """SAFE diagram of one evaluated design row (with ``mode_forces``)."""
+    f = np.asarray(row["frequencies"], dtype=float)
+    h = np.asarray(row["harmonics"], dtype=int)
+    forces = np.array([list(x) for x in row["mode_forces"]], dtype=float)  # (S, K)
+    orders = options.orders
+    n_p = int(row["n_packets"])
+    gamma = float(row["speed"])
+    thr = options.excitation_threshold
+    hk = excited_harmonic(orders, n_p)
+    fig, ax = plt.subplots(figsize=(7.0, 5.6))
+    best = np.nan_to_num(np.nanmax(np.where(forces >= 0, forces, 0.0), axis=1), nan=0.0)
+    ax.scatter(h, f, s=6 + 80 * best, facecolor="tab:blue", edgecolor="none", alpha=0.55,
+               label="modes (area ∝ largest F_k)")
+    top = float(np.nanmax(f)) * 1.08
+    shown = orders[orders * gamma <= top]
+    ax.scatter(hk[np.isin(orders, shown)], shown * gamma, marker="x", s=40, color="tab:red",
+               label="engine order kγ at h(k)")
+    for k, hh in zip(orders, hk, strict=True):
+        if k * gamma <= top:
+            ax.annotate(f"{k}E", (hh, k * gamma), textcoords="offset points", xytext=(5, -3),
+                        fontsize=7, color="tab:red")
+    # excited near-coincidences: same harmonic, F_k ≥ threshold, |f − kγ|/f ≤ band
+    first = True
+    for j, k in enumerate(orders):
+        if gamma <= 0:
+            break
+        sel = np.flatnonzero((h == hk[j]) & (forces[:, j] >= thr)
+                             & (np.abs(f - k * gamma) <= HIGHLIGHT_BAND * f))
+        if sel.size:
+            ax.scatter(h[sel], f[sel], s=160, facecolor="none", edgecolor="tab:orange",
+                       lw=1.6, label="excited within ±5 %" if first else None)
+            first = False
+            i = sel[np.argmin(np.abs(f[sel] - k * gamma))]  # the closest, labelled
+            ax.annotate(f"{k}E: {100 * abs(f[i] - k * gamma) / f[i]:.2f} %, F = "
+                        f"{forces[i, j]:.2f}", (h[i], f[i]), textcoords="offset points",
+                        xytext=(-10, 12), ha="right", fontsize=7, color="tab:orange",
+                        bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.8))
+    ax.set_xticks(np.arange(n_p // 2 + 1))
+    ax.set_xlim(-0.5, n_p // 2 + 0.5)
+    ax.set_ylim(0, top)
+    ax.set_xlabel("packet harmonic h (packet-level nodal diameter)")
+    ax.set_ylabel("ωT (dimensionless frequency)")
+    margin = row.get("safe_margin", np.nan)
+    ax.set_title(title + f"\nSAFE margin {100 * margin:.2f} % (threshold F ≥ {thr:g})",
+                 fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
+              frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def zigzag(orders: npt.NDArray[np.int64], n_blades: int) -> npt.NDArray[np.int64]:
+    """Blade-level nodal diameter of engine order k: k folded into 0..⌊n/2⌋."""
+    k = np.mod(orders, n_blades)
+    return np.minimum(k, n_blades - k)
+
+
+def zzenf_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) -> Path:
+    """Interference (ZZENF) diagram of one evaluated design row (with mode shapes)."""
+    f = np.asarray(row["frequencies"], dtype=float)
+    nd = np.asarray(row["mode_nodal_diameter"], dtype=int)
+    forces = np.array([list(x) for x in row["mode_forces"]], dtype=float)
+    n = int(row["n_blades"])
+    gamma = float(row["speed"])
+    thr = options.excitation_threshold
+    top = float(np.nanmax(f)) * 1.08
+    k_max = int(np.ceil(top / gamma)) if gamma > 0 else 0
+    k_all = np.arange(0, k_max + 1)
+    fig, ax = plt.subplots(figsize=(7.0, 5.6))
+    best = np.nan_to_num(np.nanmax(forces, axis=1), nan=0.0)
+    ax.scatter(nd, f, s=6 + 80 * best, facecolor="tab:blue", edgecolor="none", alpha=0.55,
+               label="modes at dominant nodal diameter (area ∝ largest F_k)")
+    if k_max:
+        ax.plot(zigzag(k_all, n), k_all * gamma, "-", color="tab:red", lw=1.0,
+                label="engine orders kγ (zig-zag)")
+        stored = options.orders[options.orders <= k_max]
+        ax.plot(zigzag(stored, n), stored * gamma, "o", ms=4, color="tab:red",
+                label="stored orders")
+        for k in stored:
+            ax.annotate(f"{k}E", (zigzag(np.array([k]), n)[0], k * gamma),
+                        textcoords="offset points", xytext=(4, 2), fontsize=7, color="tab:red")
+        first = True
+        for j, k in enumerate(options.orders):
+            sel = np.flatnonzero((forces[:, j] >= thr)
+                                 & (np.abs(f - k * gamma) <= HIGHLIGHT_BAND * f))
+            for i in sel:
+                ax.scatter([nd[i]], [f[i]], s=160, facecolor="none", edgecolor="tab:orange",
+                           lw=1.6, label="excited within ±5 %" if first else None)
+                first = False
+    ax.set_xlim(-0.5, n // 2 + 0.5)
+    ax.set_ylim(0, top)
+    ax.set_xlabel("blade-level nodal diameter")
+    ax.set_ylabel("ωT (dimensionless frequency)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
+              frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def excitation_figures(frame: pd.DataFrame, options: MetricOptions, name: str,
+                       out_dir: Path, keys: list[str]) -> list[Path]:
+    """SAFE and ZZENF diagrams of every design (of the governing design of each panel
+    group when there are more than :data:`MAX_DESIGNS`)."""
+    if "safe_margin" not in frame.columns or len(frame) == 0:
+        return []
+    if len(frame) > MAX_DESIGNS:
+        groups = [g for _, g in frame.groupby(keys)] if keys else [frame]
+        rows = pd.concat([g.loc[[g["safe_margin"].idxmin()]] for g in groups])
+    else:
+        rows = frame
+    evaluated = with_mode_forces(rows, options, mode_shapes=True)
+    written = []
+    for _, row in evaluated.iterrows():
+        tag = design_tag(row, keys)
+        label = design_label(row)
+        written.append(safe_figure(row, options, f"{name} SAFE diagram\n{label}",
+                                   out_dir / f"{name}-safe-{tag}.png"))
+        written.append(zzenf_figure(row, options, f"{name} interference diagram\n{label}",
+                                    out_dir / f"{name}-zzenf-{tag}.png"))
+    return written
