@@ -514,7 +514,7 @@ def safe_resonance(
     if f.ndim != 2 or sp.shape[0] != f.shape[0] or fac.shape != (*f.shape, k.size):
         raise ValueError(f"shapes must be frequency (b, S), speed (b,), factors (b, S, K); "
                          f"got {f.shape}, {sp.shape}, {fac.shape}")
-    b, n_stored = f.shape
+    b = f.shape[0]
     positive = f > 0.0
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         rel = np.abs(f[:, :, None] - k[None, None, :] * sp[:, None, None]) / f[:, :, None]

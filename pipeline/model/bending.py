@@ -444,9 +444,9 @@ def harmonic_values(
         t = np.einsum("bjki,bk->bji", vectors, dvec)  # (B, m, μ), signed P_jᵀd
         sl = np.einsum("bjki,bk->bji", vectors, load)  # P_jᵀℓ
         row = sl * np.where(t < 0.0, -1.0, 1.0)
-        project = np.zeros((theta.shape[0], m, mu, m))
-        project[:, np.arange(m), :, np.arange(m)] = np.swapaxes(row, 0, 1)
-        project = project.reshape(-1, d, m)
+        blocks = np.zeros((theta.shape[0], m, mu, m))
+        blocks[:, np.arange(m), :, np.arange(m)] = np.swapaxes(row, 0, 1)
+        project = blocks.reshape(-1, d, m)
         q = path_vectors(m)  # (m blades, m modes)
     standing = (h == 0) | (2 * h == n_packets)
     # the general harmonics of a design share its poles: solved together, H at a time

@@ -566,7 +566,7 @@ class CoupledSpectra:
     def __len__(self) -> int:
         return len(self.bending)
 
-    def design(self, i: int) -> dict[str, FloatArray | IntArray]:
+    def design(self, i: int) -> dict[str, npt.NDArray[np.generic]]:
         """Arrays of design ``i``: the bending ones of :meth:`Spectra.design` plus
         ``kinetic_fraction``, ``growth_rate`` and ``axial_*`` arrays."""
         out = self.bending.design(i)

@@ -550,7 +550,6 @@ def rank_one_projections(
     weights = np.take_along_axis(weights, order[:, None, :], axis=2)
     project = np.take_along_axis(project, order[:, :, None], axis=1)
     weights, project4, values = _deflate_close(poles, weights, project, values)
-    scale = np.abs(poles).max(axis=1)[:, None] + weights.sum(axis=2)  # ≥ ‖A‖, (P, H)
     step = max(1, (BLOCK_ENTRIES << 2) // max(1, n_sets * d * d))
     i = np.arange(d)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):

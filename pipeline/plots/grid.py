@@ -193,13 +193,12 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
             for sx, sf in crossings(speed, freq[:, i], int(k)):
                 at = min(int(np.searchsorted(speed, sx)), speed.size - 1)
                 hit = bool(excited[max(at - 1, 0), i, j] or excited[at, i, j])
-                style = dict(ms=5, color="tab:red") if hit else dict(ms=3, color="0.6",
-                                                                     alpha=0.5)
                 label = None
                 if not marked[hit]:
                     label = "excited crossing" if hit else "crossing, not excited"
                     marked[hit] = True
-                ax.plot([sx], [sf], "o", label=label, **style)
+                ax.plot([sx], [sf], "o", label=label, ms=5 if hit else 3,
+                        color="tab:red" if hit else "0.6", alpha=1.0 if hit else 0.5)
     ax.set_xlim(speed[0], speed[-1])
     ax.set_ylim(0, top)
     ax.set_xlabel("γ = ΩT (dimensionless speed)")
@@ -276,7 +275,8 @@ def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path]
         options = study.options
     else:
         results, name = target, target.name
-        store = read_json(results / "_study.json").get("definition", {}).get("store", {})
+        manifest = read_json(results / "_study.json") or {}
+        store = manifest.get("definition", {}).get("store", {})
         keys = ("n_sets", "cluster_tolerance", "resonance_orders", "excitation_threshold")
         options = MetricOptions(**{k: store[k] for k in keys if k in store})
     frame = load(results)

@@ -68,7 +68,7 @@ def test_single_blade_packets_are_fully_excited():
                            disc_stiffness=300.0)
     for i in range(2):
         n = int(designs.n_blades[i])
-        f, h, factors = design_factors(designs, i=i, orders=np.arange(1, 2 * n + 1))
+        _, h, factors = design_factors(designs, i=i, orders=np.arange(1, 2 * n + 1))
         match = excited_harmonic(np.arange(1, 2 * n + 1), n)[None, :] == h[:, None]
         np.testing.assert_allclose(factors[match], 1.0, atol=1e-12)
         assert np.all(factors[~match] <= 1e-12)
@@ -112,8 +112,8 @@ def test_factors_match_dense_eigenvectors(basis):
     rng = np.random.default_rng(2024 if basis == "cantilever" else 7)
     designs = random_designs(rng, basis, 6)
     for i in range(len(designs)):
-        f_c, h_c, fac_c = design_factors(designs, "cyclic", i=i)
-        f_d, h_d, fac_d = design_factors(designs, "dense", i=i)
+        f_c, _, fac_c = design_factors(designs, "cyclic", i=i)
+        f_d, _, fac_d = design_factors(designs, "dense", i=i)
         np.testing.assert_allclose(f_c, f_d, rtol=1e-9)
         np.testing.assert_allclose(fac_c, fac_d, atol=1e-6)
 
