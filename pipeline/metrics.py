@@ -777,8 +777,20 @@ def stored_factors(spectra: Spectra, designs: DesignBatch, index: IntArray, freq
     for size in np.unique(shape[shape > 0]):
         sel = np.flatnonzero(shape == size)
         c = np.stack([loads[i] for i in sel])
-        factors = force_factors(freq[sel], c, cls_all[sel], designs.n_blades[index[sel]],
-                                designs.n_packets[index[sel]], orders)
+        # only the modes with loads take part (the lowest sets; equal counts per row)
+        have = np.isfinite(c[:, :, 0].real)
+        count = have.sum(axis=1)
+        cols = np.argsort(~have, axis=1, kind="stable")[:, :int(count.max())]
+        if np.all(count == count[0]) and count[0] < n_modes:
+            take = np.arange(sel.size)[:, None]
+            part = force_factors(freq[sel][take, cols], c[take, cols], cls_all[sel][take, cols],
+                                 designs.n_blades[index[sel]], designs.n_packets[index[sel]],
+                                 orders)
+            factors = np.full((sel.size, n_modes, orders.size), np.nan)
+            factors[take, cols] = part
+        else:
+            factors = force_factors(freq[sel], c, cls_all[sel], designs.n_blades[index[sel]],
+                                    designs.n_packets[index[sel]], orders)
         picked = np.take_along_axis(factors, pos[sel][:, :, None], axis=1)
         out[sel] = np.where(keep[sel][:, :, None], picked, np.nan)
     return out

@@ -123,26 +123,25 @@ def _packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: 
     # g_kb = e^{−2πikb/n}/√m, (b, K, m)
     g = np.exp(-2j * np.pi * k[None, :, None] * blade[None, None, :]
                / n_blades[:, None, None]) / np.sqrt(m)
-    norm = np.linalg.norm(c, axis=2)  # (b, N), NaN rows stay NaN
+    norm = np.sqrt(np.einsum("bni,bni->bn", c.real, c.real)
+                   + np.einsum("bni,bni->bn", c.imag, c.imag))  # (b, N), NaN rows stay NaN
     with np.errstate(invalid="ignore", divide="ignore"):
-        amp = np.abs(np.conj(c) @ np.swapaxes(g, 1, 2)) / norm[..., None]  # (b, N, K)
-    amp = np.where(norm[..., None] > 0.0, amp, 0.0)
+        # |⟨c, g_k⟩| = |Σ_b conj(c_b) g_kb| = |Σ_b c_b conj(g_kb)|
+        if np.all(n_blades == n_blades[0]):  # one pattern for all: one matrix product
+            prod = (c.reshape(-1, m) @ np.conj(g[0]).T).reshape(b, n_modes, k.size)
+        else:
+            prod = c @ np.conj(np.swapaxes(g, 1, 2))
+        amp = np.abs(prod) / norm[..., None]  # (b, N, K)
     match = cls[:, :, None] == order_class(k, n_packets)[:, None, :]
     valid = np.isfinite(norm)
-    amp2 = np.where(match & valid[..., None], amp * amp, 0.0)
-    # sum of squares per group (classes are orthogonal): groups are runs along each row,
-    # so a group's sum is a difference of cumulative sums at its ends
-    start = np.ones((b, n_modes), dtype=bool)
-    start[:, 1:] = labels[:, 1:] != labels[:, :-1]
-    end = np.ones((b, n_modes), dtype=bool)
-    end[:, :-1] = start[:, 1:]
-    csum = np.cumsum(amp2, axis=1)
-    row_of = np.repeat(np.arange(b), n_modes).reshape(b, n_modes)
-    first = np.maximum.accumulate(np.where(start, np.arange(n_modes), 0), axis=1)
-    last = np.minimum.accumulate(np.where(end, np.arange(n_modes), n_modes)[:, ::-1],
-                                 axis=1)[:, ::-1]
-    before = np.where((first > 0)[..., None], csum[row_of, np.maximum(first - 1, 0)], 0.0)
-    factor = np.sqrt(np.clip(csum[row_of, last] - before, 0.0, 1.0))
+    amp2 = np.where(match & valid[..., None] & (norm[..., None] > 0.0), amp * amp, 0.0)
+    # sum of squares per group (classes are orthogonal); groups are runs along each row
+    flat_labels = (labels + np.arange(b)[:, None] * (n_modes + 1)).reshape(-1)
+    starts = np.flatnonzero(np.diff(flat_labels, prepend=-1) != 0)
+    sums = np.add.reduceat(amp2.reshape(-1, k.size), starts, axis=0)
+    sizes = np.diff(np.append(starts, flat_labels.size))
+    factor = np.sqrt(np.clip(np.repeat(sums, sizes, axis=0), 0.0, 1.0)).reshape(b, n_modes,
+                                                                                k.size)
     # groups with several valid modes of one class: project exactly
     width = int(n_packets.max()) + 1
     key = np.where(valid, labels * width + cls, -1 - np.arange(n_modes))
