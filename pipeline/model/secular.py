@@ -67,7 +67,7 @@ START_NEWTON = 2
 #: The (root, pole) sums are formed in blocks of at most this many entries (in cache).
 BLOCK_ENTRIES = 1 << 16
 #: Newton steps refining each root relative to its nearest pole (eigenvectors).
-REFINE_STEPS = 2
+REFINE_STEPS = 1
 
 
 def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
