@@ -3,7 +3,8 @@
     python benchmarks/bench_safe.py [--designs 2000]
 
 For batches of designs varying in every continuous parameter (default enriched basis,
-μ = 8; and the paper's cantilever basis, μ = 5), best of 3 on one core, in the same run:
+μ = 8; and the paper's cantilever basis, μ = 5), on one core, in the same run, the
+variants taking turns (best of ``--repeat`` each):
 
 - ``eigenvalues``: :func:`pipeline.model.solve` as the metrics used it before the SAFE
   columns (eigenvalue-only cyclic path);
@@ -23,6 +24,7 @@ from _timing import best_of, pin_blas_threads
 pin_blas_threads()
 
 import argparse  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -56,8 +58,9 @@ def factors_of(designs: DesignBatch) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--designs", type=int, default=2000)
+    parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args()
-    print(f"{args.designs} designs per batch, best of 3, one core")
+    print(f"{args.designs} designs per batch, best of {args.repeat} (interleaved), one core")
     print("| n | n_p | basis, μ | eigenvalues | + loads | + factors | evaluate | "
           "+loads / eig | +factors / eig |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -66,10 +69,16 @@ def main() -> None:
         designs = random_designs(args.designs, n, n_p, basis, mu)
         frame = designs.to_frame()
         solve(designs.take(np.arange(50)), load_sets=N_SETS + 1)  # warm up
-        t_eig = best_of(lambda d=designs: solve(d))
-        t_load = best_of(lambda d=designs: solve(d, load_sets=N_SETS + 1))
-        t_fac = best_of(lambda d=designs: factors_of(d))
-        t_eval = best_of(lambda f=frame: evaluate_frame(f))
+        # the variants take turns, best of `repeat` each: drifts of a shared machine
+        # hit them alike
+        runs: list[Callable[[], object]] = [
+            lambda d=designs: solve(d), lambda d=designs: solve(d, load_sets=N_SETS + 1),
+            lambda d=designs: factors_of(d), lambda f=frame: evaluate_frame(f)]
+        best = [np.inf] * len(runs)
+        for _ in range(args.repeat):
+            for j, fn in enumerate(runs):
+                best[j] = min(best[j], best_of(fn, 1))
+        t_eig, t_load, t_fac, t_eval = best
         rate = [args.designs / t for t in (t_eig, t_load, t_fac, t_eval)]
         print(f"| {n} | {n_p} | {basis}, {mu} | {rate[0]:,.0f} /s | {rate[1]:,.0f} /s | "
               f"{rate[2]:,.0f} /s | {rate[3]:,.0f} /s | {t_load / t_eig:.2f} | "

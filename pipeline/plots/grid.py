@@ -9,51 +9,27 @@ into panels (the paper's (a)/(b) variants).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from pipeline.evaluate import evaluate_frame
 from pipeline.grid import load_study
 from pipeline.metrics import MetricOptions, cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
+from pipeline.plots.safe import SYMBOLS, excitation_figures, panel_tag, plt, with_mode_forces
 from pipeline.storage import load, read_json, results_dir
+
+__all__ = ["SYMBOLS", "campbell_figure", "loci_figure", "plot_study", "plt", "study_figures"]
 
 PLOTS_DIR = "_plots"
 """Figures go to results/<study>/_plots/ (ignored by Parquet readers)."""
-
-SYMBOLS = {
-    "n_blades": "n", "n_packets": "n_p", "speed": "γ", "hub_radius": "δ",
-    "thickness_taper": "α", "width_taper": "β", "disc_stiffness": "β_D",
-    "shroud_stiffness": "β_S", "disc_position": "ξ_D", "shroud_position": "ξ_S",
-    "n_modes": "μ", "basis": "basis",
-}
-
 
 def panel_keys(frame: pd.DataFrame, x: str = "speed") -> list[str]:
     """Parameters other than ``x`` that vary across the stored designs."""
     return [p for p in PARAMETER_NAMES
             if p != x and p in frame.columns and frame[p].nunique() > 1]
-
-
-SHORT = {"n_blades": "n", "n_packets": "np", "speed": "g", "hub_radius": "d",
-         "thickness_taper": "a", "width_taper": "b", "disc_stiffness": "kD",
-         "shroud_stiffness": "kS", "disc_position": "xD", "shroud_position": "xS",
-         "n_modes": "mu"}
-"""Short parameter names for file names (``n90-np15-g6``)."""
-
-
-def panel_tag(keys: Sequence[str], values: Sequence[object]) -> str:
-    """A file-name fragment of parameter values: ``np12-kS20``."""
-    return "-".join(f"{SHORT.get(k, k)}{v:g}" if isinstance(v, (int, float, np.number))
-                    else f"{SHORT.get(k, k)}{v}" for k, v in zip(keys, values, strict=True))
 
 
 def _label(keys: Sequence[str], values: Sequence[object]) -> str:
@@ -131,15 +107,6 @@ def crossings(
         sx = speed[i] + t * (speed[i + 1] - speed[i])
         out.append((float(sx), float(order * sx)))
     return sorted(out)
-
-
-def with_mode_forces(rows: pd.DataFrame, options: MetricOptions,
-                     mode_shapes: bool = False) -> pd.DataFrame:
-    """Design rows re-solved with per-mode force factors (``mode_forces``) and, with
-    ``mode_shapes``, nodal diameters: a few rows, for the excitation figures."""
-    params = rows[[c for c in PARAMETER_NAMES if c in rows.columns]].reset_index(drop=True)
-    opts = replace(options, mode_forces=True)
-    return evaluate_frame(params, opts, mode_shapes=mode_shapes)
 
 
 CAMPBELL_BAND = 0.05
@@ -233,8 +200,6 @@ def spectrum_figure(frame: pd.DataFrame, title: str, path: Path, count: int = 16
 def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
                   options: MetricOptions | None = None) -> list[Path]:
     """All figures for a grid study's results; returns the files written."""
-    from pipeline.plots.safe import excitation_figures
-
     options = options or MetricOptions()
     out_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

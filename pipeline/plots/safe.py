@@ -16,15 +16,51 @@ nodal diameters, :func:`pipeline.evaluate.evaluate_frame`): stored results need 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from pipeline.evaluate import evaluate_frame
 from pipeline.metrics import MetricOptions
 from pipeline.model.excitation import excited_harmonic
-from pipeline.plots.grid import SYMBOLS, panel_tag, plt, with_mode_forces
+from pipeline.model.parameters import PARAMETER_NAMES
+
+SYMBOLS = {
+    "n_blades": "n", "n_packets": "n_p", "speed": "γ", "hub_radius": "δ",
+    "thickness_taper": "α", "width_taper": "β", "disc_stiffness": "β_D",
+    "shroud_stiffness": "β_S", "disc_position": "ξ_D", "shroud_position": "ξ_S",
+    "n_modes": "μ", "basis": "basis",
+}
+"""The paper's symbols of the parameters, for labels."""
+
+SHORT = {"n_blades": "n", "n_packets": "np", "speed": "g", "hub_radius": "d",
+         "thickness_taper": "a", "width_taper": "b", "disc_stiffness": "kD",
+         "shroud_stiffness": "kS", "disc_position": "xD", "shroud_position": "xS",
+         "n_modes": "mu"}
+"""Short parameter names for file names (``n90-np15-g6``)."""
+
+
+def panel_tag(keys: Sequence[str], values: Sequence[object]) -> str:
+    """A file-name fragment of parameter values: ``np12-kS20``."""
+    return "-".join(f"{SHORT.get(k, k)}{v:g}" if isinstance(v, (int, float, np.number))
+                    else f"{SHORT.get(k, k)}{v}" for k, v in zip(keys, values, strict=True))
+
+
+def with_mode_forces(rows: pd.DataFrame, options: MetricOptions,
+                     mode_shapes: bool = False) -> pd.DataFrame:
+    """Design rows re-solved with per-mode force factors (``mode_forces``) and, with
+    ``mode_shapes``, nodal diameters: a few rows, for the excitation figures."""
+    params = rows[[c for c in PARAMETER_NAMES if c in rows.columns]].reset_index(drop=True)
+    opts = replace(options, mode_forces=True)
+    return evaluate_frame(params, opts, mode_shapes=mode_shapes)
 
 HIGHLIGHT_BAND = 0.05
 """Relative distance |f − kγ|/f below which an excited pair is highlighted."""

@@ -22,8 +22,10 @@ def test_crossings_of_engine_order_lines() -> None:
 
 
 def test_plot_results_directory(tmp_path: Path) -> None:
-    """unit: `plot DIR` draws loci per set and a Campbell diagram per panel into
-    DIR/_plots, and the directory still reads as one Parquet dataset."""
+    """unit: `plot DIR` draws loci per set, a Campbell diagram per panel (named by the
+    panel's parameters) and, for more than 12 designs, the SAFE and interference
+    diagrams of each panel's governing design into DIR/_plots, and the directory still
+    reads as one Parquet dataset."""
     frame = pd.DataFrame({"speed": np.repeat(np.linspace(0, 8, 9), 2),
                           "shroud_stiffness": np.tile([10.0, 20.0], 9),
                           "n_blades": 12, "n_packets": 3})
@@ -33,7 +35,12 @@ def test_plot_results_directory(tmp_path: Path) -> None:
     result.to_parquet(out / "part-0.parquet")
     assert main(["plot", str(out)]) == 0
     pngs = sorted(p.name for p in (out / PLOTS_DIR).glob("*.png"))
-    assert pngs == ["fig-campbell-0.png", "fig-campbell-1.png", "fig-set1-loci.png",
-                    "fig-set2-loci.png", "fig-set3-loci.png"]
+    fixed = [p for p in pngs if not p.startswith(("fig-safe-", "fig-zzenf-"))]
+    assert fixed == ["fig-campbell-kS10.png", "fig-campbell-kS20.png", "fig-set1-loci.png",
+                     "fig-set2-loci.png", "fig-set3-loci.png"]
+    for kind in ("safe", "zzenf"):
+        names = [p for p in pngs if p.startswith(f"fig-{kind}-n12-np3-g")]
+        assert len(names) == 2 and {n.rsplit("-", 1)[1] for n in names} == {"kS10.png",
+                                                                              "kS20.png"}
     assert all((out / PLOTS_DIR / p).stat().st_size > 10_000 for p in pngs)
     assert len(pd.read_parquet(out)) == len(frame)
