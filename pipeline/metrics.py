@@ -786,11 +786,15 @@ def stored_factors(spectra: Spectra, designs: DesignBatch, index: IntArray, freq
             part = force_factors(freq[sel][take, cols], c[take, cols], cls_all[sel][take, cols],
                                  designs.n_blades[index[sel]], designs.n_packets[index[sel]],
                                  orders)
-            factors = np.full((sel.size, n_modes, orders.size), np.nan)
-            factors[take, cols] = part
-        else:
-            factors = force_factors(freq[sel], c, cls_all[sel], designs.n_blades[index[sel]],
-                                    designs.n_packets[index[sel]], orders)
+            # stored modes by their position among the modes with loads (NaN without)
+            rank = np.cumsum(have, axis=1) - 1
+            at = np.take_along_axis(rank, pos[sel], axis=1)
+            loaded = np.take_along_axis(have, pos[sel], axis=1) & keep[sel]
+            picked = np.take_along_axis(part, np.maximum(at, 0)[:, :, None], axis=1)
+            out[sel] = np.where(loaded[:, :, None], picked, np.nan)
+            continue
+        factors = force_factors(freq[sel], c, cls_all[sel], designs.n_blades[index[sel]],
+                                designs.n_packets[index[sel]], orders)
         picked = np.take_along_axis(factors, pos[sel][:, :, None], axis=1)
         out[sel] = np.where(keep[sel][:, :, None], picked, np.nan)
     return out

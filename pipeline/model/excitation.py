@@ -101,11 +101,13 @@ def force_factors(
     cls = np.asarray(load_class, dtype=np.int64)
     k = np.asarray(orders, dtype=np.int64).reshape(-1)
     b, n_modes = f.shape
-    out = np.full((b, n_modes, k.size), np.nan)
     if b == 0 or n_modes == 0 or k.size == 0:
-        return out
+        return np.full((b, n_modes, k.size), np.nan)
     labels = mode_groups(f, tolerance)
     full = cls[:, 0] < 0
+    if not full.any():
+        return _packet_factors(c, cls, labels, np.asarray(n_blades), np.asarray(n_packets), k)
+    out = np.full((b, n_modes, k.size), np.nan)
     for i in np.flatnonzero(full):
         out[i] = _full_factors(c[i], labels[i], int(n_blades[i]), k)
     rows = np.flatnonzero(~full)
@@ -140,8 +142,9 @@ def _packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: 
     starts = np.flatnonzero(np.diff(flat_labels, prepend=-1) != 0)
     sums = np.add.reduceat(amp2.reshape(-1, k.size), starts, axis=0)
     sizes = np.diff(np.append(starts, flat_labels.size))
-    factor = np.sqrt(np.clip(np.repeat(sums, sizes, axis=0), 0.0, 1.0)).reshape(b, n_modes,
-                                                                                k.size)
+    np.minimum(sums, 1.0, out=sums)  # sums of squares ≥ 0; rounding may pass 1
+    np.sqrt(sums, out=sums)
+    factor = np.repeat(sums, sizes, axis=0).reshape(b, n_modes, k.size)
     # groups with several valid modes of one class: project exactly
     width = int(n_packets.max()) + 1
     key = np.where(valid, labels * width + cls, -1 - np.arange(n_modes))
