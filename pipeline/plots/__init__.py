@@ -2,7 +2,8 @@
 package face: ``import pipeline`` stays free of matplotlib.
 
 - :func:`plot_study`: a grid study's frequency loci per set, Campbell diagrams and
-  spectra (:mod:`~pipeline.plots.grid`);
+  spectra (:mod:`~pipeline.plots.grid`), and SAFE and interference (ZZENF) diagrams of
+  its designs (:mod:`~pipeline.plots.safe`);
 - :func:`plot_search`: a search's history, importances, slices, Pareto front and its best
   design re-solved over a speed sweep (:mod:`~pipeline.plots.search`).
 
