@@ -34,8 +34,8 @@ LAYERS: list[tuple[str, ...]] = [
 
 SIBLINGS = [("pipeline.grid", "pipeline.search")]
 
-MODEL_ORDER = ["parameters", "units", "section", "basis", "blade", "assembly", "secular", "spectra",
-               "bending", "coupled", "solver"]
+MODEL_ORDER = ["parameters", "units", "section", "basis", "blade", "assembly", "secular",
+               "spectra", "bending", "excitation", "coupled", "solver"]
 
 
 def module_name(path: Path) -> str:

@@ -2,10 +2,11 @@
 
 :func:`load_study` / :func:`parse_study` are the entry points. Every validation error is a
 :class:`pipeline.errors.StudyError` that names the file, the dotted key and the offending
-value; nothing is written for a bad study. The checks are in two layers: the axes
-(:class:`_Samples` and :class:`_Axes`: samples, lists, ranges, zipped groups, each value against the model's
-ranges) and the document (:class:`_Parser`: top-level keys, ``[model]``, ``[store]``,
-counting the designs and building the canonical definition that is hashed).
+value; nothing is written for a bad study. The checks are in layers: the samples
+(:class:`_Samples`), the axes (:class:`_Axes`: lists, ranges, zipped groups, each value
+against the model's ranges) and the document (:class:`_Parser`: top-level keys,
+``[model]``, ``[store]``, counting the designs and building the canonical definition
+that is hashed).
 """
 
 from __future__ import annotations

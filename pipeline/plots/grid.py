@@ -12,30 +12,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
 from pipeline.grid import load_study
-from pipeline.metrics import cluster_labels
+from pipeline.metrics import MetricOptions, cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
 from pipeline.plots.axes import SpeedAxes, shade_operating, speed_axes
-from pipeline.storage import load, results_dir
+from pipeline.plots.safe import SYMBOLS, excitation_figures, panel_tag, plt, with_mode_forces
+from pipeline.storage import load, read_json, results_dir
+
+__all__ = ["SYMBOLS", "campbell_figure", "loci_figure", "plot_study", "plt", "study_figures"]
 
 PLOTS_DIR = "_plots"
 """Figures go to results/<study>/_plots/ (ignored by Parquet readers)."""
-
-SYMBOLS = {
-    "n_blades": "n", "n_packets": "n_p", "speed": "γ", "hub_radius": "δ",
-    "thickness_taper": "α", "width_taper": "β", "disc_stiffness": "β_D",
-    "shroud_stiffness": "β_S", "disc_position": "ξ_D", "shroud_position": "ξ_S",
-    "n_modes": "μ", "basis": "basis",
-}
-
 
 def panel_keys(frame: pd.DataFrame, x: str = "speed") -> list[str]:
     """Parameters other than ``x`` that vary across the stored designs."""
@@ -90,8 +81,13 @@ def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path,
     units = speed_axes(frame)
     keys = panel_keys(frame, units.x)
     groups = list(frame.groupby(keys, sort=True)) if keys else [((), frame)]
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.6), squeeze=False)
-    for ax, (values, group) in zip(axes[0], groups, strict=True):
+    cols = min(3, len(groups))
+    rows = -(-len(groups) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.6 * rows + 0.6),
+                             squeeze=False)
+    for ax in axes.ravel()[len(groups):]:
+        ax.set_visible(False)
+    for ax, (values, group) in zip(axes.ravel(), groups, strict=False):
         vals = values if isinstance(values, tuple) else (values,)
         draw_loci(ax, group, s, axes=units if units.physical else None)
         if shade_operating(ax, operating, units) and ax is axes[0][0]:
@@ -127,34 +123,74 @@ def crossings(
     return sorted(out)
 
 
-def campbell_figure(frame: pd.DataFrame, title: str, path: Path, orders: int = 8,
-                    operating: dict[str, object] | None = None) -> Path:
-    """Campbell diagram: stored frequencies against speed, engine orders k·γ, crossings
-    (Hz against rpm and orders k·rpm/60 for physical designs, ``operating`` band
-    shaded)."""
+CAMPBELL_BAND = 0.05
+"""Half-width of the shaded band around each engine-order line, as a fraction of kγ."""
+
+
+def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
+                    orders: int | tuple[int, ...] = 8,
+                    operating: dict[str, object] | None = None,
+                    options: MetricOptions | None = None) -> Path:
+    """Campbell diagram: stored frequencies against speed and the engine orders.
+
+    ωT against γ with the lines kγ, or for physical designs Hz against rpm with the lines
+    k·rpm/60 (:func:`pipeline.plots.axes.speed_axes`). The lines carry a
+    ±:data:`CAMPBELL_BAND` band; crossings of a locus with an order line are marked
+    boldly when that order excites the mode there (F_k at or above the excitation
+    threshold at one of the two neighbouring speeds, from the rows' ``mode_forces``,
+    recomputed when absent) and faintly otherwise; the ``operating`` band
+    (:attr:`pipeline.grid.study.Study.operating` form), when given, is shaded.
+    """
     axes = speed_axes(frame)
     frame = frame.sort_values(axes.x)
+    options = options or MetricOptions(resonance_orders=orders)
+    if "mode_forces" not in frame.columns:
+        frame = with_mode_forces(frame, options)
     speed = axes.speeds(frame)
     freq = np.vstack([np.asarray(f) for f in frame[axes.frequencies]])  # (S, stored)
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    forces = np.stack([np.array([list(x) for x in f], dtype=float).reshape(freq.shape[1], -1)
+                       for f in frame["mode_forces"]])  # (S, stored, K)
+    excited = forces >= options.excitation_threshold
+    ks = options.orders
+    fig, ax = plt.subplots(figsize=(7.4, 5.8))
+    shade_operating(ax, operating, axes)
     ax.plot(speed, freq, color="0.35", lw=0.5)
+    ax.plot([], [], color="0.35", lw=0.5, label="natural frequencies (stored sets)")
     top = float(np.nanmax(freq)) * 1.05
     rate = speed * axes.per_order  # order-1 line: γ, or rev/s (Hz per order)
-    for k in range(1, orders + 1):
-        line = axes.order_line(speed, k)
-        ax.plot(speed, line, ls="--", lw=0.8, color="tab:red", alpha=0.6)
-        if line[-1] > 0:
-            ax.annotate(f"{k}E", (speed[-1], min(line[-1], top)), fontsize=7)
-        pts = [p for i in range(freq.shape[1]) for p in crossings(rate, freq[:, i], k)]
-        if pts:
-            xy = np.array(pts).T
-            ax.plot(xy[0] / axes.per_order, xy[1], "o", ms=3, color="tab:red")
-    if shade_operating(ax, operating, axes):
-        ax.legend(fontsize=7, loc="upper left")
+    marked = {True: False, False: False}
+    order_name = "k·rpm/60" if axes.physical else "kγ"
+    for j, k in enumerate(ks):
+        line = axes.order_line(speed, int(k))
+        if line[0] > top:
+            continue
+        ax.fill_between(speed, line * (1 - CAMPBELL_BAND), line * (1 + CAMPBELL_BAND),
+                        color="tab:red", alpha=0.08, lw=0,
+                        label=f"±{100 * CAMPBELL_BAND:g} % of {order_name}" if j == 0 else None)
+        ax.plot(speed, line, ls="--", lw=0.8, color="tab:red", alpha=0.7,
+                label=f"engine orders {order_name}" if j == 0 else None)
+        end = int(np.searchsorted(line, top)) - 1
+        if end >= 0 and line[end] > 0:
+            ax.annotate(f"{k}E", (speed[end], line[end]), fontsize=7, color="tab:red",
+                        textcoords="offset points", xytext=(2, 2))
+        for i in range(freq.shape[1]):
+            for sx, sf in crossings(rate, freq[:, i], int(k)):
+                sx = sx / axes.per_order
+                at = min(int(np.searchsorted(speed, sx)), speed.size - 1)
+                hit = bool(excited[max(at - 1, 0), i, j] or excited[at, i, j])
+                label = None
+                if not marked[hit]:
+                    label = "excited crossing" if hit else "crossing, not excited"
+                    marked[hit] = True
+                ax.plot([sx], [sf], "o", label=label, ms=5 if hit else 3,
+                        color="tab:red" if hit else "0.6", alpha=1.0 if hit else 0.5)
+    ax.set_xlim(speed[0], speed[-1])
     ax.set_ylim(0, top)
-    ax.set_xlabel(axes.x_label)
-    ax.set_ylabel(axes.y_label)
-    ax.set_title(title, fontsize=10)
+    ax.set_xlabel(axes.x_label if axes.physical else "γ = ΩT (dimensionless speed)")
+    ax.set_ylabel(axes.y_label if axes.physical else "ωT (dimensionless frequency)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3,
+              frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -180,29 +216,33 @@ def spectrum_figure(frame: pd.DataFrame, title: str, path: Path, count: int = 16
 
 
 def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
-                  operating: dict[str, object] | None = None) -> list[Path]:
+                  operating: dict[str, object] | None = None,
+                  options: MetricOptions | None = None) -> list[Path]:
     """All figures for a grid study's results; returns the files written. ``operating``
     (:attr:`pipeline.grid.study.Study.operating`) is shaded on the loci and Campbell
     diagrams."""
+    options = options or MetricOptions()
     out_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     n_sets = int(max(max(k) for k in frame["sets"])) if len(frame) else 0
+    keys = panel_keys(frame, speed_axes(frame).x)
     if frame["speed"].nunique() > 1:
         for s in range(1, n_sets + 1):
             written.append(loci_figure(frame, s, f"{name}: set {s} frequency loci",
                                        out_dir / f"{name}-set{s}-loci.png", operating))
-        keys = panel_keys(frame, speed_axes(frame).x)
         groups = list(frame.groupby(keys)) if keys else [((), frame)]
-        for i, (values, group) in enumerate(groups):
+        for values, group in groups:
             vals = values if isinstance(values, tuple) else (values,)
-            suffix = f"-{i}" if keys else ""
             label = _label(keys, vals) if keys else ""
-            written.append(campbell_figure(group, f"{name} Campbell diagram {label}",
+            suffix = "-" + panel_tag(keys, vals) if keys else ""
+            written.append(campbell_figure(group, f"{name} Campbell diagram\n{label}",
                                            out_dir / f"{name}-campbell{suffix}.png",
-                                           operating=operating))
+                                           operating=operating, options=options))
     else:
         written.append(spectrum_figure(frame, f"{name}: lowest frequencies",
                                        out_dir / f"{name}-spectrum.png"))
+    if n_sets:
+        written.extend(excitation_figures(frame, options, name, out_dir, keys))
     return written
 
 
@@ -215,11 +255,17 @@ def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path]
     """
     target = Path(target)
     operating = None
+    options = None
     if target.suffix == ".toml":
         study = load_study(target)
         results, name = results_dir(study, root), study.name
         operating = None if study.operating is None else dict(study.operating)
+        options = study.options
     else:
         results, name = target, target.name
+        manifest = read_json(results / "_study.json") or {}
+        store = manifest.get("definition", {}).get("store", {})
+        keys = ("n_sets", "cluster_tolerance", "resonance_orders", "excitation_threshold")
+        options = MetricOptions(**{k: store[k] for k in keys if k in store})
     frame = load(results)
-    return study_figures(frame, name, results / PLOTS_DIR, operating)
+    return study_figures(frame, name, results / PLOTS_DIR, operating, options)

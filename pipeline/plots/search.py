@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import StorageError
+from pipeline.metrics import orders_label
 from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt
 from pipeline.search import SearchStudy, stored_trials
 from pipeline.search.file import load_search
@@ -279,7 +280,8 @@ def best_design_figures(search: SearchStudy, row: pd.Series, out: Path) -> list[
                                    out / f"{name}-best-set{s}-loci.png", operating=band))
     written.append(campbell_figure(result, f"{name} best (trial {trial})\n{label}",
                                    out / f"{name}-best-campbell.png",
-                                   orders=search.options.resonance_orders, operating=band))
+                                   orders=search.options.resonance_orders, operating=band,
+                                   options=search.options))
     written.append(margin_figure(search, result, trial, label,
                                  out / f"{name}-best-margin.png"))
     return written
@@ -299,7 +301,7 @@ def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: 
         ax.plot(x[at], y[at], "o", ms=4, color="tab:orange")
         ax.legend(fontsize=8)
     ax.set_xlabel("rotor speed (rpm)" if search.speed_name == "rpm" else "γ = ΩT")
-    ax.set_ylabel(f"resonance margin (orders 1..{search.options.resonance_orders})")
+    ax.set_ylabel(f"resonance margin (orders {orders_label(search.options.resonance_orders)})")
     ax.set_title(f"{search.name} best (trial {trial})\n{label}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

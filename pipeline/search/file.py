@@ -27,7 +27,7 @@ import numpy as np
 from pipeline.errors import NO_VALUE, DesignError, ExpressionError, SearchError
 from pipeline.metrics import MetricOptions
 from pipeline.model.units import physical_designs
-from pipeline.options import DERIVED, parse_toml, read_text
+from pipeline.options import DERIVED, canonical_store, parse_toml, read_text
 from pipeline.search.objectives import Expression, expression_names, parse_expression
 from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
 from pipeline.search.space import ParamSpec, SpaceParser, design_row
@@ -473,8 +473,7 @@ class _Parser(_Sampling):
             "space": {p.name: p.canonical() for p in sorted(space, key=lambda p: p.name)},
             "derive": derive,
             "model": model,
-            "store": {"n_sets": options.n_sets, "cluster_tolerance": options.cluster_tolerance,
-                      "resonance_orders": options.resonance_orders, "mode_shapes": False},
+            "store": canonical_store(options, False),
             "operating": None if speeds is None else {self.speed_name: list(speeds)},
             "objectives": [{"name": o.name, "expr": o.expression.text,
                             "direction": o.direction, "aggregate": o.aggregate}

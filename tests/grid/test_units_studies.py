@@ -198,8 +198,12 @@ def test_physical_figures(tmp_path: Path) -> None:
     out.mkdir(parents=True)
     result.to_parquet(out / "part-0.parquet")
     paths = plot_study(tmp_path / "u.toml", tmp_path / "results")
-    assert sorted(p.name for p in paths) == ["u-campbell.png", "u-set1-loci.png",
-                                             "u-set2-loci.png"]
+    names = {p.name for p in paths}
+    assert {"u-campbell.png", "u-set1-loci.png", "u-set2-loci.png"} <= names
+    # one SAFE and one interference diagram per design, named by its rpm
+    assert {n for n in names if n.startswith("u-safe-")} == {
+        f"u-safe-n6-np2-rpm{r:g}.png" for r in np.linspace(0, 4000, 9)}
+    assert len([n for n in names if n.startswith("u-zzenf-")]) == 9
     assert all(p.parent == out / PLOTS_DIR and p.stat().st_size > 10_000 for p in paths)
     assert len(pd.read_parquet(out)) == 9
 
