@@ -93,7 +93,10 @@ def design_label(row: pd.Series) -> str:
     """Readable parameters of a design for titles."""
     keys = ["n_blades", "n_packets", "speed", "shroud_stiffness", "shroud_position",
             "thickness_taper", "width_taper", "hub_radius"]
-    return ", ".join(f"{SYMBOLS.get(k, k)} = {row[k]:g}" for k in keys if k in row)
+    text = ", ".join(f"{SYMBOLS.get(k, k)} = {row[k]:g}" for k in keys if k in row)
+    if _units(row)[0] != 1.0 and "rpm" in row:  # physical: the rotor speed too
+        text += f", {row['rpm']:g} rpm"
+    return text
 
 
 def _units(row: pd.Series) -> tuple[float, str, str]:
