@@ -145,20 +145,44 @@ def breakdown(count: int) -> None:
           f"15×15 {old_halves*1e3:.1f} ms (+ building them)")
 
 
+def speed_sweep(count: int, top: float) -> None:
+    """Cost per design of a speed sweep (Table 2 design, γ from 0 to ``top``, every design
+    its own blade) for the default basis against the paper's 5 cantilever modes."""
+    rates = {}
+    for label, model in (("cantilever μ=5", {"basis": "cantilever", "n_modes": 5}),
+                         ("enriched μ=5", {"n_modes": 5}), ("enriched μ=8", {"n_modes": 8}),
+                         ("default (enriched μ=9)", {})):
+        designs = make_designs(speed=np.linspace(0.0, top, count), **model)
+        rates[label] = best_of(lambda d=designs: solve(d)) / count * 1e6
+    base = rates["cantilever μ=5"]
+    print(f"\nspeed sweep γ = 0..{top:g} ({count} designs, n=48, n_p=8): µs/design, ratio to "
+          "cantilever μ=5 (target for the default: ≤ 2)")
+    for label, us in rates.items():
+        print(f"  {label:24s} {us:8.1f} µs   ×{us / base:5.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--designs", type=int, default=4000)
     parser.add_argument("--dense", type=int, default=10)
+    parser.add_argument("--sweep-only", action="store_true",
+                        help="only the speed sweep (default basis against 5 cantilever modes)")
     args = parser.parse_args()
     print("one core (BLAS threads = 1); best of 3; designs/s\n")
+    if args.sweep_only:
+        speed_sweep(args.designs, 10.0)
+        speed_sweep(args.designs, 50.0)
+        return
     compare(48, 8, "cantilever", 5, args.designs, args.dense)
-    compare(48, 8, "enriched", 8, args.designs, args.dense)
+    compare(48, 8, "enriched", 9, args.designs, args.dense)
     compare(96, 16, "cantilever", 5, args.designs, max(3, args.dense // 2))
     print("\nscaling with n (m = 6, cantilever μ = 5):")
     for n in (12, 24, 48, 96, 192):
         compare(n, n // 6, "cantilever", 5, max(200, args.designs * 48 // (n * 4)),
                 max(2, args.dense * 48 // n) if n <= 96 else 2)
     breakdown(args.designs)
+    speed_sweep(args.designs, 10.0)
+    speed_sweep(args.designs, 50.0)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("design options (MODEL.md names, defaults: paper)")
     for f in FIELDS:
         flag = "--" + f.name.replace("_", "-")
-        default = "per basis: cantilever 5, enriched 8" if f.name == "n_modes" else f.default
+        default = "per basis: cantilever 5, enriched 9" if f.name == "n_modes" else f.default
         text = f"{f.symbol} {f.meaning} (default {default})".replace("%", "%%")
         kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": text}
         if f.name == "basis":

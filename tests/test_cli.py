@@ -37,8 +37,8 @@ def test_solve_mode_shapes_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["solve", "--n-blades", "12", "--n-packets", "3", "--mode-shapes",
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert len(out["nodal_diameter"]) == 12 * 8
-    assert np.asarray(out["tip_shapes"]).shape == (96, 12)
+    assert len(out["nodal_diameter"]) == 12 * 9  # default enriched μ = 9
+    assert np.asarray(out["tip_shapes"]).shape == (108, 12)
     assert out["nodal_diameter"][0] == 0
 
 
@@ -122,7 +122,7 @@ def test_stretch_coupling_option(tmp_path: Path) -> None:
                    "--speed", "10", "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
-    assert len(out["frequencies"]) == 6 * 8 and len(out["set"]) == 6 * 8
+    assert len(out["frequencies"]) == 6 * 9 and len(out["set"]) == 6 * 9  # enriched μ = 9
     assert len(out["axial_frequencies"]) == 6 * 6
     assert out["parameters"]["coupling"] == "stretch"
     src = tmp_path / "mixed.csv"

@@ -6,10 +6,11 @@ derivatives. Arrays of values have shape ``(..., Q, μ)``: ``Q`` points, ``μ`` 
 ``cantilever``
     the first μ clamped-free modes of the uniform beam (the paper's basis).
 ``enriched``
-    the first μ - 2 modes of the rotating tapered blade alone (Ritz vectors in 16 uniform
-    clamped-free modes) plus the static deflections of the rotating tapered cantilever
-    under a unit point load at ξ_D and at ξ_S (attachment modes: the exact non-rotating
-    deflection, whose curvature has the kink, plus a smooth rotating correction),
+    the first μ - 2 modes of the rotating tapered blade alone (Ritz vectors in C¹
+    piecewise polynomials with panel ends at the springs, :func:`panel_polynomials`)
+    plus the static deflections of the rotating tapered cantilever under a unit point
+    load at ξ_D and at ξ_S (attachment modes: the exact non-rotating deflection, whose
+    curvature has the kink, plus a rotating correction in the same pool),
     orthonormalised by a Householder QR in the bending-energy inner product. Where
     ξ_S = ξ_D the second attachment mode is dependent and the next blade mode takes its
     place. Its functions depend on taper, spring positions, speed and hub radius.
@@ -39,6 +40,11 @@ def attachment_gauss_order(max_taper: float) -> int:
     t = 2.0 / max_taper - 1.0
     rho = t + np.sqrt(t * t - 1.0)
     return int(np.clip(np.ceil(np.log(1e18) / (2.0 * np.log(rho))), 8, 96))
+
+POOL_PER_PANEL = 12
+"""Pool polynomials per panel (:func:`panel_polynomials`) the blade's own modes and the
+rotating attachment corrections are built from, at least μ for larger μ: 30 functions of
+degree ≤ 11 on the three panels [0, ξ_D], [ξ_D, ξ_S], [ξ_S, 1]."""
 
 DEPENDENT_TOL = 1e-9
 """Relative QR pivot below which an attachment mode counts as dependent."""
@@ -103,6 +109,97 @@ def cantilever_modes(xi: npt.ArrayLike, count: int) -> tuple[FloatArray, FloatAr
     return phi, dphi, ddphi
 
 
+@lru_cache(maxsize=8)
+def _legendre_coefficients(count: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Legendre coefficients (degree + 1, count) of ∫∫P̂_k, ∫P̂_k and P̂_k = √(2k+1) P_k on
+    [−1, 1], integrals from −1 (k = 0..count-1)."""
+    curvature = np.diag(np.sqrt(2.0 * np.arange(count) + 1.0))
+    slope = np.asarray(np.polynomial.legendre.legint(curvature, m=1, lbnd=-1, axis=0),
+                       dtype=np.float64)
+    value = np.asarray(np.polynomial.legendre.legint(curvature, m=2, lbnd=-1, axis=0),
+                       dtype=np.float64)
+    out = (value, slope, curvature)
+    for c in out:
+        c.setflags(write=False)
+    return out
+
+
+def panel_polynomials(
+    xi: FloatArray, breaks: FloatArray, per_panel: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Clamped C¹ piecewise polynomials on three panels, orthonormal in ∫ w'' v'' dξ.
+
+    Function (e, k) has the curvature √((2k+1)/h_e) P_k(t) on panel e = [a_e, a_e + h_e]
+    (t ∈ [−1, 1] its local coordinate) and zero elsewhere; its value and slope are the
+    integrals from the root, w(0) = w'(0) = 0, so it vanishes before its panel, is a
+    polynomial of degree k + 2 on it and is linear after it (for k ≥ 2 it vanishes there
+    too). Together they span every C¹ function, clamped at the root, that is a polynomial
+    of degree ≤ per_panel + 1 on each panel. Unlike the clamped-free modes, whose
+    resolution is uniform along the blade, they resolve sharp variation at the panel ends:
+    the bending boundary layers (width ~ 1/(γ√(δ + ½))) of a fast-rotating blade at its
+    root and on both sides of a spring that nearly pins it.
+
+    Parameters
+    ----------
+    xi : array, shape (B, Q)
+    breaks : array, shape (B, 2)
+        Interior panel ends, 0 < b₁ < b₂ < 1.
+    per_panel : polynomials per panel
+
+    Returns
+    -------
+    w, dw, ddw : arrays, shape (B, Q, 3 · per_panel), panel-major
+    """
+    value_c, slope_c, curvature_c = _legendre_coefficients(per_panel)
+    edges = np.concatenate([np.zeros_like(breaks[:, :1]), breaks,
+                            np.ones_like(breaks[:, :1])], axis=1)
+    lo, h = edges[:, :-1, None], np.diff(edges, axis=1)[:, :, None]  # (B, 3, 1)
+    x = xi[:, None, :]  # (B, 1, Q)
+    t = 2.0 * (x - lo) / h - 1.0  # (B, 3, Q)
+    tc = np.clip(t, -1.0, 1.0)
+    beyond = np.maximum(x - (lo + h), 0.0)
+    inside = (t >= -1.0) & (t <= 1.0)
+    half = 0.5 * h[..., None]  # (B, 3, 1, 1)
+    root = np.sqrt(h[..., None])
+
+    def local(c: FloatArray) -> FloatArray:
+        return np.moveaxis(np.polynomial.legendre.legval(tc, c), 0, -1)  # (B, 3, Q, k)
+
+    slope = half * local(slope_c) / root
+    value = half * half * local(value_c) / root + slope * beyond[..., None]
+    curvature = np.where(inside[..., None], local(curvature_c) / root, 0.0)
+    w, dw, ddw = (np.asarray(np.moveaxis(v, 1, 2).reshape(*xi.shape, -1), dtype=np.float64)
+                  for v in (value, slope, curvature))
+    return w, dw, ddw
+
+
+POOL_MIN_PANEL = 1e-6
+"""Shortest panel of the polynomial pool made from a spring position; a spring closer than
+this to the tip or to the other spring gets no panel end of its own (its kink lies that
+close to one, and the attachment mode w carries it exactly)."""
+
+
+def pool_breaks(springs: FloatArray) -> FloatArray:
+    """Panel ends of the polynomial pool: the spring positions, made distinct and interior.
+
+    Parameters
+    ----------
+    springs : array, shape (B, 2), sorted spring positions in (0, 1]
+
+    Returns
+    -------
+    array, shape (B, 2): b₁ < b₂ < 1, panels at least ~``POOL_MIN_PANEL`` long (or as
+    long as the first spring position). A spring at (or next to) the tip, or one next to
+    the other, is replaced by the midpoint of the panel beyond the remaining break (an
+    extra break, harmless: no kink there).
+    """
+    b1, b2 = springs[:, 0].copy(), springs[:, 1].copy()
+    b1[b1 > 1.0 - POOL_MIN_PANEL] = 0.5
+    move = (b2 > 1.0 - POOL_MIN_PANEL) | (b2 - b1 < POOL_MIN_PANEL)
+    b2[move] = 0.5 * (b1[move] + 1.0)
+    return np.stack([b1, b2], axis=1)
+
+
 def gauss_legendre(order: int) -> tuple[FloatArray, FloatArray]:
     """Gauss-Legendre nodes and weights on [0, 1], each shape (order,)."""
     x, w = _gauss_legendre_unit(order)
@@ -125,6 +222,19 @@ def default_quadrature_order(n_modes: int) -> int:
     converged to rounding once the order exceeds about λ_μ + 20 (checked in the tests).
     """
     return int(np.ceil((n_modes - 0.5) * np.pi)) + 24
+
+
+def enriched_quadrature_order(size: int) -> int:
+    """Gauss points per panel of the enriched basis, whose pool has ``size`` polynomials
+    per panel (:func:`panel_polynomials`).
+
+    Products of two pool functions (degree ≤ size + 1) with the section weights (degree
+    ≤ 4) are polynomials of degree ≤ 2·size + 6, integrated exactly by size + 4 points; the
+    attachment modes' curvatures (c − ξ)/[(1−αξ)³(1−βξ)] are analytic on each panel (poles
+    at 1/α, 1/β > 1), which the margin of 16 more points resolves to rounding for tapers
+    ≤ 0.7 (checked in the tests).
+    """
+    return size + 20
 
 
 def panel_quadrature(breaks: FloatArray, order: int) -> tuple[FloatArray, FloatArray]:
@@ -247,15 +357,19 @@ def enriched_basis(
 
     The blade's own modes (:func:`blade_modes`) make each frequency set exact for an
     uncoupled blade; the attachment modes (:func:`rotating_attachment`) let the blade bend
-    sharply at the springs. Together they converge to 5e-5 in the lowest three sets with
-    μ = 8 across the paper's parameter ranges (README, tests/test_convergence.py).
+    sharply at the springs. Both live in a pool of C¹ piecewise polynomials with panel
+    ends at the springs, which resolves the bending boundary layers of a fast-rotating
+    blade. Together they converge to 7.6e-5 in the lowest three sets with μ = 9 across
+    the paper's parameter ranges up to γ = 50 (docs/model.md §5.4,
+    tests/model/test_convergence.py).
 
-    Quadrature is split at ξ_D and ξ_S, where the attachment modes' curvature has a kink.
+    Quadrature is split at ξ_D and ξ_S (the pool's panels), where the attachment modes'
+    curvature has a kink.
     The functions are orthonormalised in the bending-energy inner product
     ∫ EI φ_i'' φ_j'' dξ by a Householder QR of their weighted curvatures; the triangular
     factor is applied to the point values (never to assembled matrices, whose Gram matrix
     has condition ~1e9). A dependent attachment mode (ξ_S = ξ_D) is replaced by the next
-    clamped-free mode.
+    blade mode.
 
     Parameters
     ----------
@@ -267,59 +381,66 @@ def enriched_basis(
     if n_modes < 3:
         raise ValueError("the enriched basis needs n_modes >= 3")
     n_cant = n_modes - 2
-    size = max(TAPERED_MODES_FROM, 2 * n_cant + 2)
-    # the rule must resolve the uniform basis the blade modes are built from
-    order = quadrature_order or default_quadrature_order(size)
+    per_panel = max(POOL_PER_PANEL, n_cant + 2)
+    # the rule must resolve the pool the blade modes are built from
+    order = quadrature_order or enriched_quadrature_order(per_panel)
     alpha, beta = thickness_taper, width_taper
     b = alpha.shape[0]
 
-    # the transcendental and inner-quadrature work depends on the geometry only: do it once
-    # per distinct (α, β, ξ_D, ξ_S), then gather for the designs (speeds, hub radii)
+    # the pool, the attachment modes and their matrices depend on the geometry only: once
+    # per distinct (α, β, ξ_D, ξ_S); the speed and hub radius enter per design
     geometry = np.stack([alpha, beta, disc_position, shroud_position], axis=1)
     uniq, inverse = np.unique(geometry, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     u_springs = uniq[:, 2:]
-    u_points, u_weights = panel_quadrature(np.sort(u_springs, axis=1), order)
+    breaks = pool_breaks(np.sort(u_springs, axis=1))
+    u_points, u_weights = panel_quadrature(breaks, order)
     u_at = np.concatenate([u_points, u_springs, np.ones((uniq.shape[0], 1))], axis=1)
-    uniform = [v[inverse] for v in cantilever_modes(u_at, size)]
-    attached = [v[inverse] for v in attachment_modes(u_at, u_springs, uniq[:, 0], uniq[:, 1])]
+    u_pool = panel_polynomials(u_at, breaks, per_panel)
+    u_attached = attachment_modes(u_at, u_springs, uniq[:, 0], uniq[:, 1])
+    grams = _pool_grams(u_pool, u_attached, u_points, u_weights, uniq[:, 0], uniq[:, 1])
     points, weights = u_points[inverse], u_weights[inverse]
-
-    # pool of candidate functions at the points, the springs and the tip: (B, Q+3, μ+1)
     q = points.shape[1]
-    zero = np.zeros_like(alpha)
-    ritz = _uniform_ritz(uniform, q, weights, points, alpha, beta,
-                         zero if speed is None else speed,
-                         zero if hub_radius is None else hub_radius)
-    cphi, cdphi, cddphi = blade_modes(ritz, n_cant + 1, rotating=True)
-    aphi, adphi, addphi = rotating_attachment(ritz, q, *attached)
-    take = [
-        np.concatenate([c[..., :n_cant], a, c[..., n_cant:]], axis=-1)
-        for c, a in ((cphi, aphi), (cdphi, adphi), (cddphi, addphi))
-    ]
-    pool_phi, pool_dphi, pool_ddphi = take
-    root_weight = np.sqrt(weights * flexural_rigidity(points, alpha[:, None], beta[:, None]))
 
-    # columns used: cantilever 1..μ-2, attachment D, attachment S (or cantilever μ-1)
+    # candidates as coefficients on (pool, attachment modes): blade modes 1..μ-2,
+    # attachment D, attachment S, blade mode μ-1 (the stand-in for a dependent S)
+    zero = np.zeros_like(alpha)
+    ritz = _pool_ritz(grams, inverse, zero if speed is None else speed,
+                      zero if hub_radius is None else hub_radius)
+    modes = blade_modes(ritz, u_pool[0][:, -1, :], inverse, n_cant + 1)  # (B, P, μ-1)
+    loads = rotating_attachment(ritz)  # (B, P, 2)
+    n_att = loads.shape[2]
+    pool_coef = np.concatenate([modes[..., :n_cant], loads, modes[..., n_cant:]], axis=2)
+    att_coef = np.zeros((b, n_att, n_modes + 1))
+    att_coef[:, np.arange(n_att), n_cant + np.arange(n_att)] = 1.0
+
+    def values(which: int, coef_p: FloatArray, coef_a: FloatArray, rows: slice) -> FloatArray:
+        """Functions with coefficients (coef_p, coef_a): derivative ``which`` at ``rows``."""
+        return (_apply(u_pool[which][:, rows], inverse, coef_p)
+                + _apply(u_attached[which][:, rows], inverse, coef_a))
+
+    curvature = values(2, pool_coef, att_coef, slice(0, q))  # (B, Q, μ+1)
+    ei = weights * flexural_rigidity(points, alpha[:, None], beta[:, None])
+    root_weight = np.sqrt(ei)
+
+    # columns used: blade modes 1..μ-2, attachment D, attachment S (or blade mode μ-1)
     cols = np.tile(np.arange(n_modes), (b, 1))
-    r = _qr_r(root_weight[..., None] * pool_ddphi[:, :q, :], cols)
+    r = _qr_r(root_weight[..., None] * curvature, cols)
     pivot = np.abs(np.diagonal(r, axis1=1, axis2=2))
-    scale = np.sqrt(np.einsum("bq,bqi->bi", weights * flexural_rigidity(
-        points, alpha[:, None], beta[:, None]), np.take_along_axis(
-        pool_ddphi[:, :q, :], cols[:, None, :], axis=2) ** 2))
+    scale = np.sqrt(np.einsum("bq,bqi->bi", ei, np.take_along_axis(
+        curvature, cols[:, None, :], axis=2) ** 2))
     dependent = pivot[:, -1] < DEPENDENT_TOL * scale[:, -1]
     if np.any(dependent):
-        cols[dependent, -1] = n_modes  # the next clamped-free mode
-        r[dependent] = _qr_r(root_weight[dependent, :, None] * pool_ddphi[dependent, :q, :],
+        cols[dependent, -1] = n_modes  # the next blade mode
+        r[dependent] = _qr_r(root_weight[dependent, :, None] * curvature[dependent],
                              cols[dependent])
 
-    def transform(values: FloatArray) -> FloatArray:
-        chosen = np.take_along_axis(values, cols[:, None, :], axis=2)
-        # F R^{-1}: solve R^T X^T = F^T
-        return np.swapaxes(np.linalg.solve(np.swapaxes(r, 1, 2),
-                                           np.swapaxes(chosen, 1, 2)), 1, 2)
-
-    phi, dphi, ddphi = transform(pool_phi), transform(pool_dphi), transform(pool_ddphi)
+    # F R^{-1} on the coefficients (R is μ × μ): the functions are formed once
+    r_inv = np.linalg.inv(r)
+    coef_p = np.take_along_axis(pool_coef, cols[:, None, :], axis=2) @ r_inv
+    coef_a = np.take_along_axis(att_coef, cols[:, None, :], axis=2) @ r_inv
+    every = slice(None)
+    phi, dphi, ddphi = (values(k, coef_p, coef_a, every) for k in range(3))
     return BasisValues(
         points=points, weights=weights,
         phi=phi[:, :q], dphi=dphi[:, :q], ddphi=ddphi[:, :q],
@@ -327,78 +448,131 @@ def enriched_basis(
     )
 
 
-TAPERED_MODES_FROM = 16
-"""Uniform clamped-free modes the blade's own modes are built from (24 changes the
-converged frequencies by < 3e-5 at the corners of the paper's ranges)."""
+def _apply(per_geometry: FloatArray, inverse: npt.NDArray[np.intp], coef: FloatArray
+           ) -> FloatArray:
+    """Per-design F_u(b) @ C_b: ``per_geometry`` (U, Q, P), ``inverse`` (B,), ``coef``
+    (B, P, k) -> (B, Q, k). Few geometries: one product per geometry (no gathered copy)."""
+    u = per_geometry.shape[0]
+    if u == 1:
+        return np.matmul(per_geometry[0], coef)
+    if 8 * u > inverse.shape[0]:
+        return np.matmul(per_geometry[inverse], coef)
+    out = np.empty((inverse.shape[0], per_geometry.shape[1], coef.shape[2]))
+    for g in range(u):
+        idx = np.flatnonzero(inverse == g)
+        out[idx] = np.matmul(per_geometry[g], coef[idx])
+    return out
 
 
 @dataclass(frozen=True)
-class _UniformRitz:
-    """A large uniform clamped-free basis at the points and the blade's matrices in it."""
+class _PoolGrams:
+    """Matrices of the polynomial pool that depend on the geometry only, per distinct blade.
 
-    phi: FloatArray  # (B, Q', P) values at all points (quadrature first)
-    dphi: FloatArray
-    ddphi: FloatArray
+    Attributes
+    ----------
+    mass, bending, tension_hub, tension_tip : (U, P, P)
+        ∫ρA p_i p_j, ∫EI p_i'' p_j'', ∫g_hub p_i' p_j', ∫g_tip p_i' p_j'.
+    load_mass, load_hub, load_tip : (U, P, A)
+        ∫ρA p_i w_a, ∫g_hub p_i' w_a', ∫g_tip p_i' w_a' against the attachment modes w_a.
+    """
+
+    mass: FloatArray
+    bending: FloatArray
+    tension_hub: FloatArray
+    tension_tip: FloatArray
+    load_mass: FloatArray
+    load_hub: FloatArray
+    load_tip: FloatArray
+
+
+def _pool_grams(
+    pool: tuple[FloatArray, FloatArray, FloatArray],
+    attached: tuple[FloatArray, FloatArray, FloatArray],
+    x: FloatArray, weights: FloatArray, alpha: FloatArray, beta: FloatArray,
+) -> _PoolGrams:
+    """Geometry-only matrices of ``pool`` (p, p', p'' at (U, Q', P)) and the attachment
+    modes (w, w', w'' at (U, Q', A)); the first Q points are ``x`` with ``weights`` (U, Q)."""
+    q = x.shape[1]
+    phi, dphi, ddphi = (v[:, :q] for v in pool)
+    w, dw = attached[0][:, :q], attached[1][:, :q]
+    a, b = alpha[:, None], beta[:, None]
+    wm = weights * mass_density(x, a, b)
+    wh = weights * tension_hub(x, a, b)
+    wt = weights * tension_tip(x, a, b)
+
+    def gram(weight: FloatArray, f: FloatArray, g: FloatArray) -> FloatArray:
+        return np.matmul(np.swapaxes(f, 1, 2), weight[:, :, None] * g)
+
+    def sym(m: FloatArray) -> FloatArray:
+        return 0.5 * (m + np.swapaxes(m, 1, 2))
+
+    return _PoolGrams(
+        mass=sym(gram(wm, phi, phi)),
+        bending=sym(gram(weights * flexural_rigidity(x, a, b), ddphi, ddphi)),
+        tension_hub=sym(gram(wh, dphi, dphi)), tension_tip=sym(gram(wt, dphi, dphi)),
+        load_mass=gram(wm, phi, w), load_hub=gram(wh, dphi, dw), load_tip=gram(wt, dphi, dw),
+    )
+
+
+@dataclass(frozen=True)
+class _PoolRitz:
+    """The rotating blade's matrices in the polynomial pool, per design."""
+
     mass: FloatArray  # (B, P, P)
     bending: FloatArray
     rotating: FloatArray  # K^B + γ²(K^G − M)
-    tension_weights: FloatArray  # (B, q): quadrature weight × γ² g(ξ)
-    mass_weights: FloatArray  # (B, q): quadrature weight × γ² ρA(ξ)
+    stiffening: FloatArray  # K^B + γ²K^G, positive definite
+    load: FloatArray  # (B, P, A): γ²(K^G − M) applied to the attachment modes, pool rows
 
 
-def _uniform_ritz(
-    values: list[FloatArray], q: int, weights: FloatArray, x: FloatArray,
-    alpha: FloatArray, beta: FloatArray, speed: FloatArray, hub_radius: FloatArray,
-) -> _UniformRitz:
-    """Matrices of the uniform basis ``values`` (φ, φ', φ'' at (B, Q', P)); the first
-    ``q`` points are the quadrature points ``x`` with ``weights`` (B, q)."""
-    phi, dphi, ddphi = values
-    a, b = alpha[:, None], beta[:, None]
-    g2 = (speed**2)[:, None]
-    tension = hub_radius[:, None] * tension_hub(x, a, b) + tension_tip(x, a, b)
-    wm = weights * mass_density(x, a, b)
-    mass = np.einsum("bq,bqi,bqj->bij", wm, phi[:, :q], phi[:, :q], optimize=True)
-    bending = np.einsum("bq,bqi,bqj->bij", weights * flexural_rigidity(x, a, b),
-                        ddphi[:, :q], ddphi[:, :q], optimize=True)
-    tw = g2 * weights * tension
-    rotating = bending + np.einsum("bq,bqi,bqj->bij", tw, dphi[:, :q], dphi[:, :q],
-                                   optimize=True) - g2[:, :, None] * mass
-    return _UniformRitz(phi, dphi, ddphi, mass, bending, rotating, tw, g2 * wm)
+def _pool_ritz(
+    grams: _PoolGrams, inverse: npt.NDArray[np.intp],
+    speed: FloatArray, hub_radius: FloatArray,
+) -> _PoolRitz:
+    """Per-design matrices from the per-geometry ``grams`` (designs → geometry ``inverse``,
+    shape (B,)) at ``speed`` and ``hub_radius`` (B,): K^G = δ·K^G_hub + K^G_tip."""
+    g2 = (speed**2)[:, None, None]
+    d = hub_radius[:, None, None]
+    mass, bending = grams.mass[inverse], grams.bending[inverse]
+    stiffening = bending + g2 * (d * grams.tension_hub[inverse] + grams.tension_tip[inverse])
+    rotating = stiffening - g2 * mass
+    load = g2 * (d * grams.load_hub[inverse] + grams.load_tip[inverse]
+                 - grams.load_mass[inverse])
+    return _PoolRitz(mass, bending, rotating, stiffening, load)
 
 
-def blade_modes(ritz: _UniformRitz, count: int, rotating: bool
-                ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The first ``count`` modes of the tapered blade alone (rotating or at rest).
+def blade_modes(ritz: _PoolRitz, tip: FloatArray, inverse: npt.NDArray[np.intp], count: int
+                ) -> FloatArray:
+    """The first ``count`` modes of the rotating tapered blade alone, as pool coefficients.
 
-    Ritz vectors of K v = ω² M v in the uniform clamped-free basis (eq. 15); for
-    α = β = 0 at rest they are the uniform modes themselves.
+    Ritz vectors of K v = ω² M v in the polynomial pool (eq. 15). Solved as the equivalent
+    M v = θ (K + γ²M) v, θ = 1/(ω² + γ²): K + γ²M = K^B + γ²K^G is positive definite
+    whatever the speed, and the lowest modes are the LARGEST θ, which a symmetric
+    eigensolver returns to rounding relative to the largest, whereas the mass matrix of a
+    polynomial pool has condition ~P⁴ and whitening by it would cost digits. The sign
+    makes each mode positive at the tip (``tip``: the pool's tip values, (U, P), per
+    geometry ``inverse``), where no mode vanishes.
 
     Returns
     -------
-    phi, dphi, ddphi : (B, Q', count)
+    coefficients : (B, P, count)
     """
-    stiff = ritz.rotating if rotating else ritz.bending
-    inv = np.linalg.inv(np.linalg.cholesky(ritz.mass))
-    _, vec = np.linalg.eigh(inv @ stiff @ np.swapaxes(inv, 1, 2))
-    coef = np.swapaxes(inv, 1, 2) @ vec[:, :, :count]  # (B, size, count)
-    return ritz.phi @ coef, ritz.dphi @ coef, ritz.ddphi @ coef
+    inv = np.linalg.inv(np.linalg.cholesky(ritz.stiffening))
+    _, vec = np.linalg.eigh(inv @ ritz.mass @ np.swapaxes(inv, 1, 2))
+    coef = np.swapaxes(inv, 1, 2) @ vec[:, :, ::-1][:, :, :count]  # (B, P, count)
+    at_tip = np.einsum("bp,bpc->bc", tip[inverse], coef)
+    return coef * np.where(at_tip < 0.0, -1.0, 1.0)[:, None, :]
 
 
-def rotating_attachment(
-    ritz: _UniformRitz, q: int, w: FloatArray, dw: FloatArray, ddw: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Static response of the ROTATING blade to the unit loads: w + v.
+def rotating_attachment(ritz: _PoolRitz) -> FloatArray:
+    """Pool coefficients (B, P, A) of the rotating correction of the attachment modes.
 
-    w solves the non-rotating problem exactly, so the rotating response is w + v with
-    K_rot v = −γ²(K^G − M) w, whose right side is smooth: v is well represented in the
-    uniform basis (Galerkin), the kink stays in w.
+    The static response of the ROTATING blade to the unit loads is w + v: w solves the
+    non-rotating problem exactly, and K_rot v = −γ²(K^G − M) w (Galerkin in the pool). The
+    pool has panel ends at the springs, so it resolves the bending boundary layers that
+    tension puts on both sides of the load; the kink of the curvature stays in w.
     """
-    rhs = -(np.einsum("bq,bqi,bqa->bia", ritz.tension_weights, ritz.dphi[:, :q], dw[:, :q],
-                      optimize=True)
-            - np.einsum("bq,bqi,bqa->bia", ritz.mass_weights, ritz.phi[:, :q], w[:, :q],
-                        optimize=True))
-    coef = np.linalg.solve(ritz.rotating, rhs)  # (B, P, A)
-    return w + ritz.phi @ coef, dw + ritz.dphi @ coef, ddw + ritz.ddphi @ coef
+    return np.asarray(np.linalg.solve(ritz.rotating, -ritz.load), dtype=np.float64)
 
 
 def _qr_r(weighted: FloatArray, cols: npt.NDArray[np.int64]) -> FloatArray:

@@ -28,7 +28,7 @@ COUPLINGS: tuple[str, ...] = ("none", "stretch")
 
 DEFAULT_BASIS = "enriched"
 
-DEFAULT_N_MODES: Mapping[str, int] = {"cantilever": 5, "enriched": 8}
+DEFAULT_N_MODES: Mapping[str, int] = {"cantilever": 5, "enriched": 9}
 """Functions per blade when ``n_modes`` is not given: the paper's 5 for ``cantilever``;
 for ``enriched`` the count converged to 1e-4 for the lowest three sets (README)."""
 

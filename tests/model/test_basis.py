@@ -9,6 +9,9 @@ from pipeline.model.basis import (
     clamped_free_roots,
     enriched_basis,
     gauss_legendre,
+    panel_polynomials,
+    panel_quadrature,
+    pool_breaks,
 )
 from pipeline.model.blade import blade_matrices
 from pipeline.model.section import centrifugal_tension
@@ -128,3 +131,38 @@ def test_too_coarse_quadrature_is_visible() -> None:
     coarse = blade_matrices("cantilever", 20, a, a, a + 0.1, a + 1.0, quadrature_order=12)
     good = blade_matrices("cantilever", 20, a, a, a + 0.1, a + 1.0)
     assert np.max(np.abs(coarse.mass - good.mass)) > 1e-3
+
+
+def test_panel_polynomials_are_clamped_c1_and_orthonormal() -> None:
+    """analytic: the pool functions vanish with their slope at the root, are C¹ across the
+    panel ends (value and slope from both sides agree to 1e-12), have curvatures
+    orthonormal in ∫ w''v'' dξ (to 1e-12) and reproduce the clamped-free roots: a pool of
+    3 × 12 gives λ₁²..λ₅² of the uniform cantilever to 1e-9 (measured 1.4e-10)."""
+    breaks = np.array([[0.1, 0.7], [0.3, 0.55]])
+    x, w = panel_quadrature(breaks, 40)
+    p, _, ddp = panel_polynomials(x, breaks, 12)
+    gram = np.einsum("bq,bqi,bqj->bij", w, ddp, ddp)
+    np.testing.assert_allclose(gram, np.broadcast_to(np.eye(36), gram.shape), atol=1e-12)
+    root = panel_polynomials(np.zeros((2, 1)), breaks, 12)
+    assert np.max(np.abs(root[0])) == 0.0 and np.max(np.abs(root[1])) < 1e-15
+    for side in (0, 1):
+        at = breaks[:, side:side + 1] + np.array([[-1e-13, 1e-13]])
+        v, dv, _ = panel_polynomials(at, breaks, 12)
+        assert np.max(np.abs(v[:, 0] - v[:, 1])) < 1e-11
+        assert np.max(np.abs(dv[:, 0] - dv[:, 1])) < 1e-10
+    mass = np.einsum("bq,bqi,bqj->bij", w, p, p)
+    # K = I (orthonormal curvatures): λ⁴ are the reciprocals of the largest eigenvalues of M
+    theta = np.linalg.eigvalsh(mass)[:, ::-1][:, :5]
+    np.testing.assert_allclose(np.sqrt(1.0 / theta), np.broadcast_to(
+        clamped_free_roots(5) ** 2, theta.shape), rtol=1e-9)
+
+
+def test_pool_breaks_are_distinct_and_interior() -> None:
+    """unit: springs at the tip, repeated or within rounding of each other still give two
+    distinct interior panel ends (a zero-length panel would make the pool singular)."""
+    springs = np.array([[0.1, 1.0], [0.4, 0.4], [1.0, 1.0], [0.9999999999999999, 1.0],
+                        [0.2, 0.7]])
+    b = pool_breaks(springs)
+    assert np.all((b[:, 0] > 0) & (b[:, 1] - b[:, 0] > 1e-7) & (b[:, 1] < 1 - 1e-7))
+    np.testing.assert_array_equal(b[[0, 1, 4], 0], [0.1, 0.4, 0.2])
+    assert b[4, 1] == 0.7

@@ -85,3 +85,36 @@ def test_enriched_converged_across_ranges(alpha: float, beta: float, delta: floa
     ritz = solve(make_designs(**params)).frequency[:144]
     assert np.all(ritz >= fem - err - 1e-9 * fem)
     assert np.max(ritz / fem - 1) < 1e-4
+
+
+HIGH_SPEED = json.loads(
+    (Path(__file__).resolve().parents[1] / "data" / "fem_reference_high_speed.json").read_text())
+
+
+@pytest.mark.parametrize("case", HIGH_SPEED["cases"],
+                         ids=lambda c: "-".join(f"{k}={v:g}" for k, v in c["design"].items()))
+def test_enriched_default_converged_at_high_speed(case: dict[str, object]) -> None:
+    """oracle: up to Table 1's γ = 50, at the corners of the paper's ranges (tapers 0.7,
+    δ = 5, ξ_S = 0.5, β_S = 100, β_D = 1e7 at ξ_D = 0.3), the default basis (enriched, μ = 9)
+    is within 1e-4 of the FE model in the lowest three sets of the 48-blade ring (measured
+    ≤ 7.6e-5; the former basis, Ritz vectors in 16 cantilever modes, was 5e-4..2e-3 high
+    there with μ = 8 and 10) and above it (``python -m tests.oracle.fem --high-speed``)."""
+    fem = np.asarray(case["frequencies"])
+    err = np.asarray(case["error_estimate"])
+    ritz = solve(make_designs(**case["design"])).frequency[:144]
+    assert np.all(ritz >= fem - err - 1e-9 * fem)
+    assert np.max(ritz / fem - 1) < 1e-4
+
+
+@pytest.mark.parametrize("delta", [0.0, 1.0, 5.0])
+def test_enriched_default_table1_high_speed(delta: float) -> None:
+    """oracle: a single blade at γ = 50 (Table 1): the default basis is within 1e-7 of the
+    FE oracle (160/320 elements, Richardson), where the former default was 6.1e-3 high at
+    δ = 0 (10.511, the paper's unconverged 10.5) and 1.1e-3 / 1.6e-3 at δ = 1 / 5."""
+    fem, err = fem_converged(k=1, levels=(160, 320), n_blades=1, n_packets=1, speed=50.0,
+                             hub_radius=delta)
+    ritz = solve(make_designs(n_blades=1, n_packets=1, speed=50.0, hub_radius=delta)).frequency
+    assert ritz[0] >= fem[0] - err[0] - 1e-9 * fem[0]
+    assert ritz[0] / fem[0] - 1 < 1e-7
+    if delta == 0.0:
+        assert f"{ritz[0]:.1f}" == "10.4"  # converged: the printed 10.5 is not

@@ -71,6 +71,30 @@ TABLE2_PARAMETERS: dict[str, float | int] = {
 }
 TABLE2_TAPERS: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5), (0.5, 0.5))
 REFERENCE_K = 144
+HIGH_SPEED_PATH = REFERENCE_PATH.with_name("fem_reference_high_speed.json")
+#: Ring designs at high speed (Table 2 parameters otherwise): the corners of the paper's ranges
+#: at γ = 50 (Table 1's speed) and a few intermediate speeds; stiff shroud and disc variants.
+HIGH_SPEED_CASES: tuple[dict[str, float], ...] = (
+    {"thickness_taper": 0.0, "width_taper": 0.0, "hub_radius": 0.0, "speed": 50.0},
+    {"thickness_taper": 0.5, "width_taper": 0.5, "hub_radius": 1.0, "speed": 50.0},
+    {"thickness_taper": 0.7, "width_taper": 0.7, "hub_radius": 5.0, "speed": 50.0,
+     "shroud_position": 0.5},
+    {"thickness_taper": 0.7, "width_taper": 0.0, "hub_radius": 5.0, "speed": 50.0},
+    {"thickness_taper": 0.0, "width_taper": 0.7, "hub_radius": 0.0, "speed": 50.0,
+     "shroud_position": 0.7},
+    {"thickness_taper": 0.7, "width_taper": 0.7, "hub_radius": 5.0, "speed": 20.0,
+     "shroud_position": 0.5},
+    {"thickness_taper": 0.0, "width_taper": 0.0, "hub_radius": 5.0, "speed": 30.0},
+    {"thickness_taper": 0.7, "width_taper": 0.0, "hub_radius": 5.0, "speed": 50.0,
+     "shroud_position": 0.5},
+    {"thickness_taper": 0.7, "width_taper": 0.7, "hub_radius": 5.0, "speed": 50.0},
+    {"thickness_taper": 0.7, "width_taper": 0.0, "hub_radius": 5.0, "speed": 50.0,
+     "shroud_stiffness": 100.0},
+    {"thickness_taper": 0.0, "width_taper": 0.0, "hub_radius": 5.0, "speed": 50.0},
+    {"thickness_taper": 0.7, "width_taper": 0.0, "hub_radius": 5.0, "speed": 50.0,
+     "disc_position": 0.3, "disc_stiffness": 1e7},
+)
+HIGH_SPEED_LEVELS: tuple[int, int] = (160, 320)
 REFERENCE_LEVELS: tuple[int, int, int] = (40, 80, 160)
 
 
@@ -885,5 +909,31 @@ def write_reference(path: Path = REFERENCE_PATH) -> dict[str, object]:
     return data
 
 
+def write_high_speed_reference(path: Path = HIGH_SPEED_PATH) -> dict[str, object]:
+    """Compute the :data:`HIGH_SPEED_CASES` (lowest 144, two finest of 160/320 elements per
+    blade: the root boundary layer at γ = 50, δ = 5 is ~0.01 long) and write them to ``path``."""
+    cases = []
+    for case in HIGH_SPEED_CASES:
+        t0 = time.perf_counter()
+        values, error = fem_converged(k=REFERENCE_K, levels=HIGH_SPEED_LEVELS,
+                                      **{**TABLE2_PARAMETERS, **case})
+        cases.append({"design": case, "frequencies": values.tolist(),
+                      "error_estimate": error.tolist()})
+        print(f"{case} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    data: dict[str, object] = {
+        "parameters": {**TABLE2_PARAMETERS, "k": REFERENCE_K, "levels": list(HIGH_SPEED_LEVELS),
+                       "extrapolation": "Richardson on omega^2, order 4",
+                       "error_estimate": "|omega(finest level) - omega(extrapolated)|",
+                       "numpy": np.__version__, "scipy": scipy.__version__},
+        "cases": cases,
+        "regenerate": "python -m tests.oracle.fem --high-speed",
+    }
+    path.write_text(json.dumps(data, indent=1) + "\n")
+    return data
+
+
 if __name__ == "__main__":
-    write_reference()
+    if "--high-speed" in sys.argv[1:]:
+        write_high_speed_reference()
+    else:
+        write_reference()
