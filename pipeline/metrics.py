@@ -273,7 +273,14 @@ def set_metrics(
                          f"blades_per_packet (b,); got {f.shape}, {labels.shape}, {m.shape}")
     b = f.shape[0]
     out: dict[str, np.ndarray] = {}
+    # common case: every row has the same labels, in non-decreasing order (no set overlaps
+    # another), and its frequencies ascend: set s is then the same column range of every
+    # row, already sorted
+    same = _uniform_sorted_sets(f, labels)
     for s in range(1, n_sets + 1):
+        if same is not None:
+            _one_set_columns(out, f, same, s, tol, m)
+            continue
         in_set = labels == s
         counts = in_set.sum(axis=1)
         lo = np.full(b, np.nan)
@@ -312,6 +319,60 @@ def set_metrics(
         out[key + "cluster_centres"] = centres
         out[key + "cluster_widths"] = widths
     return out
+
+
+def _uniform_sorted_sets(f: FloatArray, labels: np.ndarray) -> np.ndarray | None:
+    """The common label row (N,) if every row of ``labels`` (b, N) equals it, it does not
+    decrease and every row of ``f`` ascends; otherwise None."""
+    if f.shape[0] == 0 or f.shape[1] == 0:
+        return None
+    first = labels[0]
+    if np.any(first[1:] < first[:-1]) or not np.array_equal(labels, np.broadcast_to(
+            first, labels.shape)):
+        return None
+    with np.errstate(invalid="ignore"):
+        if not np.all(f[:, 1:] >= f[:, :-1]):
+            return None
+    return np.asarray(first)
+
+
+def _one_set_columns(out: dict[str, np.ndarray], f: FloatArray, first: np.ndarray, s: int,
+                     tol: float, m: IntArray) -> None:
+    """Metrics of set ``s`` where it is the column range of ``first == s`` in every row
+    (:func:`_uniform_sorted_sets`): the values of :func:`set_metrics`, without a sort."""
+    b = f.shape[0]
+    cols = np.flatnonzero(first == s)
+    c = cols.size
+    key = f"set{s}_"
+    if c == 0:
+        lo = hi = np.full(b, np.nan)
+        n_clusters = np.zeros(b, dtype=np.int64)
+        gap_min = spread_max = inner_gap_max = np.full(b, np.nan)
+        centres = widths = np.full((b, 0), np.nan)
+        overlaps = np.zeros(b, dtype=bool)
+    else:
+        values = f[:, cols[0]:cols[-1] + 1]
+        cl = _clusters(values, tol)
+        lo, hi = values[:, 0].copy(), values[:, -1].copy()
+        n_clusters, gap_min, spread_max = cl.count, cl.gap_min, cl.spread_max
+        inner_gap_max, centres, widths = cl.inner_gap_max, cl.centres, cl.widths
+        following = np.flatnonzero(first == s + 1)
+        if following.size:
+            with np.errstate(invalid="ignore"):
+                overlaps = hi > np.minimum(f[:, following[0]], np.inf)
+        else:
+            overlaps = np.zeros(b, dtype=bool)
+    out[key + "min"] = lo
+    out[key + "max"] = hi
+    out[key + "width"] = hi - lo
+    out[key + "overlaps_next"] = overlaps
+    out[key + "clusters"] = n_clusters
+    out[key + "cluster_law"] = n_clusters == m + 1
+    out[key + "cluster_gap_min"] = gap_min
+    out[key + "cluster_spread_max"] = spread_max
+    out[key + "cluster_inner_gap_max"] = inner_gap_max
+    out[key + "cluster_centres"] = centres
+    out[key + "cluster_widths"] = widths
 
 
 # --------------------------------------------------------------------------- resonance
@@ -363,28 +424,56 @@ def resonance(
         if f.shape[1] == 0:
             margin[moving], order[moving], mode[moving] = np.nan, 0, -1
         return margin, order, mode
-    fm = f[moving]
-    g = sp[moving][:, None]
-    # nearest engine order to f/γ in 1..K is floor(f/γ) or floor(f/γ) + 1 (after clipping)
-    with np.errstate(invalid="ignore", over="ignore"):
-        k_low = np.clip(np.floor(fm / g), 1, k_max)
-    k_high = np.minimum(k_low + 1, k_max)
-    d_low = np.abs(fm - k_low * g)
-    d_high = np.abs(fm - k_high * g)
-    high = d_high < d_low
-    k = np.where(high, k_high, k_low)
-    positive = fm > 0.0
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        rel = np.where(positive, np.where(high, d_high, d_low) / fm, np.inf)
-    # keep a positive frequency ahead of a non-positive one even if its ratio overflowed
-    rel[positive & np.isinf(rel)] = np.finfo(np.float64).max
-    at = np.argmin(rel, axis=1)
-    rows = np.arange(moving.size)
-    best = rel[rows, at]
-    found = positive.any(axis=1)
-    margin[moving] = np.where(found, best, np.nan)
-    order[moving] = np.where(found, k[rows, at], 0).astype(np.int64)
-    mode[moving] = np.where(found, at, -1)
+    margin[moving], order[moving], mode[moving] = _resonance_rows(f[moving], sp[moving], k_max)
+    return margin, order, mode
+
+
+_ROW_BLOCK = 2048
+"""Designs per block of the metric arithmetic: a block's (rows × frequencies) temporaries
+stay in cache, where whole-batch ones would stream through memory."""
+
+
+def _resonance_rows(f: FloatArray, speed: FloatArray, k_max: int
+                    ) -> tuple[FloatArray, IntArray, IntArray]:
+    """:func:`resonance` for rows of positive speed (r, S), in row blocks.
+
+    The nearest engine order to f/γ in 1..K is floor(f/γ) or floor(f/γ) + 1 (after
+    clipping), the higher one only if strictly nearer (smallest k on ties). Only the
+    distance is formed per frequency; the order is formed at the minimum only.
+    """
+    r = f.shape[0]
+    margin = np.empty(r)
+    order = np.empty(r, dtype=np.int64)
+    mode = np.empty(r, dtype=np.int64)
+    huge = np.finfo(np.float64).max
+    for lo in range(0, r, _ROW_BLOCK):
+        fm = f[lo:lo + _ROW_BLOCK]
+        g = speed[lo:lo + _ROW_BLOCK, None]
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            k_low = np.floor(fm / g)
+            np.clip(k_low, 1, k_max, out=k_low)
+            d_low = k_low * g
+            np.subtract(fm, d_low, out=d_low)
+            np.abs(d_low, out=d_low)
+            d_high = np.minimum(k_low + 1, k_max)
+            d_high *= g
+            np.subtract(fm, d_high, out=d_high)
+            np.abs(d_high, out=d_high)
+            positive = fm > 0.0
+            rel = np.minimum(d_low, d_high)
+            rel /= fm
+            # keep a positive frequency ahead of a non-positive one even if its ratio
+            # overflowed
+            rel[positive & np.isinf(rel)] = huge
+            rel[~positive] = np.inf
+        at = np.argmin(rel, axis=1)
+        rows = np.arange(fm.shape[0])
+        found = positive.any(axis=1)
+        k_at = np.minimum(k_low[rows, at] + (d_high[rows, at] < d_low[rows, at]), k_max)
+        block = slice(lo, lo + fm.shape[0])
+        margin[block] = np.where(found, rel[rows, at], np.nan)
+        order[block] = np.where(found, k_at, 0).astype(np.int64)
+        mode[block] = np.where(found, at, -1)
     return margin, order, mode
 
 
@@ -470,6 +559,15 @@ def _compact(mask: BoolArray, arrays: list[np.ndarray], fill: list[float | int]
     return out
 
 
+def _row_blocks(spectra: Spectra) -> Iterator[tuple[IntArray, FloatArray, IntArray, IntArray]]:
+    """:meth:`Spectra.rectangular` groups cut into blocks of at most ``_ROW_BLOCK`` designs
+    (each block's metric temporaries then stay in cache)."""
+    for index, freq, harm, labels in spectra.rectangular():
+        for lo in range(0, index.shape[0], _ROW_BLOCK):
+            block = slice(lo, lo + _ROW_BLOCK)
+            yield index[block], freq[block], harm[block], labels[block]
+
+
 def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOptions
                    ) -> pd.DataFrame:
     """One row of metrics per design (RangeIndex, batch order).
@@ -518,7 +616,7 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
     m_all = designs.blades_per_packet
     speed_all = designs.speed
 
-    for index, freq, harm, labels in spectra.rectangular():
+    for index, freq, harm, labels in _row_blocks(spectra):
         per_set = set_metrics(freq, labels, n_sets, tol, m_all[index])
         for name, value in per_set.items():
             if name in list_names:

@@ -500,3 +500,69 @@ def test_paper_law_sets_2_and_3(law: tuple[DesignBatch, Spectra, pd.DataFrame]) 
     law2 = df["set2_cluster_law"].to_numpy()
     assert law2[designs.n_packets == 8].all()
     assert not law2.all()
+
+
+def _assert_frames_identical(new: pd.DataFrame, old: pd.DataFrame) -> None:
+    """Same columns, dtypes and values (NaN where NaN; list columns element by element)."""
+    assert list(new.columns) == list(old.columns)
+    for name in old.columns:
+        a, b = new[name], old[name]
+        assert a.dtype == b.dtype, name
+        if a.dtype == object:
+            assert all(np.array_equal(x, y, equal_nan=True) and x.dtype == y.dtype
+                       for x, y in zip(a, b, strict=True)), name
+        else:
+            np.testing.assert_array_equal(a.to_numpy(), b.to_numpy(), err_msg=name)
+
+
+@pytest.mark.parametrize("n_sets", [1, 3, 5])
+def test_design_metrics_equal_the_implementation_before_the_speed_ups(
+        n_sets: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """exactness: the batched metrics (row blocks, set columns without a sort, resonance
+    distances formed once) give every column of the implementation they replaced
+    (``tests/oracle/metrics_before.py``) bit for bit, on 3,000 random designs: lengths mixed
+    (n = 1..48, μ = 3..9, both bases), overlapping sets (soft disc, stiff shroud, γ to 50),
+    missing sets (μ < n_sets), engine orders 1..12, more designs than one row block."""
+    from tests.oracle import metrics_before as before
+
+    rng = np.random.default_rng(7)
+    count = 3000
+    n_packets = rng.choice([1, 2, 4, 8], count)
+    m = rng.choice([1, 2, 3, 6], count)
+    basis = rng.choice(["cantilever", "enriched"], count)
+    designs = make_designs(
+        n_blades=n_packets * m, n_packets=n_packets, basis=basis,
+        n_modes=np.where(basis == "enriched", rng.integers(3, 10, count),
+                         rng.integers(1, 8, count)),
+        speed=np.where(rng.random(count) < 0.1, 0.0, rng.uniform(0, 50, count)),
+        hub_radius=rng.uniform(0, 5, count), thickness_taper=rng.uniform(0, 0.7, count),
+        width_taper=rng.uniform(0, 0.7, count),
+        disc_stiffness=10 ** rng.uniform(-2, 7, count),
+        shroud_stiffness=10 ** rng.uniform(-1, 4, count),
+        disc_position=rng.uniform(0.05, 1, count), shroud_position=rng.uniform(0.05, 1, count))
+    spectra = solve(designs)
+    assert np.any(spectra.sets_overlap) and not np.all(spectra.sets_overlap)
+    for orders in (1, 8, 12):
+        options = MetricOptions(n_sets=n_sets, resonance_orders=orders)
+        old = before.design_metrics(spectra, designs, before.MetricOptions(
+            n_sets=n_sets, resonance_orders=orders))
+        _assert_frames_identical(design_metrics(spectra, designs, options), old)
+    # one shape for every design (the column fast path), more than one row block
+    import pipeline.metrics as metrics
+
+    taken = []
+    original = metrics._uniform_sorted_sets
+
+    def spy(f: np.ndarray, labels: np.ndarray) -> np.ndarray | None:
+        common = original(f, labels)
+        taken.append(common is not None)
+        return common
+
+    monkeypatch.setattr(metrics, "_uniform_sorted_sets", spy)
+    same = make_designs(basis="cantilever", n_modes=5, speed=rng.uniform(0, 8, 5000),
+                        shroud_stiffness=10 ** rng.uniform(-1, 2, 5000))
+    spectra = solve(same)
+    _assert_frames_identical(design_metrics(spectra, same, MetricOptions(n_sets=n_sets)),
+                             before.design_metrics(spectra, same,
+                                                   before.MetricOptions(n_sets=n_sets)))
+    assert any(taken), "the column fast path was not exercised"

@@ -90,6 +90,13 @@ class Spectra:
         index : (b,) design positions; frequency, harmonic, set : (b, N)
         """
         counts = np.diff(self.offsets)
+        if counts.size and np.all(counts == counts[0]):  # one length: reshaped views
+            n = int(counts[0])
+            index = np.arange(counts.size)
+            span = slice(int(self.offsets[0]), int(self.offsets[-1]))
+            yield (index, self.frequency[span].reshape(-1, n),
+                   self.harmonic[span].reshape(-1, n), self.set[span].reshape(-1, n))
+            return
         for n in np.unique(counts):
             index = np.flatnonzero(counts == n)
             rows = self.offsets[index][:, None] + np.arange(n)

@@ -1,0 +1,572 @@
+"""Frozen copy of ``pipeline/metrics.py`` before its speed-ups (commit 2781a93): the
+reference ``tests/test_metrics.py`` compares the optimised metrics against, column by
+column. Not used by the package; do not edit (a fix here would hide a change there).
+
+Per-design metrics of a spectrum: sets, frequency clusters, resonance margin, stability.
+
+Every function is pure and vectorised over designs: the work loops over groups of equal
+spectrum length (:meth:`pipeline.model.bending.Spectra.rectangular`) and over sets, never
+over designs.
+
+Conventions
+-----------
+Set
+    The family label of :attr:`pipeline.model.bending.Spectra.set` (1-based): set ``s`` holds
+    the ``n_blades`` frequencies of the family of the s-th single-blade mode. Sets are
+    taken by label, not by rank, so overlapping sets are still measured family by family;
+    each set is sorted ascending before it is measured.
+Scale of a set
+    ``mean(|f|)`` over the set (equal to the plain mean when every frequency is positive,
+    which is the normal case). Gaps are divided by this scale; a set whose frequencies
+    are all zero uses scale 1.
+Cluster
+    A maximal run of consecutive (sorted) frequencies of one set whose gaps are all
+    ``<= tolerance * scale``; a gap ``> tolerance * scale`` starts a new cluster.
+Unstable modes
+    A mode with ω² < 0 has a negative (signed-sqrt) frequency. Set and cluster metrics use
+    the signed values as they are (the set minimum is then negative); the resonance margin
+    only considers frequencies ``f > 0``; ``n_unstable`` counts ω² < 0 over the whole
+    spectrum.
+Missing sets
+    A design with fewer than ``n_sets`` sets (``n_modes < n_sets``) gets, for each missing
+    set: NaN for ``min``, ``max``, ``width``, ``cluster_gap_min``, ``cluster_spread_max``
+    and ``cluster_inner_gap_max``; False for ``overlaps_next`` and ``cluster_law``; 0 for
+    ``clusters``; empty lists for ``cluster_centres`` and ``cluster_widths``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+import pyarrow as pa
+
+from pipeline.errors import DesignError
+from pipeline.model.parameters import DesignBatch
+from pipeline.model.spectra import Spectra
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+DEFAULT_CLUSTER_TOLERANCE = 0.01
+"""Relative gap (fraction of the set's mean frequency) that separates clusters.
+
+Chosen by experiment (``tests/test_metrics.py``, tier "paper law"): with the default
+enriched basis, set 1 has exactly n/n_p + 1 clusters for every tolerance in
+(0.00825, 0.0139) over n = 48 (n_p = 6, 8, 12) and n = 24 (n_p = 4, 6), δ ∈ {0, 4},
+γ ∈ {0, 1, 2.5, 5} at the paper's typical β_D, β_S, ξ_D, ξ_S; 0.01 sits inside that
+window, a factor ≈ 1.2 above its lower and ≈ 1.4 below its upper edge.
+"""
+
+SET_METRICS: tuple[str, ...] = (
+    "min", "max", "width", "overlaps_next", "clusters", "cluster_law", "cluster_gap_min",
+    "cluster_spread_max", "cluster_inner_gap_max", "cluster_centres", "cluster_widths",
+)
+"""Per-set metric suffixes, in column order (column ``set{s}_{suffix}``)."""
+
+LIST_SET_METRICS: tuple[str, ...] = ("cluster_centres", "cluster_widths")
+"""Per-set metrics that are lists (one entry per cluster)."""
+
+
+def _check_tolerance(tolerance: object, name: str = "cluster_tolerance") -> float:
+    allowed = "a finite number with 0 < value < 1"
+    if isinstance(tolerance, bool) or not isinstance(tolerance, numbers.Real):
+        raise DesignError(name, tolerance, allowed)
+    value = float(tolerance)
+    if not (math.isfinite(value) and 0.0 < value < 1.0):
+        raise DesignError(name, tolerance, allowed)
+    return value
+
+
+def _check_positive_int(value: object, name: str) -> int:
+    allowed = "an integer >= 1"
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < 1:
+        raise DesignError(name, value, allowed)
+    return int(value)
+
+
+@dataclass(frozen=True)
+class MetricOptions:
+    """What to store and measure per design.
+
+    Attributes
+    ----------
+    n_sets : int
+        Sets of raw frequencies stored (``frequencies`` column) and measured (``set{s}_*``
+        columns for s = 1..n_sets); also the frequencies the resonance margin looks at.
+    cluster_tolerance : float
+        Relative gap, as a fraction of the set's mean frequency, above which two
+        consecutive frequencies of a set belong to different clusters; 0 < value < 1.
+    resonance_orders : int
+        Engine orders k = 1..K considered by the resonance margin.
+
+    Raises
+    ------
+    pipeline.model.parameters.DesignError
+        (a ValueError) naming the field and the value, on construction.
+    """
+
+    n_sets: int = 3
+    cluster_tolerance: float = DEFAULT_CLUSTER_TOLERANCE
+    resonance_orders: int = 8
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "n_sets", _check_positive_int(self.n_sets, "n_sets"))
+        object.__setattr__(self, "cluster_tolerance", _check_tolerance(self.cluster_tolerance))
+        object.__setattr__(self, "resonance_orders",
+                           _check_positive_int(self.resonance_orders, "resonance_orders"))
+
+
+# --------------------------------------------------------------------------- clustering
+
+
+@dataclass(frozen=True)
+class _Clusters:
+    """Clusters of r sorted sets of c values each."""
+
+    labels: IntArray  # (r, c) 0-based cluster of each value
+    count: IntArray  # (r,)
+    gap_min: FloatArray  # (r,) smallest gap between clusters / scale, NaN if one cluster
+    inner_gap_max: FloatArray  # (r,) largest gap inside a cluster / scale, 0 if none
+    spread_max: FloatArray  # (r,) largest cluster width / |cluster centre|
+    centres: FloatArray  # (r, c) cluster means, NaN beyond count
+    widths: FloatArray  # (r, c) cluster max - min, NaN beyond count
+
+
+def _scaled_gaps(values: FloatArray) -> FloatArray:
+    """Gaps between consecutive values over the set scale mean(|f|), shape (..., c-1)."""
+    scale = np.mean(np.abs(values), axis=-1, keepdims=True)
+    scale = np.where(scale > 0.0, scale, 1.0)
+    return np.diff(values, axis=-1) / scale
+
+
+def _clusters(values: FloatArray, tolerance: float) -> _Clusters:
+    """Cluster every row of ``values`` (r, c), c >= 1, rows sorted ascending."""
+    r, c = values.shape
+    gaps = _scaled_gaps(values)  # (r, c-1)
+    split = gaps > tolerance
+    labels = np.zeros((r, c), dtype=np.int64)
+    np.cumsum(split, axis=1, out=labels[:, 1:])
+    count = labels[:, -1] + 1
+    gap_min = np.min(np.where(split, gaps, np.inf), axis=1, initial=np.inf)
+    gap_min[count == 1] = np.nan
+    inner_gap_max = np.max(np.where(split, 0.0, gaps), axis=1, initial=0.0)
+
+    start = np.ones((r, c), dtype=bool)
+    start[:, 1:] = split
+    end = np.ones((r, c), dtype=bool)
+    end[:, :-1] = split
+    lowest, highest = values[start], values[end]  # (Σ count,) row-major, aligned
+    flat = (labels + np.arange(r)[:, None] * c).reshape(-1)
+    sums = np.bincount(flat, weights=values.reshape(-1), minlength=r * c)
+    sizes = np.bincount(flat, minlength=r * c)
+    present = (sizes > 0).reshape(r, c)  # columns 0..count-1 of each row
+    centre = sums[sizes > 0] / sizes[sizes > 0]
+    width = highest - lowest
+    with np.errstate(divide="ignore", invalid="ignore"):
+        spread = np.where(width > 0.0, width / np.abs(centre), 0.0)
+    centres = np.full((r, c), np.nan)
+    centres[present] = centre
+    widths = np.full((r, c), np.nan)
+    widths[present] = width
+    spreads = np.full((r, c), -np.inf)
+    spreads[present] = spread
+    return _Clusters(labels=labels, count=count, gap_min=gap_min, inner_gap_max=inner_gap_max,
+                     spread_max=spreads.max(axis=1), centres=centres, widths=widths)
+
+
+def cluster_labels(frequency: npt.ArrayLike, tolerance: float) -> IntArray:
+    """0-based cluster index of every frequency of sorted sets.
+
+    A new cluster starts wherever the gap between consecutive frequencies exceeds
+    ``tolerance * mean(|f|)`` of the set (the set mean for positive frequencies).
+
+    Parameters
+    ----------
+    frequency : (b, n) or (n,)
+        One set per row, sorted ascending along the last axis.
+    tolerance : float
+        Relative gap, 0 < tolerance < 1.
+
+    Returns
+    -------
+    labels : (b, n) or (n,) int64
+        Non-decreasing along the last axis, starting at 0; the cluster count of a row is
+        ``labels[..., -1] + 1``.
+
+    Raises
+    ------
+    ValueError
+        If a row is not sorted ascending, or the tolerance is out of range.
+    """
+    tol = _check_tolerance(tolerance, "tolerance")
+    values = np.asarray(frequency, dtype=np.float64)
+    if values.ndim == 0:
+        raise ValueError("frequency must have at least one dimension (the set)")
+    if values.shape[-1] == 0:
+        return np.zeros(values.shape, dtype=np.int64)
+    gaps = _scaled_gaps(values)
+    if np.any(gaps < 0.0):
+        raise ValueError("frequency must be sorted ascending along the last axis")
+    labels = np.zeros(values.shape, dtype=np.int64)
+    np.cumsum(gaps > tol, axis=-1, out=labels[..., 1:])
+    return labels
+
+
+# --------------------------------------------------------------------------- set metrics
+
+
+def _blocks(counts: IntArray) -> Iterator[tuple[int, IntArray | slice]]:
+    """Rows grouped by equal count: (count, rows), rows a slice when all are equal."""
+    first = int(counts[0]) if counts.size else 0
+    if np.all(counts == first):
+        yield first, slice(None)
+        return
+    for c in np.unique(counts):
+        yield int(c), np.flatnonzero(counts == c)
+
+
+def set_metrics(
+    frequency: npt.ArrayLike, set_label: npt.ArrayLike, n_sets: int, tolerance: float,
+    blades_per_packet: npt.ArrayLike,
+) -> dict[str, np.ndarray]:
+    """Per-set range, overlap and cluster metrics of b spectra of equal length N.
+
+    Parameters
+    ----------
+    frequency : (b, N) float
+        Signed frequencies of each design (any order; each set is sorted here).
+    set_label : (b, N) int
+        1-based set (family) of each frequency.
+    n_sets : int
+        Measure sets 1..n_sets.
+    tolerance : float
+        Relative cluster gap, 0 < tolerance < 1 (see :func:`cluster_labels`).
+    blades_per_packet : (b,) int
+        m = n / n_p, for the paper's law "clusters == m + 1".
+
+    Returns
+    -------
+    dict mapping ``f"set{s}_{suffix}"`` (suffixes :data:`SET_METRICS`) to
+        (b,) arrays: ``min``, ``max``, ``width``, ``cluster_gap_min``,
+        ``cluster_spread_max``, ``cluster_inner_gap_max`` float64; ``overlaps_next``,
+        ``cluster_law`` bool; ``clusters`` int64;
+        (b, W_s) float64 arrays, NaN-padded, for ``cluster_centres`` and
+        ``cluster_widths``: row i holds its ``clusters[i]`` entries first (ascending),
+        W_s = the largest size of set s over the rows.
+
+    Notes
+    -----
+    ``overlaps_next`` is ``max(set s) > min(set s+1)`` over the full spectrum (so it looks
+    at set n_sets + 1 too); False when set s or s+1 is absent. Missing sets are filled as
+    described in the module docstring.
+    """
+    tol = _check_tolerance(tolerance, "tolerance")
+    n_sets = _check_positive_int(n_sets, "n_sets")
+    f = np.asarray(frequency, dtype=np.float64)
+    labels = np.asarray(set_label)
+    m = np.asarray(blades_per_packet, dtype=np.int64).reshape(-1)
+    if f.ndim != 2 or labels.shape != f.shape or m.shape[0] != f.shape[0]:
+        raise ValueError(f"shapes must be frequency (b, N), set_label (b, N), "
+                         f"blades_per_packet (b,); got {f.shape}, {labels.shape}, {m.shape}")
+    b = f.shape[0]
+    out: dict[str, np.ndarray] = {}
+    for s in range(1, n_sets + 1):
+        in_set = labels == s
+        counts = in_set.sum(axis=1)
+        lo = np.full(b, np.nan)
+        hi = np.full(b, np.nan)
+        n_clusters = np.zeros(b, dtype=np.int64)
+        gap_min = np.full(b, np.nan)
+        spread_max = np.full(b, np.nan)
+        inner_gap_max = np.full(b, np.nan)
+        width_pad = int(counts.max()) if b else 0
+        centres = np.full((b, width_pad), np.nan)
+        widths = np.full((b, width_pad), np.nan)
+        for c, rows in _blocks(counts):
+            if c == 0:
+                continue
+            values = np.sort(f[rows][in_set[rows]].reshape(-1, c), axis=1)
+            cl = _clusters(values, tol)
+            lo[rows], hi[rows] = values[:, 0], values[:, -1]
+            n_clusters[rows] = cl.count
+            gap_min[rows] = cl.gap_min
+            spread_max[rows] = cl.spread_max
+            inner_gap_max[rows] = cl.inner_gap_max
+            centres[rows, :c] = cl.centres
+            widths[rows, :c] = cl.widths
+        lowest_next = np.min(np.where(labels == s + 1, f, np.inf), axis=1, initial=np.inf)
+        key = f"set{s}_"
+        out[key + "min"] = lo
+        out[key + "max"] = hi
+        out[key + "width"] = hi - lo
+        with np.errstate(invalid="ignore"):
+            out[key + "overlaps_next"] = hi > lowest_next
+        out[key + "clusters"] = n_clusters
+        out[key + "cluster_law"] = n_clusters == m + 1
+        out[key + "cluster_gap_min"] = gap_min
+        out[key + "cluster_spread_max"] = spread_max
+        out[key + "cluster_inner_gap_max"] = inner_gap_max
+        out[key + "cluster_centres"] = centres
+        out[key + "cluster_widths"] = widths
+    return out
+
+
+# --------------------------------------------------------------------------- resonance
+
+
+def resonance(
+    frequency: npt.ArrayLike, speed: npt.ArrayLike, orders: int
+) -> tuple[FloatArray, IntArray, IntArray]:
+    """Smallest relative distance between a frequency and an engine-order line.
+
+    margin = min over stored f > 0 and k = 1..K of ``|f - k·speed| / f``.
+
+    Parameters
+    ----------
+    frequency : (b, S) float
+        Stored frequencies of each design (NaN entries and f <= 0 are ignored).
+    speed : (b,) float
+        Dimensionless speed γ >= 0 (the excitation frequency of order k is k·γ).
+    orders : int
+        K >= 1.
+
+    Returns
+    -------
+    margin : (b,) float64
+        >= 0; it exceeds 1 only when every stored frequency is below speed / 2. At speed 0
+        the margin is 1.0. NaN if no stored frequency is positive (speed > 0).
+    order : (b,) int64
+        The k (1-based) where the minimum occurs (smallest k on ties); 1 at speed 0; 0 if
+        no stored frequency is positive.
+    mode : (b,) int64
+        0-based column of ``frequency`` where it occurs (lowest on ties); 0 at speed 0;
+        -1 if no stored frequency is positive.
+    """
+    k_max = _check_positive_int(orders, "resonance_orders")
+    f = np.asarray(frequency, dtype=np.float64)
+    sp = np.asarray(speed, dtype=np.float64).reshape(-1)
+    if f.ndim != 2 or sp.shape[0] != f.shape[0]:
+        raise ValueError(f"shapes must be frequency (b, S) and speed (b,); got {f.shape}, "
+                         f"{sp.shape}")
+    if not np.all(np.isfinite(sp) & (sp >= 0.0)):
+        bad = sp[~(np.isfinite(sp) & (sp >= 0.0))][0]
+        raise DesignError("speed", float(bad), "finite, >= 0")
+    b = f.shape[0]
+    margin = np.ones(b)
+    order = np.ones(b, dtype=np.int64)
+    mode = np.zeros(b, dtype=np.int64)
+    moving = np.flatnonzero(sp > 0.0)
+    if moving.size == 0 or f.shape[1] == 0:
+        if f.shape[1] == 0:
+            margin[moving], order[moving], mode[moving] = np.nan, 0, -1
+        return margin, order, mode
+    fm = f[moving]
+    g = sp[moving][:, None]
+    # nearest engine order to f/γ in 1..K is floor(f/γ) or floor(f/γ) + 1 (after clipping)
+    with np.errstate(invalid="ignore", over="ignore"):
+        k_low = np.clip(np.floor(fm / g), 1, k_max)
+    k_high = np.minimum(k_low + 1, k_max)
+    d_low = np.abs(fm - k_low * g)
+    d_high = np.abs(fm - k_high * g)
+    high = d_high < d_low
+    k = np.where(high, k_high, k_low)
+    positive = fm > 0.0
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        rel = np.where(positive, np.where(high, d_high, d_low) / fm, np.inf)
+    # keep a positive frequency ahead of a non-positive one even if its ratio overflowed
+    rel[positive & np.isinf(rel)] = np.finfo(np.float64).max
+    at = np.argmin(rel, axis=1)
+    rows = np.arange(moving.size)
+    best = rel[rows, at]
+    found = positive.any(axis=1)
+    margin[moving] = np.where(found, best, np.nan)
+    order[moving] = np.where(found, k[rows, at], 0).astype(np.int64)
+    mode[moving] = np.where(found, at, -1)
+    return margin, order, mode
+
+
+# --------------------------------------------------------------------------- table
+
+
+def metric_columns(n_sets: int = 3) -> tuple[str, ...]:
+    """Column names of :func:`design_metrics`, in order."""
+    n_sets = _check_positive_int(n_sets, "n_sets")
+    per_set = [f"set{s}_{suffix}" for s in range(1, n_sets + 1) for suffix in SET_METRICS]
+    return ("frequencies", "harmonics", "sets", *per_set, "resonance_margin",
+            "resonance_order", "resonance_mode", "resonance_set", "stable", "sets_overlap",
+            "n_unstable", "cluster_tolerance")
+
+
+def metric_schema(n_sets: int = 3) -> pa.Schema:
+    """Arrow schema of :func:`design_metrics` (as ``pa.Table.from_pandas`` gives it)."""
+    types: dict[str, pa.DataType] = {
+        "frequencies": pa.list_(pa.float64()), "harmonics": pa.list_(pa.int64()),
+        "sets": pa.list_(pa.int64()), "resonance_order": pa.int64(),
+        "resonance_mode": pa.int64(), "resonance_set": pa.int64(), "stable": pa.bool_(),
+        "sets_overlap": pa.bool_(), "n_unstable": pa.int64(),
+    }
+    suffix_types = {"overlaps_next": pa.bool_(), "clusters": pa.int64(),
+                    "cluster_law": pa.bool_(), "cluster_centres": pa.list_(pa.float64()),
+                    "cluster_widths": pa.list_(pa.float64())}
+    fields = []
+    for name in metric_columns(n_sets):
+        if name.startswith("set") and name[3].isdigit():
+            suffix = name.split("_", 1)[1]
+            fields.append(pa.field(name, suffix_types.get(suffix, pa.float64())))
+        else:
+            fields.append(pa.field(name, types.get(name, pa.float64())))
+    return pa.schema(fields)
+
+
+@dataclass
+class _Ragged:
+    """Pieces of one list column, each for some designs, to be put in batch order."""
+
+    index: list[IntArray]
+    counts: list[IntArray]
+    values: list[np.ndarray]
+
+    def add(self, index: IntArray, counts: IntArray, values: np.ndarray) -> None:
+        self.index.append(index)
+        self.counts.append(counts)
+        self.values.append(values)
+
+    def to_arrow(self, dtype: pa.DataType) -> pa.Array:
+        index = np.concatenate(self.index)
+        counts = np.concatenate(self.counts).astype(np.int64)
+        values = np.concatenate(self.values)
+        if index.size and np.any(index[1:] < index[:-1]):
+            perm = np.argsort(index, kind="stable")
+            source_start = (np.cumsum(counts) - counts)[perm]
+            counts = counts[perm]
+            total = int(counts.sum())
+            dest_start = np.cumsum(counts) - counts
+            values = values[np.repeat(source_start - dest_start, counts) + np.arange(total)]
+        offsets = np.zeros(counts.size + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        items = pa.array(values, type=dtype)
+        if offsets[-1] <= np.iinfo(np.int32).max:
+            return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), items)
+        return pa.LargeListArray.from_arrays(pa.array(offsets), items)
+
+
+def _compact(mask: BoolArray, arrays: list[np.ndarray], fill: list[float | int]
+             ) -> list[np.ndarray]:
+    """Entries where ``mask`` (b, N) moved to the front of each row, padded with ``fill``."""
+    counts = mask.sum(axis=1)
+    width = int(counts.max()) if counts.size else 0
+    if counts.size and np.all(counts == width):
+        return [a[mask].reshape(-1, width) for a in arrays]
+    rows, cols = np.nonzero(mask)
+    pos = (np.cumsum(mask, axis=1) - 1)[rows, cols]
+    out = []
+    for a, v in zip(arrays, fill, strict=True):
+        dense = np.full((mask.shape[0], width), v, dtype=a.dtype)
+        dense[rows, pos] = a[rows, cols]
+        out.append(dense)
+    return out
+
+
+def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOptions
+                   ) -> pd.DataFrame:
+    """One row of metrics per design (RangeIndex, batch order).
+
+    Parameters
+    ----------
+    spectra : Spectra of B designs (from :func:`pipeline.model.bending.solve`)
+    designs : the same B designs (for ``speed`` and ``blades_per_packet``)
+    options : sets stored, cluster tolerance, engine orders
+
+    Returns
+    -------
+    DataFrame, B rows, columns :func:`metric_columns` (``options.n_sets``) in that order:
+
+    - ``frequencies`` list<double>, ``harmonics`` list<int64>, ``sets`` list<int64>: every
+      frequency of sets 1..n_sets (by family label) in ascending order, with its packet
+      harmonic and set;
+    - per set s: ``set{s}_min``, ``_max``, ``_width`` float64; ``_overlaps_next`` bool;
+      ``_clusters`` int64; ``_cluster_law`` bool (clusters == blades_per_packet + 1);
+      ``_cluster_gap_min``, ``_cluster_spread_max``, ``_cluster_inner_gap_max`` float64;
+      ``_cluster_centres``, ``_cluster_widths`` list<double> (see :func:`set_metrics`);
+    - ``resonance_margin`` float64, ``resonance_order`` int64 (k), ``resonance_mode`` int64
+      (0-based position in ``frequencies``), ``resonance_set`` int64 (its set; 0 if no
+      stored frequency is positive), see :func:`resonance`;
+    - ``stable`` bool, ``sets_overlap`` bool (from ``spectra``), ``n_unstable`` int64
+      (count of ω² < 0 in the full spectrum), ``cluster_tolerance`` float64.
+
+    List columns are object columns holding one read-only float64 / int64 NumPy array per
+    row: exactly what ``pd.read_parquet`` returns for a Parquet list column, so a stored and
+    re-read table looks like a fresh one. ``pa.Table.from_pandas`` infers list<double> /
+    list<int64> for them (:func:`metric_schema`; pass it as ``schema=`` to skip the
+    inference). They are deliberately not ``pd.ArrowDtype`` list columns: with pandas 3.1
+    and pyarrow 26 a Parquet file written from those cannot be read back by
+    ``pd.read_parquet`` (pandas-dev/pandas#57411). The other columns are NumPy float64 /
+    int64 / bool.
+    """
+    n_designs = len(designs)
+    if len(spectra) != n_designs:
+        raise ValueError(f"spectra has {len(spectra)} designs, designs has {n_designs}")
+    n_sets, tol, k_max = options.n_sets, options.cluster_tolerance, options.resonance_orders
+    columns = metric_columns(n_sets)
+    list_names = {"frequencies", "harmonics", "sets"} | {
+        f"set{s}_{x}" for s in range(1, n_sets + 1) for x in LIST_SET_METRICS}
+    scalar: dict[str, np.ndarray] = {}
+    ragged = {name: _Ragged([], [], []) for name in list_names}
+    m_all = designs.blades_per_packet
+    speed_all = designs.speed
+
+    for index, freq, harm, labels in spectra.rectangular():
+        per_set = set_metrics(freq, labels, n_sets, tol, m_all[index])
+        for name, value in per_set.items():
+            if name in list_names:
+                count = per_set[name.rsplit("_", 2)[0] + "_clusters"]
+                valid = np.arange(value.shape[1]) < count[:, None]
+                ragged[name].add(index, count, value[valid])
+                continue
+            if name not in scalar:
+                scalar[name] = np.empty(n_designs, dtype=value.dtype)
+            scalar[name][index] = value
+
+        stored = labels <= n_sets
+        counts = stored.sum(axis=1)
+        ragged["frequencies"].add(index, counts, freq[stored])
+        ragged["harmonics"].add(index, counts, harm[stored].astype(np.int64))
+        ragged["sets"].add(index, counts, labels[stored].astype(np.int64))
+        f_stored, s_stored = _compact(stored, [freq, labels], [np.nan, 0])
+        margin, order, mode = resonance(f_stored, speed_all[index], k_max)
+        res_set = np.where(mode >= 0, s_stored[np.arange(mode.size), np.maximum(mode, 0)], 0)
+        for name, value in (("resonance_margin", margin), ("resonance_order", order),
+                            ("resonance_mode", mode),
+                            ("resonance_set", res_set.astype(np.int64))):
+            if name not in scalar:
+                scalar[name] = np.empty(n_designs, dtype=value.dtype)
+            scalar[name][index] = value
+
+    owner = np.repeat(np.arange(n_designs), np.diff(spectra.offsets))
+    scalar["n_unstable"] = np.bincount(owner[spectra.eigenvalue < 0.0],
+                                       minlength=n_designs).astype(np.int64)
+    scalar["stable"] = np.asarray(spectra.stable, dtype=bool)
+    scalar["sets_overlap"] = np.asarray(spectra.sets_overlap, dtype=bool)
+    scalar["cluster_tolerance"] = np.full(n_designs, tol)
+
+    schema = metric_schema(n_sets)
+    data: dict[str, object] = {}
+    for name in columns:
+        if name in list_names:
+            if n_designs == 0:
+                data[name] = np.empty(0, dtype=object)
+            else:
+                arr = ragged[name].to_arrow(schema.field(name).type.value_type)
+                data[name] = arr.to_numpy(zero_copy_only=False)
+        elif n_designs == 0:
+            data[name] = np.empty(0, dtype=schema.field(name).type.to_pandas_dtype())
+        else:
+            data[name] = scalar[name]
+    return pd.DataFrame(data, index=pd.RangeIndex(n_designs), columns=list(columns))
