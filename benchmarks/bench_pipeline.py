@@ -14,10 +14,12 @@ Throughput mode
     and the end-to-end rate per core against the 1-worker bare rate.
 
 Grid-million mode
-    Runs ``studies/grid-million.toml`` (one million designs) on a LocalCluster of all
-    cores and samples the resident memory of the driver and of every worker process
-    (psutil, every 0.25 s); prints the wall time and the peak of the summed RSS.
-    Targets: within 10 minutes and under 2 GiB.
+    Runs ``studies/grid-million.toml`` (one million designs, the converged default basis)
+    and then the same grid with the paper's 5 cantilever modes, each on a LocalCluster of
+    ``--workers`` (last value, default 2) and samples the resident memory of the driver and
+    of every worker process (psutil, every 0.25 s); prints the wall time, the peak of the
+    summed RSS, and the end-to-end rate per core against the bare solver on one core over
+    10 chunks spread across the grid (target >= 70 %).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import psutil
 
 from pipeline.cluster import connect
@@ -146,26 +149,57 @@ class MemorySampler(threading.Thread):
         self.join()
 
 
-def grid_million(args: argparse.Namespace) -> None:
-    study = load_study(ROOT / "studies" / "grid-million.toml")
-    root = Path(args.results) if args.results else Path(tempfile.mkdtemp(prefix="grid-"))
+def bare_sample_rate(study: Study, samples: int = 10) -> float:
+    """Bare-solver designs/s on one single-threaded worker, over ``samples`` chunks spread
+    across the study (the whole study would take as long as the run itself)."""
+    chunks = [int(i) for i in np.linspace(0, study.n_chunks - 1, samples)]
+    with connect(None, 1) as (client, _):
+        n, sec = client.submit(bare_solve, study, chunks, pure=False).result()
+    return float(n / sec)
+
+
+def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
+    """Wall time, peak memory and end-to-end rate of one grid-million run, against the bare
+    solver on a sample of its chunks."""
+    root = Path(args.results) / label if args.results else Path(tempfile.mkdtemp(prefix="grid-"))
+    workers = args.workers[-1] if args.workers else (os.cpu_count() or 1)
     sampler = MemorySampler()
     sampler.start()
     t0 = time.perf_counter()
     try:
-        summary = run_study(study, workers=args.workers[-1] if args.workers else None,
-                            progress=not args.quiet, results_root=root)
+        summary = run_study(study, workers=workers, progress=not args.quiet, results_root=root)
     finally:
         sampler.stop()
     wall = time.perf_counter() - t0
-    print(summary)
+    print(summary, flush=True)
     size = sum(f.stat().st_size for f in summary.directory.glob("*.parquet"))
-    print(f"grid-million: wall {wall:.0f} s ({wall / 60:.1f} min, target 10 min), "
-          f"peak memory {sampler.peak / 2**30:.2f} GiB over {sampler.peak_processes} "
-          f"processes (driver + nannies + workers; target 2 GiB), results "
-          f"{size / 2**30:.2f} GiB on disk")
     if not args.results:
         shutil.rmtree(root, ignore_errors=True)
+    bare = bare_sample_rate(study)
+    per_core = summary.designs_computed / summary.compute_seconds / workers
+    model = f"{study.model['basis']} μ = {study.model['n_modes']}"
+    print(f"grid-million, {model}: wall {wall:.0f} s ({wall / 60:.1f} min), compute "
+          f"{summary.compute_seconds:.0f} s on {workers} workers, peak memory "
+          f"{sampler.peak / 2**30:.2f} GiB over {sampler.peak_processes} processes (driver + "
+          f"nannies + workers), results {size / 2**30:.2f} GiB on disk", flush=True)
+    print(f"    end to end {per_core:,.0f} designs/s per core; bare solver {bare:,.0f} "
+          f"designs/s on one core (10 chunks): {per_core / bare:.0%}"
+          f"{'' if per_core / bare >= 0.70 else '  (below the 70 % target)'}", flush=True)
+
+
+def grid_million(args: argparse.Namespace) -> None:
+    """``studies/grid-million.toml`` as shipped (the converged default basis), then the same
+    grid with the paper's 5 cantilever modes, in this one run."""
+    path = ROOT / "studies" / "grid-million.toml"
+    study = load_study(path)
+    text = path.read_text().replace(
+        "[model]", '[model]\nbasis = "cantilever"\nn_modes = 5\n', 1)
+    five = parse_study(text.replace('name = "grid-million"', 'name = "grid-million-5mode"'),
+                       path=path.with_name("grid-million-5mode.toml"))
+    load = os.getloadavg()[0]
+    for label, s in (("default", study), ("5mode", five)):
+        one_grid_run(s, args, label)
+    print(f"load average before / after: {load:.1f} / {os.getloadavg()[0]:.1f}")
 
 
 def main() -> None:

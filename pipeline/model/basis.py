@@ -43,8 +43,9 @@ def attachment_gauss_order(max_taper: float) -> int:
 
 POOL_PER_PANEL = 12
 """Pool polynomials per panel (:func:`panel_polynomials`) the blade's own modes and the
-rotating attachment corrections are built from, at least μ for larger μ: 30 functions of
-degree ≤ 11 on the three panels [0, ξ_D], [ξ_D, ξ_S], [ξ_S, 1]."""
+rotating attachment corrections are built from (μ for μ > 12): 36 functions of degree
+≤ 13 on the three panels [0, ξ_D], [ξ_D, ξ_S], [ξ_S, 1] (10 per panel left up to 1e-4
+in the ring at γ = 50 with μ = 8; with μ = 9, 12 and 14 differ by < 4e-6)."""
 
 DEPENDENT_TOL = 1e-9
 """Relative QR pivot below which an attachment mode counts as dependent."""

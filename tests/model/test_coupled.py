@@ -374,3 +374,17 @@ def test_bad_arguments() -> None:
         solve_coupled(designs, [70.0, 70.0, 70.0])
     with pytest.raises(ValueError, match="method"):
         solve_coupled(designs, 70.0, method="eig")
+
+
+@pytest.mark.parametrize("delta", [0.0, 1.0, 5.0])
+def test_table1_coupled_high_speed_default_basis(delta: float) -> None:
+    """oracle: γ = 50, S = 70 with the default bending basis (enriched, μ = 9) and the
+    default μ₁ = 6: within 1e-6 of the coupled FE oracle (120 graded elements; measured
+    3.9e-8 .. 8.6e-8) and above it, where 40 cantilever modes are 2e-4 off and the former
+    default basis needed μ = 20."""
+    oracle = _fe_coupled(50.0, delta, S_TABLE1, n_el=120)
+    designs = make_designs(n_blades=1, n_packets=1, speed=50.0, hub_radius=delta,
+                           disc_stiffness=0.0, shroud_stiffness=0.0)
+    ritz = _lowest(solve_coupled(designs, S_TABLE1), 0)
+    assert oracle <= ritz * (1 + 1e-9)
+    assert ritz / oracle - 1 < 1e-6
