@@ -112,11 +112,17 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
     kwargs: dict[str, Any] = {"env": dict(BLAS_ENV)} if processes else {}
     with _pinned_blas(), _sigint_blocked():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
-                               dashboard_address=None, silence_logs=logging.ERROR, **kwargs)
+                               dashboard_address=None, silence_logs=logging.CRITICAL, **kwargs)
     try:
         client = Client(cluster, set_as_default=False)
         try:
             yield client, f"LocalCluster {cluster.scheduler_address}"
+        except KeyboardInterrupt:
+            # closing a cluster mid-task makes distributed log lost heartbeats and
+            # connections with tracebacks: nothing a user who pressed Ctrl-C can act on
+            for name in ("distributed", "tornado", "asyncio"):
+                logging.getLogger(name).setLevel(logging.CRITICAL)
+            raise
         finally:
             client.close()
     finally:

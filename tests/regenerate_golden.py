@@ -1,4 +1,8 @@
-"""Regenerate the golden spectra: ``python -m tests.regenerate_golden``.
+"""Regenerate the golden files: ``python -m tests.regenerate_golden``.
+
+Two files: the full spectra of a few designs (``golden/spectra.json``) and the definition
+hashes of the shipped studies (``golden/study_hashes.txt``; the physical steam-row
+studies are pinned by their own tests).
 
 Run it only after a deliberate change to the numerics, and say in the commit why the
 golden values moved.
@@ -39,7 +43,21 @@ def compute() -> list[dict[str, object]]:
     return out
 
 
+STUDY_HASHES = Path(__file__).parent / "golden" / "study_hashes.txt"
+
+
+def study_hashes() -> dict[str, str]:
+    """Definition hash of every shipped study and search file but the physical ones."""
+    from pipeline.grid import load_study
+    from pipeline.search import is_search_file, load_search
+
+    studies = Path(__file__).resolve().parents[1] / "studies"
+    return {p.name: (load_search(p) if is_search_file(p) else load_study(p)).definition_hash
+            for p in sorted(studies.glob("*.toml")) if "steam-row" not in p.name}
+
+
 def main() -> None:
+    STUDY_HASHES.write_text("".join(f"{k} {v}\n" for k, v in study_hashes().items()))
     GOLDEN.parent.mkdir(exist_ok=True)
     GOLDEN.write_text(json.dumps({"regenerate": "python -m tests.regenerate_golden",
                                   "designs": compute()}, indent=1))
