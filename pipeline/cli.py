@@ -41,7 +41,7 @@ EXIT_INTERRUPTED = 130
 
 
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("design options (MODEL.md names, defaults: paper)")
+    group = parser.add_argument_group("design options (model names, defaults: paper)")
     for f in FIELDS:
         flag = "--" + f.name.replace("_", "-")
         default = "per basis: cantilever 5, enriched 9" if f.name == "n_modes" else f.default

@@ -1,4 +1,4 @@
-"""The command line contract of PIPELINE.md: ``python -m pipeline solve``."""
+"""The command line contract (README, Quick start): ``python -m pipeline solve``."""
 
 from __future__ import annotations
 

@@ -39,7 +39,7 @@ PER_SET = ("min", "max", "width", "overlaps_next", "clusters", "cluster_law",
 
 
 def contract_columns(n_sets: int) -> list[str]:
-    """The column list of PIPELINE.md / the metrics brief, spelled out independently."""
+    """The column list of the README's schema, spelled out independently."""
     cols = ["frequencies", "harmonics", "sets"]
     for s in range(1, n_sets + 1):
         cols += [f"set{s}_{x}" for x in PER_SET]

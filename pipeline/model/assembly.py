@@ -5,7 +5,7 @@ Blade k (0-based) is in packet k // m. A spring κ at ξ_c between blades k and 
 (k+1, k). Disc springs tie every pair (k, (k+1) mod n); shroud springs tie (k, k+1) only
 inside a packet (k % m != m−1).
 
-Cyclic reduction (MODEL.md). With whitened blade coordinates (M = I, see
+Cyclic reduction (docs/model.md). With whitened blade coordinates (M = I, see
 :func:`whiten`) the stiffness of one packet is K_0 (d×d, d = mμ) and the coupling to the
 next packet is K_1 (only −D between its last blade and the next packet's first,
 D = β_D φ_D φ_Dᵀ). Harmonic h has K_h = K_0 + z K_1 + z̄ K_1ᵀ, z = e^{iθ}, θ = 2πh/n_p.

@@ -1,4 +1,4 @@
-"""Single-blade Rayleigh-Ritz matrices of the tapered rotating blade (MODEL.md, eq. 15).
+"""Single-blade Rayleigh-Ritz matrices of the tapered rotating blade (docs/model.md, eq. 15).
 
 For B designs with μ functions per blade, every matrix has shape (B, μ, μ):
 

@@ -1,4 +1,4 @@
-"""Stretch-bending coupled blades with Coriolis terms (the paper's eq. 8; MODEL.md).
+"""Stretch-bending coupled blades with Coriolis terms (the paper's eq. 8; docs/coupled.md).
 
 Model
 -----
@@ -54,7 +54,7 @@ Multi-packet system
 -------------------
 Axial coordinates are per blade and identical for every blade, so they commute with the
 packet rotation and with the blade reversal J. Harmonic h of the cyclic reduction
-(MODEL.md) has per-blade M, G, axial stiffness and the bending stiffness K_h; the unitary
+(docs/model.md) has per-blade M, G, axial stiffness and the bending stiffness K_h; the unitary
 U = (I + iJ)/√2 of :mod:`pipeline.model.assembly` leaves the per-blade parts unchanged (they
 commute with J) and maps K_h to the real R_h, so each harmonic problem is real and exact.
 For h = 0 and n_p/2 the problem also commutes with J and splits into mirror halves.
@@ -765,7 +765,7 @@ def assemble_full_coupled(
     """Dense M̄, Ḡ, K̄ of one design's coupled ring, each (n(μ₁+μ), n(μ₁+μ)).
 
     ``blade`` holds one design. Blade k owns rows k(μ₁+μ) .. (k+1)(μ₁+μ), ordered (s, θ).
-    Springs (MODEL.md) act on θ: disc springs between every (k, (k+1) mod n), shroud
+    Springs (docs/model.md) act on θ: disc springs between every (k, (k+1) mod n), shroud
     springs between (k, k+1) with k % m != m−1. A literal assembly, no symmetry used.
     """
     mass, gyro, stiff = blade_operators(blade, np.array([speed]), np.array([hub_radius]),

@@ -1,7 +1,7 @@
 """Design parameters of the rotating multi-packet blade model, as a validated batch.
 
 A :class:`DesignBatch` is a struct of arrays: one entry per design, every field a 1-D
-array of the same length ``B``. Field names are the column names of MODEL.md and are
+array of the same length ``B``. Field names are the column names of docs/model.md and are
 used unchanged in study files, Parquet columns and (with dashes) on the command line.
 """
 

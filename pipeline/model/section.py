@@ -1,4 +1,4 @@
-"""Cross-section properties along the tapered blade (dimensionless, MODEL.md, eq. 17).
+"""Cross-section properties along the tapered blade (dimensionless, docs/model.md, eq. 17).
 
 Width b = (1−βξ) b_0 and thickness h = (1−αξ) h_0, so the mass per length goes with bh and
 the in-plane bending stiffness with b h³. Every function broadcasts over its arguments.

@@ -33,7 +33,7 @@ class ParamSpec:
 
     Attributes
     ----------
-    name : a design parameter (MODEL.md name) or ``blades_per_packet``
+    name : a design parameter (docs/model.md name) or ``blades_per_packet``
     kind : ``"float"``, ``"int"`` or ``"categorical"``
     low, high : inclusive bounds (float / int kinds)
     log : sample log-uniformly

@@ -20,7 +20,7 @@ LAMBDA = np.array([1.8751041, 4.6940911, 7.8547574, 10.9955407, 14.1371684])
 
 
 def test_roots_match_tabulated_values() -> None:
-    """analytic: roots of cos λ cosh λ = −1 (MODEL.md, 7-8 digits printed)."""
+    """analytic: roots of cos λ cosh λ = −1 (docs/model.md, 7-8 digits printed)."""
     np.testing.assert_allclose(clamped_free_roots(5), LAMBDA, rtol=0, atol=5e-8)
     lam = clamped_free_roots(40)
     # the well-conditioned form of the same equation: cos λ + 1/cosh λ = 0

@@ -82,7 +82,7 @@ def test_table2_paper_model(taper: tuple[float, float]) -> None:
     """paper: Table 2 "present" column, μ = 5 cantilever modes, at the 3 printed decimals.
 
     The extracted table prints 12 of the 16 values; the columns are (α, β) = (0,0), (0.5,0),
-    (0,0.5), (0.5,0.5) in MODEL.md's convention (α thickness taper, cubed in EI)."""
+    (0,0.5), (0.5,0.5) in docs/model.md's convention (α thickness taper, cubed in EI)."""
     alpha, beta = taper
     s = solve(make_designs(thickness_taper=alpha, width_taper=beta, basis="cantilever",
                            n_modes=5))
@@ -114,7 +114,7 @@ def test_table1_high_speed_is_above_converged(delta: int, converged: float) -> N
 
 
 def test_table1_five_modes_is_not_converged() -> None:
-    """paper: with the paper's own 5 cantilever modes δ = 0, γ = 50 gives 12.11 (MODEL.md)."""
+    """paper: with the paper's own 5 cantilever modes δ = 0, γ = 50 gives 12.11 (docs/model.md)."""
     s = solve(make_designs(n_blades=1, n_packets=1, speed=50, hub_radius=0, basis="cantilever",
                            n_modes=5))
     assert f"{s.frequency[0]:.2f}" == "12.11"

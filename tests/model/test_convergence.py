@@ -43,7 +43,7 @@ def test_enriched_default_matches_fem(case: dict[str, float]) -> None:
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"a{c['thickness_taper']}b{c['width_taper']}")
 def test_paper_basis_is_not_converged(case: dict[str, float]) -> None:
-    """oracle: the paper's 5 cantilever modes put modes 2-16 1-5 % high (MODEL.md says about
+    """oracle: the paper's 5 cantilever modes put modes 2-16 1-5 % high (docs/model.md says about
     3 %; measured 3.1-4.0 % untapered, 1.2-2.2 % tapered); the h = 0 mode 1 (disc spring
     inactive) is accurate. Still an upper bound everywhere."""
     fem = np.asarray(case["frequencies"])

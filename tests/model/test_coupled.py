@@ -3,7 +3,7 @@
 Tiers as in ``tests/conftest.py``. The oracle here is a small independent finite-element
 model of one coupled blade (Hermite-cubic bending, quadratic Lagrange axial elements,
 mesh graded toward the root, general eigensolver of the first-order form), written from
-the equations in MODEL.md without any code from ``pipeline``.
+the equations in docs/model.md without any code from ``pipeline``.
 """
 
 from __future__ import annotations
@@ -111,7 +111,7 @@ def test_table1_delta1_gamma10_rounding_edge() -> None:
     """paper + oracle: δ = 1, γ = 10. The converged value 13.0482 (Ritz μ = 40 and the FE
     oracle agree to 1e-5) rounds to 13.0, 0.0018 (0.014 %) below the interval [13.05,
     13.15) of the printed 13.1. The printed digit is that of a ≈10-mode bending basis
-    with one axial mode (13.0504); MODEL.md's "reproduced by a converged model" holds only
+    with one axial mode (13.0504); docs/model.md's "reproduced by a converged model" holds only
     to this edge."""
     s = solve_coupled(_single(10.0, 1.0, [10, MU_CONVERGED]), S_TABLE1,
                       n_axial=N_AXIAL_CONVERGED)
@@ -126,7 +126,7 @@ def test_table1_delta1_gamma10_rounding_edge() -> None:
 @pytest.mark.parametrize("delta,low,high", [(0, 0.025, 0.035), (1, 0.001, 0.01),
                                             (5, 0.001, 0.01)])
 def test_table1_coupled_high_speed_not_converged(delta: int, low: float, high: float) -> None:
-    """paper + oracle: γ = 50. MODEL.md: the printed values are not converged. The
+    """paper + oracle: γ = 50. docs/model.md: the printed values are not converged. The
     converged value (FE oracle; Ritz μ = 40 is an upper bound within 2e-4 of it) is LOWER
     than printed by ≈ 2.9 % at δ = 0 (7.334 vs 7.55) and by a few tenths of a percent at
     δ = 1 (41.227 vs 41.4, 0.42 %) and δ = 5 (74.008 vs 74.2, 0.26 %). So this test

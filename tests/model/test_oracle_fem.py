@@ -30,14 +30,14 @@ except ImportError:  # pytest "prepend" import mode puts tests/ itself on sys.pa
 CANTILEVER_ROOTS = np.array(
     [1.875104068711961, 4.694091132974175, 7.854757438237613, 10.99554073487547, 14.13716839104647]
 )
-#: MODEL.md's non-rotating uniform cantilever values ωT = λ².
+#: docs/model.md's non-rotating uniform cantilever values ωT = λ².
 MODEL_LAMBDA2 = np.array([3.5160153, 22.034492, 61.697214, 120.90192, 199.85953])
 
 SINGLE: dict[str, Any] = {"n_blades": 1, "n_packets": 1}
 
 
 def test_tension_equals_centrifugal_integral() -> None:
-    """analytic: g(ξ) of MODEL.md equals ∫_ξ^1 (1-αs)(1-βs)(δ+s) ds (degree-3 integrand)."""
+    """analytic: g(ξ) of docs/model.md equals ∫_ξ^1 (1-αs)(1-βs)(δ+s) ds (degree-3 integrand)."""
     xi = np.linspace(0.0, 1.0, 11)
     t, w = fem.gauss_points(4)
     for alpha, beta, delta in [(0, 0, 0), (0.5, 0, 1), (0, 0.5, 5), (0.7, 0.3, 2.5)]:

@@ -1,12 +1,12 @@
 """Independent Hermite-cubic finite-element oracle for the rotating multi-packet blade system.
 
 This module deliberately shares no code with ``pipeline/``. It discretises every blade of the
-system described in ``shared/spec/MODEL.md`` with Euler-Bernoulli beam elements (cubic Hermite
+system described in ``docs/model.md`` with Euler-Bernoulli beam elements (cubic Hermite
 shape functions, two dofs ``(w, w')`` per node), in the dimensionless variables of the spec:
 
 * mass per unit length ``(1 - αξ)(1 - βξ)``;
 * bending stiffness ``(1 - αξ)³(1 - βξ)``;
-* centrifugal geometric stiffness ``γ² ∫ g(ξ) w'²`` with the tension ``g`` of MODEL.md;
+* centrifugal geometric stiffness ``γ² ∫ g(ξ) w'²`` with the tension ``g`` of docs/model.md;
 * spin softening ``-γ² M``;
 * clamped root ``w(0) = w'(0) = 0``, free tip;
 * disc springs ``β_D`` at ``ξ_D`` between every pair ``(k, (k + 1) mod n)`` and shroud springs
@@ -134,7 +134,7 @@ def bending_stiffness(xi: FloatArray, alpha: float, beta: float) -> FloatArray:
 
 
 def tension(xi: FloatArray, alpha: float, beta: float, delta: float) -> FloatArray:
-    """Dimensionless centrifugal tension ``g(ξ)`` of MODEL.md (closed form).
+    """Dimensionless centrifugal tension ``g(ξ)`` of docs/model.md (closed form).
 
     ``g(ξ) = δ(1-ξ) + ½[1-(α+β)δ](1-ξ²) + ⅓[αβδ-α-β](1-ξ³) + ¼αβ(1-ξ⁴)``, which equals
     ``∫_ξ^1 (1-αs)(1-βs)(δ+s) ds``.
@@ -322,7 +322,7 @@ def blade_matrices(
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Design:
-    """One design point (MODEL.md names) plus the mesh size ``n_elements`` per blade."""
+    """One design point (docs/model.md names) plus the mesh size ``n_elements`` per blade."""
 
     n_blades: int = 48
     n_packets: int = 8
@@ -356,7 +356,7 @@ Pairs = list[tuple[int, int]]
 
 
 def spring_pairs(n_blades: int, n_packets: int) -> tuple[Pairs, Pairs]:
-    """Blade pairs coupled by disc and by shroud springs (MODEL.md rule, applied literally).
+    """Blade pairs coupled by disc and by shroud springs (docs/model.md rule, applied literally).
 
     Returns
     -------
@@ -739,7 +739,7 @@ def fem_frequencies(
     ----------
     n_blades, n_packets, speed, hub_radius, thickness_taper, width_taper, disc_stiffness,
     shroud_stiffness, disc_position, shroud_position
-        Design parameters, named as in MODEL.md.
+        Design parameters, named as in docs/model.md.
     n_elements : int
         Elements per blade (distributed over the segments between spring positions).
     k : int or None
