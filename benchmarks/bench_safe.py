@@ -2,8 +2,8 @@
 
     python benchmarks/bench_safe.py [--designs 2000]
 
-For batches of designs varying in every continuous parameter (default enriched basis,
-μ = 8; and the paper's cantilever basis, μ = 5), on one core, in the same run, the
+For batches of designs varying in every continuous parameter (default enriched basis
+at its default μ; and the paper's cantilever basis, μ = 5), on one core, in the same run, the
 variants taking turns (best of ``--repeat`` each):
 
 - ``eigenvalues``: :func:`pipeline.model.solve` as the metrics used it before the SAFE
@@ -30,7 +30,11 @@ import numpy as np  # noqa: E402
 
 from pipeline.evaluate import evaluate_frame  # noqa: E402
 from pipeline.metrics import stored_factors  # noqa: E402
-from pipeline.model.parameters import DesignBatch, make_designs  # noqa: E402
+from pipeline.model.parameters import (  # noqa: E402
+    DEFAULT_N_MODES,
+    DesignBatch,
+    make_designs,
+)
 from pipeline.model.solver import solve  # noqa: E402
 
 N_SETS = 3
@@ -64,8 +68,9 @@ def main() -> None:
     print("| n | n_p | basis, μ | eigenvalues | + loads | + factors | evaluate | "
           "+loads / eig | +factors / eig |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for n, n_p, basis, mu in ((48, 8, "enriched", 8), (48, 8, "cantilever", 5),
-                              (90, 15, "enriched", 8)):
+    default = DEFAULT_N_MODES["enriched"]
+    for n, n_p, basis, mu in ((48, 8, "enriched", default), (48, 8, "cantilever", 5),
+                              (90, 15, "enriched", default)):
         designs = random_designs(args.designs, n, n_p, basis, mu)
         frame = designs.to_frame()
         solve(designs.take(np.arange(50)), load_sets=N_SETS + 1)  # warm up
