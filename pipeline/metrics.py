@@ -379,19 +379,10 @@ def set_metrics(
             centres[rows, :c] = cl.centres
             widths[rows, :c] = cl.widths
         lowest_next = np.min(np.where(labels == s + 1, f, np.inf), axis=1, initial=np.inf)
-        key = f"set{s}_"
-        out[key + "min"] = lo
-        out[key + "max"] = hi
-        out[key + "width"] = hi - lo
         with np.errstate(invalid="ignore"):
-            out[key + "overlaps_next"] = hi > lowest_next
-        out[key + "clusters"] = n_clusters
-        out[key + "cluster_law"] = n_clusters == m + 1
-        out[key + "cluster_gap_min"] = gap_min
-        out[key + "cluster_spread_max"] = spread_max
-        out[key + "cluster_inner_gap_max"] = inner_gap_max
-        out[key + "cluster_centres"] = centres
-        out[key + "cluster_widths"] = widths
+            overlaps = hi > lowest_next
+        _store_set(out, s, m, lo, hi, overlaps, n_clusters, gap_min, spread_max,
+                   inner_gap_max, centres, widths)
     return out
 
 
@@ -417,7 +408,6 @@ def _one_set_columns(out: dict[str, np.ndarray], f: FloatArray, first: np.ndarra
     b = f.shape[0]
     cols = np.flatnonzero(first == s)
     c = cols.size
-    key = f"set{s}_"
     if c == 0:
         lo = hi = np.full(b, np.nan)
         n_clusters = np.zeros(b, dtype=np.int64)
@@ -436,12 +426,22 @@ def _one_set_columns(out: dict[str, np.ndarray], f: FloatArray, first: np.ndarra
                 overlaps = hi > np.minimum(f[:, following[0]], np.inf)
         else:
             overlaps = np.zeros(b, dtype=bool)
+    _store_set(out, s, m, lo, hi, overlaps, n_clusters, gap_min, spread_max, inner_gap_max,
+               centres, widths)
+
+
+def _store_set(out: dict[str, np.ndarray], s: int, m: npt.ArrayLike, lo: FloatArray,
+               hi: FloatArray, overlaps: BoolArray, n_clusters: IntArray, gap_min: FloatArray,
+               spread_max: FloatArray, inner_gap_max: FloatArray, centres: FloatArray,
+               widths: FloatArray) -> None:
+    """The ``set{s}_*`` columns of one set, (b,) each, centres and widths (b, clusters)."""
+    key = f"set{s}_"
     out[key + "min"] = lo
     out[key + "max"] = hi
     out[key + "width"] = hi - lo
     out[key + "overlaps_next"] = overlaps
     out[key + "clusters"] = n_clusters
-    out[key + "cluster_law"] = n_clusters == m + 1
+    out[key + "cluster_law"] = n_clusters == np.asarray(m) + 1
     out[key + "cluster_gap_min"] = gap_min
     out[key + "cluster_spread_max"] = spread_max
     out[key + "cluster_inner_gap_max"] = inner_gap_max
