@@ -27,29 +27,17 @@ import argparse  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
+from bench_solver import random_designs  # noqa: E402  (designs varying in every parameter)
 
 from pipeline.evaluate import evaluate_frame  # noqa: E402
 from pipeline.metrics import stored_factors  # noqa: E402
 from pipeline.model.parameters import (  # noqa: E402
     DEFAULT_N_MODES,
     DesignBatch,
-    make_designs,
 )
 from pipeline.model.solver import solve  # noqa: E402
 
 N_SETS = 3
-
-
-def random_designs(count: int, n: int, n_p: int, basis: str, mu: int, seed: int = 0
-                   ) -> DesignBatch:
-    """Designs varying in every continuous parameter (as benchmarks/bench_solver.py)."""
-    rng = np.random.default_rng(seed)
-    return make_designs(
-        n_blades=n, n_packets=n_p, basis=basis, n_modes=mu,
-        speed=rng.uniform(0, 10, count), hub_radius=rng.uniform(0, 5, count),
-        thickness_taper=rng.uniform(0, 0.7, count), width_taper=rng.uniform(0, 0.7, count),
-        disc_stiffness=10 ** rng.uniform(4, 7, count), shroud_stiffness=rng.uniform(1, 30, count),
-        disc_position=rng.uniform(0.05, 0.3, count), shroud_position=rng.uniform(0.5, 1, count))
 
 
 def factors_of(designs: DesignBatch) -> None:

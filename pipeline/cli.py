@@ -462,7 +462,9 @@ def _verify(args: argparse.Namespace) -> int:
     report = storage.verify_results(directory, study)
     print(report)
     if report.damaged:
-        again = "search" if study is None and target.suffix == ".toml" else "run"
+        from pipeline.search import is_search_results
+
+        again = "search" if is_search_results(directory) else "run"
         print(f"rerun `python -m pipeline {again} ...` to recompute the damaged chunks",
               file=sys.stderr)
         return 1

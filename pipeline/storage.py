@@ -215,8 +215,8 @@ def check_manifest(owner: Definition, directory: Path, manifest: Mapping[str, An
     """
     if "definition_hash" not in manifest or "package_version" not in manifest:
         raise StorageError(
-            f"{directory / MANIFEST if kind == 'study' else directory} holds a manifest "
-            f"without a definition hash or package version: it was not written by this "
+            f"{directory} holds a manifest without a definition hash or package version: "
+            f"it was not written by this "
             f"pipeline (or was damaged); delete {directory} to start the {kind} afresh")
     problems = []
     if manifest.get("definition_hash") != owner.definition_hash:
@@ -503,28 +503,30 @@ def ensure_directory(directory: Path) -> None:
 def verify_chunk(path: Path, study: Chunked, index: int) -> int | None:
     """Rows in a chunk file that is sound and belongs to the study, else ``None``.
 
-    Sound: the file's sha256 equals the one its writer recorded (:func:`check_file`), so
-    any flipped bit, zeroed block or truncation is found; it belongs: its footer names
+    Sound: the file's sha256 equals the one its writer recorded (:func:`sha256_matches`),
+    so any flipped bit, zeroed block or truncation is found; it belongs: its footer names
     this chunk id with the expected row count (:func:`chunk_rows`).
     """
-    if check_file(path) is None:
+    return chunk_rows(path, study, index) if sha256_matches(path) else None
+
+
+def _footer(source: Path | BinaryIO) -> tuple[int, dict[str, Any]] | None:
+    """Rows and provenance of a chunk's footer, ``None`` when it cannot be read."""
+    try:
+        meta = pq.read_metadata(source)
+        prov = json.loads(meta.metadata[METADATA_KEY]) if meta.metadata else None
+    except (OSError, ValueError, KeyError, pa.ArrowException):
         return None
-    return chunk_rows(path, study, index)
+    return None if not isinstance(prov, dict) else (int(meta.num_rows), prov)
 
 
 def chunk_rows(source: Path | BinaryIO, study: Chunked, index: int) -> int | None:
     """Rows of a chunk (a file or an open binary stream) whose footer is readable and
     names chunk ``index`` of ``study`` with its expected row count, else ``None``."""
-    try:
-        meta = pq.read_metadata(source)
-        prov = json.loads(meta.metadata[METADATA_KEY]) if meta.metadata else {}
-    except (OSError, ValueError, KeyError, pa.ArrowException):
+    footer = _footer(source)
+    if footer is None or footer[1].get("chunk_id") != chunk_id(study, index):
         return None
-    if prov.get("chunk_id") != chunk_id(study, index):
-        return None
-    if meta.num_rows != study.chunk_design_count(index):
-        return None
-    return int(meta.num_rows)
+    return footer[0] if footer[0] == study.chunk_design_count(index) else None
 
 
 def checksum_path(chunk: Path) -> Path:
@@ -541,20 +543,20 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def sha256_matches(path: Path) -> bool:
+    """Do the bytes of a chunk file match the sha256 its writer recorded? (False when
+    the checksum is missing: a writer stopped between the two files.)"""
+    try:
+        return checksum_path(path).read_text(encoding="ascii").strip() == file_sha256(path)
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
 def check_file(path: Path) -> int | None:
     """Rows of a chunk file whose bytes match its recorded sha256 and whose footer and
     provenance read; ``None`` for a damaged file (or one whose checksum is missing)."""
-    try:
-        recorded = checksum_path(path).read_text(encoding="ascii").strip()
-        if recorded != file_sha256(path):
-            return None
-        meta = pq.read_metadata(path)
-        if not meta.metadata or METADATA_KEY not in meta.metadata:
-            return None
-        json.loads(meta.metadata[METADATA_KEY])
-    except (OSError, ValueError, UnicodeDecodeError, pa.ArrowException):
-        return None
-    return int(meta.num_rows)
+    footer = _footer(path) if sha256_matches(path) else None
+    return None if footer is None else footer[0]
 
 
 def remove_chunk(path: Path) -> None:

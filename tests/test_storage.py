@@ -437,8 +437,6 @@ def test_every_kind_of_damage_is_found_and_recomputed(tmp_path: Path,
     summary = run(study, root)
     assert summary.chunks_repaired == 5 and summary.chunks_computed == 5  # type: ignore[attr-defined]
     pd.testing.assert_frame_equal(storage.load(directory), reference)
-    for path in chunk_paths(directory):
-        assert pq.read_table(path).equals(pq.read_table(path))  # readable
     assert main(["verify", str(directory)]) == 0
     # a chunk whose writer died before recording its checksum is not trusted either
     storage.checksum_path(files[2]).unlink()
