@@ -43,7 +43,7 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.model.excitation import force_factors
+from pipeline.model.excitation import force_factors, mode_groups, order_class
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
 
@@ -797,9 +797,14 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
         f_stored, s_stored = _compact(stored, [freq, labels], [np.nan, 0])
         margin, order, mode = resonance(f_stored, speed_all[index], k_max)
         res_set = np.where(mode >= 0, s_stored[np.arange(mode.size), np.maximum(mode, 0)], 0)
-        factors = stored_factors(spectra, designs, index, freq, stored, orders)  # (b, S, K)
-        s_margin, s_order, s_mode, s_force = safe_resonance(
-            f_stored, speed_all[index], orders, factors, options.excitation_threshold)
+        if options.mode_forces:
+            factors = stored_factors(spectra, designs, index, freq, stored, orders)  # (b, S, K)
+            s_margin, s_order, s_mode, s_force = safe_resonance(
+                f_stored, speed_all[index], orders, factors, options.excitation_threshold)
+        else:
+            s_margin, s_order, s_mode, s_force = excited_resonance(
+                spectra, designs, index, freq, labels, stored, f_stored, orders,
+                options.excitation_threshold)
         s_set = np.where(s_mode >= 0, s_stored[np.arange(s_mode.size), np.maximum(s_mode, 0)],
                          0)
         if options.mode_forces:
@@ -863,36 +868,186 @@ def stored_factors(spectra: Spectra, designs: DesignBatch, index: IntArray, freq
     b, n_modes = freq.shape
     width = int(stored.sum(axis=1).max()) if b else 0
     out = np.full((b, width, orders.size), np.nan)
-    if spectra.packet_load is None or spectra.load_class is None or width == 0:
+    if spectra.loads is None or spectra.load_class is None or width == 0:
         return out
-    loads = [spectra.packet_load[int(i)] for i in index]
-    shape = np.array([ld.shape[1] if ld.shape[0] == n_modes else -1 for ld in loads])
     rows_in = spectra.offsets[index][:, None] + np.arange(n_modes)
     cls_all = spectra.load_class[rows_in]
+    have = _with_loads(spectra, rows_in, cls_all)
     # stored modes moved to the front of each row, in order
     pos = np.argsort(~stored, axis=1, kind="stable")[:, :width]
     keep = np.take_along_axis(stored, pos, axis=1)
-    for size in np.unique(shape[shape > 0]):
-        sel = np.flatnonzero(shape == size)
-        c = np.stack([loads[i] for i in sel])
-        # only the modes with loads take part (the lowest sets; equal counts per row)
-        have = np.isfinite(c[:, :, 0].real)
-        count = have.sum(axis=1)
-        cols = np.argsort(~have, axis=1, kind="stable")[:, :int(count.max())]
-        if np.all(count == count[0]) and count[0] < n_modes:
-            take = np.arange(sel.size)[:, None]
-            part = force_factors(freq[sel][take, cols], c[take, cols], cls_all[sel][take, cols],
-                                 designs.n_blades[index[sel]], designs.n_packets[index[sel]],
+    size_all = spectra.loads.width[index]
+    for size in np.unique(size_all):
+        sel = np.flatnonzero(size_all == size)
+        # only the modes with loads take part (the lowest sets)
+        count = have[sel].sum(axis=1)
+        width_sel = int(count.max())
+        cols = np.argsort(~have[sel], axis=1, kind="stable")[:, :width_sel]
+        take = np.arange(sel.size)[:, None]
+        loaded = np.take_along_axis(have[sel], cols, axis=1)
+        rr, cc = np.nonzero(loaded)
+        c = np.full((sel.size, width_sel, int(size)), np.nan + 0j)
+        c[rr, cc] = spectra.loads.take(index[sel][rr], cols[rr, cc])[:, :int(size)]
+        part = force_factors(freq[sel][take, cols], c, cls_all[sel][take, cols],
+                             designs.n_blades[index[sel]], designs.n_packets[index[sel]],
+                             orders)
+        # stored modes by their position among the modes with loads (NaN without)
+        rank = np.cumsum(have[sel], axis=1) - 1
+        at = np.take_along_axis(rank, pos[sel], axis=1)
+        with_load = np.take_along_axis(have[sel], pos[sel], axis=1) & keep[sel]
+        picked = np.take_along_axis(part, np.maximum(at, 0)[:, :, None], axis=1)
+        out[sel] = np.where(with_load[:, :, None], picked, np.nan)
+    return out
+
+
+def _with_loads(spectra: Spectra, rows_in: IntArray, cls: IntArray) -> BoolArray:
+    """(b, N): the modes (flat rows ``rows_in``) that have loads: those of sets
+    1..load_sets, and every mode of a design with loads over all blades (class −1)."""
+    assert spectra.loads is not None
+    return (spectra.set[rows_in] <= spectra.loads.load_sets) | (cls < 0)
+
+
+#: Candidate pairs tried one after the other by :func:`excited_resonance` before the
+#: designs still open are settled from all their force factors.
+EXCITED_ROUNDS = 12
+
+
+def excited_resonance(
+    spectra: Spectra, designs: DesignBatch, index: IntArray, freq: FloatArray,
+    labels: IntArray, stored: BoolArray, f_stored: FloatArray, orders: IntArray,
+    threshold: float,
+) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
+    """:func:`safe_resonance` of designs ``index``, computing few force factors.
+
+    The closest (mode, order) pair is excited only if F_k of the mode's group is at least
+    ``threshold``; F_k vanishes unless the group has a mode of load class k mod n_p
+    (:mod:`pipeline.model.excitation`), so only those pairs are candidates (every pair with
+    loads at threshold 0). Candidates are taken in the order of :func:`safe_resonance`'s
+    minimum (distance, then lowest mode, then order); the first whose F_k reaches the
+    threshold is the result, and F_k is computed only for the pairs tried (the loads of
+    their groups' modes of the order's class, :class:`pipeline.model.spectra.ModeLoads`).
+    A pair that fails drops out with its group's other modes at the same order (one F_k
+    per group). Designs not settled after :data:`EXCITED_ROUNDS` pairs get all their
+    force factors (:func:`stored_factors`).
+
+    Parameters
+    ----------
+    spectra, designs : the batch; index : (b,) designs of equal spectrum length N
+    freq, labels : (b, N) frequencies and sets; stored : (b, N) the stored modes
+    f_stored : (b, S) stored frequencies moved to the front (NaN padding)
+    orders : (K,) engine orders; threshold : F_k at or above which a pair is excited
+
+    Returns
+    -------
+    margin, order, mode, force : (b,) as :func:`safe_resonance`
+    """
+    b, n_modes = freq.shape
+    k = np.asarray(orders, dtype=np.int64)
+    speed = designs.speed[index]
+    loads, classes = spectra.loads, spectra.load_class
+    rows_in = spectra.offsets[index][:, None] + np.arange(n_modes)
+    cls = classes[rows_in] if classes is not None else None
+    if loads is None or cls is None or b == 0 or np.any(cls < 0):  # none, or the dense path
+        factors = stored_factors(spectra, designs, index, freq, stored, orders)
+        return safe_resonance(f_stored[:, :factors.shape[1]], speed, orders, factors, threshold)
+    have = _with_loads(spectra, rows_in, cls)
+    group = mode_groups(freq)
+    k_class = order_class(k, designs.n_packets[index])  # (b, K)
+    position = _compact(stored, [np.broadcast_to(np.arange(n_modes), (b, n_modes))], [-1])[0]
+    valid = position >= 0
+    at_pos = np.maximum(position, 0)
+    rows = np.arange(b)[:, None]
+    f = f_stored[:, :position.shape[1]]
+    positive = f > 0.0
+    candidate = valid & positive & have[rows, at_pos]
+    pair = np.broadcast_to(candidate[:, :, None], (*candidate.shape, k.size))
+    if threshold > 0.0:
+        # some mode of the group has the order's class: sums over runs of equal group
+        match = have[:, :, None] & (cls[:, :, None] == k_class[:, None, :])  # (b, N, K)
+        flat = (group + np.arange(b)[:, None] * (n_modes + 1)).reshape(-1)
+        starts = np.flatnonzero(np.diff(flat, prepend=-1) != 0)
+        hit = np.logical_or.reduceat(match.reshape(-1, k.size), starts, axis=0)
+        hit = np.repeat(hit, np.diff(np.append(starts, flat.size)), axis=0)
+        pair = pair & hit.reshape(b, n_modes, k.size)[rows, at_pos]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        rel = np.abs(f[:, :, None] - k[None, None, :] * speed[:, None, None]) / f[:, :, None]
+    rel = np.where(pair, rel, np.inf)
+    margin = np.where(positive.any(axis=1), np.inf, np.nan)
+    order = np.zeros(b, dtype=np.int64)
+    mode = np.full(b, -1, dtype=np.int64)
+    force = np.full(b, np.nan)
+    open_ = np.arange(b)
+    for _ in range(EXCITED_ROUNDS):
+        flat_rel = rel[open_].reshape(open_.size, -1)
+        if flat_rel.shape[1] == 0:
+            open_ = open_[:0]
+            break
+        at = np.argmin(flat_rel, axis=1)
+        best = flat_rel[np.arange(open_.size), at]
+        some = np.isfinite(best)  # the others have no excited pair: margin stays
+        open_, at, best = open_[some], at[some], best[some]
+        if open_.size == 0:
+            break
+        col, ki = at // k.size, at % k.size
+        pos = at_pos[open_, col]
+        factor = _group_factor(spectra, designs, index, open_, pos, k[ki], group, cls, have)
+        ok = factor >= threshold
+        done = open_[ok]
+        margin[done], order[done], mode[done], force[done] = (
+            best[ok], k[ki[ok]], col[ok], factor[ok])
+        open_, col, ki = open_[~ok], col[~ok], ki[~ok]
+        if open_.size == 0:
+            break
+        # the pair's group has one F_k: its other stored modes drop out at that order
+        g = group[open_[:, None], at_pos[open_]]
+        same = (g == group[open_, at_pos[open_, col]][:, None]) & valid[open_]
+        rr, cc = np.nonzero(same)
+        rel[open_[rr], cc, ki[rr]] = np.inf
+    if open_.size:
+        factors = stored_factors(spectra, designs, index[open_], freq[open_], stored[open_],
                                  orders)
-            # stored modes by their position among the modes with loads (NaN without)
-            rank = np.cumsum(have, axis=1) - 1
-            at = np.take_along_axis(rank, pos[sel], axis=1)
-            loaded = np.take_along_axis(have, pos[sel], axis=1) & keep[sel]
-            picked = np.take_along_axis(part, np.maximum(at, 0)[:, :, None], axis=1)
-            out[sel] = np.where(loaded[:, :, None], picked, np.nan)
-            continue
-        factors = force_factors(freq[sel], c, cls_all[sel], designs.n_blades[index[sel]],
-                                designs.n_packets[index[sel]], orders)
-        picked = np.take_along_axis(factors, pos[sel][:, :, None], axis=1)
-        out[sel] = np.where(keep[sel][:, :, None], picked, np.nan)
+        got = safe_resonance(f_stored[open_][:, :factors.shape[1]], speed[open_], orders,
+                             factors, threshold)
+        margin[open_], order[open_], mode[open_], force[open_] = got
+    return margin, order, mode, force
+
+
+def _group_factor(spectra: Spectra, designs: DesignBatch, index: IntArray, row: IntArray,
+                  position: IntArray, orders: IntArray, group: IntArray, cls: IntArray,
+                  have: BoolArray) -> FloatArray:
+    """F_k of the group of mode ``position[i]`` of block row ``row[i]`` at order
+    ``orders[i]``: from the group's modes with loads of the order's class (0 if none)."""
+    assert spectra.loads is not None
+    u = row.shape[0]
+    n_p = designs.n_packets[index[row]]
+    members = ((group[row] == group[row, position][:, None]) & have[row]
+               & (cls[row] == np.mod(orders, n_p)[:, None]))
+    out = np.zeros(u)
+    some = np.flatnonzero(members.any(axis=1))
+    if some.size == 0:
+        return out
+    n_modes = members.shape[1]
+    at = _compact(members[some], [np.broadcast_to(np.arange(n_modes), (some.size, n_modes))],
+                  [-1])[0]  # (s, G) member positions, -1 padding
+    real = at >= 0
+    rr, cc = np.nonzero(real)
+    design = index[row[some]]
+    width = spectra.loads.width[design]
+    for k_value in np.unique(orders[some]):
+        for size in np.unique(width):
+            sel = np.flatnonzero((orders[some] == k_value) & (width == size))
+            if sel.size == 0:
+                continue
+            c = np.full((sel.size, at.shape[1], int(size)), np.nan + 0j)
+            mine = np.isin(rr, sel)
+            local = np.searchsorted(sel, rr[mine])
+            c[local, cc[mine]] = spectra.loads.take(design[rr[mine]], at[rr[mine], cc[mine]]
+                                                    )[:, :int(size)]
+            # one group: every member at one frequency
+            freq = np.ones(at[sel].shape)
+            part_cls = np.where(real[sel], cls[row[some[sel]][:, None], np.maximum(at[sel], 0)],
+                                0)
+            fk = force_factors(freq, c, part_cls, designs.n_blades[design[sel]],
+                               n_p[some[sel]], np.array([k_value]))
+            out[some[sel]] = fk[:, 0, 0]
     return out

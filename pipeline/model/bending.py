@@ -21,7 +21,6 @@ Arrow list array, so design ``i`` owns ``frequency[offsets[i]:offsets[i+1]]``.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -43,10 +42,11 @@ from pipeline.model.assembly import (
 )
 from pipeline.model.blade import BladeMatrices, blade_matrices
 from pipeline.model.parameters import DesignBatch
-from pipeline.model.secular import rank_one_eigenvalues, rank_one_projections
-from pipeline.model.spectra import Spectra, signed_sqrt
+from pipeline.model.secular import rank_one_eigenvalues, rank_one_root_projections
+from pipeline.model.spectra import LoadPart, ModeLoads, Spectra, StoredLoads, signed_sqrt
 
 FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
 IntArray = npt.NDArray[np.int64]
 
 METHODS: tuple[str, ...] = ("cyclic", "dense")
@@ -60,8 +60,8 @@ def solve_bending(
 
     Parameters as :func:`pipeline.model.solve`; every design must have ``coupling = "none"``.
     ``load_sets`` > 0 also gives the blade loads of the modes of sets 1..load_sets
-    (:attr:`Spectra.packet_load`; cyclic: from the closed-form eigenvectors of the
-    diagonal-plus-rank-one problems, :func:`harmonic_values`).
+    (:attr:`Spectra.loads`; cyclic: from the closed-form eigenvectors of the
+    diagonal-plus-rank-one problems, computed when asked, :class:`CyclicLoads`).
     """
     parts: list[_Part] = []
     for index, blade in design_blade_matrices(designs, quadrature_order).values():
@@ -76,7 +76,7 @@ def solve_bending(
                                          for k in blade.__dataclass_fields__})
             parts.extend(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
                                        mode_shapes, load_sets))
-    return _merge(parts, len(designs), mode_shapes, load_sets > 0)
+    return _merge(parts, len(designs), mode_shapes, load_sets)
 
 
 def design_blade_matrices(
@@ -120,11 +120,11 @@ class _Part:
     sets_overlap: npt.NDArray[np.bool_]  # (b,)
     nodal_diameter: IntArray | None = None  # (b, N)
     tip_shapes: list[FloatArray] | None = None  # b arrays (N, n)
-    packet_load: npt.NDArray[np.complex128] | None = None  # (b, N, L)
+    loads: LoadPart | None = None  # loads of the b designs' modes
     load_class: IntArray | None = None  # (b, N)
 
 
-def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool, loads: bool = False
+def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool, load_sets: int = 0
            ) -> Spectra:
     """Scatter parts back into the batch order."""
     counts = np.zeros(n_designs, dtype=np.int64)
@@ -160,22 +160,22 @@ def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool, loads: bool = 
             if part.tip_shapes is not None:
                 for i, shape in zip(part.index, part.tip_shapes, strict=True):
                     shapes[int(i)] = shape
-    packet_load: list[npt.NDArray[np.complex128]] | None = None
+    mode_loads = None
     load_class = None
-    if loads:
-        packet_load = [np.empty((0, 0), dtype=np.complex128)] * n_designs
+    if load_sets:
+        mode_loads = ModeLoads([(part.index, part.loads) for part in parts
+                                if part.loads is not None], n_designs, load_sets)
         load_class = np.full(total, -1, dtype=np.int64)
         for part in parts:
-            if part.packet_load is None or part.load_class is None:
+            if part.load_class is None:
                 continue
-            for row, i in enumerate(part.index):
-                packet_load[int(i)] = part.packet_load[row]
-                load_class[offsets[i]:offsets[i + 1]] = part.load_class[row]
+            dest = offsets[part.index][:, None] + np.arange(part.load_class.shape[1])
+            load_class[dest] = part.load_class
     return Spectra(
         offsets=offsets, frequency=signed_sqrt(eigenvalue), eigenvalue=eigenvalue,
         harmonic=harmonic, set=set_, stable=stable, sets_overlap=overlap,
         nodal_diameter=nodal, tip_shapes=shapes if mode_shapes else None,
-        packet_load=packet_load, load_class=load_class,
+        loads=mode_loads, load_class=load_class,
     )
 
 
@@ -206,16 +206,19 @@ def _solve_cyclic(
     real = (h == 0) | (2 * h == n_p[owner])
 
     n_roots = min(d, load_sets * m)
-    load_w = np.einsum("bji,bj->bi", system.back, blade.load)  # L⁻¹ℓ, whitened load
+    source: CyclicLoads | None = None
     loads: npt.NDArray[np.complex128] | None = None
     if mode_shapes:
         values, vectors = harmonic_modes(system, m, owner, theta, real)
         if n_roots:
+            load_w = np.einsum("bji,bj->bi", system.back, blade.load)  # L⁻¹ℓ, whitened load
             x = vectors[:, :, :n_roots].reshape(-1, m, mu, n_roots)
             loads = np.swapaxes(np.einsum("pbir,pi->pbr", x, load_w[owner]), 1, 2)
     elif n_roots:
-        values, loads = harmonic_values(system, m, owner, h, n_p[owner], load=load_w,
-                                        n_roots=n_roots)
+        modes = packet_mode_vectors(system, m)
+        values = harmonic_values(system, m, owner, h, n_p[owner], modes=modes[:2])
+        source = CyclicLoads(system, blade.load, m, modes, owner, h, n_p[owner], values,
+                             n_roots)
         vectors = None
     else:
         values, vectors = harmonic_values(system, m, owner, h, n_p[owner]), None
@@ -228,11 +231,13 @@ def _solve_cyclic(
         top = vals[:, :, m - 1::m].max(axis=1)  # (b, μ): highest value of each set
         bottom = vals[:, :, 0::m].min(axis=1)  # lowest value of each set
         nd = shapes = None
-        pl = pc = None
+        part_loads: LoadPart | None = None
+        pc = None
         if vectors is None:
-            eigenvalue, harmonic, set_ = _merged_spectrum(vals, int(npk), m)
-            if loads is not None:
-                pl, pc = _merged_loads(vals, loads[problems], int(npk))
+            eigenvalue, harmonic, set_, order, pc = _merged_spectrum(
+                vals, int(npk), m, classes=source is not None)
+            if source is not None:
+                part_loads = source.part(problems[:, 0], order, int(npk))
         else:  # the two copies of a harmonic differ in their mode shapes: sort them all
             copies = harmonic_copies(int(npk))
             spectrum = vals[:, copies, :].reshape(sel.shape[0], -1)
@@ -247,10 +252,11 @@ def _solve_cyclic(
             shapes = [p[1][o] for p, o in zip(patterns, order, strict=True)]
             if loads is not None:
                 pl, pc = _copied_loads(loads[problems], copies, order, d, int(npk))
+                part_loads = StoredLoads(pl)
         parts.append(_Part(
             index=index[sel], eigenvalue=eigenvalue, harmonic=harmonic, set=set_,
             stable=bottom[:, 0] >= 0.0, sets_overlap=np.any(top[:, :-1] > bottom[:, 1:], axis=1),
-            nodal_diameter=nd, tip_shapes=shapes, packet_load=pl, load_class=pc,
+            nodal_diameter=nd, tip_shapes=shapes, loads=part_loads, load_class=pc,
         ))
     return parts
 
@@ -261,42 +267,6 @@ def _padded(loads: npt.NDArray[np.complex128], d: int) -> npt.NDArray[np.complex
     out = np.full((b, n_harm, d, m), np.nan + 0j)
     out[:, :, :r] = loads
     return out
-
-
-def _merged_loads(values: FloatArray, loads: npt.NDArray[np.complex128], n_packets: int
-                  ) -> tuple[npt.NDArray[np.complex128], IntArray]:
-    """Packet loads in the order of :func:`_merged_spectrum`, with their load class.
-
-    Harmonic h's travelling wave (class h) carries the load c; its copy n_p − h carries
-    conj(c) (class n_p − h). Rows of roots without loads are NaN.
-
-    Parameters
-    ----------
-    values : (b, H, d); loads : (b, H, r, m)
-
-    Returns
-    -------
-    loads (b, n_p·d, m), class (b, n_p·d)
-    """
-    b, n_harm, d = values.shape
-    r, m = loads.shape[2], loads.shape[3]
-    h = np.arange(n_harm)
-    order = np.argsort(values.reshape(b, -1), axis=1, kind="stable")
-    twice = np.where((h == 0) | (2 * h == n_packets), 1, 2)
-    copies = np.repeat(twice, d)[order].ravel()
-    src_h = np.repeat((order // d).ravel(), copies)
-    src_k = np.repeat((order % d).ravel(), copies)
-    owner = np.repeat(np.repeat(np.arange(b), n_harm * d), copies)
-    second = np.ones(src_h.shape[0], dtype=bool)
-    second[np.concatenate([[0], np.cumsum(copies)[:-1]])] = False
-    out = np.full((src_h.shape[0], m), np.nan + 0j)
-    have = src_k < r
-    taken = loads[owner[have], src_h[have], src_k[have]]
-    flip = second[have]
-    taken[flip] = np.conj(taken[flip])
-    out[have] = taken
-    cls = np.where(second, n_packets - src_h, src_h)
-    return out.reshape(b, -1, m), cls.reshape(b, -1)
 
 
 def _copied_loads(loads: npt.NDArray[np.complex128], copies: IntArray, order: IntArray,
@@ -316,33 +286,43 @@ def _copied_loads(loads: npt.NDArray[np.complex128], copies: IntArray, order: In
             np.repeat(cls, d)[order])
 
 
-def _merged_spectrum(values: FloatArray, n_packets: int, m: int
-                     ) -> tuple[FloatArray, IntArray, IntArray]:
+def _merged_spectrum(values: FloatArray, n_packets: int, m: int, classes: bool = False
+                     ) -> tuple[FloatArray, IntArray, IntArray, IntArray, IntArray | None]:
     """All n_p·d values of the harmonics 0..⌊n_p/2⌋ ascending, with harmonic and set.
 
-    Harmonics other than 0 and n_p/2 occur twice (h and n_p − h); their values are sorted
-    once and then repeated in place. The set of a value is the family of the s-th blade
-    mode: the s-th group of m values of its harmonic. The result equals sorting all n_p
-    copies stably, labels included, except for values exactly equal inside one harmonic
-    but in different sets, whose two copies then come in the other order.
+    Harmonics other than 0 and n_p/2 occur twice (h and n_p − h give identical eigenvalues),
+    their values are sorted once and then repeated in place. The set of a value is the
+    family of the s-th blade mode: the s-th group of m values of its harmonic. The result
+    equals sorting all n_p copies stably, labels included, except for values exactly equal
+    inside one harmonic but in different sets, whose two copies then come in the other
+    order. Harmonic h's travelling wave is the first copy (load class h), its mirror
+    image n_p − h the second (class n_p − h).
 
     Parameters
     ----------
     values : (b, H, d), ascending along d
+    classes : also the load class of every value
 
     Returns
     -------
-    eigenvalue (b, n_p·d) ascending, harmonic (b, n_p·d), set (b, n_p·d)
+    eigenvalue (b, n_p·d) ascending, harmonic (b, n_p·d), set (b, n_p·d), the sort order
+    (b, H·d) of the flattened ``values`` (before the copies), class (b, n_p·d) or None
     """
     b, n_harm, d = values.shape
     h = np.arange(n_harm)
     flat = values.reshape(b, -1)
     order = np.argsort(flat, axis=1, kind="stable")
     copies = np.repeat(np.where((h == 0) | (2 * h == n_packets), 1, 2), d)[order].ravel()
+    harmonic = np.repeat(np.repeat(h, d)[order].ravel(), copies)
+    cls = None
+    if classes:
+        second = np.ones(harmonic.shape[0], dtype=bool)
+        second[np.cumsum(copies) - copies] = False
+        cls = np.where(second, n_packets - harmonic, harmonic).reshape(b, -1)
     return (np.repeat(np.take_along_axis(flat, order, axis=1).ravel(), copies).reshape(b, -1),
-            np.repeat(np.repeat(h, d)[order].ravel(), copies).reshape(b, -1),
+            harmonic.reshape(b, -1),
             np.repeat(np.tile(np.arange(d) // m + 1, n_harm)[order].ravel(), copies
-                      ).reshape(b, -1))
+                      ).reshape(b, -1), order, cls)
 
 
 def harmonic_modes(
@@ -392,8 +372,8 @@ def harmonic_modes(
 
 def harmonic_values(
     system: BladeSystem, m: int, owner: IntArray, h: IntArray, n_packets: IntArray,
-    load: FloatArray | None = None, n_roots: int = 0,
-) -> Any:
+    modes: tuple[FloatArray, FloatArray] | None = None,
+) -> FloatArray:
     """Eigenvalues of K_h for each problem (design owner[p], harmonic h[p]), ascending.
 
     Diagonal plus rank one in the path modes of the packet (:func:`packet_modes`): the
@@ -402,52 +382,23 @@ def harmonic_values(
     4 cos²(πh/n_p) on odd ones. For h = 0 (h = n_p/2) the even (odd) weights vanish
     exactly: those poles are eigenvalues (mirror-symmetric or antisymmetric modes) and
     only the other half is solved. Problems of size ≥ :data:`SECULAR_MIN_SIZE` go to
-    the secular-equation solver, smaller ones to LAPACK.
-
-    With ``load``, also the packet loads of the lowest ``n_roots`` modes: the eigenvector
-    of root λ in path-mode coordinates is y_ji ∝ u_ji / (Θ_ji − λ), u_ji =
-    q_j(0)((−1)^j − z) (P_jᵀd)_i (:func:`pipeline.model.secular.rank_one_projections`,
-    no dense eigenvectors), and blade b of the packet carries
-    c_b = Σ_j q_j(b) Σ_i (P_jᵀ ℓ)_i y_ji for the whitened load ℓ of each design.
+    the secular-equation solver, smaller ones to LAPACK. The eigenvectors, when wanted,
+    follow in closed form (:class:`CyclicLoads`).
 
     Parameters
     ----------
     system : whitened blade system of B designs; m : blades per packet
     owner, h, n_packets : (P,) design, harmonic and n_p of each problem
-    load : (B, μ) whitened blade load L⁻¹∫φ dξ, or None (eigenvalues only)
-    n_roots : loads of this many lowest roots per problem
+    modes : the poles and weights (B, m, μ) of :func:`packet_modes`, if already computed
 
     Returns
     -------
-    array, shape (P, mμ), ascending per row; with ``load`` also the loads
-    (P, n_roots, m) complex, of the travelling wave of class h (packet p is e^{−2πihp/n_p}
-    times packet 0, :mod:`pipeline.model.excitation`)
+    array, shape (P, mμ), ascending per row
     """
-    if load is None:
-        theta, weight = packet_modes(system, m)  # (B, m, μ) each
-        vectors = None
-    else:
-        theta, weight, vectors = packet_mode_vectors(system, m)
+    theta, weight = packet_modes(system, m) if modes is None else modes  # (B, m, μ) each
     mu = theta.shape[2]
     d = m * mu
-    even = np.arange(m) % 2 == 0
     values = np.empty((owner.shape[0], d))
-    loads = None
-    if vectors is not None and load is not None:
-        r = min(d, int(n_roots))
-        loads = np.empty((owner.shape[0], r, m), dtype=np.complex128)
-        disc = system.disc
-        pivot = np.argmax(np.einsum("bii->bi", disc), axis=1)
-        col = np.take_along_axis(disc, pivot[:, None, None], axis=2)[:, :, 0]
-        top = np.sqrt(np.maximum(np.take_along_axis(col, pivot[:, None], axis=1), 0.0))
-        dvec = col / np.where(top > 0.0, top, 1.0)  # D = d dᵀ
-        t = np.einsum("bjki,bk->bji", vectors, dvec)  # (B, m, μ), signed P_jᵀd
-        sl = np.einsum("bjki,bk->bji", vectors, load)  # P_jᵀℓ
-        row = sl * np.where(t < 0.0, -1.0, 1.0)
-        blocks = np.zeros((theta.shape[0], m, mu, m))
-        blocks[:, np.arange(m), :, np.arange(m)] = np.swapaxes(row, 0, 1)
-        project = blocks.reshape(-1, d, m)
-        q = path_vectors(m)  # (m blades, m modes)
     standing = (h == 0) | (2 * h == n_packets)
     # the general harmonics of a design share its poles: solved together, H at a time
     general = np.flatnonzero(~standing)
@@ -459,43 +410,182 @@ def harmonic_values(
         w = harmonic_weights(weight[owner[problems.ravel()]], h[problems.ravel()],
                              n_packets[problems.ravel()])
         poles = theta[designs[rows]].reshape(-1, m * mu)
-        w3 = w.reshape(rows.size, n_sets, m * mu)
-        vals = _rank_one(poles, w3)
-        values[problems] = vals
-        if loads is not None:
-            proj, _ = rank_one_projections(poles, w3, vals, project[designs[rows]], r)
-            z = np.exp(2j * np.pi * h[problems] / n_packets[problems])  # (rows, H)
-            phase = np.where(even, 1.0, -1.0) - z[..., None]  # (rows, H, m)
-            phase = phase / np.abs(phase)
-            loads[problems] = (proj * phase[:, :, None, :]) @ q.T
-    for zero_h, active in ((True, ~even), (False, even)):
+        values[problems] = _rank_one(poles, w.reshape(rows.size, n_sets, m * mu))
+    for zero_h in (True, False):
         sel = np.flatnonzero(standing & ((h == 0) == zero_h))
-        if sel.size == 0:
-            continue
-        t_sel = theta[owner[sel]]
-        free = t_sel[:, ~active].reshape(sel.size, -1)
-        w_act = 4.0 * weight[owner[sel]][:, active].reshape(sel.size, -1)
-        if active.any():
-            solved = _rank_one(t_sel[:, active].reshape(sel.size, -1), w_act)
-            free = np.concatenate([solved, free], axis=1)
-        order = np.argsort(free, axis=1, kind="stable")
-        values[sel] = np.take_along_axis(free, order, axis=1)
-        if loads is not None:
-            p_sel = project[owner[sel]].reshape(sel.size, m, mu, m)
-            # free poles: unit vectors (the path mode j alone), no sign
-            free_rows = np.abs(p_sel[:, ~active].reshape(sel.size, -1, m))
-            if active.any():
-                act_rows = p_sel[:, active].reshape(sel.size, -1, m)
-                proj, _ = rank_one_projections(
-                    t_sel[:, active].reshape(sel.size, -1), w_act[:, None], solved[:, None],
-                    act_rows)
-                sign = -1.0 if zero_h else 1.0  # (−1)^j − z on the active path modes
-                free_rows = np.concatenate([sign * proj[:, 0], free_rows], axis=1)
-            chosen = np.take_along_axis(free_rows, order[:, :r, None], axis=1)
-            loads[sel] = chosen @ q.T
-    if loads is not None:
-        return values, loads
+        if sel.size:
+            values[sel] = _standing(theta[owner[sel]], weight[owner[sel]], zero_h)[0]
     return values
+
+
+def _standing(theta: FloatArray, weight: FloatArray, zero_h: bool
+              ) -> tuple[FloatArray, FloatArray, IntArray]:
+    """Eigenvalues of standing harmonics (h = 0 or n_p/2) from their designs' path modes.
+
+    Only the active path modes (odd j for h = 0, even j for h = n_p/2) carry the rank-one
+    term, with weights 4 q_j(0)² (P_jᵀDP_j)_ii; the others' poles are eigenvalues.
+
+    Parameters
+    ----------
+    theta, weight : (S, m, μ) of each problem's design; zero_h : h = 0 (else n_p/2)
+
+    Returns
+    -------
+    values (S, mμ) ascending; the active roots (S, a) ascending; the order (S, mμ) of
+    the active roots followed by the free poles that gives ``values``
+    """
+    s, m, _ = theta.shape
+    even = np.arange(m) % 2 == 0
+    active = ~even if zero_h else even
+    free = theta[:, ~active].reshape(s, -1)
+    solved = np.empty((s, 0))
+    if active.any():
+        solved = _rank_one(theta[:, active].reshape(s, -1),
+                           4.0 * weight[:, active].reshape(s, -1))
+        free = np.concatenate([solved, free], axis=1)
+    order = np.argsort(free, axis=1, kind="stable")
+    return np.take_along_axis(free, order, axis=1), solved, order
+
+
+class CyclicLoads:
+    """Blade loads of the cyclic solver's modes, computed from the eigenvalues when asked.
+
+    In path-mode coordinates the eigenvector of root λ of harmonic h is y_ji ∝
+    u_ji / (Θ_ji − λ), u_ji = q_j(0)((−1)^j − z) (P_jᵀd)_i, z = e^{2πih/n_p}
+    (:func:`pipeline.model.secular.rank_one_projections`, no dense eigenvectors), and
+    blade b of packet 0 carries c_b = Σ_j q_j(b) Σ_i (P_jᵀ ℓ)_i y_ji for the whitened
+    load ℓ: the travelling wave of class h (packet p is e^{−2πihp/n_p} times packet 0);
+    its mirror image (class n_p − h) carries conj(c) (:mod:`pipeline.model.excitation`).
+    Only the lowest ``n_roots`` roots of each harmonic have loads.
+
+    Parameters
+    ----------
+    system : whitened blade system of B designs; load : (B, μ) blade loads ∫φ dξ
+    m : blades per packet
+    modes : poles, weights (B, m, μ) and block eigenvectors P_j (B, m, μ, μ) of
+        :func:`pipeline.model.assembly.packet_mode_vectors`
+    owner, h, n_packets : (P,) design, harmonic and n_p of each problem
+    values : (P, mμ) eigenvalues of each problem, ascending (:func:`harmonic_values`)
+    n_roots : roots with loads per problem
+    """
+
+    def __init__(self, system: BladeSystem, load: FloatArray, m: int,
+                 modes: tuple[FloatArray, FloatArray, FloatArray], owner: IntArray,
+                 h: IntArray, n_packets: IntArray, values: FloatArray, n_roots: int):
+        theta, weight, vectors = modes
+        mu = theta.shape[2]
+        self.m, self.mu, self.n_roots = m, mu, int(n_roots)
+        self.theta, self.weight = theta, weight
+        self.owner, self.h, self.n_packets, self.values = owner, h, n_packets, values
+        # D = d dᵀ (rank one): d from the pivot column of D
+        disc = system.disc
+        pivot = np.argmax(np.einsum("bii->bi", disc), axis=1)
+        col = np.take_along_axis(disc, pivot[:, None, None], axis=2)[:, :, 0]
+        top = np.sqrt(np.maximum(np.take_along_axis(col, pivot[:, None], axis=1), 0.0))
+        dvec = col / np.where(top > 0.0, top, 1.0)
+        load_w = np.einsum("bji,bj->bi", system.back, load)  # L⁻¹ℓ, whitened load
+        t = np.einsum("bjki,bk->bji", vectors, dvec)  # (B, m, μ), signed P_jᵀd
+        sl = np.einsum("bjki,bk->bji", vectors, load_w)  # P_jᵀℓ
+        # row (j, i): what a unit amplitude of path coordinate (j, i) adds to column j,
+        # the sign of z_ji folded in
+        self.rows = sl * np.where(t < 0.0, -1.0, 1.0)  # (B, m, μ)
+        self.q = path_vectors(m)  # (m blades, m modes)
+
+    def part(self, first: IntArray, order: IntArray, n_packets: int) -> CyclicPart:
+        """The loads of designs whose harmonic 0 is problem ``first`` (b,), their spectra
+        merged by ``order`` (b, H·mμ) (:func:`_merged_spectrum`)."""
+        return CyclicPart(self, first, order, n_packets)
+
+    def _project(self, design: IntArray) -> FloatArray:
+        """(u, mμ, m): row (j, i) of design's path coordinates onto path-mode column j."""
+        m, mu = self.m, self.mu
+        out = np.zeros((design.shape[0], m, mu, m))
+        out[:, np.arange(m), :, np.arange(m)] = np.swapaxes(self.rows[design], 0, 1)
+        return out.reshape(-1, m * mu, m)
+
+    def problem_loads(self, problem: IntArray, root: IntArray) -> ComplexArray:
+        """Loads c (u, m) of root ``root[i]`` (< n_roots) of problem ``problem[i]``: the
+        travelling wave of class h."""
+        m, mu = self.m, self.mu
+        out = np.empty((problem.shape[0], m), dtype=np.complex128)
+        h, n_p = self.h[problem], self.n_packets[problem]
+        standing = (h == 0) | (2 * h == n_p)
+        general = np.flatnonzero(~standing)
+        if general.size:
+            uniq, inv = np.unique(problem[general], return_inverse=True)
+            own = self.owner[uniq]
+            w = harmonic_weights(self.weight[own], self.h[uniq], self.n_packets[uniq])
+            inv = inv.reshape(-1)
+            picked = rank_one_root_projections(
+                self.theta[own].reshape(-1, m * mu)[inv], w.reshape(-1, m * mu)[inv],
+                self.values[uniq][inv], self._project(own)[inv], root[general])  # (g, m)
+            z = np.exp(2j * np.pi * h[general] / n_p[general])
+            even = np.arange(m) % 2 == 0
+            phase = np.where(even, 1.0, -1.0)[None, :] - z[:, None]  # (−1)^j − z
+            out[general] = (picked * (phase / np.abs(phase))) @ self.q.T
+        for zero_h in (True, False):
+            sel = np.flatnonzero(standing & ((h == 0) == zero_h))
+            if sel.size:
+                out[sel] = self._standing_loads(problem[sel], root[sel], zero_h)
+        return out
+
+    def _standing_loads(self, problem: IntArray, root: IntArray, zero_h: bool
+                        ) -> ComplexArray:
+        """Loads of roots of standing problems: free poles are unit vectors (path mode j
+        alone, no sign), the active roots follow from their rank-one problem."""
+        m, mu = self.m, self.mu
+        uniq, inv = np.unique(problem, return_inverse=True)
+        inv = inv.reshape(-1)
+        own = self.owner[uniq]
+        theta, weight = self.theta[own], self.weight[own]
+        _, solved, order = _standing(theta, weight, zero_h)
+        even = np.arange(m) % 2 == 0
+        active = ~even if zero_h else even
+        p_sel = self._project(own).reshape(-1, m, mu, m)
+        rows = np.abs(p_sel[:, ~active].reshape(uniq.size, -1, m))
+        src = order[inv, root]  # active roots first, then the free poles
+        picked = np.empty((src.shape[0], m))
+        on_free = np.flatnonzero(src >= solved.shape[1])
+        picked[on_free] = rows[inv[on_free], src[on_free] - solved.shape[1]]
+        on_active = np.flatnonzero(src < solved.shape[1])
+        if on_active.size:
+            at = inv[on_active]
+            sign = -1.0 if zero_h else 1.0  # (−1)^j − z on the active path modes
+            picked[on_active] = sign * rank_one_root_projections(
+                theta[at][:, active].reshape(at.size, -1),
+                4.0 * weight[at][:, active].reshape(at.size, -1), solved[at],
+                p_sel[at][:, active].reshape(at.size, -1, m), src[on_active])
+        return (picked @ self.q.T).astype(np.complex128)
+
+
+class CyclicPart:
+    """:class:`pipeline.model.spectra.LoadPart` of designs of one n_p (:class:`CyclicLoads`)."""
+
+    def __init__(self, source: CyclicLoads, first: IntArray, order: IntArray, n_packets: int):
+        self.source, self.first, self.order, self.n_packets = source, first, order, n_packets
+        self.width = np.full(first.shape[0], source.m, dtype=np.int64)
+        n_harm = n_packets // 2 + 1
+        h = np.arange(n_harm)
+        self.twice = np.where((h == 0) | (2 * h == n_packets), 1, 2)
+
+    def take(self, row: IntArray, position: IntArray) -> ComplexArray:
+        d = self.source.m * self.source.mu
+        out = np.full((row.shape[0], self.source.m), np.nan + 0j)
+        if row.size == 0:
+            return out
+        # position in the merged spectrum -> sorted value s, and which copy of it
+        order = self.order[row]  # (u, H·d)
+        end = np.cumsum(self.twice[order // d], axis=1)  # one past each value's copies
+        s = np.sum(end <= position[:, None], axis=1)
+        src = np.take_along_axis(order, s[:, None], axis=1)[:, 0]
+        start = np.take_along_axis(end, s[:, None], axis=1)[:, 0] - self.twice[src // d]
+        second = position > start
+        root = src % d
+        have = np.flatnonzero(root < self.source.n_roots)
+        if have.size:
+            c = self.source.problem_loads(self.first[row[have]] + src[have] // d, root[have])
+            out[have] = np.where(second[have, None], np.conj(c), c)
+        return out
 
 
 #: Diagonal-plus-rank-one problems at least this large use the secular solver (O(d²)
@@ -597,7 +687,7 @@ def _solve_dense(
                            tip_shapes=[tip / np.where(norm > 0, norm, 1.0)])
         if load_sets:
             blade_loads = (v.T.reshape(-1, n, mu) @ one.load[0]).astype(np.complex128)
-            part = replace(part, packet_load=blade_loads[None],
+            part = replace(part, loads=StoredLoads(blade_loads[None]),
                            load_class=np.full((1, w.shape[0]), -1, dtype=np.int64))
         parts.append(part)
     return parts

@@ -562,42 +562,7 @@ def rank_one_projections(
             pole_gap = np.abs(delta[:, None, :] - delta[:, :, None])  # |δ_i − δ_k|, (q, k, i)
             pole_gap[:, i, i] = 1.0
             lam = values[s:e]  # (q, H, d)
-            # nearest pole δ_o: by interlacing root k lies in [δ_k, δ_{k+1}]; the other end
-            # of that interval is δ_n (for the top root, the pole below)
-            up = np.minimum(i + 1, d - 1)
-            lower, upper = delta[:, None, :], delta[:, None, up]
-            top_root = i == d - 1
-            to_upper = (np.abs(upper - lam) < np.abs(lam - lower)) & ~top_root
-            near = np.where(to_upper, up, i)  # (q, H, d)
-            other = np.where(to_upper, i, np.where(top_root, max(d - 2, 0), up))
-            pole_o = np.take_along_axis(delta[:, None, :], near, axis=2)
-            pole_n = np.take_along_axis(delta[:, None, :], other, axis=2)
-            eta = lam - pole_o
-            offset = delta[:, None, None, :] - pole_o[..., None]  # δ_i − δ_o, (q, H, k, i)
-            g = pole_n - pole_o
-            w_o = np.take_along_axis(w, near, axis=2)
-            w_n = np.where(other == near, 0.0, np.take_along_axis(w, other, axis=2))
-            # η stays between the poles next to δ_o (δ_o itself may be crossed: a root
-            # computed on the wrong side of its pole by rounding)
-            lo_b = np.where(near > 0, np.take_along_axis(
-                delta[:, None, :], np.maximum(near - 1, 0), axis=2) - pole_o, -np.inf)
-            hi_b = np.where(near < d - 1, np.take_along_axis(
-                delta[:, None, :], np.minimum(near + 1, d - 1), axis=2) - pole_o, np.inf)
-            for _ in range(REFINE_STEPS):
-                # Newton on G(η) = η(g − η) f(δ_o + η), smooth at δ_o and δ_n:
-                # G = η(g − η)(1 + ψ) − z_o²(g − η) + z_n² η, ψ the other terms
-                t = 1.0 / (offset - eta[..., None])
-                np.put_along_axis(t, near[..., None], 0.0, axis=3)
-                np.put_along_axis(t, other[..., None], 0.0, axis=3)
-                psi = (t @ w[..., None])[..., 0]
-                dpsi = ((t * t) @ w[..., None])[..., 0]
-                span = eta * (g - eta)
-                big_g = span * (1.0 + psi) - w_o * (g - eta) + w_n * eta
-                slope = (g - 2.0 * eta) * (1.0 + psi) + span * dpsi + w_o + w_n
-                new = eta - big_g / slope
-                ok = np.isfinite(new) & (new > lo_b) & (new < hi_b)
-                eta = np.where(ok, new, eta)
-            gap = offset - eta[..., None]  # δ_i − λ_k, accurate, (q, H, k, i)
+            gap = _root_gaps(delta, w, lam, np.broadcast_to(i, lam.shape))  # (q, H, k, i)
             # Gu-Eisenstat: ẑ_i² = |λ_i − δ_i| Π_{k≠i} |λ_k − δ_i| / |δ_k − δ_i|
             ratio = np.abs(gap) / pole_gap[:, None]
             z2 = np.prod(ratio, axis=2)
@@ -620,6 +585,121 @@ def rank_one_projections(
             out[s:e] = proj
             norms[s:e] = np.where(at_pole, 1.0, norm)
     return out, norms
+
+
+
+def rank_one_root_projections(
+    poles: FloatArray, weights: FloatArray, values: FloatArray, project: FloatArray,
+    root: IntArray,
+) -> FloatArray:
+    """Projection of one eigenvector of diag(δ) + z zᵀ per problem, from its eigenvalues.
+
+    The eigenvector of root λ_k is v ∝ (diag(δ) − λ_k)⁻¹ z, its differences δ_i − λ_k from
+    :func:`_root_gaps` (relative accuracy also next to a pole); poles closer than the
+    roundoff level are deflated first (:func:`_deflate_close`), and a root on a pole (a
+    zero weight) has the unit vector of that pole. Only the signs of z come from the
+    problem (fold them into ``project``). The residual ‖(A − λ_k)v‖ = |f(λ_k)| ‖z‖ / ‖y‖
+    (f the secular function, y the unnormalised vector) is O(u‖A‖) since
+    Σ z_i² / |δ_i − λ_k| ≤ ‖z‖ ‖y‖; the direction is accurate to u‖A‖ over the gap to the
+    neighbouring roots, as for any eigenvector. Unlike the eigenvectors of all roots at
+    once (Gu & Eisenstat 1994: weights recomputed from every root) this costs O(d) per
+    root, with no O(d²) step.
+
+    Parameters
+    ----------
+    poles : (u, d) δ, any order; weights : (u, d) z_i² ≥ 0
+    values : (u, d) all eigenvalues of each problem, ascending
+        (:func:`rank_one_eigenvalues`)
+    project : (u, d, c) row i: what a unit amplitude of coordinate i contributes (sign of
+        z_i included)
+    root : (u,) which eigenvalue of each problem, 0-based
+
+    Returns
+    -------
+    array (u, c): Σ_i project_i v_i of the unit eigenvector v of root ``root[j]``
+    """
+    u, d = weights.shape
+    c = project.shape[2]
+    if u == 0 or d == 0:
+        return np.empty((u, c))
+    root = np.asarray(root, dtype=np.intp)
+    order = np.argsort(poles, axis=1, kind="stable")
+    poles = np.take_along_axis(poles, order, axis=1)
+    weights = np.take_along_axis(weights, order, axis=1)
+    project = np.take_along_axis(project, order[:, :, None], axis=1)
+    w3, project4, values3 = _deflate_close(poles, weights[:, None], project, values[:, None])
+    at = root[:, None, None]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        gap = _root_gaps(poles, w3, np.take_along_axis(values3, at, axis=2), at)[:, 0, 0]
+        y = np.sqrt(w3[:, 0]) / gap  # (u, d)
+    hit = gap == 0.0
+    at_pole = hit.any(axis=1)
+    y[at_pole] = 0.0
+    norm = np.sqrt(np.einsum("ui,ui->u", y, y))
+    y /= np.where(norm > 0.0, norm, 1.0)[:, None]
+    rows = project4[:, 0]  # (u, d, c)
+    proj = np.einsum("ui,uic->uc", y, rows)
+    if at_pole.any():
+        first = np.argmax(hit, axis=1)
+        proj[at_pole] = rows[np.flatnonzero(at_pole), first[at_pole]]
+    return proj
+
+def _root_gaps(delta: FloatArray, w: FloatArray, lam: FloatArray, root: IntArray) -> FloatArray:
+    """δ_i − λ_k to high relative accuracy, for roots λ_k of diag(δ) + z zᵀ.
+
+    Each root is re-expressed relative to its nearest pole δ_o, λ_k = δ_o + η_k, and η_k
+    refined by safeguarded Newton steps on η(g − η) f(δ_o + η) (g = δ_n − δ_o for the
+    next-nearest pole δ_n: smooth at both); (δ_i − δ_o) − η_k then keeps its digits also
+    for roots next to a pole and between poles closer than the roundoff of λ.
+
+    Parameters
+    ----------
+    delta : (q, d) ascending poles; w : (q, H, d) weights z²
+    lam : (q, H, R) roots; root : (q, H, R) their positions (root k lies in [δ_k, δ_{k+1}])
+
+    Returns
+    -------
+    array (q, H, R, d)
+    """
+    d = delta.shape[1]
+    i = root
+    # nearest pole δ_o: by interlacing root k lies in [δ_k, δ_{k+1}]; the other end
+    # of that interval is δ_n (for the top root, the pole below)
+    up = np.minimum(i + 1, d - 1)
+    lower = np.take_along_axis(delta[:, None, :], i, axis=2)
+    upper = np.take_along_axis(delta[:, None, :], up, axis=2)
+    top_root = i == d - 1
+    to_upper = (np.abs(upper - lam) < np.abs(lam - lower)) & ~top_root
+    near = np.where(to_upper, up, i)  # (q, H, R)
+    other = np.where(to_upper, i, np.where(top_root, max(d - 2, 0), up))
+    pole_o = np.take_along_axis(delta[:, None, :], near, axis=2)
+    pole_n = np.take_along_axis(delta[:, None, :], other, axis=2)
+    eta = lam - pole_o
+    offset = delta[:, None, None, :] - pole_o[..., None]  # δ_i − δ_o, (q, H, R, d)
+    g = pole_n - pole_o
+    w_o = np.take_along_axis(w, near, axis=2)
+    w_n = np.where(other == near, 0.0, np.take_along_axis(w, other, axis=2))
+    # η stays between the poles next to δ_o (δ_o itself may be crossed: a root
+    # computed on the wrong side of its pole by rounding)
+    lo_b = np.where(near > 0, np.take_along_axis(
+        delta[:, None, :], np.maximum(near - 1, 0), axis=2) - pole_o, -np.inf)
+    hi_b = np.where(near < d - 1, np.take_along_axis(
+        delta[:, None, :], np.minimum(near + 1, d - 1), axis=2) - pole_o, np.inf)
+    for _ in range(REFINE_STEPS):
+        # Newton on G(η) = η(g − η) f(δ_o + η), smooth at δ_o and δ_n:
+        # G = η(g − η)(1 + ψ) − z_o²(g − η) + z_n² η, ψ the other terms
+        t = 1.0 / (offset - eta[..., None])
+        np.put_along_axis(t, near[..., None], 0.0, axis=3)
+        np.put_along_axis(t, other[..., None], 0.0, axis=3)
+        psi = (t @ w[..., None])[..., 0]
+        dpsi = ((t * t) @ w[..., None])[..., 0]
+        span = eta * (g - eta)
+        big_g = span * (1.0 + psi) - w_o * (g - eta) + w_n * eta
+        slope = (g - 2.0 * eta) * (1.0 + psi) + span * dpsi + w_o + w_n
+        new = eta - big_g / slope
+        ok = np.isfinite(new) & (new > lo_b) & (new < hi_b)
+        eta = np.where(ok, new, eta)
+    return offset - eta[..., None]  # δ_i − λ_k, accurate, (q, H, k, i)
 
 
 def _deflate_close(

@@ -10,12 +10,85 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
+ComplexArray = npt.NDArray[np.complex128]
+
+
+class LoadPart(Protocol):
+    """Blade loads of the modes of some designs (rows 0..b−1 of the part)."""
+
+    width: IntArray
+    """(b,) length L of each row's load vectors (m, or n for loads over all blades)."""
+
+    def take(self, row: IntArray, position: IntArray) -> ComplexArray:
+        """Loads (u, max L) of mode ``position[i]`` of row ``row[i]``; NaN rows for modes
+        without loads, NaN columns past a row's width."""
+        ...
+
+
+class StoredLoads:
+    """A :class:`LoadPart` of computed loads, (b, N, L) with NaN rows for modes without."""
+
+    def __init__(self, loads: ComplexArray):
+        self.loads = loads
+        self.width = np.full(loads.shape[0], loads.shape[2], dtype=np.int64)
+
+    def take(self, row: IntArray, position: IntArray) -> ComplexArray:
+        return self.loads[row, position]
+
+
+class ModeLoads:
+    """Blade loads of the modes of a batch, from the parts that computed them.
+
+    The cyclic solver's part computes a mode's loads only when asked
+    (:class:`pipeline.model.bending.CyclicLoads`): the excitation metrics need few.
+
+    Parameters
+    ----------
+    parts : list of (design positions (b,), part)
+    n_designs : B
+    load_sets : modes of sets 1..load_sets have loads (cyclic parts; all for loads over
+        all blades)
+    """
+
+    def __init__(self, parts: list[tuple[IntArray, LoadPart]], n_designs: int,
+                 load_sets: int):
+        self.parts = [p for _, p in parts]
+        self.load_sets = int(load_sets)
+        self.part_of = np.full(n_designs, -1, dtype=np.int64)
+        self.row_of = np.full(n_designs, -1, dtype=np.int64)
+        self.width = np.zeros(n_designs, dtype=np.int64)
+        for j, (index, part) in enumerate(parts):
+            self.part_of[index] = j
+            self.row_of[index] = np.arange(index.shape[0])
+            self.width[index] = part.width
+
+    def take(self, design: IntArray, position: IntArray) -> ComplexArray:
+        """Loads (u, max L) of mode ``position[i]`` (0-based in the design's spectrum) of
+        design ``design[i]``; NaN where a mode has none or past a design's width."""
+        design = np.asarray(design, dtype=np.int64)
+        position = np.asarray(position, dtype=np.int64)
+        width = int(self.width[design].max()) if design.size else 0
+        out = np.full((design.shape[0], width), np.nan + 0j)
+        part = self.part_of[design]
+        for j in np.unique(part):
+            if j < 0:
+                continue
+            sel = np.flatnonzero(part == j)
+            got = self.parts[int(j)].take(self.row_of[design[sel]], position[sel])
+            out[sel, :got.shape[1]] = got
+        return out
+
+    def design(self, i: int, n_modes: int) -> ComplexArray:
+        """All loads (N, L) of design ``i`` (N = ``n_modes``)."""
+        loads = self.take(np.full(n_modes, i), np.arange(n_modes))
+        return loads[:, :int(self.width[i])]
 
 
 @dataclass(frozen=True)
@@ -43,11 +116,12 @@ class Spectra:
         to 0..⌊n/2⌋), when mode shapes were requested.
     tip_shapes : list of B arrays (N_i, n_i) or None
         Tip displacement of every blade in each mode (real, max |u| = 1).
-    packet_load : list of B arrays (N_i, L_i) complex, or None
-        Blade loads q_rj = ∫₀¹ w_rj dξ of each mode (:mod:`pipeline.model.excitation`),
-        when requested: for the cyclic path the L = m loads c_b of packet 0 of a
-        travelling wave of class t (packet p carries e^{−2πitp/n_p} c), NaN rows for modes
-        of sets not requested; for the dense path the L = n loads of every blade.
+    loads : ModeLoads or None
+        Blade loads q_rj = ∫₀¹ w_rj dξ of the modes (:mod:`pipeline.model.excitation`),
+        when requested, computed on demand: for the cyclic path the L = m loads c_b of
+        packet 0 of a travelling wave of class t (packet p carries e^{−2πitp/n_p} c),
+        NaN rows for modes of sets not requested; for the dense path the L = n loads of
+        every blade.
     load_class : (T,) or None
         The class t ∈ 0..n_p−1 of each mode's packet load, −1 for loads over all blades.
     axial_offsets, axial_frequency : (B+1,), (T_a,) or None
@@ -64,7 +138,7 @@ class Spectra:
     sets_overlap: npt.NDArray[np.bool_]
     nodal_diameter: IntArray | None = None
     tip_shapes: list[FloatArray] | None = None
-    packet_load: list[npt.NDArray[np.complex128]] | None = None
+    loads: ModeLoads | None = None
     load_class: IntArray | None = None
     axial_offsets: IntArray | None = None
     axial_frequency: FloatArray | None = None
@@ -89,8 +163,8 @@ class Spectra:
             out["nodal_diameter"] = self.nodal_diameter[sl]
         if self.tip_shapes is not None:
             out["tip_shapes"] = self.tip_shapes[i]
-        if self.packet_load is not None and self.load_class is not None:
-            out["packet_load"] = self.packet_load[i]
+        if self.loads is not None and self.load_class is not None:
+            out["packet_load"] = self.loads.design(i, sl.stop - sl.start)
             out["load_class"] = self.load_class[sl]
         return out
 

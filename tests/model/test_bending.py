@@ -211,7 +211,7 @@ def test_merged_spectrum_equals_sorting_every_copy(n_blades: int, n_packets: int
     copies = harmonic_copies(n_packets)
     spectrum = vals[:, copies, :].reshape(2, -1)
     order = np.argsort(spectrum, axis=1, kind="stable")
-    value, harmonic, set_ = _merged_spectrum(vals, n_packets, m)
+    value, harmonic, set_, _, _ = _merged_spectrum(vals, n_packets, m)
     np.testing.assert_array_equal(value, np.take_along_axis(spectrum, order, axis=1))
     np.testing.assert_array_equal(harmonic, np.repeat(copies, d)[order])
     np.testing.assert_array_equal(set_, np.tile(np.arange(d) // m + 1, n_packets)[order])
