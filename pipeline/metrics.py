@@ -962,13 +962,7 @@ def excited_resonance(
     candidate = valid & positive & have[rows, at_pos]
     pair = np.broadcast_to(candidate[:, :, None], (*candidate.shape, k.size))
     if threshold > 0.0:
-        # some mode of the group has the order's class: sums over runs of equal group
-        match = have[:, :, None] & (cls[:, :, None] == k_class[:, None, :])  # (b, N, K)
-        flat = (group + np.arange(b)[:, None] * (n_modes + 1)).reshape(-1)
-        starts = np.flatnonzero(np.diff(flat, prepend=-1) != 0)
-        hit = np.logical_or.reduceat(match.reshape(-1, k.size), starts, axis=0)
-        hit = np.repeat(hit, np.diff(np.append(starts, flat.size)), axis=0)
-        pair = pair & hit.reshape(b, n_modes, k.size)[rows, at_pos]
+        pair = pair & _group_has_class(group, cls, have, k_class, at_pos)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         rel = np.abs(f[:, :, None] - k[None, None, :] * speed[:, None, None]) / f[:, :, None]
     rel = np.where(pair, rel, np.inf)
@@ -1012,6 +1006,39 @@ def excited_resonance(
     return margin, order, mode, force
 
 
+def _group_has_class(group: IntArray, cls: IntArray, have: BoolArray, k_class: IntArray,
+                     at: IntArray) -> BoolArray:
+    """(b, S, K): whether the group of mode ``at`` (b, S) has a mode with loads of class
+    ``k_class`` (b, K). Groups are runs of ``group`` (b, N); most have one or two modes
+    (a harmonic's two travelling waves), read at the run's ends; rows with longer runs
+    are reduced run by run."""
+    b, n_modes = group.shape
+    rows = np.arange(b)[:, None]
+    start = np.ones(group.shape, dtype=bool)
+    start[:, 1:] = group[:, 1:] != group[:, :-1]
+    end = np.ones(group.shape, dtype=bool)
+    end[:, :-1] = start[:, 1:]
+    i = np.arange(n_modes)
+    first = np.maximum.accumulate(np.where(start, i, 0), axis=1)
+    last = np.minimum.accumulate(np.where(end, i, n_modes - 1)[:, ::-1], axis=1)[:, ::-1]
+    f, la = first[rows, at], last[rows, at]
+    c_first = np.where(have[rows, f], cls[rows, f], -1)
+    c_last = np.where(have[rows, la], cls[rows, la], -1)
+    hit = ((c_first[:, :, None] == k_class[:, None, :])
+           | (c_last[:, :, None] == k_class[:, None, :]))
+    long = np.flatnonzero(np.any(last - first > 1, axis=1))
+    if long.size:
+        g = group[long]
+        match = have[long][:, :, None] & (cls[long][:, :, None] == k_class[long][:, None, :])
+        flat = (g + np.arange(long.size)[:, None] * (n_modes + 1)).reshape(-1)
+        starts = np.flatnonzero(np.diff(flat, prepend=-1) != 0)
+        any_ = np.logical_or.reduceat(match.reshape(-1, k_class.shape[1]), starts, axis=0)
+        any_ = np.repeat(any_, np.diff(np.append(starts, flat.size)), axis=0)
+        hit[long] = any_.reshape(long.size, n_modes, -1)[np.arange(long.size)[:, None],
+                                                         at[long]]
+    return hit
+
+
 def _group_factor(spectra: Spectra, designs: DesignBatch, index: IntArray, row: IntArray,
                   position: IntArray, orders: IntArray, group: IntArray, cls: IntArray,
                   have: BoolArray) -> FloatArray:
@@ -1033,21 +1060,18 @@ def _group_factor(spectra: Spectra, designs: DesignBatch, index: IntArray, row: 
     rr, cc = np.nonzero(real)
     design = index[row[some]]
     width = spectra.loads.width[design]
-    for k_value in np.unique(orders[some]):
-        for size in np.unique(width):
-            sel = np.flatnonzero((orders[some] == k_value) & (width == size))
-            if sel.size == 0:
-                continue
-            c = np.full((sel.size, at.shape[1], int(size)), np.nan + 0j)
-            mine = np.isin(rr, sel)
-            local = np.searchsorted(sel, rr[mine])
-            c[local, cc[mine]] = spectra.loads.take(design[rr[mine]], at[rr[mine], cc[mine]]
-                                                    )[:, :int(size)]
-            # one group: every member at one frequency
-            freq = np.ones(at[sel].shape)
-            part_cls = np.where(real[sel], cls[row[some[sel]][:, None], np.maximum(at[sel], 0)],
-                                0)
-            fk = force_factors(freq, c, part_cls, designs.n_blades[design[sel]],
-                               n_p[some[sel]], np.array([k_value]))
-            out[some[sel]] = fk[:, 0, 0]
+    wanted = np.unique(orders[some])
+    column = np.searchsorted(wanted, orders[some])
+    for size in np.unique(width):
+        sel = np.flatnonzero(width == size)
+        c = np.full((sel.size, at.shape[1], int(size)), np.nan + 0j)
+        mine = np.flatnonzero(np.isin(rr, sel))
+        local = np.searchsorted(sel, rr[mine])
+        c[local, cc[mine]] = spectra.loads.take(design[rr[mine]], at[rr[mine], cc[mine]]
+                                                )[:, :int(size)]
+        part_cls = np.where(real[sel], cls[row[some[sel]][:, None], np.maximum(at[sel], 0)], 0)
+        # one group: every member at one frequency
+        fk = force_factors(np.ones(at[sel].shape), c, part_cls, designs.n_blades[design[sel]],
+                           n_p[some[sel]], wanted)
+        out[some[sel]] = fk[np.arange(sel.size), 0, column[sel]]
     return out

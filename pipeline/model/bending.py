@@ -216,9 +216,11 @@ def _solve_cyclic(
             loads = np.swapaxes(np.einsum("pbir,pi->pbr", x, load_w[owner]), 1, 2)
     elif n_roots:
         modes = packet_mode_vectors(system, m)
-        values = harmonic_values(system, m, owner, h, n_p[owner], modes=modes[:2])
+        standing: dict[bool, tuple[IntArray, FloatArray, IntArray]] = {}
+        values = harmonic_values(system, m, owner, h, n_p[owner], modes=modes[:2],
+                                 standing_out=standing)
         source = CyclicLoads(system, blade.load, m, modes, owner, h, n_p[owner], values,
-                             n_roots)
+                             n_roots, standing)
         vectors = None
     else:
         values, vectors = harmonic_values(system, m, owner, h, n_p[owner]), None
@@ -373,6 +375,7 @@ def harmonic_modes(
 def harmonic_values(
     system: BladeSystem, m: int, owner: IntArray, h: IntArray, n_packets: IntArray,
     modes: tuple[FloatArray, FloatArray] | None = None,
+    standing_out: dict[bool, tuple[IntArray, FloatArray, IntArray]] | None = None,
 ) -> FloatArray:
     """Eigenvalues of K_h for each problem (design owner[p], harmonic h[p]), ascending.
 
@@ -390,6 +393,8 @@ def harmonic_values(
     system : whitened blade system of B designs; m : blades per packet
     owner, h, n_packets : (P,) design, harmonic and n_p of each problem
     modes : the poles and weights (B, m, μ) of :func:`packet_modes`, if already computed
+    standing_out : if given, filled with ``{h == 0: (problems, active roots, order)}`` of
+        the standing harmonics (:func:`_standing`), for their eigenvectors
 
     Returns
     -------
@@ -414,7 +419,9 @@ def harmonic_values(
     for zero_h in (True, False):
         sel = np.flatnonzero(standing & ((h == 0) == zero_h))
         if sel.size:
-            values[sel] = _standing(theta[owner[sel]], weight[owner[sel]], zero_h)[0]
+            values[sel], solved, order = _standing(theta[owner[sel]], weight[owner[sel]], zero_h)
+            if standing_out is not None:
+                standing_out[zero_h] = (sel, solved, order)
     return values
 
 
@@ -467,12 +474,19 @@ class CyclicLoads:
     owner, h, n_packets : (P,) design, harmonic and n_p of each problem
     values : (P, mμ) eigenvalues of each problem, ascending (:func:`harmonic_values`)
     n_roots : roots with loads per problem
+    standing : the standing harmonics' ``{h == 0: (problems, active roots, order)}``
+        (``standing_out`` of :func:`harmonic_values`)
     """
 
     def __init__(self, system: BladeSystem, load: FloatArray, m: int,
                  modes: tuple[FloatArray, FloatArray, FloatArray], owner: IntArray,
-                 h: IntArray, n_packets: IntArray, values: FloatArray, n_roots: int):
+                 h: IntArray, n_packets: IntArray, values: FloatArray, n_roots: int,
+                 standing: dict[bool, tuple[IntArray, FloatArray, IntArray]]):
         theta, weight, vectors = modes
+        self.standing = standing
+        self.standing_row = np.full(owner.shape[0], -1, dtype=np.int64)
+        for sel, _, _ in standing.values():
+            self.standing_row[sel] = np.arange(sel.shape[0])
         mu = theta.shape[2]
         self.m, self.mu, self.n_roots = m, mu, int(n_roots)
         self.theta, self.weight = theta, weight
@@ -538,7 +552,9 @@ class CyclicLoads:
         inv = inv.reshape(-1)
         own = self.owner[uniq]
         theta, weight = self.theta[own], self.weight[own]
-        _, solved, order = _standing(theta, weight, zero_h)
+        _, solved_all, order_all = self.standing[zero_h]
+        at_row = self.standing_row[uniq]
+        solved, order = solved_all[at_row], order_all[at_row]
         even = np.arange(m) % 2 == 0
         active = ~even if zero_h else even
         p_sel = self._project(own).reshape(-1, m, mu, m)
