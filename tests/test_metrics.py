@@ -8,6 +8,7 @@ Figs. 10, 13, 14, at the paper's typical parameters with the default enriched ba
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from pipeline import metrics
 from pipeline.errors import DesignError
 from pipeline.metrics import (
     DEFAULT_CLUSTER_TOLERANCE,
@@ -556,6 +558,26 @@ def test_safe_metrics_against_dense_route():
         np.testing.assert_array_equal(fast["safe_order"], dense["safe_order"])
         np.testing.assert_array_equal(fast["safe_set"], dense["safe_set"])
         np.testing.assert_allclose(fast["safe_force"], dense["safe_force"], atol=1e-6)
+
+
+@pytest.mark.parametrize("threshold", [0.0, 0.1, 0.5, 0.9])
+@pytest.mark.parametrize("rounds", [12, 1])
+def test_safe_columns_from_few_pairs_equal_all_factors(threshold, rounds, monkeypatch):
+    """exactness: the SAFE columns from the candidate pairs tried one after the other
+    (excited_resonance, F_k computed for few pairs) equal safe_resonance over every stored
+    mode's factors (stored_factors); with one round most designs take the fallback.
+    Shapes include m = 1 (12 blades in 12 packets)."""
+    monkeypatch.setattr(metrics, "EXCITED_ROUNDS", rounds)
+    designs = _safe_designs(7, 40)
+    spectra = _with_loads(designs)
+    for orders in (8, (1, 3, 5, 7, 9, 11, 13, 48, 96)):
+        options = MetricOptions(resonance_orders=orders, excitation_threshold=threshold)
+        fast = design_metrics(spectra, designs, options)
+        full = design_metrics(spectra, designs, replace(options, mode_forces=True))
+        for name in ("safe_margin", "safe_order", "safe_mode", "safe_set"):
+            np.testing.assert_array_equal(fast[name], full[name])
+        np.testing.assert_allclose(fast["safe_force"], full["safe_force"], rtol=0, atol=1e-13)
+    assert np.isfinite(fast["safe_margin"]).any()
 
 
 def test_safe_columns_without_loads_and_mode_forces():
