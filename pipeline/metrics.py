@@ -966,23 +966,27 @@ def excited_resonance(
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         rel = np.abs(f[:, :, None] - k[None, None, :] * speed[:, None, None]) / f[:, :, None]
     rel = np.where(pair, rel, np.inf)
+    # the best order of each stored mode: the minimum over (mode, order) in safe_resonance's
+    # order is the first mode of least best distance, at its first best order
+    best_k = np.argmin(rel, axis=2) if k.size else np.zeros(rel.shape[:2], dtype=np.int64)
+    best_rel = (np.take_along_axis(rel, best_k[:, :, None], axis=2)[:, :, 0] if k.size
+                else np.full(rel.shape[:2], np.inf))
     margin = np.where(positive.any(axis=1), np.inf, np.nan)
     order = np.zeros(b, dtype=np.int64)
     mode = np.full(b, -1, dtype=np.int64)
     force = np.full(b, np.nan)
     open_ = np.arange(b)
     for _ in range(EXCITED_ROUNDS):
-        flat_rel = rel[open_].reshape(open_.size, -1)
-        if flat_rel.shape[1] == 0:
+        if best_rel.shape[1] == 0:
             open_ = open_[:0]
             break
-        at = np.argmin(flat_rel, axis=1)
-        best = flat_rel[np.arange(open_.size), at]
+        col = np.argmin(best_rel[open_], axis=1)
+        best = best_rel[open_, col]
         some = np.isfinite(best)  # the others have no excited pair: margin stays
-        open_, at, best = open_[some], at[some], best[some]
+        open_, col, best = open_[some], col[some], best[some]
         if open_.size == 0:
             break
-        col, ki = at // k.size, at % k.size
+        ki = best_k[open_, col]
         pos = at_pos[open_, col]
         factor = _group_factor(spectra, designs, index, open_, pos, k[ki], group, cls, have)
         ok = factor >= threshold
@@ -996,7 +1000,10 @@ def excited_resonance(
         g = group[open_[:, None], at_pos[open_]]
         same = (g == group[open_, at_pos[open_, col]][:, None]) & valid[open_]
         rr, cc = np.nonzero(same)
-        rel[open_[rr], cc, ki[rr]] = np.inf
+        row = open_[rr]
+        rel[row, cc, ki[rr]] = np.inf
+        best_k[row, cc] = np.argmin(rel[row, cc], axis=1)
+        best_rel[row, cc] = rel[row, cc, best_k[row, cc]]
     if open_.size:
         factors = stored_factors(spectra, designs, index[open_], freq[open_], stored[open_],
                                  orders)
@@ -1009,34 +1016,28 @@ def excited_resonance(
 def _group_has_class(group: IntArray, cls: IntArray, have: BoolArray, k_class: IntArray,
                      at: IntArray) -> BoolArray:
     """(b, S, K): whether the group of mode ``at`` (b, S) has a mode with loads of class
-    ``k_class`` (b, K). Groups are runs of ``group`` (b, N); most have one or two modes
-    (a harmonic's two travelling waves), read at the run's ends; rows with longer runs
-    are reduced run by run."""
+    ``k_class`` (b, K). Groups are runs of ``group`` (b, N). Up to 64 orders, each mode's
+    matching orders are the bits of one integer, OR-ed over its group's run."""
     b, n_modes = group.shape
+    n_k = k_class.shape[1]
     rows = np.arange(b)[:, None]
-    start = np.ones(group.shape, dtype=bool)
-    start[:, 1:] = group[:, 1:] != group[:, :-1]
-    end = np.ones(group.shape, dtype=bool)
-    end[:, :-1] = start[:, 1:]
-    i = np.arange(n_modes)
-    first = np.maximum.accumulate(np.where(start, i, 0), axis=1)
-    last = np.minimum.accumulate(np.where(end, i, n_modes - 1)[:, ::-1], axis=1)[:, ::-1]
-    f, la = first[rows, at], last[rows, at]
-    c_first = np.where(have[rows, f], cls[rows, f], -1)
-    c_last = np.where(have[rows, la], cls[rows, la], -1)
-    hit = ((c_first[:, :, None] == k_class[:, None, :])
-           | (c_last[:, :, None] == k_class[:, None, :]))
-    long = np.flatnonzero(np.any(last - first > 1, axis=1))
-    if long.size:
-        g = group[long]
-        match = have[long][:, :, None] & (cls[long][:, :, None] == k_class[long][:, None, :])
-        flat = (g + np.arange(long.size)[:, None] * (n_modes + 1)).reshape(-1)
-        starts = np.flatnonzero(np.diff(flat, prepend=-1) != 0)
-        any_ = np.logical_or.reduceat(match.reshape(-1, k_class.shape[1]), starts, axis=0)
-        any_ = np.repeat(any_, np.diff(np.append(starts, flat.size)), axis=0)
-        hit[long] = any_.reshape(long.size, n_modes, -1)[np.arange(long.size)[:, None],
-                                                         at[long]]
-    return hit
+    flat = (group + np.arange(b)[:, None] * (n_modes + 1)).reshape(-1)
+    starts = np.flatnonzero(np.diff(flat, prepend=-1) != 0)
+    sizes = np.diff(np.append(starts, flat.size))
+    if n_k > 64:
+        match = have[:, :, None] & (cls[:, :, None] == k_class[:, None, :])  # (b, N, K)
+        hit = np.logical_or.reduceat(match.reshape(-1, n_k), starts, axis=0)
+        return np.repeat(hit, sizes, axis=0).reshape(b, n_modes, n_k)[rows, at]
+    # bits[d, t]: the orders (bits j) of class t in design d
+    width = int(max(cls.max(), k_class.max())) + 1
+    bits = np.zeros((b, width), dtype=np.uint64)
+    for j in range(n_k):
+        bits[np.arange(b), k_class[:, j]] |= np.uint64(1) << np.uint64(j)
+    mode_bits = np.where(have, bits[rows, np.maximum(cls, 0)], np.uint64(0))
+    grouped = np.bitwise_or.reduceat(mode_bits.reshape(-1), starts)
+    stored = np.repeat(grouped, sizes).reshape(b, n_modes)[rows, at]  # (b, S)
+    shifts = np.arange(n_k, dtype=np.uint64)
+    return ((stored[:, :, None] >> shifts) & np.uint64(1)).astype(bool)
 
 
 def _group_factor(spectra: Spectra, designs: DesignBatch, index: IntArray, row: IntArray,

@@ -42,7 +42,11 @@ from pipeline.model.assembly import (
 )
 from pipeline.model.blade import BladeMatrices, blade_matrices
 from pipeline.model.parameters import DesignBatch
-from pipeline.model.secular import rank_one_eigenvalues, rank_one_root_projections
+from pipeline.model.secular import (
+    rank_one_eigenvalues,
+    rank_one_projections,
+    rank_one_root_projections,
+)
 from pipeline.model.spectra import LoadPart, ModeLoads, Spectra, StoredLoads, signed_sqrt
 
 FloatArray = npt.NDArray[np.float64]
@@ -530,9 +534,9 @@ class CyclicLoads:
             own = self.owner[uniq]
             w = harmonic_weights(self.weight[own], self.h[uniq], self.n_packets[uniq])
             inv = inv.reshape(-1)
-            picked = rank_one_root_projections(
-                self.theta[own].reshape(-1, m * mu)[inv], w.reshape(-1, m * mu)[inv],
-                self.values[uniq][inv], self._project(own)[inv], root[general])  # (g, m)
+            picked = _root_projections(
+                self.theta[own].reshape(-1, m * mu), w.reshape(-1, m * mu), self.values[uniq],
+                self._project(own), inv, root[general])  # (g, m)
             z = np.exp(2j * np.pi * h[general] / n_p[general])
             even = np.arange(m) % 2 == 0
             phase = np.where(even, 1.0, -1.0)[None, :] - z[:, None]  # (−1)^j − z
@@ -567,11 +571,30 @@ class CyclicLoads:
         if on_active.size:
             at = inv[on_active]
             sign = -1.0 if zero_h else 1.0  # (−1)^j − z on the active path modes
-            picked[on_active] = sign * rank_one_root_projections(
-                theta[at][:, active].reshape(at.size, -1),
-                4.0 * weight[at][:, active].reshape(at.size, -1), solved[at],
-                p_sel[at][:, active].reshape(at.size, -1, m), src[on_active])
+            picked[on_active] = sign * _root_projections(
+                theta[:, active].reshape(uniq.size, -1),
+                4.0 * weight[:, active].reshape(uniq.size, -1), solved,
+                p_sel[:, active].reshape(uniq.size, -1, m), at, src[on_active])
         return (picked @ self.q.T).astype(np.complex128)
+
+
+#: Queries per problem from which all its lowest roots' vectors are computed at once
+#: (O(d²) per problem, :func:`pipeline.model.secular.rank_one_projections`) rather than
+#: one root at a time (O(d) per root).
+BULK_ROOTS = 4
+
+
+def _root_projections(poles: FloatArray, weights: FloatArray, values: FloatArray,
+                      project: FloatArray, problem: IntArray, root: IntArray) -> FloatArray:
+    """Projections (u, c) of the eigenvectors of roots ``root`` of problems ``problem``
+    (rows of the (p, d) problems diag(poles) + z zᵀ, z² = weights): root by root, or for
+    many roots of few problems all lowest roots of each problem at once."""
+    if problem.size < BULK_ROOTS * poles.shape[0]:
+        return rank_one_root_projections(poles[problem], weights[problem], values[problem],
+                                         project[problem], root)
+    proj, _ = rank_one_projections(poles, weights[:, None], values[:, None], project,
+                                   int(root.max()) + 1)
+    return proj[problem, 0, root]
 
 
 class CyclicPart:
