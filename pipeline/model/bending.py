@@ -606,19 +606,31 @@ class CyclicPart:
         n_harm = n_packets // 2 + 1
         h = np.arange(n_harm)
         self.twice = np.where((h == 0) | (2 * h == n_packets), 1, 2)
+        self._src: npt.NDArray[np.int32] | None = None
+        self._second: npt.NDArray[np.bool_] | None = None
+
+    def _sources(self) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.bool_]]:
+        """(b, N) for every merged position: the flat index h·mμ + root it copies, and
+        whether it is the second copy (the mirror image); built on first use."""
+        if self._src is None:
+            d = self.source.m * self.source.mu
+            b = self.order.shape[0]
+            copies = self.twice[self.order // d].reshape(-1)
+            src = np.repeat(self.order.reshape(-1).astype(np.int32), copies)
+            second = np.ones(src.shape[0], dtype=bool)
+            second[np.cumsum(copies) - copies] = False
+            self._src, self._second = src.reshape(b, -1), second.reshape(b, -1)
+        assert self._second is not None
+        return self._src, self._second
 
     def take(self, row: IntArray, position: IntArray) -> ComplexArray:
         d = self.source.m * self.source.mu
         out = np.full((row.shape[0], self.source.m), np.nan + 0j)
         if row.size == 0:
             return out
-        # position in the merged spectrum -> sorted value s, and which copy of it
-        order = self.order[row]  # (u, H·d)
-        end = np.cumsum(self.twice[order // d], axis=1)  # one past each value's copies
-        s = np.sum(end <= position[:, None], axis=1)
-        src = np.take_along_axis(order, s[:, None], axis=1)[:, 0]
-        start = np.take_along_axis(end, s[:, None], axis=1)[:, 0] - self.twice[src // d]
-        second = position > start
+        src_all, second_all = self._sources()
+        src = src_all[row, position].astype(np.int64)
+        second = second_all[row, position]
         root = src % d
         have = np.flatnonzero(root < self.source.n_roots)
         if have.size:
