@@ -169,12 +169,16 @@ def _merge(parts: list[_Part], n_designs: int, mode_shapes: bool, load_sets: int
     if load_sets:
         mode_loads = ModeLoads([(part.index, part.loads) for part in parts
                                 if part.loads is not None], n_designs, load_sets)
-        load_class = np.full(total, -1, dtype=np.int64)
-        for part in parts:
-            if part.load_class is None:
-                continue
-            dest = offsets[part.index][:, None] + np.arange(part.load_class.shape[1])
-            load_class[dest] = part.load_class
+        one = parts[0].load_class if len(parts) == 1 else None
+        if one is not None and np.array_equal(parts[0].index, np.arange(n_designs)):
+            load_class = one.reshape(-1).astype(np.int64, copy=False)
+        else:
+            load_class = np.full(total, -1, dtype=np.int64)
+            for part in parts:
+                if part.load_class is None:
+                    continue
+                dest = offsets[part.index][:, None] + np.arange(part.load_class.shape[1])
+                load_class[dest] = part.load_class
     return Spectra(
         offsets=offsets, frequency=signed_sqrt(eigenvalue), eigenvalue=eigenvalue,
         harmonic=harmonic, set=set_, stable=stable, sets_overlap=overlap,
@@ -318,17 +322,19 @@ def _merged_spectrum(values: FloatArray, n_packets: int, m: int, classes: bool =
     h = np.arange(n_harm)
     flat = values.reshape(b, -1)
     order = np.argsort(flat, axis=1, kind="stable")
-    copies = np.repeat(np.where((h == 0) | (2 * h == n_packets), 1, 2), d)[order].ravel()
-    harmonic = np.repeat(np.repeat(h, d)[order].ravel(), copies)
+    twice = np.where((h == 0) | (2 * h == n_packets), 1, 2)
+    copies = np.repeat(twice, d)[order].ravel()
+    # one gather index for all three: flat position of each copied value in ``values``
+    source = np.repeat((order + (np.arange(b) * (n_harm * d))[:, None]).ravel(), copies)
+    within = source % (n_harm * d)
+    harmonic = within // d
     cls = None
     if classes:
         second = np.ones(harmonic.shape[0], dtype=bool)
         second[np.cumsum(copies) - copies] = False
         cls = np.where(second, n_packets - harmonic, harmonic).reshape(b, -1)
-    return (np.repeat(np.take_along_axis(flat, order, axis=1).ravel(), copies).reshape(b, -1),
-            harmonic.reshape(b, -1),
-            np.repeat(np.tile(np.arange(d) // m + 1, n_harm)[order].ravel(), copies
-                      ).reshape(b, -1), order, cls)
+    return (flat.reshape(-1)[source].reshape(b, -1), harmonic.reshape(b, -1),
+            ((within % d) // m + 1).reshape(b, -1), order, cls)
 
 
 def harmonic_modes(
