@@ -29,16 +29,22 @@ differently:
   (``If-None-Match: *``: only one creator wins), holding the driver's host, pid and a
   heartbeat renewed every :data:`LEASE_SECONDS` / 3 by the driver. A lease whose driver
   is dead (same host: by pid; another host: heartbeat older than :data:`LEASE_SECONDS`)
-  is taken over by deleting it and creating a new one, again conditionally; the taker
-  then reads it back to be sure it is its own. The holder checks on every renewal that
-  the lease is still its own and stops the run otherwise.
+  is taken over by **replacing it with a conditional PUT** ``If-Match: <ETag of the dead
+  lease>``: the ETag is read *before* the body that was judged dead, so the replacement
+  succeeds only if the object is still that very version; of two takers one wins, the
+  other gets ``412 Precondition Failed`` and looks again (then finds a live lease).
+  Renewals are ``If-Match: <ETag of our last write>`` too, so a holder that was taken
+  over (e.g. after a long pause) learns it at its next renewal instead of overwriting the
+  new holder, and stops the run; the release is a ``DELETE`` with ``If-Match``.
+  Stores whose fsspec driver cannot send ``If-Match`` (anything but ``s3fs``) fall back
+  to delete-then-conditional-create plus a read-back after 0.2 s: there, two takers that
+  both judged the same dead lease within that window can still both win.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import json
 import os
 import secrets
@@ -46,6 +52,7 @@ import socket
 import threading
 import time
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -57,29 +64,31 @@ from pipeline.storage import (
     CHUNK_RE,
     LOCK,
     MANIFEST,
+    OPTIONS_ENV,
     Chunked,
     ChunkWrite,
     Definition,
     ResultState,
+    Verification,
+    check_chunk_bytes,
     check_manifest,
     chunk_filename,
-    chunk_rows,
+    chunk_objects,
     chunk_table,
+    filesystem,
+    is_remote,
     manifest_for,
     parquet_bytes,
     process_alive,
     process_start,
+    storage_options,
     utc_now,
 )
 
-OPTIONS_ENV = "PIPELINE_STORAGE_OPTIONS"
+__all__ = ["LEASE_SECONDS", "OPTIONS_ENV", "Lease", "chunk_objects", "filesystem",
+           "is_remote", "open_results", "storage_options", "verify_results", "write_chunk"]
 LEASE_SECONDS = float(os.environ.get("PIPELINE_LEASE_SECONDS", "60"))
 """A lease whose heartbeat is older than this (driver on another host) is presumed dead."""
-
-
-def is_remote(root: object) -> bool:
-    """True for a results root that is a URL other than ``file://``."""
-    return isinstance(root, str) and "://" in root and not root.startswith("file://")
 
 
 def remote_root(root: str | os.PathLike[str] | None) -> str | None:
@@ -87,32 +96,6 @@ def remote_root(root: str | os.PathLike[str] | None) -> str | None:
     ``None`` when results are local."""
     value = os.environ.get("PIPELINE_RESULTS") if root is None else root
     return str(value).rstrip("/") if is_remote(value) else None
-
-
-def storage_options() -> dict[str, Any]:
-    """fsspec storage options from ``$PIPELINE_STORAGE_OPTIONS`` (JSON), else none."""
-    text = os.environ.get(OPTIONS_ENV)
-    if not text:
-        return {}
-    try:
-        options = json.loads(text)
-        if not isinstance(options, dict):
-            raise ValueError("not a JSON object")
-    except ValueError as exc:
-        raise StorageError(f"${OPTIONS_ENV} is not a JSON object of fsspec storage "
-                           f"options: {exc}") from None
-    return options
-
-
-def filesystem(url: str) -> tuple[Any, str]:
-    """The fsspec filesystem of ``url`` and the path inside it."""
-    try:
-        from fsspec.core import url_to_fs
-
-        return url_to_fs(url, **storage_options())
-    except (ImportError, ValueError) as exc:
-        raise StorageError(f"cannot open results root {url}: {exc} (for s3:// URLs: "
-                           "pip install 'packet-blades[s3]')") from None
 
 
 def _error(what: str, exc: BaseException) -> StorageError:
@@ -123,46 +106,118 @@ def _error(what: str, exc: BaseException) -> StorageError:
 # ------------------------------------------------------------------------------ lease
 
 
+def _precondition_failed(exc: BaseException) -> bool:
+    """Did a conditional request fail because the object changed (``412``, or ``409
+    ConditionalRequestConflict``: a concurrent conditional write) or vanished (``404``)?"""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, FileNotFoundError):
+            return True
+        response = getattr(seen, "response", None)
+        if isinstance(response, dict):
+            code = str(response.get("Error", {}).get("Code", ""))
+            status = response.get("ResponseMetadata", {}).get("HTTPStatusCode")
+            if code in ("PreconditionFailed", "ConditionalRequestConflict", "NoSuchKey") \
+                    or status in (404, 409, 412):
+                return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
 class Lease:
-    """The lease object ``<prefix>/_run.lock``: one driver per results prefix."""
+    """The lease object ``<prefix>/_run.lock``: one driver per results prefix.
+
+    See the module docstring for the protocol (conditional create, takeover of a dead
+    holder's lease by ``If-Match`` on its ETag, ``If-Match`` renewals).
+
+    Parameters
+    ----------
+    url : the results prefix (the lease is ``<url>/_run.lock``)
+    what : what the lease guards, for the message a refused driver shows
+    """
 
     def __init__(self, url: str, what: str = "run of this study"):
         self.url = f"{url}/{LOCK}"
         self.what = what
         self.fs, self.path = filesystem(self.url)
         self.token = secrets.token_hex(8)
+        self.etag: str | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.lost = False
+        self.conditional = hasattr(self.fs, "call_s3")
+        """True when the store takes ``If-Match`` writes (s3fs): takeover without window."""
 
     def _body(self) -> bytes:
         return json.dumps({"token": self.token, "host": socket.gethostname(),
                            "pid": os.getpid(), "start": process_start(os.getpid()),
                            "updated": time.time(), "started": utc_now()}).encode()
 
-    def _read(self) -> dict[str, Any] | None:
+    def _read(self) -> tuple[dict[str, Any] | None, str | None]:
+        """The holder (``None``: no lease; ``{}``: unreadable) and the ETag of the version
+        read. The ETag is taken *before* the body: a body newer than the ETag only makes
+        the conditional takeover fail, never succeed over a live lease."""
+        etag = None
         try:
+            if self.conditional:
+                self.fs.invalidate_cache(self.path)
+                etag = self.fs.info(self.path).get("ETag")
             data = json.loads(self.fs.cat_file(self.path))
         except FileNotFoundError:
-            return None
+            return None, None
         except ValueError:
-            return {}
-        return data if isinstance(data, dict) else {}
+            return {}, etag
+        return (data if isinstance(data, dict) else {}), etag
+
+    def _put(self, **condition: str) -> bool:
+        """PUT our body under ``condition`` (``IfNoneMatch="*"`` or ``IfMatch=etag``);
+        False when the condition failed. Records the new ETag."""
+        bucket, key, _ = self.fs.split_path(self.path)
+        try:
+            out = self.fs.call_s3("put_object", Bucket=bucket, Key=key, Body=self._body(),
+                                  **condition)
+        except FileExistsError:
+            return False
+        except Exception as exc:
+            if _precondition_failed(exc):
+                return False
+            raise
+        finally:
+            self.fs.invalidate_cache(self.path)
+        self.etag = out.get("ETag")
+        return True
 
     def _create(self) -> bool:
+        if self.conditional:
+            return self._put(IfNoneMatch="*")
         try:
             self.fs.pipe_file(self.path, self._body(), mode="create")
         except FileExistsError:
             return False
         return True
 
+    def _take_over(self, etag: str | None) -> bool:
+        """Replace a dead holder's lease: atomically (``If-Match``) when the store can."""
+        if self.conditional and etag:
+            return self._put(IfMatch=etag)
+        with contextlib.suppress(FileNotFoundError):
+            self.fs.rm_file(self.path)
+        return self._create()
+
     def acquire(self) -> None:
-        """Take the lease or raise :class:`StorageError` naming the live holder."""
+        """Take the lease or raise :class:`StorageError` naming the live holder.
+
+        Raises
+        ------
+        StorageError
+            A live driver holds it (its pid, host and start are named), other drivers keep
+            taking it, or the store cannot be reached.
+        """
         try:
-            for _ in range(3):
+            for _ in range(5):
                 if self._create():
                     break
-                holder = self._read()
+                holder, etag = self._read()
                 if holder is None:
                     continue  # released meanwhile
                 if holder and process_alive(holder, LEASE_SECONDS):
@@ -170,16 +225,17 @@ class Lease:
                         f"another {self.what} is active (pid {holder.get('pid')} on "
                         f"{holder.get('host')}, since {holder.get('started')}; lease "
                         f"{self.url}); wait for it to finish")
-                with contextlib.suppress(FileNotFoundError):
-                    self.fs.rm_file(self.path)  # a dead driver's lease
+                if self._take_over(etag):  # a dead driver's lease
+                    break
             else:
                 raise StorageError(f"cannot take the lease {self.url}: other drivers keep "
                                    "taking it; wait for them to finish")
-            time.sleep(0.2)
-            mine = self._read()
-            if not mine or mine.get("token") != self.token:
-                raise StorageError(f"another {self.what} took the lease {self.url} at the "
-                                   "same moment; wait for it to finish")
+            if not self.conditional:  # delete + create: a second taker may have won
+                time.sleep(0.2)
+                mine, _ = self._read()
+                if not mine or mine.get("token") != self.token:
+                    raise StorageError(f"another {self.what} took the lease {self.url} at "
+                                       "the same moment; wait for it to finish")
         except StorageError:
             raise
         except Exception as exc:  # network, credentials, missing bucket
@@ -187,21 +243,40 @@ class Lease:
         self._thread = threading.Thread(target=self._renew, daemon=True)
         self._thread.start()
 
+    def renew(self) -> bool:
+        """Rewrite the heartbeat if the lease is still ours; False (and :attr:`lost`) when
+        another driver took it over."""
+        if self.conditional and self.etag:
+            if not self._put(IfMatch=self.etag):
+                self.lost = True
+        else:
+            holder, _ = self._read()
+            if not holder or holder.get("token") != self.token:
+                self.lost = True
+            else:
+                self.fs.pipe_file(self.path, self._body())
+        return not self.lost
+
     def _renew(self) -> None:
         while not self._stop.wait(LEASE_SECONDS / 3):
             with contextlib.suppress(Exception):
-                holder = self._read()
-                if not holder or holder.get("token") != self.token:
-                    self.lost = True
+                if not self.renew():
                     return
-                self.fs.pipe_file(self.path, self._body())
 
     def release(self) -> None:
+        """Stop renewing and delete the lease if it is still ours."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
+        if self.lost:
+            return
         with contextlib.suppress(Exception):
-            holder = self._read()
+            if self.conditional and self.etag:
+                bucket, key, _ = self.fs.split_path(self.path)
+                self.fs.call_s3("delete_object", Bucket=bucket, Key=key, IfMatch=self.etag)
+                self.fs.invalidate_cache(self.path)
+                return
+            holder, _ = self._read()
             if holder and holder.get("token") == self.token:
                 self.fs.rm_file(self.path)
 
@@ -213,6 +288,146 @@ class Lease:
         self.release()
 
 
+# ------------------------------------------------------------------- chunk objects
+
+
+def check_object(fs: Any, path: str, study: Chunked | None = None,
+                 index: int = -1) -> int | None:
+    """Rows of the chunk object ``path`` if sound (bytes match its ``_checksums`` sidecar,
+    footer readable and, given the ``study``, its chunk ``index``), else ``None``
+    (:func:`pipeline.storage.check_chunk_bytes`)."""
+    data = fs.cat_file(path)
+    head, name = path.rsplit("/", 1)
+    try:
+        recorded: str | None = fs.cat_file(f"{head}/{CHECKSUMS}/{name}.sha256").decode()
+    except FileNotFoundError:
+        recorded = None  # a writer stopped between the two objects: not trusted
+    except UnicodeDecodeError:
+        recorded = None
+    return check_chunk_bytes(data, recorded, study, index)
+
+
+def remove_chunk(fs: Any, path: str) -> None:
+    """Delete a chunk object and its checksum."""
+    head, name = path.rsplit("/", 1)
+    for p in (path, f"{head}/{CHECKSUMS}/{name}.sha256"):
+        with contextlib.suppress(FileNotFoundError):
+            fs.rm_file(p)
+
+
+def verify_results(url: str, study: Chunked | None = None) -> Verification:
+    """:func:`pipeline.storage.verify_results` for a prefix: every chunk object against its
+    checksum (and, given the ``study``, its chunk id and rows). Reads only.
+
+    Raises
+    ------
+    StorageError
+        The prefix cannot be listed or read.
+    """
+    fs, paths = chunk_objects(url)
+    sound: list[Path | str] = []
+    damaged: list[Path | str] = []
+    rows = 0
+    try:
+        for path in paths:
+            name = path.rsplit("/", 1)[-1]
+            m = CHUNK_RE.match(name)
+            if study is not None and m is not None:
+                index = int(m.group(1))
+                ok = index < study.n_chunks and name == chunk_filename(study, index)
+                n = check_object(fs, path, study, index) if ok else None
+            else:
+                n = check_object(fs, path)
+            if n is None:
+                damaged.append(f"{url}/{name}")
+            else:
+                sound.append(f"{url}/{name}")
+                rows += n
+    except Exception as exc:
+        raise _error(f"cannot read results at {url}", exc) from None
+    return Verification(url, tuple(sound), rows, tuple(damaged))
+
+
+def damaged_chunks(url: str, older_than: float | None = None) -> list[str]:
+    """Paths of the chunk objects under ``url`` that fail :func:`check_object`.
+
+    With ``older_than`` (seconds), only objects last modified longer ago than that count:
+    while other drivers write to the prefix, a chunk object whose checksum is not there
+    yet may be a write in progress.
+    """
+    fs, paths = chunk_objects(url)
+    out = []
+    for path in paths:
+        if older_than is not None:
+            modified = fs.info(path).get("LastModified")
+            if modified is not None and hasattr(modified, "timestamp") \
+                    and time.time() - modified.timestamp() < older_than:
+                continue
+        if check_object(fs, path) is None:
+            out.append(path)
+    return out
+
+
+def remove_orphan_checksums(url: str) -> None:
+    """Delete the checksums of chunk objects that are gone (a writer killed in between)."""
+    fs, path = filesystem(url)
+    names = {p.rsplit("/", 1)[-1] for p in _listing(fs, path)}
+    for p in _listing(fs, f"{path}/{CHECKSUMS}"):
+        name = p.rsplit("/", 1)[-1]
+        if name.endswith(".sha256") and name[:-7] not in names:
+            with contextlib.suppress(FileNotFoundError):
+                fs.rm_file(p)
+
+
+def read_json(url: str) -> dict[str, Any] | None:
+    """The JSON object stored at ``url`` (a manifest), ``None`` if there is none.
+
+    Raises
+    ------
+    StorageError
+        The object exists but is not a JSON object, or the store cannot be read.
+    """
+    fs, path = filesystem(url)
+    try:
+        fs.invalidate_cache(path)
+        data = json.loads(fs.cat_file(path))
+    except FileNotFoundError:
+        return None
+    except ValueError as exc:
+        raise StorageError(f"{url} is damaged ({exc}); delete its prefix to start "
+                           "afresh") from None
+    except Exception as exc:
+        raise _error(f"cannot read {url}", exc) from None
+    if not isinstance(data, dict):
+        raise StorageError(f"{url} is damaged (not a JSON object); delete its prefix to "
+                           "start afresh")
+    return data
+
+
+def create_json(url: str, data: Mapping[str, Any]) -> bool:
+    """Store ``data`` at ``url`` only if no object is there (conditional PUT); True when
+    this call created it."""
+    fs, path = filesystem(url)
+    try:
+        fs.pipe_file(path, json.dumps(data, indent=1, sort_keys=True).encode(),
+                     mode="create")
+    except FileExistsError:
+        return False
+    except Exception as exc:
+        raise _error(f"cannot write {url}", exc) from None
+    return True
+
+
+def upload(local: Path, url: str) -> str:
+    """Copy the local file ``local`` to ``url`` (one PUT); returns ``url``."""
+    fs, path = filesystem(url)
+    try:
+        fs.pipe_file(path, local.read_bytes())
+    except Exception as exc:
+        raise _error(f"cannot write {url}", exc) from None
+    return url
+
+
 # -------------------------------------------------------------------- opening a run
 
 
@@ -222,10 +437,7 @@ def open_results(study: Chunked, url: str) -> ResultState:
     """
     fs, path = filesystem(url)
     try:
-        try:
-            manifest = json.loads(fs.cat_file(f"{path}/{MANIFEST}"))
-        except FileNotFoundError:
-            manifest = None
+        manifest = read_json(f"{url}/{MANIFEST}")
         names = sorted(p.rsplit("/", 1)[-1] for p in _listing(fs, path))
         existing = [n for n in names if n.endswith(".parquet")
                     and not n.startswith((".", "_"))]
@@ -236,9 +448,6 @@ def open_results(study: Chunked, url: str) -> ResultState:
                                    "or give the study a new name")
             fs.pipe_file(f"{path}/{MANIFEST}", json.dumps(manifest_for(study), indent=1,
                                                            sort_keys=True).encode())
-        elif not isinstance(manifest, dict):
-            raise StorageError(f"{url}/{MANIFEST} is damaged (not a JSON object); delete "
-                               f"{url} to start afresh")
         else:
             check_manifest(study, url, manifest)  # type: ignore[arg-type]
         done: dict[int, int] = {}
@@ -249,17 +458,9 @@ def open_results(study: Chunked, url: str) -> ResultState:
             if m is None or index >= study.n_chunks or name != chunk_filename(study, index):
                 raise StorageError(f"{url}/{name} does not belong to this definition of "
                                    f"study {study.name!r}; delete {url} to recompute")
-            data = fs.cat_file(f"{path}/{name}")
-            try:
-                recorded = fs.cat_file(f"{path}/{CHECKSUMS}/{name}.sha256").decode().strip()
-            except FileNotFoundError:
-                recorded = None  # a writer stopped between the two objects: not trusted
-            sound = recorded == hashlib.sha256(data).hexdigest()
-            rows = chunk_rows(io.BytesIO(data), study, index) if sound else None
+            rows = check_object(fs, f"{path}/{name}", study, index)
             if rows is None:
-                fs.rm_file(f"{path}/{name}")
-                with contextlib.suppress(FileNotFoundError):
-                    fs.rm_file(f"{path}/{CHECKSUMS}/{name}.sha256")
+                remove_chunk(fs, f"{path}/{name}")
                 removed.append(f"{url}/{name}")
             else:
                 done[index] = rows

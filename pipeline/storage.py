@@ -120,19 +120,84 @@ class Chunked(Definition, Protocol):
 
 
 def results_root(root: str | Path | None = None) -> Path:
-    """Where results directories live: ``root``, else ``$PIPELINE_RESULTS``, else ``results``.
+    """Where local results directories live: ``root``, else ``$PIPELINE_RESULTS``, else
+    ``results``.
 
-    A ``file://`` URL is its local path. Other URLs (``s3://...``) are object stores,
-    which only ``run`` writes to (:mod:`pipeline.objstore`): :class:`StorageError` here.
+    A ``file://`` URL is its local path. Other URLs (``s3://...``) are object stores, whose
+    results are addressed by :func:`results_location` (:mod:`pipeline.objstore`): a
+    :class:`StorageError` here, for callers that need a directory.
     """
     value = str(root) if root is not None else os.environ.get(RESULTS_ENV, "results")
     if value.startswith("file://"):
         return Path(value.removeprefix("file://"))
     if "://" in value:
-        raise StorageError(f"results root {value}: object-store URLs are supported by "
-                           "'run' (grid studies) only; searches and figures need a local "
-                           "or shared directory")
+        raise StorageError(f"results root {value}: an object-store URL where a local "
+                           "directory is needed")
     return Path(value)
+
+
+def results_location(owner: Definition, root: str | Path | None = None) -> Path | str:
+    """Where the results of ``owner`` live: ``<url>/<name>`` for an object-store root
+    (``root``, else ``$PIPELINE_RESULTS``: see :func:`is_remote`), else the absolute local
+    directory of :func:`results_dir`."""
+    value = os.environ.get(RESULTS_ENV) if root is None else root
+    if is_remote(value):
+        return f"{str(value).rstrip('/')}/{owner.name}"
+    return results_dir(owner, root)
+
+
+# ------------------------------------------------------------------ object-store access
+
+
+OPTIONS_ENV = "PIPELINE_STORAGE_OPTIONS"
+
+
+def is_remote(root: object) -> bool:
+    """True for a results location that is a URL other than ``file://`` (an object store).
+    """
+    return isinstance(root, str) and "://" in root and not root.startswith("file://")
+
+
+def storage_options() -> dict[str, Any]:
+    """fsspec storage options from ``$PIPELINE_STORAGE_OPTIONS`` (JSON), else none."""
+    text = os.environ.get(OPTIONS_ENV)
+    if not text:
+        return {}
+    try:
+        options = json.loads(text)
+        if not isinstance(options, dict):
+            raise ValueError("not a JSON object")
+    except ValueError as exc:
+        raise StorageError(f"${OPTIONS_ENV} is not a JSON object of fsspec storage "
+                           f"options: {exc}") from None
+    return options
+
+
+def filesystem(url: str) -> tuple[Any, str]:
+    """The fsspec filesystem of ``url`` and the path inside it."""
+    try:
+        from fsspec.core import url_to_fs
+
+        return url_to_fs(url, **storage_options())
+    except (ImportError, ValueError) as exc:
+        raise StorageError(f"cannot open results root {url}: {exc} (for s3:// URLs: "
+                           "pip install 'packet-blades[s3]')") from None
+
+
+def chunk_objects(url: str) -> tuple[Any, list[str]]:
+    """The filesystem of an object-store results prefix and the paths of its chunk objects
+    (sorted; names starting with ``_`` or ``.`` are skipped, as Parquet readers do)."""
+    fs, path = filesystem(url)
+    try:
+        fs.invalidate_cache(path)
+        listing = list(fs.ls(path, detail=False))
+    except FileNotFoundError:
+        listing = []
+    except Exception as exc:  # network, credentials, missing bucket
+        raise StorageError(f"cannot list results at {url}: {type(exc).__name__}: "
+                           f"{exc}") from None
+    return fs, sorted(p for p in listing if p.endswith(".parquet")
+                      and not p.rsplit("/", 1)[-1].startswith((".", "_")))
 
 
 def results_dir(study: Definition, root: str | Path | None = None) -> Path:
@@ -580,15 +645,32 @@ def remove_orphan_checksums(directory: Path) -> None:
 class Verification:
     """What :func:`verify_results` found: sound chunk files (and their rows), damaged ones."""
 
-    directory: Path
-    sound: tuple[Path, ...]
+    directory: Path | str
+    sound: tuple[Path | str, ...]
     rows: int
-    damaged: tuple[Path, ...]
+    damaged: tuple[Path | str, ...]
 
     def __str__(self) -> str:
         head = (f"{self.directory}: {len(self.sound)} chunk files sound ({self.rows} rows), "
                 f"{len(self.damaged)} damaged")
-        return "\n".join([head, *(f"  damaged: {p.name}" for p in self.damaged)])
+        return "\n".join([head, *(f"  damaged: {str(p).rsplit('/', 1)[-1]}"
+                                   for p in self.damaged)])
+
+
+def check_chunk_bytes(data: bytes, recorded: str | None, study: Chunked | None = None,
+                      index: int = -1) -> int | None:
+    """Rows of a chunk held in memory (an object read from a store) whose bytes match the
+    sha256 its writer recorded (``recorded``; ``None``: missing) and whose footer reads
+    (and, given the ``study``, names its chunk ``index`` with the expected rows), else
+    ``None``: the in-memory twin of :func:`verify_chunk` / :func:`check_file`."""
+    import io
+
+    if recorded is None or recorded.strip() != hashlib.sha256(data).hexdigest():
+        return None
+    if study is not None:
+        return chunk_rows(io.BytesIO(data), study, index)
+    footer = _footer(io.BytesIO(data))
+    return None if footer is None else footer[0]
 
 
 def verify_results(directory: Path, study: Chunked | None = None) -> Verification:
@@ -801,11 +883,14 @@ def chunk_files(path: str | Path) -> list[Path]:
 
 
 def load(path: str | Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
-    """Results of a study as one DataFrame, one row per design, sorted by ``design_id``.
+    """Results of a study or search as one DataFrame, one row per design, sorted by
+    ``design_id``.
 
     Parameters
     ----------
-    path : a results directory (``results/<study>``) or one chunk file
+    path : a results directory (``results/<study>``), one chunk file, or an object-store
+        results prefix (``s3://bucket/prefix/<study>``; credentials and endpoint as for
+        ``run``: :mod:`pipeline.objstore`)
     columns : only these columns (``design_id`` is always included)
 
     Returns
@@ -819,12 +904,16 @@ def load(path: str | Path, columns: Sequence[str] | None = None) -> pd.DataFrame
     StorageError
         No results there, unreadable files, or a design id stored twice.
     """
-    files = chunk_files(path)
-    if not files:
+    fs: Any = None
+    if is_remote(path):
+        fs, names = chunk_objects(str(path))
+    else:
+        names = [str(f) for f in chunk_files(path)]
+    if not names:
         raise StorageError(f"no result files in {path}: run the study first")
     cols = None if columns is None else list(dict.fromkeys(["design_id", *columns]))
     try:
-        dataset = ds.dataset([str(f) for f in files], format="parquet")
+        dataset = ds.dataset(names, format="parquet", filesystem=fs)
         if cols is not None:
             cols = [c for c in cols if c in dataset.schema.names]
         table = dataset.to_table(columns=cols)

@@ -201,8 +201,61 @@ def test_s3_resume_after_driver_sigkill(tmp_path: Path, s3: str) -> None:
     assert not _fs().exists(f"{prefix}/_run.lock")
 
 
-def test_search_refuses_an_object_store_root(tmp_path: Path) -> None:
-    """unit: searches and figures need a directory: an s3:// root is a clear error."""
-    with pytest.raises(StorageError, match="supported by 'run'"):
+def test_results_root_needs_a_directory_but_location_takes_urls(tmp_path: Path) -> None:
+    """unit: results_root (callers that need a directory) refuses an s3:// root clearly;
+    results_location addresses the prefix of a study under it; file:// is local."""
+    with pytest.raises(StorageError, match="object-store URL where a local directory"):
         storage.results_root("s3://bucket/x")
     assert storage.results_root("file:///tmp/x") == Path("/tmp/x")
+    study = _study(tmp_path, "where", 5)
+    assert storage.results_location(study, "s3://bucket/x/") == "s3://bucket/x/where"
+    assert storage.results_location(study, tmp_path) == tmp_path / "where"
+
+
+def _lease_body(host: str, age: float) -> bytes:
+    return json.dumps({"token": "other", "host": host, "pid": 4242, "start": 1.0,
+                       "updated": time.time() - age, "started": "earlier"}).encode()
+
+
+def test_lease_of_another_host_expires_by_heartbeat(s3: str) -> None:
+    """property: a lease of another host whose heartbeat is older than LEASE_SECONDS is
+    taken over (by a conditional PUT on its ETag); a fresh one is refused naming its host
+    and pid, and is left untouched."""
+    fs = _fs()
+    key = "bucket/xhost/_run.lock"
+    fs.pipe_file(key, _lease_body("elsewhere.example", 0.0))
+    with pytest.raises(StorageError, match=r"pid 4242 on elsewhere\.example"):
+        objstore.Lease("s3://bucket/xhost").acquire()
+    assert json.loads(fs.cat_file(key))["token"] == "other"
+    fs.pipe_file(key, _lease_body("elsewhere.example", objstore.LEASE_SECONDS + 5))
+    taker = objstore.Lease("s3://bucket/xhost")
+    assert taker.conditional  # s3fs: the takeover is an If-Match PUT
+    taker.acquire()
+    try:
+        assert json.loads(fs.cat_file(key))["token"] == taker.token
+    finally:
+        taker.release()
+    assert not fs.exists(key)
+
+
+def test_takeover_is_conditional_on_the_stale_version(s3: str) -> None:
+    """property: the takeover of a dead lease fails if the lease object changed after it
+    was judged dead (a second taker that read the same stale version loses: 412), and a
+    holder whose lease was taken over learns it at its next renewal without overwriting
+    the new holder."""
+    fs = _fs()
+    key = "bucket/race/_run.lock"
+    fs.pipe_file(key, _lease_body("elsewhere.example", objstore.LEASE_SECONDS + 5))
+    first, second = objstore.Lease("s3://bucket/race"), objstore.Lease("s3://bucket/race")
+    holder, stale_etag = first._read()
+    assert holder is not None and stale_etag
+    assert second._read()[1] == stale_etag  # both judged the same version dead
+    assert first._take_over(stale_etag)
+    assert not second._take_over(stale_etag)  # If-Match on a replaced version: refused
+    assert json.loads(fs.cat_file(key))["token"] == first.token
+    fs.pipe_file(key, _lease_body("elsewhere.example", 0.0))  # someone took it from first
+    assert not first.renew() and first.lost
+    assert json.loads(fs.cat_file(key))["token"] == "other"
+    first.release()  # a lost lease is not deleted
+    assert fs.exists(key)
+    fs.rm_file(key)
