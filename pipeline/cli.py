@@ -135,18 +135,25 @@ def build_parser() -> argparse.ArgumentParser:
     search.add_argument("--scheduler", default=None, help="address of a Dask scheduler")
     search.add_argument("--workers", type=_positive_int, default=None,
                         help="parallel batch workers")
-    search.add_argument("--results", type=str, default=None, help="results root directory")
+    search.add_argument("--results", type=str, default=None,
+                        help="results root: directory or fsspec URL such as "
+                             "s3://bucket/prefix (then --storage is required: a database "
+                             "URL or journal:LOCAL_PATH)")
     search.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     verify = sub.add_parser("verify", **no_abbrev,
                             help="check every result chunk against its checksum")
-    verify.add_argument("target", type=Path, help="STUDY.toml or results directory")
-    verify.add_argument("--results", type=Path, default=None, help="results root directory")
+    verify.add_argument("target", type=str,
+                        help="STUDY.toml, results directory or s3://.../<study> prefix")
+    verify.add_argument("--results", type=str, default=None,
+                        help="results root: directory or fsspec URL")
 
     plot = sub.add_parser("plot", **no_abbrev,
                           help="draw the figures of a study or results directory")
-    plot.add_argument("target", type=Path, help="STUDY.toml or results directory")
-    plot.add_argument("--results", type=str, default=None, help="results root directory")
+    plot.add_argument("target", type=str,
+                      help="STUDY.toml, results directory or s3://.../<study> prefix")
+    plot.add_argument("--results", type=str, default=None,
+                      help="results root: directory or fsspec URL")
     return parser
 
 
@@ -425,13 +432,14 @@ def _search(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    """``python -m pipeline plot STUDY.toml|RESULTS_DIR``: figures into ``_plots/``."""
+    """``python -m pipeline plot STUDY.toml|RESULTS``: figures into ``_plots/``."""
     from pipeline.search import is_search_file, is_search_results
-    from pipeline.storage import results_root
+    from pipeline.storage import is_remote
 
-    target: Path = args.target
-    root = results_root(args.results)
-    if is_search_file(target) or is_search_results(target):
+    target: str = args.target
+    root = args.results
+    local = not is_remote(target)
+    if (local and is_search_file(target)) or is_search_results(target):
         from pipeline.plots import plot_search
 
         paths = plot_search(target, root)
@@ -445,26 +453,31 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    """``python -m pipeline verify STUDY.toml|RESULTS_DIR``: 0 when every chunk file is
-    sound, 1 when some are damaged (the next run or search recomputes them)."""
-    from pipeline import storage
+    """``python -m pipeline verify STUDY.toml|RESULTS``: 0 when every chunk file (or
+    object) is sound, 1 when some are damaged (the next run or search recomputes them)."""
+    from pipeline import objstore, storage
     from pipeline.grid import load_study
     from pipeline.search import is_search_file, load_search
 
-    target: Path = args.target
+    target: str = args.target
     study: Any = None
-    if target.suffix == ".toml":
-        owner = load_search(target) if is_search_file(target) else load_study(target)
-        directory = storage.results_dir(owner, args.results)
-        study = None if is_search_file(target) else owner
+    location: Path | str
+    if not storage.is_remote(target) and target.endswith(".toml"):
+        search = is_search_file(target)
+        owner = load_search(target) if search else load_study(Path(target))
+        location = storage.results_location(owner, args.results)
+        study = None if search else owner
     else:
-        directory = target
-    report = storage.verify_results(directory, study)
+        location = target if storage.is_remote(target) else Path(target)
+    if storage.is_remote(location):
+        report = objstore.verify_results(str(location), study)
+    else:
+        report = storage.verify_results(Path(location), study)
     print(report)
     if report.damaged:
         from pipeline.search import is_search_results
 
-        again = "search" if is_search_results(directory) else "run"
+        again = "search" if is_search_results(location) else "run"
         print(f"rerun `python -m pipeline {again} ...` to recompute the damaged chunks",
               file=sys.stderr)
         return 1

@@ -15,6 +15,8 @@ import os
 
 from hypothesis import HealthCheck, settings
 
+from tests.s3server import s3  # noqa: F401  (the moto S3 server fixture)
+
 settings.register_profile(
     "ci", max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )

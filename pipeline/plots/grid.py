@@ -9,19 +9,21 @@ against rpm, with the study's operating band shaded (:mod:`pipeline.plots.axes`)
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import tempfile
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from pipeline import objstore
 from pipeline.grid import load_study
 from pipeline.metrics import MetricOptions, cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
 from pipeline.plots.axes import SpeedAxes, shade_operating, speed_axes
 from pipeline.plots.safe import SYMBOLS, excitation_figures, panel_tag, plt, with_mode_forces
-from pipeline.storage import load, read_json, results_dir
+from pipeline.storage import is_remote, load, read_json, results_location
 
 __all__ = ["SYMBOLS", "campbell_figure", "loci_figure", "plot_study", "plt", "study_figures"]
 
@@ -246,26 +248,48 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
     return written
 
 
-def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path]:
-    """Figures of a grid study (its file, or a results directory) into ``_plots/``.
+def publish(results: Path | str, draw: Callable[[Path], list[Path]]) -> list[Path | str]:
+    """Run ``draw(folder)`` for the figures of ``results`` and return what it wrote.
+
+    Local results: ``folder`` is ``<results>/_plots``. Object-store results
+    (``s3://...``): the figures are drawn into a temporary directory and each is stored as
+    ``<results>/_plots/<file>`` with one PUT (:func:`pipeline.objstore.upload`); their URLs
+    are returned.
+    """
+    if not is_remote(results):
+        return list(draw(Path(results) / PLOTS_DIR))
+    with tempfile.TemporaryDirectory(prefix="pipeline-plots-") as tmp:
+        files = draw(Path(tmp))
+        return [objstore.upload(f, f"{results}/{PLOTS_DIR}/{f.name}") for f in files]
+
+
+def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path | str]:
+    """Figures of a grid study (its file, a results directory or an object-store results
+    prefix ``s3://.../<study>``) into ``_plots/`` (:func:`publish`).
 
     A sub-directory starting with ``_`` is skipped by Parquet dataset readers, so
     ``pd.read_parquet(results)`` keeps working with the figures next to the data.
-    Returns the files written.
+    Returns the files (or object URLs) written.
     """
-    target = Path(target)
     operating = None
     options = None
-    if target.suffix == ".toml":
-        study = load_study(target)
-        results, name = results_dir(study, root), study.name
+    results: Path | str
+    if not is_remote(target) and Path(target).suffix == ".toml":
+        study = load_study(Path(target))
+        results, name = results_location(study, root), study.name
         operating = None if study.operating is None else dict(study.operating)
         options = study.options
     else:
-        results, name = target, target.name
-        manifest = read_json(results / "_study.json") or {}
+        if is_remote(target):
+            results = str(target).rstrip("/")
+            name = results.rsplit("/", 1)[-1]
+            manifest = objstore.read_json(f"{results}/_study.json") or {}
+        else:
+            results = Path(target)
+            name = results.name
+            manifest = read_json(results / "_study.json") or {}
         store = manifest.get("definition", {}).get("store", {})
         keys = ("n_sets", "cluster_tolerance", "resonance_orders", "excitation_threshold")
         options = MetricOptions(**{k: store[k] for k in keys if k in store})
     frame = load(results)
-    return study_figures(frame, name, results / PLOTS_DIR, operating, options)
+    return publish(results, lambda out: study_figures(frame, name, out, operating, options))

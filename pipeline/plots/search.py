@@ -29,20 +29,22 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline import objstore
 from pipeline.errors import StorageError
 from pipeline.metrics import orders_label
-from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt
+from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt, publish
 from pipeline.search import SearchStudy, stored_trials
 from pipeline.search.file import load_search
 from pipeline.search.space import design_row
-from pipeline.search.storage import FIGURES
 from pipeline.search.storage import MANIFEST as SEARCH_MANIFEST
 from pipeline.search.summary import best_rows, pareto_mask
-from pipeline.storage import read_json, results_dir
+from pipeline.storage import is_remote, read_json, results_location
 
 
-def search_figures(search: SearchStudy, directory: Path) -> list[Path]:
-    """Draw every figure of a search from the rows in ``directory``; returns the files.
+def search_figures(search: SearchStudy, directory: Path | str) -> list[Path | str]:
+    """Draw every figure of a search from the rows in ``directory`` (a local directory or
+    an object-store prefix) into its ``_plots/`` (:func:`pipeline.plots.grid.publish`);
+    returns the files (or object URLs).
 
     Raises
     ------
@@ -54,7 +56,10 @@ def search_figures(search: SearchStudy, directory: Path) -> list[Path]:
         raise StorageError(f"no trials stored in {directory}: run the search first "
                            f"(python -m pipeline search {search.source})")
     frame = frame.sort_values("trial").reset_index(drop=True)
-    out = directory / FIGURES
+    return publish(directory, lambda out: _draw(search, frame, out))
+
+
+def _draw(search: SearchStudy, frame: pd.DataFrame, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     name = search.name
     written = [history_figure(search, frame, out / f"{name}-history.png")]
@@ -318,15 +323,18 @@ __all__: Sequence[str] = ("best_design_figures", "history_figure", "importance_f
                           "slices_figure", "sweep_speeds")
 
 
-def plot_search(study: Any, root: str | Path | None = None) -> list[Path]:
-    """Figures of a search into ``results/<name>/_plots/``; returns the files written.
+def plot_search(study: Any, root: str | Path | None = None) -> list[Path | str]:
+    """Figures of a search into ``<results>/<name>/_plots/``; returns the files written
+    (object URLs for object-store results).
 
-    ``study`` is a :class:`SearchStudy`, a search-file path, or a search's results
-    directory (its manifest names the search file).
+    ``study`` is a :class:`SearchStudy`, a search-file path, a search's results directory
+    or its object-store prefix (``s3://.../<name>``; the manifest names the search file).
     """
     search = _as_search(study)
-    directory = results_dir(search, root)
-    if isinstance(study, (str, Path)) and Path(study).is_dir():
+    directory: Path | str = results_location(search, root)
+    if is_remote(study):
+        directory = str(study).rstrip("/")
+    elif isinstance(study, (str, Path)) and Path(study).is_dir():
         directory = Path(study).absolute()
     return search_figures(search, directory)
 
@@ -334,6 +342,11 @@ def plot_search(study: Any, root: str | Path | None = None) -> list[Path]:
 def _as_search(study: Any) -> SearchStudy:
     if isinstance(study, SearchStudy):
         return study
+    if is_remote(study):
+        found = objstore.read_json(f"{str(study).rstrip('/')}/{SEARCH_MANIFEST}")
+        if found is None or "study_file" not in found:
+            raise StorageError(f"{study} holds no search results (no {SEARCH_MANIFEST})")
+        return load_search(found["study_file"])
     p = Path(study)
     if p.is_dir():
         manifest = read_json(p / SEARCH_MANIFEST, "search")

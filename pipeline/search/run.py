@@ -30,6 +30,7 @@ from typing import IO, Any, Protocol
 
 import pandas as pd
 
+from pipeline import objstore
 from pipeline.errors import SearchError, StorageError
 from pipeline.search.evaluate import evaluate_trials, failed_trials
 from pipeline.search.sampler import build_sampler, default_batch_size
@@ -38,10 +39,11 @@ from pipeline.search.storage import (
     DRIVER_HEARTBEAT,
     MANIFEST,
     Driver,
+    Location,
+    check_object_store,
     check_storage,
     clear_stale_journal_lock,
     live_drivers,
-    locked,
     open_manifest,
     open_storage,
     storage_label,
@@ -62,11 +64,12 @@ from pipeline.search.trials import (
 from pipeline.storage import (
     damaged_chunks,
     ensure_directory,
+    is_remote,
     read_json,
     remove_chunk,
     remove_orphan_checksums,
     remove_temporaries,
-    results_dir,
+    results_location,
 )
 
 
@@ -87,7 +90,9 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     scheduler : Dask scheduler address (default ``$DASK_SCHEDULER_ADDRESS``)
     workers : local cluster processes (default: all cores); ``1`` evaluates in this
         process without Dask (a sequential, reproducible run)
-    results_root : default ``$PIPELINE_RESULTS`` or ``results``
+    results_root : default ``$PIPELINE_RESULTS`` or ``results``; an object-store URL
+        (``s3://bucket/prefix``) puts the rows under ``<url>/<name>/`` and then needs a
+        ``storage`` outside it (:func:`pipeline.search.storage.check_object_store`)
     progress : show a tqdm progress bar on stderr
     batch_size : trials per evaluation batch (default: the file's, else
         :func:`default_batch_size`)
@@ -102,7 +107,8 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     SearchError
         Bad ``trials`` / ``workers`` / ``batch_size``.
     pipeline.storage.StorageError
-        Results directory of another definition or storage, unwritable directory.
+        Results directory of another definition or storage, unwritable directory, or
+        (object-store results) another live driver holding the prefix's lease.
     """
     import optuna
 
@@ -113,14 +119,21 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
                                   or value < low):
             raise SearchError(search.source, key, value, f"must be an integer >= {low}")
     out = sys.stdout if out is None else out
-    directory = results_dir(search, results_root)
-    check_storage(storage, search, directory)
-    ensure_directory(directory)
+    directory = results_location(search, results_root)
+    remote = is_remote(directory)
+    if not remote:
+        check_storage(storage, search, directory)
+        ensure_directory(Path(directory))
     if storage is None:  # a re-run without --storage uses the storage of the first run
-        recorded = (read_json(directory / MANIFEST) or {}).get("storage")
+        manifest = objstore.read_json(f"{directory}/{MANIFEST}") if remote \
+            else read_json(Path(directory) / MANIFEST)
+        recorded = (manifest or {}).get("storage")
         if isinstance(recorded, str) and recorded != storage_label(None, directory) \
                 and "***" not in recorded and recorded != ":memory:":
             storage = recorded
+    if remote:  # refused before anything is written (the lease comes later)
+        check_object_store(storage, search, str(directory))
+        check_storage(storage, search, directory)
     label = storage_label(storage, directory)
     verbosity = optuna.logging.get_verbosity()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -171,7 +184,7 @@ def _others_running(study: Any) -> bool:
     return any(t.state == TrialState.RUNNING for t in study.get_trials(deepcopy=False))
 
 
-def _open_study(search: SearchStudy, storage: str | None, directory: Path, label: str,
+def _open_study(search: SearchStudy, storage: str | None, directory: Location, label: str,
                 budget: int, driver: Driver, claims: Claims
                 ) -> tuple[Any, Any, dict[str, Any], list[Any]]:
     """Open or create the study under the directory's lock and the claims lock, seed the
@@ -181,18 +194,30 @@ def _open_study(search: SearchStudy, storage: str | None, directory: Path, label
     """
     import optuna
 
-    with locked(directory), (claims.lock() if claims.shared else contextlib.nullcontext()):
+    remote = is_remote(directory)
+    with claims.results_lock(), (claims.lock() if claims.shared else contextlib.nullcontext()):
         manifest = open_manifest(search, directory, label, budget)
-        live = live_drivers(directory, driver.token)
-        if not live:
-            remove_temporaries(directory)
+        live = {} if remote else live_drivers(Path(directory), driver.token)
+        if remote:
+            # damaged chunk objects go (their rows are rewritten later from the optuna
+            # storage like any missing row); drivers of other machines may be writing to
+            # a shared prefix: a chunk whose checksum is not there yet is left alone for
+            # LEASE_SECONDS
+            url = str(directory)
+            fs, _ = objstore.filesystem(url)
+            for bad in objstore.damaged_chunks(
+                    url, objstore.LEASE_SECONDS if claims.shared else None):
+                objstore.remove_chunk(fs, bad)
+            objstore.remove_orphan_checksums(url)
+        elif not live:
+            remove_temporaries(Path(directory))
             # damaged trial chunks (bit flips, truncation) go; their rows are rewritten
             # later from the optuna storage like any missing row
-            for damaged in damaged_chunks(directory):
+            for damaged in damaged_chunks(Path(directory)):
                 remove_chunk(damaged)
-            remove_orphan_checksums(directory)
+            remove_orphan_checksums(Path(directory))
             if storage is None:
-                clear_stale_journal_lock(directory)
+                clear_stale_journal_lock(Path(directory))
         with claims.schema():
             store = open_storage(storage, directory)
             study = optuna.create_study(study_name=search.name, storage=store,
@@ -268,7 +293,7 @@ class _Progress:
         self.bar.close()
 
 
-def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory: Path,
+def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory: Location,
           driver: Driver, executor: _Executor, budget: int, batch: int,
           pending: list[list[tuple[int, dict[str, Any]]]], progress: bool) -> int:
     """Keep ``executor.slots`` batches in flight until the budget is asked and told.
@@ -320,6 +345,7 @@ def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory
                 except Exception as exc:  # a lost task: its trials fail, the search goes on
                     rows = failed_trials(search, items, f"evaluation task failed: "
                                          f"{type(exc).__name__}: {exc}")
+                claims.check()  # a driver whose lease was taken over writes nothing more
                 write_trials(search, rows, directory)
                 claims.save_rows(search, rows)
                 frozen = None

@@ -9,8 +9,16 @@ them for a storage:
   one machine sharing one results directory. The lock is the directory's
   ``_search.lock`` (:func:`pipeline.search.storage.locked`), the live drivers and their
   trials are the ``_drivers/`` registry.
+- :class:`LeaseClaims` (an object-store results prefix with any storage but PostgreSQL):
+  one driver per prefix, kept by the prefix's lease object ``_run.lock``
+  (:class:`pipeline.objstore.Lease`, held for the whole run); every RUNNING trial that
+  is not this driver's is stale. A driver whose lease was taken over stops before its
+  next write (:meth:`Claims.check`).
 - :class:`PostgresClaims` (``postgresql://`` URLs): drivers on any number of machines,
-  each with its own results directory. Everything lives in the database:
+  each with its own results directory, or all writing into one object-store prefix
+  (then each trial's row is written there once, by the driver that evaluated or
+  recovered it, and the end-of-run repair runs under the database lock, so the prefix
+  holds one row per trial overall). Everything else lives in the database:
 
   * **the lock** is a PostgreSQL advisory lock on the study name, held while counting and
     asking trials, recovering stale ones and setting the study up; the server releases it
@@ -40,11 +48,12 @@ from typing import Any, Protocol
 import pandas as pd
 import pyarrow as pa
 
-from pipeline.errors import RunError
+from pipeline import objstore
+from pipeline.errors import RunError, StorageError
 from pipeline.search.evaluate import result_schema
-from pipeline.search.storage import Driver, live_drivers, locked, storage_label
+from pipeline.search.storage import Driver, Location, live_drivers, locked, storage_label
 from pipeline.search.study import SearchStudy
-from pipeline.storage import to_table
+from pipeline.storage import is_remote, to_table
 
 OWNER = "pipeline_driver"
 """Trial system attribute: the id of the driver that asked or recovered the trial."""
@@ -78,7 +87,7 @@ def connection_errors() -> tuple[type[BaseException], ...]:
             optuna.exceptions.StorageInternalError)
 
 
-def unreachable(url: str | None, directory: Path, exc: BaseException) -> RunError:
+def unreachable(url: str | None, directory: Location, exc: BaseException) -> RunError:
     """The error shown when the storage is lost: what happened, what is kept, what to do."""
     first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
     detail = first[0] if first else type(exc).__name__
@@ -94,7 +103,14 @@ class Claims(Protocol):
 
     def lock(self) -> contextlib.AbstractContextManager[None]: ...
 
+    def results_lock(self) -> contextlib.AbstractContextManager[None]:
+        """Held while the results are set up or repaired (manifest, damaged chunks,
+        missing rows): the drivers writing to the same results must not do it at once."""
+
     def schema(self) -> contextlib.AbstractContextManager[None]: ...
+
+    def check(self) -> None:
+        """Raise :class:`StorageError` when this driver may no longer write its results."""
 
     def claim(self, store: Any, trials: Sequence[Any]) -> None:
         """Mark ``trials`` as this driver's (call under :meth:`lock`; the caller also adds
@@ -121,8 +137,14 @@ class LocalClaims:
     def lock(self) -> contextlib.AbstractContextManager[None]:
         return locked(self.directory)
 
+    def results_lock(self) -> contextlib.AbstractContextManager[None]:
+        return locked(self.directory)
+
     def schema(self) -> contextlib.AbstractContextManager[None]:
         return contextlib.nullcontext()
+
+    def check(self) -> None:
+        pass
 
     def claim(self, store: Any, trials: Sequence[Any]) -> None:
         """Nothing to record beyond ``driver.running`` (the caller's registry entry)."""
@@ -145,17 +167,62 @@ class LocalClaims:
         pass
 
 
+class LeaseClaims:
+    """The one driver of an object-store prefix: its lease (see the module docstring)."""
+
+    shared = False
+
+    def __init__(self, url: str, driver: Driver):
+        self.driver = driver
+        self.lease = objstore.Lease(url, "driver of this search")
+        self.lease.acquire()
+
+    def lock(self) -> contextlib.AbstractContextManager[None]:
+        return contextlib.nullcontext()  # the lease: no other driver of this prefix
+
+    def results_lock(self) -> contextlib.AbstractContextManager[None]:
+        return contextlib.nullcontext()
+
+    def schema(self) -> contextlib.AbstractContextManager[None]:
+        return contextlib.nullcontext()
+
+    def check(self) -> None:
+        if self.lease.lost:
+            raise StorageError(f"the lease {self.lease.url} was taken over by another "
+                               "driver during this search; this driver stopped before its "
+                               "next write: run the search again to resume")
+
+    def claim(self, store: Any, trials: Sequence[Any]) -> None:
+        """Nothing to record beyond ``driver.running``."""
+
+    def stale(self, trials: Sequence[Any]) -> list[Any]:
+        from optuna.trial import TrialState
+
+        return [t for t in trials if t.state == TrialState.RUNNING
+                and t.number not in self.driver.running]
+
+    def save_rows(self, search: SearchStudy, rows: pd.DataFrame) -> None:
+        pass
+
+    def load_rows(self, search: SearchStudy, numbers: Sequence[int]) -> pd.DataFrame:
+        return pd.DataFrame()
+
+    def close(self) -> None:
+        self.lease.release()
+
+
 class PostgresClaims:
     """Drivers on any machines sharing a PostgreSQL storage (see the module docstring)."""
 
     shared = True
 
-    def __init__(self, url: str, search: SearchStudy):
+    def __init__(self, url: str, search: SearchStudy, directory: Location | None = None):
         import sqlalchemy
         from sqlalchemy.pool import NullPool
 
         self.url = url
         self.search = search
+        self.directory = directory
         self.key = _int4(zlib.crc32(search.name.encode()))
         self.engine = sqlalchemy.create_engine(url, poolclass=NullPool)
         self.conn = self.engine.connect().execution_options(isolation_level="AUTOCOMMIT")
@@ -183,6 +250,16 @@ class PostgresClaims:
 
     def lock(self) -> contextlib.AbstractContextManager[None]:
         return self._advisory(_NS_CLAIM, self.key)
+
+    def results_lock(self) -> contextlib.AbstractContextManager[None]:
+        """The directory's lock, or (drivers of many machines sharing an object-store
+        prefix) the database's claims lock."""
+        if self.directory is None or is_remote(self.directory):
+            return self.lock()
+        return locked(Path(self.directory))
+
+    def check(self) -> None:
+        pass
 
     @contextlib.contextmanager
     def schema(self) -> Iterator[None]:
@@ -266,20 +343,25 @@ class PostgresClaims:
             self.engine.dispose()
 
 
-def open_claims(url: str | None, search: SearchStudy, directory: Path,
+def open_claims(url: str | None, search: SearchStudy, directory: Location,
                 driver: Driver) -> Claims:
-    """:class:`PostgresClaims` for a PostgreSQL URL, else :class:`LocalClaims`.
+    """:class:`PostgresClaims` for a PostgreSQL URL, else :class:`LeaseClaims` for an
+    object-store prefix (takes its lease), else :class:`LocalClaims`.
 
     Raises
     ------
     RunError
         The database cannot be reached.
+    StorageError
+        Another driver holds the prefix's lease, or the store cannot be reached.
     """
     if not is_postgres(url):
-        return LocalClaims(directory, driver)
+        if is_remote(directory):
+            return LeaseClaims(str(directory), driver)
+        return LocalClaims(Path(directory), driver)
     assert url is not None
     try:
-        return PostgresClaims(url, search)
+        return PostgresClaims(url, search, directory)
     except ModuleNotFoundError as exc:
         raise RunError(f"--storage {storage_label(url, directory)} needs the PostgreSQL "
                        f"driver ({exc.name} is not installed): pip install "

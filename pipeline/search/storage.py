@@ -18,6 +18,19 @@ directory of another definition, package version or storage
 (:func:`pipeline.storage.check_manifest`); :func:`open_storage` opens
 the optuna storage; :func:`locked` serialises drivers; :class:`Driver` and
 :func:`live_drivers` tell which RUNNING trials still have a live driver.
+
+Object stores
+-------------
+With an object-store results root (``--results s3://bucket/prefix``) the rows, their
+checksums and the manifest go to ``<url>/<study>/`` (:mod:`pipeline.objstore`: one PUT per
+chunk, manifest created by a conditional PUT), while nothing else can live there: an
+object store has no lock, no append and no rename, so neither the journal file nor the
+``_search.lock`` / ``_drivers/`` registry can. Such a search therefore needs an
+explicit ``--storage`` that is a database (``sqlite:///PATH``, ``postgresql://...``) or a
+local journal file the user names (``journal:PATH``) (:func:`check_object_store`), and its
+drivers coordinate through the lease object ``_run.lock`` of the prefix (one driver) or,
+for a PostgreSQL storage, through the database (any number of machines writing to the
+same prefix: :mod:`pipeline.search.shared`).
 """
 
 from __future__ import annotations
@@ -40,6 +53,7 @@ import pandas as pd
 import pyarrow.dataset as ds
 
 import pipeline
+from pipeline import objstore
 from pipeline.errors import SearchError, StorageError
 from pipeline.search.evaluate import result_schema
 from pipeline.search.sampler import resolve_sampler
@@ -49,6 +63,7 @@ from pipeline.storage import (
     check_manifest,
     chunk_files,
     damaged_chunks,
+    is_remote,
     process_alive,
     process_start,
     read_json,
@@ -75,7 +90,12 @@ wait for a batch before the driver checks in again)."""
 # ----------------------------------------------------------------------- trial rows
 
 
-def write_trials(search: SearchStudy, rows: pd.DataFrame, directory: Path) -> Path | None:
+Location = Path | str
+"""A search's results: a local directory or an object-store prefix URL."""
+
+
+def write_trials(search: SearchStudy, rows: pd.DataFrame, directory: Location
+                 ) -> Path | str | None:
     """Write one batch of trial rows atomically; the file is named after its first trial.
 
     A trial belongs to exactly one batch and a batch's file index is its smallest trial
@@ -86,32 +106,39 @@ def write_trials(search: SearchStudy, rows: pd.DataFrame, directory: Path) -> Pa
         return None
     numbers = rows["design_id"].to_numpy(dtype=np.int64)
     first, last = int(numbers.min()), int(numbers.max())
-    written = write_chunk(rows, search, first, directory, reference=result_schema(search),
-                          design_range=(first, last + 1))
+    writer = objstore.write_chunk if is_remote(directory) else write_chunk
+    written = writer(rows, search, first, directory,  # type: ignore[arg-type]
+                     reference=result_schema(search), design_range=(first, last + 1))
     return written.path
 
 
-def stored_trials(directory: Path, columns: Sequence[str] | None = None, *,
+def stored_trials(directory: Location, columns: Sequence[str] | None = None, *,
                   verified: bool = False) -> pd.DataFrame:
-    """The trial rows on disk (only ``columns`` if given), or an empty frame.
+    """The trial rows stored in a results directory or prefix (only ``columns`` if
+    given), or an empty frame.
 
     With ``verified``, chunk files that fail their checksum are left out with a warning
     (readers such as ``plot`` never crash on a damaged file; the next search run repairs
     it).
     """
-    try:
-        files = chunk_files(directory)
-    except StorageError:
-        return pd.DataFrame(columns=list(columns or ["design_id"]))
-    if verified:
-        bad = set(damaged_chunks(directory))
-        for path in sorted(bad):
-            warnings.warn(f"{path} is damaged (checksum or footer): left out; run the "
-                          "search again to repair it", stacklevel=2)
-        files = [f for f in files if f not in bad]
+    fs: Any = None
+    files: list[Any]
+    if is_remote(directory):
+        fs, files = objstore.chunk_objects(str(directory))
+        bad: set[Any] = set(objstore.damaged_chunks(str(directory))) if verified else set()
+    else:
+        try:
+            files = chunk_files(directory)
+        except StorageError:
+            return pd.DataFrame(columns=list(columns or ["design_id"]))
+        bad = set(damaged_chunks(Path(directory))) if verified else set()
+    for path in sorted(bad):
+        warnings.warn(f"{path} is damaged (checksum or footer): left out; run the "
+                      "search again to repair it", stacklevel=2)
+    files = [f for f in files if f not in bad]
     if not files:
         return pd.DataFrame(columns=list(columns or ["design_id"]))
-    dataset = ds.dataset([str(f) for f in files], format="parquet")
+    dataset = ds.dataset([str(f) for f in files], format="parquet", filesystem=fs)
     cols = None if columns is None else [c for c in columns if c in dataset.schema.names]
     return dataset.to_table(columns=cols).to_pandas()
 
@@ -130,14 +157,14 @@ def locked(directory: Path) -> Iterator[None]:
         lock.release()
 
 
-def storage_label(url: str | None, directory: Path) -> str:
+def storage_label(url: str | None, directory: Location) -> str:
     """How the storage is recorded and shown: ``journal:PATH`` or the URL, password masked."""
     if url is None:
-        return f"journal:{directory / JOURNAL}"
+        return f"journal:{directory}/{JOURNAL}"
     return re.sub(r"://([^:/@]+):[^@/]*@", r"://\1:***@", url)
 
 
-def check_storage(url: str | None, search: SearchStudy, directory: Path) -> None:
+def check_storage(url: str | None, search: SearchStudy, directory: Location) -> None:
     """Refuse a ``--storage`` that cannot work, before anything is created or recorded.
 
     Empty or unparsable URLs, a missing database driver, an SQLite file in a missing or
@@ -214,7 +241,7 @@ def _check_file_target(path: Path, bad: Any) -> None:
         raise bad(f"cannot write {path} (read-only or no permission)")
 
 
-def open_storage(url: str | None, directory: Path) -> Any:
+def open_storage(url: str | None, directory: Location) -> Any:
     """The optuna storage: the journal file under ``directory`` by default.
 
     ``url`` may be any optuna RDB URL (``sqlite:///...``, ``postgresql://...``), a
@@ -226,7 +253,7 @@ def open_storage(url: str | None, directory: Path) -> Any:
     from optuna.storages.journal import JournalFileBackend
 
     if url is None:
-        return JournalStorage(JournalFileBackend(str(directory / JOURNAL)))
+        return JournalStorage(JournalFileBackend(str(Path(directory) / JOURNAL)))
     if url == ":memory:":
         return optuna.storages.InMemoryStorage()
     if url.startswith("journal:") or url.endswith((".journal", ".log")):
@@ -254,13 +281,21 @@ def clear_stale_journal_lock(directory: Path, hold: float = 1.0) -> None:
             lock.unlink()
 
 
-def open_manifest(search: SearchStudy, directory: Path, label: str,
+def open_manifest(search: SearchStudy, directory: Location, label: str,
                   budget: int) -> dict[str, Any]:
-    """Create the manifest, or check that the directory holds this search (under lock)."""
-    path = directory / MANIFEST
-    manifest = read_json(path, "search")
+    """Create the manifest, or check that the directory (or prefix) holds this search.
+
+    Call it under the search's lock. On an object store the manifest is created by a
+    conditional PUT: of drivers racing to create it one wins, the others check its.
+    """
+    remote = is_remote(directory)
+    where = f"{directory}/{MANIFEST}" if remote else None
+    manifest = objstore.read_json(str(where)) if where else \
+        read_json(Path(directory) / MANIFEST, "search")
     if manifest is None:
-        if chunk_files(directory):
+        has_rows = bool(objstore.chunk_objects(str(directory))[1]) if remote \
+            else bool(chunk_files(directory))
+        if has_rows:
             raise StorageError(f"{directory} holds Parquet files but no {MANIFEST}: it is not "
                                "this search's results directory (a grid study of the same "
                                "name?). Move it away or rename the search.")
@@ -278,15 +313,49 @@ def open_manifest(search: SearchStudy, directory: Path, label: str,
             "constraints": [c.name for c in search.constraints],
             "definition": search.definition,
         }
-        write_json_atomic(path, manifest)
-        return manifest
-    check_manifest(search, directory, manifest, kind="search", storage=label)
+        if where is None:
+            write_json_atomic(Path(directory) / MANIFEST, manifest)
+            return manifest
+        if objstore.create_json(where, manifest):
+            return manifest
+        manifest = objstore.read_json(where) or {}  # another driver created it meanwhile
+    check_manifest(search, directory, manifest, kind="search",  # type: ignore[arg-type]
+                   storage=label)
     return manifest
 
 
 def is_search_results(directory: str | Path) -> bool:
-    """True when ``directory`` is a search's results directory (has ``_search.json``)."""
+    """True when ``directory`` (a local directory or an object-store prefix) holds a
+    search's results (has ``_search.json``)."""
+    if is_remote(directory):
+        return objstore.read_json(f"{directory}/{MANIFEST}") is not None
     return (Path(directory) / MANIFEST).is_file()
+
+
+def check_object_store(url: str | None, search: SearchStudy, location: str) -> None:
+    """Refuse an optuna storage that cannot go with an object-store results prefix.
+
+    The default journal file (``--storage`` left out) would live inside the results, and
+    an object store cannot hold an appended, locked journal; ``:memory:`` would forget the
+    trials whose rows the prefix keeps. Accepted: a database URL (``sqlite:///PATH``,
+    ``postgresql://...``) or a local journal file named by the user (``journal:PATH``).
+
+    Raises
+    ------
+    SearchError
+        Naming ``--storage``, its value and what to give instead (exit status 2).
+    """
+    journal = url is not None and (url.startswith("journal:")
+                                   or url.endswith((".journal", ".log")))
+    if url is None or url == ":memory:" or (journal and is_remote(
+            url.removeprefix("journal:"))):
+        value = "(not given)" if url is None else url
+        raise SearchError(
+            search.source, "--storage", value,
+            f"results on an object store ({location}) need an optuna storage outside it: "
+            "give --storage sqlite:///LOCAL/PATH.db, postgresql+psycopg2://USER@HOST/DB "
+            "(drivers on several machines) or journal:LOCAL/PATH.journal; the journal "
+            "file cannot live in an object store")
 
 
 # --------------------------------------------------------------------------- drivers
@@ -296,17 +365,26 @@ def is_search_results(directory: str | Path) -> bool:
 class Driver:
     """This process's entry in ``_drivers/``: who it is and which trials it is running."""
 
-    directory: Path
+    directory: Location
     token: str = field(default_factory=lambda: secrets.token_hex(8))
     running: set[int] = field(default_factory=set)
     last_write: float = 0.0
 
     @property
+    def registry(self) -> bool:
+        """Whether the entry is a file: not for an object-store prefix, whose drivers are
+        known through the lease or the database (:mod:`pipeline.search.shared`)."""
+        return not is_remote(self.directory)
+
+    @property
     def path(self) -> Path:
-        return self.directory / DRIVERS / f"{self.token}.json"
+        return Path(self.directory) / DRIVERS / f"{self.token}.json"
 
     def write(self) -> None:
-        (self.directory / DRIVERS).mkdir(exist_ok=True)
+        if not self.registry:
+            self.last_write = time.monotonic()
+            return
+        (Path(self.directory) / DRIVERS).mkdir(exist_ok=True)
         write_json_atomic(self.path, {"host": socket.gethostname(), "pid": os.getpid(),
                                       "start": process_start(os.getpid()),
                                       "updated": time.time(), "running": sorted(self.running)})
@@ -317,6 +395,8 @@ class Driver:
             self.write()
 
     def remove(self) -> None:
+        if not self.registry:
+            return
         with contextlib.suppress(OSError):
             self.path.unlink()
 

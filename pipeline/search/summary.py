@@ -37,7 +37,7 @@ class SearchSummary:
     """
 
     name: str
-    directory: Path
+    directory: Path | str
     storage: str
     trials: int
     complete: int
@@ -83,7 +83,7 @@ def best_rows(search: SearchStudy, frame: pd.DataFrame) -> pd.DataFrame:
     return ok[mask].sort_values([cols[0], "trial"], ascending=[ascending, True])
 
 
-def summarize(search: SearchStudy, directory: Path, study: Any, storage: str, ran: int,
+def summarize(search: SearchStudy, directory: Path | str, study: Any, storage: str, ran: int,
               sampler: str) -> SearchSummary:
     """Counts and best design(s) of a search from its Parquet rows."""
     frame = stored_trials(directory)

@@ -24,7 +24,7 @@ from pipeline.errors import StorageError
 from pipeline.search.evaluate import evaluate_trials, failed_trials
 from pipeline.search.sampler import HAS_SET_CONSTRAINT
 from pipeline.search.shared import Claims
-from pipeline.search.storage import Driver, locked, stored_trials, write_trials
+from pipeline.search.storage import Driver, Location, locked, stored_trials, write_trials
 from pipeline.search.study import SearchStudy
 
 
@@ -64,7 +64,7 @@ def driver_seed(seed: int, sampler: str, n_existing: int, others: bool, token: s
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
 
 
-def recover_trials(search: SearchStudy, study: Any, directory: Path, stale: Sequence[Any],
+def recover_trials(search: SearchStudy, study: Any, directory: Location, stale: Sequence[Any],
                    names: Sequence[str], driver: Driver, batch: int,
                    claims: Claims | None = None) -> list[list[tuple[int, dict[str, Any]]]]:
     """Finish trials a dead driver left RUNNING (claimed by this driver): from their
@@ -181,7 +181,7 @@ def ask(search: SearchStudy, study: Any, store: Any, claims: Claims, driver: Dri
     return asked
 
 
-def repair_missing_rows(search: SearchStudy, study: Any, directory: Path,
+def repair_missing_rows(search: SearchStudy, study: Any, directory: Location,
                         names: Sequence[str], claims: Claims | None = None) -> None:
     """Write rows for finished trials that have none here: copied from the database for
     a shared storage (trials other machines evaluated), else evaluated again (e.g. deleted
@@ -191,9 +191,9 @@ def repair_missing_rows(search: SearchStudy, study: Any, directory: Path,
     its row is on disk (and, shared, in the database), so every trial finished at the
     first moment has its row visible at the second, and a batch that another driver tells
     in between is not mistaken for a missing one (and written twice). Drivers of one
-    directory do this under its lock.
+    directory do this under its lock (:meth:`Claims.results_lock`).
     """
-    with locked(directory):
+    with claims.results_lock() if claims is not None else locked(Path(directory)):
         finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
         stored = stored_trials(directory, ["design_id"])
         have = set(stored["design_id"].astype(int)) if not stored.empty else set()

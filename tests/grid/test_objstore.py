@@ -12,9 +12,7 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import duckdb
 import pandas as pd
@@ -29,58 +27,13 @@ from tests.grid.test_run import MEDIUM
 
 pytest.importorskip("s3fs", reason="s3fs (the dev extra) is needed for s3:// results")
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture(scope="module")
-def s3() -> Iterator[str]:
-    """A moto S3 server on a free loopback port; its endpoint URL. The environment points
-    the pipeline (driver and Dask workers) and pandas at it."""
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p",
-                             str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    endpoint = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
-        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 1):
-            break
-        assert time.monotonic() < deadline and proc.poll() is None, "moto did not start"
-        time.sleep(0.1)
-    env = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing",
-           "AWS_DEFAULT_REGION": "us-east-1",
-           objstore.OPTIONS_ENV: json.dumps({"client_kwargs": {"endpoint_url": endpoint}})}
-    saved = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    import s3fs
-
-    s3fs.S3FileSystem.clear_instance_cache()
-    s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint}).mkdir("bucket")
-    try:
-        yield endpoint
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-        proc.terminate()
-        proc.wait(timeout=30)
+from tests.s3server import fs as _fs
 
 
 def _study(tmp_path: Path, name: str, n_speed: int) -> Study:
     path = tmp_path / f"{name}.toml"
     path.write_text(textwrap.dedent(MEDIUM.format(name=name, n_speed=n_speed)))
     return load_study(path)
-
-
-def _fs() -> Any:
-    import s3fs
-
-    return s3fs.S3FileSystem(**objstore.storage_options())
 
 
 def _chunks(prefix: str) -> list[str]:
