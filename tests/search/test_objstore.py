@@ -192,6 +192,7 @@ def test_kill_and_resume_on_s3(tmp_path: Path, s3: str) -> None:
     trials = _trials(db)
     assert len(trials) == 120 and all(t.state.is_finished()  # type: ignore[attr-defined]
                                       for t in trials)
+    fs().invalidate_cache()  # this process listed the prefix before the re-run changed it
     frame = pd.read_parquet("s3://bucket/kill/tiny",
                             storage_options=objstore.storage_options())
     assert sorted(frame["design_id"]) == list(range(120))

@@ -218,3 +218,50 @@ def test_unreachable_server_is_a_clear_error(tmp_path: Path) -> None:
     assert "cannot reach the optuna storage" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not list((tmp_path / "r").rglob("*.parquet"))
+
+
+@pytest.mark.slow
+def test_machines_share_one_object_store_prefix(tmp_path: Path, url: str, s3: str) -> None:
+    """property: three drivers (three "machines", no shared disk) write their rows into
+    one s3 prefix, coordinated by PostgreSQL (no lease); one is SIGKILLed mid-search and
+    the survivors recover its trials; its re-run evaluates nothing. The prefix ends with
+    every trial exactly once (load refuses a design id stored twice), equal to the values
+    told to optuna, and `verify` finds every object sound."""
+    pytest.importorskip("s3fs")
+    from tests.s3server import fs
+
+    budget = 60
+    path = tiny(tmp_path, trials=budget, batch=2)
+    root = "s3://bucket/shared"
+
+    def chunks() -> int:
+        fs().invalidate_cache()
+        try:
+            return sum(p.rsplit("/", 1)[-1].startswith("chunk-")
+                       for p in fs().ls("bucket/shared/tiny", detail=False))
+        except FileNotFoundError:
+            return 0
+
+    procs = [_driver(path, root, url) for _ in range(3)]  # type: ignore[arg-type]
+    deadline = time.monotonic() + 120
+    while chunks() < 6:
+        assert time.monotonic() < deadline and procs[2].poll() is None
+        time.sleep(0.02)
+    os.kill(procs[2].pid, signal.SIGKILL)
+    procs[2].communicate()
+    outs = [p.communicate(timeout=300) for p in procs[:2]]
+    assert all(p.returncode == 0 for p in procs[:2]), outs
+    again = _rerun(path, root, url)  # type: ignore[arg-type]
+    assert again.returncode == 0, again.stderr
+    assert _ran(again.stdout) == 0
+    trials = _trials(url)
+    assert len(trials) == budget and all(t.state.is_finished() for t in trials)
+    frame = load(f"{root}/tiny")
+    assert list(frame["design_id"]) == list(range(budget))
+    told = np.array([t.values[0] if t.values else np.nan for t in trials])
+    np.testing.assert_array_equal(frame["objective_resonance_margin"].to_numpy(), told)
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "verify", f"{root}/tiny"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and f"({budget} rows), 0 damaged" in proc.stdout, proc.stdout
+    fs().invalidate_cache()
+    assert not fs().exists("bucket/shared/tiny/_run.lock")
