@@ -11,6 +11,11 @@ Layout of a results directory::
 Readers (``pd.read_parquet(dir)``, pyarrow datasets, DuckDB's ``read_parquet('dir/*.parquet')``,
 Polars) skip names starting with ``_`` or ``.``, so the directory reads as one table.
 
+Object stores (``s3://...``, :mod:`pipeline.objstore`) keep the same layout under a
+prefix; the fsspec access both modules need (:func:`is_remote`, :func:`filesystem`,
+:func:`chunk_objects`) and the in-memory chunk check (:func:`check_chunk_bytes`) live
+here, and :func:`load` reads either.
+
 The module is written against two small protocols, not against the study types above it:
 :class:`Definition` (what is stored: a grid study or a search) and :class:`Chunked` (a
 definition cut into chunks of design ids).

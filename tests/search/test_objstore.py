@@ -197,3 +197,39 @@ def test_kill_and_resume_on_s3(tmp_path: Path, s3: str) -> None:
                             storage_options=objstore.storage_options())
     assert sorted(frame["design_id"]) == list(range(120))
     assert "_run.lock" not in _objects("bucket/kill/tiny")
+
+
+def test_lease_of_another_host_guards_the_search_prefix(tmp_path: Path, s3: str) -> None:
+    """property: a fresh lease of a driver on another host keeps a search off the prefix
+    (exit-2 error naming its pid and host, nothing written); once its heartbeat is older
+    than LEASE_SECONDS it is taken over and the search runs; a driver whose lease is
+    taken over meanwhile refuses to write more rows."""
+    from pipeline.search.shared import LeaseClaims
+    from pipeline.search.storage import Driver
+
+    path = tiny(tmp_path, trials=6, batch=3)
+    db = _sqlite(tmp_path)
+    other = {"token": "other", "host": "elsewhere.example", "pid": 4242, "start": 1.0,
+             "started": "earlier"}
+    key = "bucket/held/tiny/_run.lock"
+    fs().pipe_file(key, json.dumps({**other, "updated": time.time()}).encode())
+    with pytest.raises(StorageError, match=r"another driver of this search is active "
+                                           r"\(pid 4242 on elsewhere\.example"):
+        quiet_run(path, "s3://bucket/held", storage=db)
+    assert _objects("bucket/held/tiny") == ["_run.lock"]
+    assert not (tmp_path / "optuna.db").exists()
+    stale = time.time() - objstore.LEASE_SECONDS - 5
+    fs().pipe_file(key, json.dumps({**other, "updated": stale}).encode())
+    summary = quiet_run(path, "s3://bucket/held", storage=db)
+    assert summary.ran == 6  # type: ignore[attr-defined]
+    assert "_run.lock" not in _objects("bucket/held/tiny")
+    claims = LeaseClaims("s3://bucket/held/tiny", Driver("s3://bucket/held/tiny"))
+    try:
+        claims.check()
+        fs().pipe_file(key, json.dumps({**other, "updated": time.time()}).encode())
+        assert not claims.lease.renew()
+        with pytest.raises(StorageError, match="was taken over by another driver"):
+            claims.check()
+    finally:
+        claims.close()
+    assert json.loads(fs().cat_file(key))["token"] == "other"  # not deleted by the loser
