@@ -322,9 +322,12 @@ def verify_results(url: str, study: Chunked | None = None) -> Verification:
     Raises
     ------
     StorageError
-        The prefix cannot be listed or read.
+        The prefix holds no chunk object, or cannot be listed or read.
     """
     fs, paths = chunk_objects(url)
+    if not paths:
+        raise StorageError(f"no results at {url}: run the study or search first (or check "
+                           "the prefix)")
     sound: list[Path | str] = []
     damaged: list[Path | str] = []
     rows = 0

@@ -233,3 +233,16 @@ def test_lease_of_another_host_guards_the_search_prefix(tmp_path: Path, s3: str)
     finally:
         claims.close()
     assert json.loads(fs().cat_file(key))["token"] == "other"  # not deleted by the loser
+
+
+def test_empty_prefix_is_a_clear_error(tmp_path: Path, s3: str) -> None:
+    """unit: verify, plot and load of a prefix that holds no results exit 2 / raise
+    StorageError saying to run first (not an empty success), and write nothing."""
+    for args in (("verify", "s3://bucket/nothing/tiny"), ("plot", "s3://bucket/nothing/tiny")):
+        proc = cli(*args)
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        assert "s3://bucket/nothing/tiny" in proc.stderr and "run" in proc.stderr
+        assert "Traceback" not in proc.stderr
+    with pytest.raises(StorageError, match="no result files in s3://bucket/nothing/tiny"):
+        storage.load("s3://bucket/nothing/tiny")
+    assert _objects("bucket/nothing") == []
