@@ -18,8 +18,10 @@ Grid-million mode
     and then the same grid with the paper's 5 cantilever modes, each on a LocalCluster of
     ``--workers`` (last value, default 2) and samples the resident memory of the driver and
     of every worker process (psutil, every 0.25 s); prints the wall time, the peak of the
-    summed RSS, and the end-to-end rate per core against the bare solver on one core over
-    10 chunks spread across the grid (target >= 70 %).
+    summed RSS, and the end-to-end rate per core against the bare solver over 10 chunks
+    spread across the grid, on one core alone and per worker with ``--workers`` workers
+    solving at once (the same contention for cores, caches and memory as the run; target
+    >= 70 %).
 """
 
 from __future__ import annotations
@@ -149,13 +151,17 @@ class MemorySampler(threading.Thread):
         self.join()
 
 
-def bare_sample_rate(study: Study, samples: int = 10) -> float:
-    """Bare-solver designs/s on one single-threaded worker, over ``samples`` chunks spread
-    across the study (the whole study would take as long as the run itself)."""
-    chunks = [int(i) for i in np.linspace(0, study.n_chunks - 1, samples)]
-    with connect(None, 1) as (client, _):
-        n, sec = client.submit(bare_solve, study, chunks, pure=False).result()
-    return float(n / sec)
+def bare_sample_rate(study: Study, samples: int = 10, workers: int = 1) -> float:
+    """Bare-solver designs/s per worker on ``workers`` single-threaded workers solving at
+    once, over ``samples`` chunks per worker spread across the study (the whole study would
+    take as long as the run itself)."""
+    chunks = [int(i) for i in np.linspace(0, study.n_chunks - 1, samples * workers)]
+    with connect(None, workers) as (client, _):
+        addresses = sorted(client.nthreads())
+        futures = [client.submit(bare_solve, study, chunks[w::workers], pure=False,
+                                 workers=[addresses[w]]) for w in range(workers)]
+        results = client.gather(futures)
+    return float(sum(n for n, _ in results) / max(sec for _, sec in results) / workers)
 
 
 def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
@@ -176,6 +182,7 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
     if not args.results:
         shutil.rmtree(root, ignore_errors=True)
     bare = bare_sample_rate(study)
+    bare_n = bare_sample_rate(study, workers=workers) if workers > 1 else bare
     per_core = summary.designs_computed / summary.compute_seconds / workers
     model = f"{study.model['basis']} μ = {study.model['n_modes']}"
     print(f"grid-million, {model}: wall {wall:.0f} s ({wall / 60:.1f} min), compute "
@@ -185,6 +192,12 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
     print(f"    end to end {per_core:,.0f} designs/s per core; bare solver {bare:,.0f} "
           f"designs/s on one core (10 chunks): {per_core / bare:.0%}"
           f"{'' if per_core / bare >= 0.70 else '  (below the 70 % target)'}", flush=True)
+    if workers > 1:
+        print(f"    bare solver {bare_n:,.0f} designs/s per worker with {workers} workers "
+              f"solving at once (10 chunks each): end to end per core / that "
+              f"{per_core / bare_n:.0%}"
+              f"{'' if per_core / bare_n >= 0.70 else '  (below the 70 % target)'}",
+              flush=True)
 
 
 def grid_million(args: argparse.Namespace) -> None:
