@@ -8,7 +8,9 @@ with BLAS pinned to one thread (best of 3):
 
 - ``end to end``: ``python -m pipeline solve --designs IN.csv --output OUT.parquet`` through
   :func:`pipeline.cli.main` (read, validate, solve, metrics, Parquet write with fsync);
-- its parts: reading the CSV, the bare solve, the metrics, the Parquet write;
+- its parts: reading the CSV, the bare (eigenvalue-only) solve, what making the mode loads
+  available adds to it, the metrics without the SAFE columns (no loads: nothing to excite)
+  and what the SAFE columns add, the Parquet write;
 - ``dense eigh``: :func:`scipy.linalg.eigh` (eigenvalues only) of the assembled generalized
   problem K, M of each of ``--dense`` designs (assembly not timed), as in ``bench_solver.py``;
 
@@ -56,8 +58,12 @@ def main() -> None:
         table = read_designs(csv)
         batch = designs_from_frame(table)
         bare = best_of(lambda: solve(batch))
-        spectra = solve(batch)
-        metrics = best_of(lambda: design_metrics(spectra, batch, MetricOptions()))
+        options = MetricOptions()
+        loaded = best_of(lambda: solve(batch, load_sets=options.n_sets + 1))
+        spectra = solve(batch, load_sets=options.n_sets + 1)
+        safe = best_of(lambda: design_metrics(spectra, batch, options))
+        plain = solve(batch)
+        metrics = best_of(lambda: design_metrics(plain, batch, options))
         result = evaluate_frame(table)
         write = best_of(lambda: write_table_atomic(result, out, metadata={"command": "solve"}))
         rows = len(pd.read_parquet(out))
@@ -67,10 +73,12 @@ def main() -> None:
     print(f"{n} designs, n = 48, n_p = 8, {args.basis} μ = {mu}, one core, best of 3 "
           f"({rows} rows written)")
     print(f"  end to end (solve --designs)  {total:7.2f} s   {per:7.1f} µs/design")
-    for name, t in (("read CSV", read), ("bare solve", bare), ("metrics", metrics),
+    for name, t in (("read CSV", read), ("bare solve (eigenvalues)", bare),
+                    ("+ loads available", loaded - bare),
+                    ("metrics without SAFE", metrics), ("SAFE columns", safe - metrics),
                     ("Parquet write", write)):
         print(f"    {name:26s}  {t:7.2f} s   {t / n * 1e6:7.1f} µs/design")
-    rest = total - read - bare - metrics - write
+    rest = total - read - loaded - safe - write
     print(f"    {'validation, frames, rest':26s}  {rest:7.2f} s   {rest / n * 1e6:7.1f} µs/design")
     print(f"  dense eigh(K, M)              {1e6 / dense:9.1f} µs/design ({args.dense} designs)")
     ratio = (1.0 / dense) / (total / n)

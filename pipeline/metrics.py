@@ -947,7 +947,11 @@ def excited_resonance(
     loads, classes = spectra.loads, spectra.load_class
     rows_in = spectra.offsets[index][:, None] + np.arange(n_modes)
     cls = classes[rows_in] if classes is not None else None
-    if loads is None or cls is None or b == 0 or np.any(cls < 0):  # none, or the dense path
+    if loads is None or cls is None:  # no loads: nothing is known to be excited
+        positive = (f_stored > 0.0).any(axis=1)
+        return (np.where(positive, np.inf, np.nan), np.zeros(b, dtype=np.int64),
+                np.full(b, -1, dtype=np.int64), np.full(b, np.nan))
+    if b == 0 or np.any(cls < 0):  # the dense path: loads over all blades
         factors = stored_factors(spectra, designs, index, freq, stored, orders)
         return safe_resonance(f_stored[:, :factors.shape[1]], speed, orders, factors, threshold)
     have = _with_loads(spectra, rows_in, cls)
