@@ -43,7 +43,12 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.model.excitation import force_factors, mode_groups, order_class
+from pipeline.model.excitation import (
+    FORCE_TOLERANCE,
+    force_factors,
+    mode_groups,
+    order_class,
+)
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
 
@@ -573,7 +578,8 @@ def safe_resonance(
     """Resonance margin over the excited (mode, engine order) pairs only (SAFE margin).
 
     margin = min of ``|f - k·speed| / f`` over stored f > 0 and orders k whose force
-    factor F_k (:func:`pipeline.model.excitation.force_factors`) is ``>= threshold``.
+    factor F_k (:func:`pipeline.model.excitation.force_factors`) is ``>= threshold``
+    (to :data:`pipeline.model.excitation.FORCE_TOLERANCE`).
 
     Parameters
     ----------
@@ -607,7 +613,7 @@ def safe_resonance(
     positive = f > 0.0
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         rel = np.abs(f[:, :, None] - k[None, None, :] * sp[:, None, None]) / f[:, :, None]
-        excited = positive[:, :, None] & (fac >= threshold)
+        excited = positive[:, :, None] & (fac >= threshold - FORCE_TOLERANCE)
     rel = np.where(excited, rel, np.inf).reshape(b, -1)
     if rel.shape[1] == 0:
         at = np.zeros(b, dtype=np.int64)
@@ -993,7 +999,7 @@ def excited_resonance(
         ki = best_k[open_, col]
         pos = at_pos[open_, col]
         factor = _group_factor(spectra, designs, index, open_, pos, k[ki], group, cls, have)
-        ok = factor >= threshold
+        ok = factor >= threshold - FORCE_TOLERANCE
         done = open_[ok]
         margin[done], order[done], mode[done], force[done] = (
             best[ok], k[ki[ok]], col[ok], factor[ok])

@@ -145,6 +145,8 @@ class Lease:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.lost = False
+        self.renewed = 0.0
+        """``time.monotonic()`` of the last write of the lease that reached the store."""
         self.conditional = hasattr(self.fs, "call_s3")
         """True when the store takes ``If-Match`` writes (s3fs): takeover without window."""
 
@@ -220,6 +222,9 @@ class Lease:
                 holder, etag = self._read()
                 if holder is None:
                     continue  # released meanwhile
+                if holder and holder.get("token") == self.token:
+                    self.etag = etag  # our own PUT, retried after it had succeeded
+                    break
                 if holder and process_alive(holder, LEASE_SECONDS):
                     raise StorageError(
                         f"another {self.what} is active (pid {holder.get('pid')} on "
@@ -240,6 +245,7 @@ class Lease:
             raise
         except Exception as exc:  # network, credentials, missing bucket
             raise _error(f"cannot take the lease {self.url}", exc) from None
+        self.renewed = time.monotonic()
         self._thread = threading.Thread(target=self._renew, daemon=True)
         self._thread.start()
 
@@ -248,14 +254,26 @@ class Lease:
         another driver took it over."""
         if self.conditional and self.etag:
             if not self._put(IfMatch=self.etag):
-                self.lost = True
+                holder, etag = self._read()
+                if holder and holder.get("token") == self.token and etag:
+                    self.etag = etag  # our own PUT, retried after it had succeeded
+                else:
+                    self.lost = True
         else:
             holder, _ = self._read()
             if not holder or holder.get("token") != self.token:
                 self.lost = True
             else:
                 self.fs.pipe_file(self.path, self._body())
+        if not self.lost:
+            self.renewed = time.monotonic()
         return not self.lost
+
+    @property
+    def expired(self) -> bool:
+        """No renewal has reached the store for 2/3 of :data:`LEASE_SECONDS`: another
+        driver may soon judge this one dead and take the lease, so stop writing."""
+        return time.monotonic() - self.renewed > LEASE_SECONDS * 2.0 / 3.0
 
     def _renew(self) -> None:
         while not self._stop.wait(LEASE_SECONDS / 3):
@@ -374,8 +392,11 @@ def damaged_chunks(url: str, older_than: float | None = None) -> list[str]:
 def remove_orphan_checksums(url: str) -> None:
     """Delete the checksums of chunk objects that are gone (a writer killed in between)."""
     fs, path = filesystem(url)
+    # checksums first: a writer stores its chunk before the checksum, so every checksum
+    # of this listing already has its chunk in the next (another driver may be writing)
+    sums = _listing(fs, f"{path}/{CHECKSUMS}")
     names = {p.rsplit("/", 1)[-1] for p in _listing(fs, path)}
-    for p in _listing(fs, f"{path}/{CHECKSUMS}"):
+    for p in sums:
         name = p.rsplit("/", 1)[-1]
         if name.endswith(".sha256") and name[:-7] not in names:
             with contextlib.suppress(FileNotFoundError):

@@ -560,17 +560,32 @@ def test_safe_metrics_against_dense_route():
         np.testing.assert_allclose(fast["safe_force"], dense["safe_force"], atol=1e-6)
 
 
-@pytest.mark.parametrize("threshold", [0.0, 0.1, 0.5, 0.9])
+def _tricky_designs():
+    """No shroud (F_k = 1 exactly for some groups), springs of 1e10, two blades per packet,
+    one packet, one blade per packet."""
+    return make_designs(n_blades=[48, 48, 24, 16, 12, 8, 30], n_packets=[8, 8, 12, 8, 12, 1, 6],
+                        speed=[3.0, 5.0, 2.0, 7.5, 4.0, 6.0, 0.0],
+                        shroud_stiffness=[0.0, 1e10, 0.0, 25.0, 5.0, 10.0, 0.0],
+                        disc_stiffness=[2e6, 1e10, 1e3, 1e4, 2e6, 2e6, 1e5],
+                        hub_radius=[0.0, 1.0, 4.0, 0.5, 0.0, 2.0, 0.0])
+
+
+@pytest.mark.parametrize("threshold", [0.0, 0.1, 0.5, 0.9, 1.0])
 @pytest.mark.parametrize("rounds", [12, 1])
 def test_safe_columns_from_few_pairs_equal_all_factors(threshold, rounds, monkeypatch):
     """exactness: the SAFE columns from the candidate pairs tried one after the other
     (excited_resonance, F_k computed for few pairs) equal safe_resonance over every stored
     mode's factors (stored_factors); with one round most designs take the fallback.
-    Shapes include m = 1 (12 blades in 12 packets)."""
+    Shapes include m = 1 (12 blades in 12 packets), m = 2, one packet, no shroud (F_k = 1
+    exactly: threshold 1 keeps them), springs of 1e10, and more than 64 orders."""
     monkeypatch.setattr(metrics, "EXCITED_ROUNDS", rounds)
-    designs = _safe_designs(7, 40)
-    spectra = _with_loads(designs)
-    for orders in (8, (1, 3, 5, 7, 9, 11, 13, 48, 96)):
+    for designs in (_safe_designs(7, 40), _tricky_designs()):
+        spectra = _with_loads(designs)
+        _assert_safe_routes_agree(spectra, designs, threshold)
+
+
+def _assert_safe_routes_agree(spectra, designs, threshold):
+    for orders in (8, (1, 3, 5, 7, 9, 11, 13, 48, 96), 70):
         options = MetricOptions(resonance_orders=orders, excitation_threshold=threshold)
         fast = design_metrics(spectra, designs, options)
         full = design_metrics(spectra, designs, replace(options, mode_forces=True))

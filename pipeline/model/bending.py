@@ -42,11 +42,7 @@ from pipeline.model.assembly import (
 )
 from pipeline.model.blade import BladeMatrices, blade_matrices
 from pipeline.model.parameters import DesignBatch
-from pipeline.model.secular import (
-    rank_one_eigenvalues,
-    rank_one_projections,
-    rank_one_root_projections,
-)
+from pipeline.model.secular import rank_one_eigenvalues, rank_one_root_projections
 from pipeline.model.spectra import LoadPart, ModeLoads, Spectra, StoredLoads, signed_sqrt
 
 FloatArray = npt.NDArray[np.float64]
@@ -584,23 +580,13 @@ class CyclicLoads:
         return (picked @ self.q.T).astype(np.complex128)
 
 
-#: Queries per problem from which all its lowest roots' vectors are computed at once
-#: (O(d²) per problem, :func:`pipeline.model.secular.rank_one_projections`) rather than
-#: one root at a time (O(d) per root).
-BULK_ROOTS = 4
-
-
 def _root_projections(poles: FloatArray, weights: FloatArray, values: FloatArray,
                       project: FloatArray, problem: IntArray, root: IntArray) -> FloatArray:
     """Projections (u, c) of the eigenvectors of roots ``root`` of problems ``problem``
-    (rows of the (p, d) problems diag(poles) + z zᵀ, z² = weights): root by root, or for
-    many roots of few problems all lowest roots of each problem at once."""
-    if problem.size < BULK_ROOTS * poles.shape[0]:
-        return rank_one_root_projections(poles[problem], weights[problem], values[problem],
-                                         project[problem], root)
-    proj, _ = rank_one_projections(poles, weights[:, None], values[:, None], project,
-                                   int(root.max()) + 1)
-    return proj[problem, 0, root]
+    (rows of the (p, d) problems diag(poles) + z zᵀ, z² = weights), one root at a time:
+    the same arithmetic whether one root of a problem is wanted or all of them."""
+    return rank_one_root_projections(poles[problem], weights[problem], values[problem],
+                                     project[problem], root)
 
 
 class CyclicPart:

@@ -37,6 +37,11 @@ ComplexArray = npt.NDArray[np.complex128]
 GROUP_TOLERANCE = 1e-8
 """Modes whose frequencies differ by at most this fraction of |f| form one group."""
 
+FORCE_TOLERANCE = 1e-9
+"""F_k is computed to about this accuracy (closed-form eigenvectors, against LAPACK's on
+springs up to 1e10); a factor this close below the excitation threshold reaches it, so
+that e.g. threshold 1 keeps the modes whose F_k is 1 in exact arithmetic."""
+
 RANK_TOLERANCE = 1e-10
 """Singular values below this fraction of the largest are dropped when a group's load
 vectors (each normalised) are orthonormalised."""

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import secrets
+import time
 import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -191,6 +192,12 @@ class LeaseClaims:
             raise StorageError(f"the lease {self.lease.url} was taken over by another "
                                "driver during this search; this driver stopped before its "
                                "next write: run the search again to resume")
+        if self.lease.expired:
+            raise StorageError(f"the lease {self.lease.url} could not be renewed for "
+                               f"{time.monotonic() - self.lease.renewed:.0f} s (the store "
+                               "is out of reach); this driver stopped before its next "
+                               "write, so another driver may take over: run the search "
+                               "again to resume")
 
     def claim(self, store: Any, trials: Sequence[Any]) -> None:
         """Nothing to record beyond ``driver.running``."""

@@ -1,6 +1,6 @@
 """Engine-order force factors F_k (pipeline.model.excitation) and the closed-form
-eigenvectors behind them (pipeline.model.secular.rank_one_projections and
-rank_one_root_projections)."""
+eigenvectors behind them (pipeline.model.secular.rank_one_root_projections, against the
+all-roots oracle tests/oracle/rank_one_vectors.py)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,8 @@ import pytest
 
 from pipeline.model import make_designs, solve
 from pipeline.model.excitation import excited_harmonic, force_factors, mode_groups
-from pipeline.model.secular import (
-    rank_one_eigenvalues,
-    rank_one_projections,
-    rank_one_root_projections,
-)
+from pipeline.model.secular import rank_one_eigenvalues, rank_one_root_projections
+from tests.oracle.rank_one_vectors import rank_one_projections
 
 ORDERS = np.arange(1, 41)
 
@@ -187,8 +184,9 @@ for _gap in (1e-8, 1e-10, 1e-13, 0.0):
 @pytest.mark.parametrize("family", sorted(HARD))
 @pytest.mark.parametrize("d", [7, 30])
 def test_rank_one_vectors_are_accurate(family, d):
-    """exactness: the closed-form eigenvectors of diag(δ) + z zᵀ have residuals within
-    64 u‖A‖ and are orthonormal to 1e-12, on hard families: tiny and zero weights, weights over 28
+    """exactness (oracle self-test): the all-roots eigenvectors of diag(δ) + z zᵀ
+    (tests/oracle/rank_one_vectors.py) have residuals within 64 u‖A‖ and are orthonormal
+    to 1e-12, on hard families: tiny and zero weights, weights over 28
     decades, poles 1e-8 .. 1e-13 apart and equal."""
     rng = np.random.default_rng(d)
     poles, weights = HARD[family](rng, 12, d)

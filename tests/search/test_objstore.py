@@ -246,3 +246,52 @@ def test_empty_prefix_is_a_clear_error(tmp_path: Path, s3: str) -> None:
     with pytest.raises(StorageError, match="no result files in s3://bucket/nothing/tiny"):
         storage.load("s3://bucket/nothing/tiny")
     assert _objects("bucket/nothing") == []
+
+
+def test_driver_cut_off_from_the_store_stops_writing(tmp_path: Path, s3: str) -> None:
+    """property: a lease no renewal has reached for 2/3 of LEASE_SECONDS (the store out of
+    reach) makes the search driver stop before its next write, since another host may
+    judge it dead and take over; a renewal that reaches the store lifts it; a renewal
+    whose PUT had succeeded before a retry got 412 still finds the lease its own."""
+    from pipeline.search.shared import LeaseClaims
+    from pipeline.search.storage import Driver
+
+    claims = LeaseClaims("s3://bucket/cut/tiny", Driver("s3://bucket/cut/tiny"))
+    try:
+        claims.check()
+        claims.lease.renewed -= objstore.LEASE_SECONDS  # no renewal for a whole lease
+        with pytest.raises(StorageError, match="could not be renewed"):
+            claims.check()
+        assert claims.lease.renew()
+        claims.check()
+        stale_etag = claims.lease.etag
+        assert claims.lease.renew()  # the lease moved on: our own newer version
+        claims.lease.etag = stale_etag  # as if the reply of that PUT had been lost
+        assert claims.lease.renew() and not claims.lease.lost
+        claims.check()
+    finally:
+        claims.close()
+    assert _objects("bucket/cut/tiny") == []
+
+
+def test_orphan_checksums_listed_before_the_chunks(s3: str, monkeypatch) -> None:
+    """unit: remove_orphan_checksums lists the checksums before the chunk objects, so a
+    chunk another driver writes meanwhile (object first, checksum after) keeps its
+    checksum; a checksum whose chunk is really gone is deleted."""
+    root = "bucket/orphans/tiny"
+    fs().pipe_file(f"{root}/_checksums/chunk-0-gone.parquet.sha256", b"x\n")
+    listing = objstore._listing
+    calls: list[str] = []
+
+    def racing(filesystem, path):  # another driver writes chunk 1 after the first listing
+        out = listing(filesystem, path)
+        calls.append(path)
+        if len(calls) == 1:
+            fs().pipe_file(f"{root}/chunk-1-new.parquet", b"data")
+            fs().pipe_file(f"{root}/_checksums/chunk-1-new.parquet.sha256", b"y\n")
+        return out
+
+    monkeypatch.setattr(objstore, "_listing", racing)
+    objstore.remove_orphan_checksums(f"s3://{root}")
+    left = sorted(p.rsplit("/", 1)[-1] for p in fs().find(f"{root}/_checksums"))
+    assert left == ["chunk-1-new.parquet.sha256"]
