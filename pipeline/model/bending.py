@@ -583,10 +583,13 @@ class CyclicLoads:
 def _root_projections(poles: FloatArray, weights: FloatArray, values: FloatArray,
                       project: FloatArray, problem: IntArray, root: IntArray) -> FloatArray:
     """Projections (u, c) of the eigenvectors of roots ``root`` of problems ``problem``
-    (rows of the (p, d) problems diag(poles) + z zᵀ, z² = weights), one root at a time:
-    the same arithmetic whether one root of a problem is wanted or all of them."""
-    return rank_one_root_projections(poles[problem], weights[problem], values[problem],
-                                     project[problem], root)
+    (rows of the (p, d) problems diag(poles) + z zᵀ, z² = weights), one root at a time;
+    many roots of few problems (all loads of a design) share each problem's sorting."""
+    if problem.size < 4 * poles.shape[0]:
+        return rank_one_root_projections(poles[problem], weights[problem], values[problem],
+                                         project[problem], root)
+    every = np.broadcast_to(np.arange(int(root.max()) + 1), (poles.shape[0], int(root.max()) + 1))
+    return rank_one_root_projections(poles, weights, values, project, every)[problem, root]
 
 
 class CyclicPart:

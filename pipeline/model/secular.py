@@ -523,37 +523,43 @@ def rank_one_root_projections(
         (:func:`rank_one_eigenvalues`)
     project : (u, d, c) row i: what a unit amplitude of coordinate i contributes (sign of
         z_i included)
-    root : (u,) which eigenvalue of each problem, 0-based
+    root : (u,) which eigenvalue of each problem, 0-based; or (u, R): R roots of each
 
     Returns
     -------
-    array (u, c): Σ_i project_i v_i of the unit eigenvector v of root ``root[j]``
+    array (u, c) (or (u, R, c)): Σ_i project_i v_i of the unit eigenvector v of root
+    ``root[j]`` (each root's arithmetic is the same either way)
     """
+    root = np.asarray(root, dtype=np.intp)
+    single = root.ndim == 1
+    roots = root[:, None] if single else root  # (u, R)
     u, d = weights.shape
     c = project.shape[2]
-    if u == 0 or d == 0:
-        return np.empty((u, c))
-    root = np.asarray(root, dtype=np.intp)
+    if u == 0 or d == 0 or roots.shape[1] == 0:
+        out = np.empty((u, roots.shape[1], c))
+        return out[:, 0] if single else out
     order = np.argsort(poles, axis=1, kind="stable")
     poles = np.take_along_axis(poles, order, axis=1)
     weights = np.take_along_axis(weights, order, axis=1)
     project = np.take_along_axis(project, order[:, :, None], axis=1)
     w3, project4, values3 = _deflate_close(poles, weights[:, None], project, values[:, None])
-    at = root[:, None, None]
+    at = roots[:, None, :]  # (u, 1, R)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        gap = _root_gaps(poles, w3, np.take_along_axis(values3, at, axis=2), at)[:, 0, 0]
-        y = np.sqrt(w3[:, 0]) / gap  # (u, d)
+        gap = _root_gaps(poles, w3, np.take_along_axis(values3, at, axis=2), at)[:, 0]
+        y = np.sqrt(w3) / gap  # (u, R, d)
     hit = gap == 0.0
-    at_pole = hit.any(axis=1)
+    at_pole = hit.any(axis=2)  # (u, R)
     y[at_pole] = 0.0
-    norm = np.sqrt(np.einsum("ui,ui->u", y, y))
-    y /= np.where(norm > 0.0, norm, 1.0)[:, None]
+    norm = np.sqrt(np.einsum("uri,uri->ur", y, y))
+    y /= np.where(norm > 0.0, norm, 1.0)[:, :, None]
     rows = project4[:, 0]  # (u, d, c)
-    proj = np.einsum("ui,uic->uc", y, rows)
+    proj = np.einsum("uri,uic->urc", y, rows)
     if at_pole.any():
-        first = np.argmax(hit, axis=1)
-        proj[at_pole] = rows[np.flatnonzero(at_pole), first[at_pole]]
-    return proj
+        first = np.argmax(hit, axis=2)
+        pu, pr = np.nonzero(at_pole)
+        proj[pu, pr] = rows[pu, first[pu, pr]]
+    return proj[:, 0] if single else proj
+
 
 def _root_gaps(delta: FloatArray, w: FloatArray, lam: FloatArray, root: IntArray) -> FloatArray:
     """δ_i − λ_k to high relative accuracy, for roots λ_k of diag(δ) + z zᵀ.
