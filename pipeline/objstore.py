@@ -77,6 +77,7 @@ from pipeline.storage import (
     chunk_table,
     filesystem,
     is_remote,
+    json_object,
     manifest_for,
     parquet_bytes,
     process_alive,
@@ -414,7 +415,7 @@ def read_json(url: str) -> dict[str, Any] | None:
     fs, path = filesystem(url)
     try:
         fs.invalidate_cache(path)
-        data = json.loads(fs.cat_file(path))
+        data = json_object(fs.cat_file(path))
     except FileNotFoundError:
         return None
     except ValueError as exc:
@@ -422,9 +423,6 @@ def read_json(url: str) -> dict[str, Any] | None:
                            "afresh") from None
     except Exception as exc:
         raise _error(f"cannot read {url}", exc) from None
-    if not isinstance(data, dict):
-        raise StorageError(f"{url} is damaged (not a JSON object); delete its prefix to "
-                           "start afresh")
     return data
 
 

@@ -163,15 +163,21 @@ def is_remote(root: object) -> bool:
     return isinstance(root, str) and "://" in root and not root.startswith("file://")
 
 
+def json_object(text: str | bytes) -> dict[str, Any]:
+    """``json.loads`` of text that must hold a JSON object (ValueError otherwise)."""
+    data = json.loads(text)
+    if not isinstance(data, dict):
+        raise ValueError("not a JSON object")
+    return data
+
+
 def storage_options() -> dict[str, Any]:
     """fsspec storage options from ``$PIPELINE_STORAGE_OPTIONS`` (JSON), else none."""
     text = os.environ.get(OPTIONS_ENV)
     if not text:
         return {}
     try:
-        options = json.loads(text)
-        if not isinstance(options, dict):
-            raise ValueError("not a JSON object")
+        options = json_object(text)
     except ValueError as exc:
         raise StorageError(f"${OPTIONS_ENV} is not a JSON object of fsspec storage "
                            f"options: {exc}") from None
@@ -257,9 +263,7 @@ def read_json(path: Path, what: str = "results directory") -> dict[str, Any] | N
     except OSError as exc:
         raise _storage_error(f"cannot read {path}", exc) from None
     try:
-        data = json.loads(text)
-        if not isinstance(data, dict):
-            raise ValueError("not a JSON object")
+        data = json_object(text)
     except ValueError as exc:
         raise StorageError(f"{path} is damaged ({exc}); delete {path.parent} to start the "
                            f"{what} afresh") from None

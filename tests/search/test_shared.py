@@ -9,7 +9,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +86,19 @@ def test_is_postgres() -> None:
     assert not is_postgres("journal:/tmp/x.journal") and not is_postgres(":memory:")
 
 
+def _kill_third_once(procs: list[subprocess.Popen[str]], ready: Callable[[], bool]) -> None:
+    """SIGKILL the third driver once ``ready()`` holds (within 120 s, while it runs), then
+    wait for the other two, which must succeed."""
+    deadline = time.monotonic() + 120
+    while not ready():
+        assert time.monotonic() < deadline and procs[2].poll() is None
+        time.sleep(0.02)
+    os.kill(procs[2].pid, signal.SIGKILL)
+    procs[2].communicate()
+    outs = [p.communicate(timeout=300) for p in procs[:2]]
+    assert all(p.returncode == 0 for p in procs[:2]), outs
+
+
 @pytest.mark.slow
 def test_two_machines_three_drivers_one_killed(tmp_path: Path, url: str) -> None:
     """property: the issue's scenario. Two working copies (two results roots, no shared
@@ -96,14 +109,8 @@ def test_two_machines_three_drivers_one_killed(tmp_path: Path, url: str) -> None
     path = tiny(tmp_path, trials=budget, batch=2)
     a, b = tmp_path / "A", tmp_path / "B"
     procs = [_driver(path, a, url), _driver(path, a, url), _driver(path, b, url)]
-    deadline = time.monotonic() + 120
-    while _chunks(b) < 3:  # killed mid-search, once it has stored rows of its own
-        assert time.monotonic() < deadline and procs[2].poll() is None
-        time.sleep(0.02)
-    os.kill(procs[2].pid, signal.SIGKILL)
-    procs[2].communicate()
-    outs = [p.communicate(timeout=300) for p in procs[:2]]
-    assert all(p.returncode == 0 for p in procs[:2]), outs
+    # killed mid-search, once it has stored rows of its own
+    _kill_third_once(procs, lambda: _chunks(b) >= 3)
     # the live drivers waited for every trial and recovered the killed driver's ones
     trials = _trials(url)
     assert len(trials) == budget and all(t.state.is_finished() for t in trials)
@@ -243,14 +250,7 @@ def test_machines_share_one_object_store_prefix(tmp_path: Path, url: str, s3: st
             return 0
 
     procs = [_driver(path, root, url) for _ in range(3)]  # type: ignore[arg-type]
-    deadline = time.monotonic() + 120
-    while chunks() < 6:
-        assert time.monotonic() < deadline and procs[2].poll() is None
-        time.sleep(0.02)
-    os.kill(procs[2].pid, signal.SIGKILL)
-    procs[2].communicate()
-    outs = [p.communicate(timeout=300) for p in procs[:2]]
-    assert all(p.returncode == 0 for p in procs[:2]), outs
+    _kill_third_once(procs, lambda: chunks() >= 6)
     again = _rerun(path, root, url)  # type: ignore[arg-type]
     assert again.returncode == 0, again.stderr
     assert _ran(again.stdout) == 0
