@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -42,20 +41,16 @@ def s3() -> Iterator[str]:
     env = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing",
            "AWS_DEFAULT_REGION": "us-east-1",
            objstore.OPTIONS_ENV: json.dumps({"client_kwargs": {"endpoint_url": endpoint}})}
-    saved = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
     import s3fs
 
-    s3fs.S3FileSystem.clear_instance_cache()
-    s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint}).mkdir("bucket")
     try:
-        yield endpoint
+        with pytest.MonkeyPatch.context() as patch:  # restores the environment after
+            for key, value in env.items():
+                patch.setenv(key, value)
+            s3fs.S3FileSystem.clear_instance_cache()
+            s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint}).mkdir("bucket")
+            yield endpoint
     finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
         proc.terminate()
         proc.wait(timeout=30)
 
