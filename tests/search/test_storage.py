@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from pipeline.cli import main
@@ -71,6 +71,7 @@ def test_unreachable_server_exits_1_and_writes_nothing(tmp_path: Path,
 
 @settings(max_examples=40, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
+@example(url="-:")  # starts like an option: CI found it
 @given(url=st.one_of(st.text(max_size=30),
                      st.builds(lambda s, r: f"{s}://{r}", st.sampled_from(
                          ["sqlite", "mysql", "postgresql", "oracle", "xyz", "journal", ""]),
@@ -89,7 +90,8 @@ def test_generated_storage_urls(url: str, tmp_path: Path,
         check_storage(url, load_search(path), results)
     except SearchError as exc:
         assert exc.key == "--storage"
-        assert main(["search", str(path), "--storage", url, "--results", str(results),
+        # --storage=URL: a value starting with "-" stays a value (argparse)
+        assert main(["search", str(path), f"--storage={url}", "--results", str(results),
                      "--no-progress"]) == 2
         assert not results.exists()
     except RunError:
