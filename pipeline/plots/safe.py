@@ -144,9 +144,12 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
                        lw=1.6, label="excited within ±5 %" if first else None)
             first = False
             i = sel[np.argmin(np.abs(f[sel] - k * gamma))]  # the closest, labelled
+            # towards the middle of the axes, so the label never leaves them
+            left_half = 2 * h[i] < n_p // 2
             ax.annotate(f"{k}E: {100 * abs(f[i] - k * gamma) / f[i]:.2f} %, F = "
                         f"{forces[i, j]:.2f}", (h[i], f[i]), textcoords="offset points",
-                        xytext=(-10, 12), ha="right", fontsize=7, color="tab:orange",
+                        xytext=(10 if left_half else -10, 12),
+                        ha="left" if left_half else "right", fontsize=7, color="tab:orange",
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.8))
     ax.set_xticks(np.arange(n_p // 2 + 1))
     ax.set_xlim(-0.5, n_p // 2 + 0.5)
