@@ -318,19 +318,17 @@ def _merged_spectrum(values: FloatArray, n_packets: int, m: int, classes: bool =
     h = np.arange(n_harm)
     flat = values.reshape(b, -1)
     order = np.argsort(flat, axis=1, kind="stable")
-    twice = np.where((h == 0) | (2 * h == n_packets), 1, 2)
-    copies = np.repeat(twice, d)[order].ravel()
-    # one gather index for all three: flat position of each copied value in ``values``
-    source = np.repeat((order + (np.arange(b) * (n_harm * d))[:, None]).ravel(), copies)
-    within = source % (n_harm * d)
-    harmonic = within // d
+    copies = np.repeat(np.where((h == 0) | (2 * h == n_packets), 1, 2), d)[order].ravel()
+    harmonic = np.repeat(np.repeat(h, d)[order].ravel(), copies)
     cls = None
     if classes:
         second = np.ones(harmonic.shape[0], dtype=bool)
         second[np.cumsum(copies) - copies] = False
         cls = np.where(second, n_packets - harmonic, harmonic).reshape(b, -1)
-    return (flat.reshape(-1)[source].reshape(b, -1), harmonic.reshape(b, -1),
-            ((within % d) // m + 1).reshape(b, -1), order, cls)
+    return (np.repeat(np.take_along_axis(flat, order, axis=1).ravel(), copies).reshape(b, -1),
+            harmonic.reshape(b, -1),
+            np.repeat(np.tile(np.arange(d) // m + 1, n_harm)[order].ravel(), copies
+                      ).reshape(b, -1), order, cls)
 
 
 def harmonic_modes(
