@@ -294,19 +294,39 @@ def best_design_figures(search: SearchStudy, row: pd.Series, out: Path) -> list[
 
 def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: str,
                   path: Path) -> Path:
-    """Resonance margin of one design against speed, operating range shaded."""
+    """SAFE margin (the excited pairs) and the conservative resonance margin (every pair)
+    of one design against speed, operating range shaded."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     x = result[search.speed_name].to_numpy(dtype=float)
     y = result["resonance_margin"].to_numpy(dtype=float)
-    ax.plot(x, y, "-", color="tab:blue", lw=1.2)
+    shown = y
+    if "safe_margin" in result:
+        safe = result["safe_margin"].to_numpy(dtype=float)  # +inf: nothing excited, not drawn
+        shown = np.where(np.isfinite(safe), safe, np.nan)
+        thr = search.options.excitation_threshold
+        ax.plot(x, shown, "-", color="tab:red", lw=1.4,
+                label=f"SAFE margin (pairs with F_k ≥ {thr:g})")
+    ax.plot(x, y, "--", color="tab:blue", lw=1.0, label="resonance margin (every pair)")
     if search.speeds is not None:
         lo, hi = min(search.speeds), max(search.speeds)
         ax.axvspan(lo, hi, color="tab:orange", alpha=0.2, label="operating range")
         at = np.isin(x, np.asarray(search.speeds))
-        ax.plot(x[at], y[at], "o", ms=4, color="tab:orange")
-        ax.legend(fontsize=8)
+        ax.plot(x[at], shown[at], "o", ms=4, color="tab:orange")
+    # the margin is 1 at standstill and large at low speed: scale to where it is small
+    # (the curves leave through the top there), keeping the operating range in view
+    running = np.concatenate([shown[x > 0], y[x > 0]])
+    running = running[np.isfinite(running)]
+    if running.size:
+        top = float(np.percentile(running, 90))
+        if search.speeds is not None:
+            inside = shown[np.isin(x, np.asarray(search.speeds))]
+            inside = inside[np.isfinite(inside)]
+            top = max(top, 1.5 * float(inside.max())) if inside.size else top
+        if top > 0:
+            ax.set_ylim(0, 1.15 * top)
+    ax.legend(fontsize=7)
     ax.set_xlabel("rotor speed (rpm)" if search.speed_name == "rpm" else "γ = ΩT")
-    ax.set_ylabel(f"resonance margin (orders {orders_label(search.options.resonance_orders)})")
+    ax.set_ylabel(f"margin |f − kΩ| / f (orders {orders_label(search.options.resonance_orders)})")
     ax.set_title(f"{search.name} best (trial {trial})\n{label}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
