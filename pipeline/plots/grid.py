@@ -223,7 +223,7 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
                   options: MetricOptions | None = None) -> list[Path]:
     """All figures for a grid study's results; returns the files written. ``operating``
     (:attr:`pipeline.grid.study.Study.operating`) is shaded on the loci and Campbell
-    diagrams."""
+    diagrams, and the SAFE and interference diagrams are drawn inside it."""
     options = options or MetricOptions()
     out_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -245,7 +245,7 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
         written.append(spectrum_figure(frame, f"{name}: lowest frequencies",
                                        out_dir / f"{name}-spectrum.png"))
     if n_sets:
-        written.extend(excitation_figures(frame, options, name, out_dir, keys))
+        written.extend(excitation_figures(frame, options, name, out_dir, keys, operating))
     return written
 
 

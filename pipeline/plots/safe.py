@@ -16,9 +16,10 @@ nodal diameters, :func:`pipeline.evaluate.evaluate_frame`): stored results need 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -144,12 +145,11 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
                        lw=1.6, label="excited within ±5 %" if first else None)
             first = False
             i = sel[np.argmin(np.abs(f[sel] - k * gamma))]  # the closest, labelled
-            # towards the middle of the axes, so the label never leaves them
-            left_half = 2 * h[i] < n_p // 2
+            # above the ring, leaning inwards at the edges so it never leaves the axes
+            edge = "left" if h[i] == 0 else "right" if h[i] == n_p // 2 else "center"
             ax.annotate(f"{k}E: {100 * abs(f[i] - k * gamma) / f[i]:.2f} %, F = "
                         f"{forces[i, j]:.2f}", (h[i], f[i]), textcoords="offset points",
-                        xytext=(10 if left_half else -10, 12),
-                        ha="left" if left_half else "right", fontsize=7, color="tab:orange",
+                        xytext=(0, 12), ha=edge, fontsize=7, color="tab:orange",
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.8))
     ax.set_xticks(np.arange(n_p // 2 + 1))
     ax.set_xlim(-0.5, n_p // 2 + 0.5)
@@ -166,6 +166,17 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def _in_band(group: pd.DataFrame, operating: Mapping[str, Any] | None) -> pd.DataFrame:
+    """The designs of ``group`` inside the operating band (all when there is none, or
+    none of them is inside)."""
+    if not operating or operating.get("name") not in group.columns:
+        return group
+    low, high = operating["band"]
+    speed = group[str(operating["name"])]
+    inside = group[(speed >= low) & (speed <= high)]
+    return inside if len(inside) else group
 
 
 def zigzag(orders: npt.NDArray[np.int64], n_blades: int) -> npt.NDArray[np.int64]:
@@ -223,14 +234,18 @@ def zzenf_figure(row: pd.Series, options: MetricOptions, title: str, path: Path)
 
 
 def excitation_figures(frame: pd.DataFrame, options: MetricOptions, name: str,
-                       out_dir: Path, keys: list[str]) -> list[Path]:
+                       out_dir: Path, keys: list[str],
+                       operating: Mapping[str, Any] | None = None) -> list[Path]:
     """SAFE and ZZENF diagrams of every design (of the governing design of each panel
-    group when there are more than :data:`MAX_DESIGNS`)."""
+    group when there are more than :data:`MAX_DESIGNS`: the least ``safe_margin`` inside
+    the ``operating`` band when the study has one, as
+    :attr:`pipeline.grid.study.Study.operating`, else over the whole sweep)."""
     if "safe_margin" not in frame.columns or len(frame) == 0:
         return []
     if len(frame) > MAX_DESIGNS:
         groups = [g for _, g in frame.groupby(keys)] if keys else [frame]
-        rows = pd.concat([g.loc[[g["safe_margin"].idxmin()]] for g in groups])
+        rows = pd.concat([g.loc[[_in_band(g, operating)["safe_margin"].idxmin()]]
+                          for g in groups])
     else:
         rows = frame
     evaluated = with_mode_forces(rows, options, mode_shapes=True)
