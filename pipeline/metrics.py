@@ -891,9 +891,7 @@ def stored_factors(spectra: Spectra, designs: DesignBatch, index: IntArray, freq
         cols = np.argsort(~have[sel], axis=1, kind="stable")[:, :width_sel]
         take = np.arange(sel.size)[:, None]
         loaded = np.take_along_axis(have[sel], cols, axis=1)
-        rr, cc = np.nonzero(loaded)
-        c = np.full((sel.size, width_sel, int(size)), np.nan + 0j)
-        c[rr, cc] = spectra.loads.take(index[sel][rr], cols[rr, cc])[:, :int(size)]
+        c = spectra.loads.gather(index[sel], np.where(loaded, cols, -1))[:, :, :int(size)]
         part = force_factors(freq[sel][take, cols], c, cls_all[sel][take, cols],
                              designs.n_blades[index[sel]], designs.n_packets[index[sel]],
                              orders)
@@ -1068,18 +1066,14 @@ def _group_factor(spectra: Spectra, designs: DesignBatch, index: IntArray, row: 
     at = _compact(members[some], [np.broadcast_to(np.arange(n_modes), (some.size, n_modes))],
                   [-1])[0]  # (s, G) member positions, -1 padding
     real = at >= 0
-    rr, cc = np.nonzero(real)
     design = index[row[some]]
     width = spectra.loads.width[design]
+    loads = spectra.loads.gather(design, at)  # (s, G, max L)
     wanted = np.unique(orders[some])
     column = np.searchsorted(wanted, orders[some])
     for size in np.unique(width):
         sel = np.flatnonzero(width == size)
-        c = np.full((sel.size, at.shape[1], int(size)), np.nan + 0j)
-        mine = np.flatnonzero(np.isin(rr, sel))
-        local = np.searchsorted(sel, rr[mine])
-        c[local, cc[mine]] = spectra.loads.take(design[rr[mine]], at[rr[mine], cc[mine]]
-                                                )[:, :int(size)]
+        c = loads[sel, :, :int(size)]
         part_cls = np.where(real[sel], cls[row[some[sel]][:, None], np.maximum(at[sel], 0)], 0)
         # one group: every member at one frequency
         fk = force_factors(np.ones(at[sel].shape), c, part_cls, designs.n_blades[design[sel]],

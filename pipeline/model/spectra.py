@@ -85,6 +85,17 @@ class ModeLoads:
             out[sel, :got.shape[1]] = got
         return out
 
+    def gather(self, design: IntArray, position: IntArray) -> ComplexArray:
+        """Loads (b, G, max L) of modes ``position`` (b, G) of designs ``design`` (b,);
+        position −1 (padding) and modes without loads give NaN rows."""
+        rows, cols = np.nonzero(position >= 0)
+        width = int(self.width[design].max()) if design.size else 0
+        out = np.full((*position.shape, width), np.nan + 0j)
+        if rows.size:
+            got = self.take(design[rows], position[rows, cols])
+            out[rows, cols, :got.shape[1]] = got
+        return out
+
     def design(self, i: int, n_modes: int) -> ComplexArray:
         """All loads (N, L) of design ``i`` (N = ``n_modes``)."""
         loads = self.take(np.full(n_modes, i), np.arange(n_modes))

@@ -186,8 +186,7 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
                     marked[hit] = True
                 ax.plot([sx], [sf], "o", label=label, ms=5 if hit else 3,
                         color="tab:red" if hit else "0.6", alpha=1.0 if hit else 0.5)
-    if speed[-1] > speed[0]:  # one speed: matplotlib pads the axis itself
-        ax.set_xlim(speed[0], speed[-1])
+    ax.set_xlim(speed[0], speed[-1])
     ax.set_ylim(0, top)
     ax.set_xlabel(axes.x_label if axes.physical else "γ = ΩT (dimensionless speed)")
     ax.set_ylabel(axes.y_label if axes.physical else "ωT (dimensionless frequency)")
@@ -235,6 +234,8 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
                                        out_dir / f"{name}-set{s}-loci.png", operating))
         groups = list(frame.groupby(keys)) if keys else [((), frame)]
         for values, group in groups:
+            if group["speed"].nunique() < 2:  # one speed: no loci to draw
+                continue
             vals = values if isinstance(values, tuple) else (values,)
             label = _label(keys, vals) if keys else ""
             suffix = "-" + panel_tag(keys, vals) if keys else ""
