@@ -388,8 +388,7 @@ def harmonic_values(
     harmonic h only scales the weights, by 4 sin²(πh/n_p) on even path modes j and
     4 cos²(πh/n_p) on odd ones. For h = 0 (h = n_p/2) the even (odd) weights vanish
     exactly: those poles are eigenvalues (mirror-symmetric or antisymmetric modes) and
-    only the other half is solved. Problems of size ≥ :data:`SECULAR_MIN_SIZE` go to
-    the secular-equation solver, smaller ones to LAPACK. The eigenvectors, when wanted,
+    only the other half is solved, by the secular-equation solver. The eigenvectors, when wanted,
     follow in closed form (:class:`CyclicLoads`).
 
     Parameters
@@ -419,7 +418,7 @@ def harmonic_values(
         w = harmonic_weights(weight[owner[problems.ravel()]], h[problems.ravel()],
                              n_packets[problems.ravel()])
         poles = theta[designs[rows]].reshape(-1, m * mu)
-        values[problems] = _rank_one(poles, w.reshape(rows.size, n_sets, m * mu))
+        values[problems] = rank_one_eigenvalues(poles, w.reshape(rows.size, n_sets, m * mu))
     for zero_h in (True, False):
         sel = np.flatnonzero(standing & ((h == 0) == zero_h))
         if sel.size:
@@ -451,7 +450,7 @@ def _standing(theta: FloatArray, weight: FloatArray, zero_h: bool
     free = theta[:, ~active].reshape(s, -1)
     solved = np.empty((s, 0))
     if active.any():
-        solved = _rank_one(theta[:, active].reshape(s, -1),
+        solved = rank_one_eigenvalues(theta[:, active].reshape(s, -1),
                            4.0 * weight[:, active].reshape(s, -1))
         free = np.concatenate([solved, free], axis=1)
     order = np.argsort(free, axis=1, kind="stable")
@@ -630,26 +629,6 @@ class CyclicPart:
             c = self.source.problem_loads(self.first[row[have]] + src[have] // d, root[have])
             out[have] = np.where(second[have, None], np.conj(c), c)
         return out
-
-
-#: Diagonal-plus-rank-one problems at least this large use the secular solver (O(d²)
-#: per iteration); smaller ones the dense LAPACK solver, faster there.
-SECULAR_MIN_SIZE = 20
-
-
-def _rank_one(poles: FloatArray, weights: FloatArray) -> FloatArray:
-    """Ascending eigenvalues of diag(poles) + z zᵀ, z² = weights.
-
-    poles (P, d), weights (P, d) or (P, H, d) (H problems sharing each row of poles);
-    returns the shape of weights.
-    """
-    if poles.shape[1] >= SECULAR_MIN_SIZE:
-        return rank_one_eigenvalues(poles, weights)
-    z = np.sqrt(weights)
-    a = z[..., :, None] * z[..., None, :]
-    i = np.arange(poles.shape[1])
-    a[..., i, i] += poles if weights.ndim == 2 else poles[:, None, :]
-    return np.linalg.eigvalsh(a)
 
 
 def _tip_patterns(

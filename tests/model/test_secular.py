@@ -11,7 +11,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.model import secular
 from pipeline.model.assembly import (
     harmonic_real,
     packet_modes,
@@ -149,22 +148,22 @@ def test_interlacing_and_trace() -> None:
                                rtol=1e-12)
 
 
-def test_chunks_and_stragglers_do_not_change_results(monkeypatch: pytest.MonkeyPatch) -> None:
-    """exactness: the result does not depend on the chunk or block sizes or on when roots
-    leave the whole-problem iteration for the per-root one."""
+def test_result_does_not_depend_on_the_batch() -> None:
+    """exactness: each problem's eigenvalues are the same, bit for bit, solved alone, in
+    any batch, in any position, and as one of H problems sharing its poles (a design's
+    spectrum must not depend on the designs it is solved with: resumed runs rely on it)."""
     rng = np.random.default_rng(11)
     poles = rng.standard_normal((60, 25)) * 100
     weights = rng.random((60, 25)) * 10.0 ** rng.uniform(-3, 6, (60, 25))
     ref = rank_one_eigenvalues(poles, weights)
-    monkeypatch.setattr(secular, "CHUNK_ENTRIES", 25 * 25 * 7)
-    monkeypatch.setattr(secular, "BLOCK_ENTRIES", 25 * 25 * 2)  # 2 problems, 50 roots
-    monkeypatch.setattr(secular, "WHOLE_PROBLEMS", 1.1)  # every root iterates alone
-    alone = rank_one_eigenvalues(poles, weights)
-    monkeypatch.setattr(secular, "WHOLE_PROBLEMS", 0.0)  # whole problems to the end
-    whole = rank_one_eigenvalues(poles, weights)
-    norm = np.abs(poles).max(axis=1) + weights.sum(axis=1)
-    for other in (alone, whole):
-        assert np.all(np.abs(other - ref) <= UNITS * EPS * norm[:, None])
+    for i in (0, 17, 59):
+        np.testing.assert_array_equal(rank_one_eigenvalues(poles[i:i + 1], weights[i:i + 1])[0],
+                                      ref[i])
+    flip = rank_one_eigenvalues(poles[::-1], weights[::-1])[::-1]
+    np.testing.assert_array_equal(flip, ref)
+    shared = rank_one_eigenvalues(poles[:20], weights.reshape(20, 3, 25))
+    np.testing.assert_array_equal(shared.reshape(60, 25)[::3], rank_one_eigenvalues(
+        poles[:20], weights.reshape(20, 3, 25)[:, 0]))
 
 
 @pytest.mark.parametrize("m", [1, 2, 3, 5, 6])

@@ -16,7 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.model.secular import BLOCK_ENTRIES, FloatArray, _deflate_close, _root_gaps
+from pipeline.model.secular import FloatArray, _deflate_close, _root_gaps
+
+#: The (root, pole) sums are formed in blocks of at most this many entries (in cache).
+BLOCK_ENTRIES = 1 << 16
 
 
 def rank_one_projections(
