@@ -17,6 +17,7 @@ import logging
 import os
 import re
 import signal
+import threading
 import warnings
 from collections.abc import Iterator, Mapping
 from typing import Any
@@ -61,19 +62,29 @@ def check_address(address: str, source: str) -> None:
 
 
 @contextlib.contextmanager
-def _sigint_blocked() -> Iterator[None]:
-    """Block SIGINT while the local workers are spawned, so that they inherit it blocked:
-    Ctrl-C reaches the driver only (which then closes the cluster) instead of every worker
-    printing its own traceback. A Ctrl-C meanwhile is delivered as soon as the cluster
-    exists, so it is closed cleanly."""
-    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
-        yield
+def _sigint_deferred() -> Iterator[list[int]]:
+    """Hold back Ctrl-C while the local cluster and its client start.
+
+    SIGINT is blocked in this thread while the workers are spawned, so that they inherit
+    it blocked: Ctrl-C reaches the driver only (which then closes the cluster) instead of
+    every worker printing its own traceback. A SIGINT meanwhile may still be delivered to
+    another thread of the driver; the Python handler then only records it (a
+    KeyboardInterrupt raised inside distributed's start-up can be swallowed there, leaving
+    a run that neither stops nor ends). Yields the list of signals received: the caller
+    raises KeyboardInterrupt once the cluster exists, so that it is closed cleanly.
+    """
+    received: list[int] = []
+    if (not hasattr(signal, "pthread_sigmask")  # pragma: no cover - not POSIX
+            or threading.current_thread() is not threading.main_thread()):
+        yield received
         return
+    previous = signal.signal(signal.SIGINT, lambda sig, frame: received.append(sig))
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        yield
+        yield received
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)  # a pending SIGINT runs the recorder
+        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager
@@ -110,12 +121,21 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
     if n < 1:
         raise RunError(f"workers must be >= 1, got {n}")
     kwargs: dict[str, Any] = {"env": dict(BLAS_ENV)} if processes else {}
-    with _pinned_blas(), _sigint_blocked():
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
-                               dashboard_address=None, silence_logs=logging.CRITICAL, **kwargs)
-    try:
-        client = Client(cluster, set_as_default=False)
+    with _sigint_deferred() as interrupted:
+        with _pinned_blas():
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
+                                   dashboard_address=None, silence_logs=logging.CRITICAL,
+                                   **kwargs)
         try:
+            client = Client(cluster, set_as_default=False)
+        except BaseException:
+            with _pinned_blas():
+                cluster.close()
+            raise
+    try:
+        try:
+            if interrupted:
+                raise KeyboardInterrupt
             yield client, f"LocalCluster {cluster.scheduler_address}"
         except KeyboardInterrupt:
             # closing a cluster mid-task makes distributed log lost heartbeats and

@@ -42,3 +42,22 @@ def test_garbage_environment_address_exits_2_at_once(tmp_path: Path) -> None:
     assert "DASK_SCHEDULER_ADDRESS='garbage'" in proc.stderr and "Traceback" not in proc.stderr
     assert time.monotonic() - start < 30
     assert not (tmp_path / "r").exists()
+
+
+def test_sigint_while_the_cluster_starts_is_held_back() -> None:
+    """fault: a Ctrl-C while the local cluster and its client start raises nothing inside
+    distributed's start-up (where it could be swallowed); it is recorded and the caller
+    raises KeyboardInterrupt once the cluster exists. The handler is restored after."""
+    import os
+    import signal
+    import time
+
+    from pipeline.cluster import _sigint_deferred
+
+    before = signal.getsignal(signal.SIGINT)
+    with _sigint_deferred() as received:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)  # blocked here, the signal goes to another thread of the process;
+        # its handler then runs in this one at the next bytecode: it only records
+    assert received == [signal.SIGINT]
+    assert signal.getsignal(signal.SIGINT) is before

@@ -638,13 +638,31 @@ def _assert_frames_identical(new: pd.DataFrame, old: pd.DataFrame) -> None:
             np.testing.assert_array_equal(a.to_numpy(), b.to_numpy(), err_msg=name)
 
 
+def _with_overlaps(spectra: Spectra, rng: np.random.Generator) -> Spectra:
+    """The spectra with sets 1 and 2 overlapping in a tenth of the designs: their labels
+    swapped on the highest mode of set 1 and the lowest of set 2 (in this bending model
+    genuine overlaps are rare, and marginal ones flip with rounding)."""
+    labels = spectra.set.copy()
+    overlap = spectra.sets_overlap.copy()
+    for i in np.flatnonzero(rng.random(len(overlap)) < 0.1):
+        lo, hi = spectra.offsets[i], spectra.offsets[i + 1]
+        s = labels[lo:hi]
+        if not np.any(s == 2):
+            continue
+        top = lo + np.flatnonzero(s == 1)[np.argmax(spectra.eigenvalue[lo:hi][s == 1])]
+        bottom = lo + np.flatnonzero(s == 2)[np.argmin(spectra.eigenvalue[lo:hi][s == 2])]
+        labels[top], labels[bottom] = 2, 1
+        overlap[i] = True
+    return replace(spectra, set=labels, sets_overlap=overlap)
+
+
 @pytest.mark.parametrize("n_sets", [1, 3, 5])
 def test_design_metrics_equal_the_implementation_before_the_speed_ups(
         n_sets: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """exactness: the batched metrics (row blocks, set columns without a sort, resonance
     distances formed once) give every column of the implementation they replaced
     (``tests/oracle/metrics_before.py``) bit for bit, on 3,000 random designs: lengths mixed
-    (n = 1..48, μ = 3..9, both bases), overlapping sets (soft disc, stiff shroud, γ to 50),
+    (n = 1..48, μ = 3..9, both bases), overlapping sets (:func:`_with_overlaps`),
     missing sets (μ < n_sets), engine orders 1..12, more designs than one row block. The
     SAFE columns, which the old implementation did not have, are tested on their own."""
     from tests.oracle import metrics_before as before
@@ -664,7 +682,7 @@ def test_design_metrics_equal_the_implementation_before_the_speed_ups(
         disc_stiffness=10 ** rng.uniform(-2, 7, count),
         shroud_stiffness=10 ** rng.uniform(-1, 4, count),
         disc_position=rng.uniform(0.05, 1, count), shroud_position=rng.uniform(0.05, 1, count))
-    spectra = solve(designs)
+    spectra = _with_overlaps(solve(designs), rng)
     assert np.any(spectra.sets_overlap) and not np.all(spectra.sets_overlap)
     for orders in (1, 8, 12):
         options = MetricOptions(n_sets=n_sets, resonance_orders=orders)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import scipy.linalg
@@ -315,20 +316,44 @@ def _merged_spectrum(values: FloatArray, n_packets: int, m: int, classes: bool =
     (b, H·d) of the flattened ``values`` (before the copies), class (b, n_p·d) or None
     """
     b, n_harm, d = values.shape
-    h = np.arange(n_harm)
-    flat = values.reshape(b, -1)
-    order = np.argsort(flat, axis=1, kind="stable")
-    copies = np.repeat(np.where((h == 0) | (2 * h == n_packets), 1, 2), d)[order].ravel()
-    harmonic = np.repeat(np.repeat(h, d)[order].ravel(), copies)
-    cls = None
-    if classes:
-        second = np.ones(harmonic.shape[0], dtype=bool)
-        second[np.cumsum(copies) - copies] = False
-        cls = np.where(second, n_packets - harmonic, harmonic).reshape(b, -1)
-    return (np.repeat(np.take_along_axis(flat, order, axis=1).ravel(), copies).reshape(b, -1),
-            harmonic.reshape(b, -1),
-            np.repeat(np.tile(np.arange(d) // m + 1, n_harm)[order].ravel(), copies
-                      ).reshape(b, -1), order, cls)
+    n_total = n_packets * d
+    eigenvalue = np.empty((b, n_total))
+    harmonic = np.empty((b, n_total), dtype=np.int64)
+    set_ = np.empty((b, n_total), dtype=np.int64)
+    order = np.empty((b, n_harm * d), dtype=np.int64)
+    cls = np.empty((b, n_total), dtype=np.int64)
+    _merge_harmonics(np.ascontiguousarray(values), n_packets, m, eigenvalue, harmonic, set_,
+                     order, cls)
+    return eigenvalue, harmonic, set_, order, cls if classes else None
+
+
+@numba.njit(cache=True, nogil=True)
+def _merge_harmonics(values: FloatArray, n_packets: int, m: int, eigenvalue: FloatArray,
+                     harmonic: IntArray, set_: IntArray, order: IntArray, cls: IntArray
+                     ) -> None:
+    """The merge of :func:`_merged_spectrum`: the H ascending rows of each design merged
+    (ties to the lower harmonic, then the lower position: a stable sort of the flattened
+    rows), each value written once or twice (its two copies) with its labels."""
+    b, n_harm, d = values.shape
+    at = np.empty(n_harm, dtype=np.int64)
+    for i in range(b):
+        at[:] = 0
+        out = 0
+        for t in range(n_harm * d):
+            best = -1
+            for h in range(n_harm):
+                if at[h] < d and (best < 0 or values[i, h, at[h]] < values[i, best, at[best]]):
+                    best = h
+            k = at[best]
+            at[best] += 1
+            order[i, t] = best * d + k
+            copies = 1 if best == 0 or 2 * best == n_packets else 2
+            for c in range(copies):
+                eigenvalue[i, out] = values[i, best, k]
+                harmonic[i, out] = best
+                set_[i, out] = k // m + 1
+                cls[i, out] = n_packets - best if c == 1 else best
+                out += 1
 
 
 def harmonic_modes(
