@@ -43,12 +43,8 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.model.excitation import (
-    FORCE_TOLERANCE,
-    force_factors,
-    mode_groups,
-    order_class,
-)
+from pipeline.model.excitation import FORCE_TOLERANCE, GROUP_TOLERANCE, force_factors
+from pipeline.model.kernels import excited_scan
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
 
@@ -911,11 +907,6 @@ def _with_loads(spectra: Spectra, rows_in: IntArray, cls: IntArray) -> BoolArray
     return (spectra.set[rows_in] <= spectra.loads.load_sets) | (cls < 0)
 
 
-#: Candidate pairs tried one after the other by :func:`excited_resonance` before the
-#: designs still open are settled from all their force factors.
-EXCITED_ROUNDS = 12
-
-
 def excited_resonance(
     spectra: Spectra, designs: DesignBatch, index: IntArray, freq: FloatArray,
     labels: IntArray, stored: BoolArray, f_stored: FloatArray, orders: IntArray,
@@ -929,10 +920,11 @@ def excited_resonance(
     loads at threshold 0). Candidates are taken in the order of :func:`safe_resonance`'s
     minimum (distance, then lowest mode, then order); the first whose F_k reaches the
     threshold is the result, and F_k is computed only for the pairs tried (the loads of
-    their groups' modes of the order's class, :class:`pipeline.model.spectra.ModeLoads`).
-    A pair that fails drops out with its group's other modes at the same order (one F_k
-    per group). Designs not settled after :data:`EXCITED_ROUNDS` pairs get all their
-    force factors (:func:`stored_factors`).
+    their groups' modes of the order's class, each mode's loads once). A pair that fails
+    drops out with its group's other modes at the same order (one F_k per group). The
+    scan runs design by design, compiled (:func:`pipeline.model.kernels.excited_scan`);
+    loads over all blades (the dense path) take every force factor instead
+    (:func:`stored_factors`).
 
     Parameters
     ----------
@@ -959,124 +951,16 @@ def excited_resonance(
         factors = stored_factors(spectra, designs, index, freq, stored, orders)
         return safe_resonance(f_stored[:, :factors.shape[1]], speed, orders, factors, threshold)
     have = _with_loads(spectra, rows_in, cls)
-    group = mode_groups(freq)
-    k_class = order_class(k, designs.n_packets[index])  # (b, K)
     position = _compact(stored, [np.broadcast_to(np.arange(n_modes), (b, n_modes))], [-1])[0]
-    valid = position >= 0
-    at_pos = np.maximum(position, 0)
-    rows = np.arange(b)[:, None]
     f = f_stored[:, :position.shape[1]]
-    positive = f > 0.0
-    candidate = valid & positive & have[rows, at_pos]
-    pair = np.broadcast_to(candidate[:, :, None], (*candidate.shape, k.size))
-    if threshold > 0.0:
-        pair = pair & _group_has_class(group, cls, have, k_class, at_pos)
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        rel = np.abs(f[:, :, None] - k[None, None, :] * speed[:, None, None]) / f[:, :, None]
-    rel = np.where(pair, rel, np.inf)
-    # the best order of each stored mode: the minimum over (mode, order) in safe_resonance's
-    # order is the first mode of least best distance, at its first best order
-    best_k = np.argmin(rel, axis=2) if k.size else np.zeros(rel.shape[:2], dtype=np.int64)
-    best_rel = (np.take_along_axis(rel, best_k[:, :, None], axis=2)[:, :, 0] if k.size
-                else np.full(rel.shape[:2], np.inf))
-    margin = np.where(positive.any(axis=1), np.inf, np.nan)
+    margin = np.where((f > 0.0).any(axis=1), np.inf, np.nan)
     order = np.zeros(b, dtype=np.int64)
     mode = np.full(b, -1, dtype=np.int64)
     force = np.full(b, np.nan)
-    open_ = np.arange(b)
-    for _ in range(EXCITED_ROUNDS):
-        if best_rel.shape[1] == 0:
-            open_ = open_[:0]
-            break
-        col = np.argmin(best_rel[open_], axis=1)
-        best = best_rel[open_, col]
-        some = np.isfinite(best)  # the others have no excited pair: margin stays
-        open_, col, best = open_[some], col[some], best[some]
-        if open_.size == 0:
-            break
-        ki = best_k[open_, col]
-        pos = at_pos[open_, col]
-        factor = _group_factor(spectra, designs, index, open_, pos, k[ki], group, cls, have)
-        ok = factor >= threshold - FORCE_TOLERANCE
-        done = open_[ok]
-        margin[done], order[done], mode[done], force[done] = (
-            best[ok], k[ki[ok]], col[ok], factor[ok])
-        open_, col, ki = open_[~ok], col[~ok], ki[~ok]
-        if open_.size == 0:
-            break
-        # the pair's group has one F_k: its other stored modes drop out at that order
-        g = group[open_[:, None], at_pos[open_]]
-        same = (g == group[open_, at_pos[open_, col]][:, None]) & valid[open_]
-        rr, cc = np.nonzero(same)
-        row = open_[rr]
-        rel[row, cc, ki[rr]] = np.inf
-        best_k[row, cc] = np.argmin(rel[row, cc], axis=1)
-        best_rel[row, cc] = rel[row, cc, best_k[row, cc]]
-    if open_.size:
-        factors = stored_factors(spectra, designs, index[open_], freq[open_], stored[open_],
-                                 orders)
-        got = safe_resonance(f_stored[open_][:, :factors.shape[1]], speed[open_], orders,
-                             factors, threshold)
-        margin[open_], order[open_], mode[open_], force[open_] = got
+    n_blades, n_packets = designs.n_blades[index], designs.n_packets[index]
+    for sel, source in loads.scan_sources(index):
+        got = excited_scan(f[sel], position[sel], freq[sel], cls[sel], have[sel], speed[sel],
+                           k, n_blades[sel], n_packets[sel], threshold, FORCE_TOLERANCE,
+                           GROUP_TOLERANCE, source)
+        margin[sel], order[sel], mode[sel], force[sel] = got
     return margin, order, mode, force
-
-
-def _group_has_class(group: IntArray, cls: IntArray, have: BoolArray, k_class: IntArray,
-                     at: IntArray) -> BoolArray:
-    """(b, S, K): whether the group of mode ``at`` (b, S) has a mode with loads of class
-    ``k_class`` (b, K). Groups are runs of ``group`` (b, N). Up to 64 orders, each mode's
-    matching orders are the bits of one integer, OR-ed over its group's run."""
-    b, n_modes = group.shape
-    n_k = k_class.shape[1]
-    rows = np.arange(b)[:, None]
-    flat = (group + np.arange(b)[:, None] * (n_modes + 1)).reshape(-1)
-    starts = np.flatnonzero(np.diff(flat, prepend=-1) != 0)
-    sizes = np.diff(np.append(starts, flat.size))
-    if n_k > 64:
-        match = have[:, :, None] & (cls[:, :, None] == k_class[:, None, :])  # (b, N, K)
-        hit = np.logical_or.reduceat(match.reshape(-1, n_k), starts, axis=0)
-        return np.repeat(hit, sizes, axis=0).reshape(b, n_modes, n_k)[rows, at]
-    # bits[d, t]: the orders (bits j) of class t in design d
-    width = int(max(cls.max(), k_class.max())) + 1
-    bits = np.zeros((b, width), dtype=np.uint64)
-    for j in range(n_k):
-        bits[np.arange(b), k_class[:, j]] |= np.uint64(1) << np.uint64(j)
-    mode_bits = np.where(have, bits[rows, np.maximum(cls, 0)], np.uint64(0))
-    grouped = np.bitwise_or.reduceat(mode_bits.reshape(-1), starts)
-    stored = np.repeat(grouped, sizes).reshape(b, n_modes)[rows, at]  # (b, S)
-    shifts = np.arange(n_k, dtype=np.uint64)
-    return ((stored[:, :, None] >> shifts) & np.uint64(1)).astype(bool)
-
-
-def _group_factor(spectra: Spectra, designs: DesignBatch, index: IntArray, row: IntArray,
-                  position: IntArray, orders: IntArray, group: IntArray, cls: IntArray,
-                  have: BoolArray) -> FloatArray:
-    """F_k of the group of mode ``position[i]`` of block row ``row[i]`` at order
-    ``orders[i]``: from the group's modes with loads of the order's class (0 if none)."""
-    assert spectra.loads is not None
-    u = row.shape[0]
-    n_p = designs.n_packets[index[row]]
-    members = ((group[row] == group[row, position][:, None]) & have[row]
-               & (cls[row] == np.mod(orders, n_p)[:, None]))
-    out = np.zeros(u)
-    some = np.flatnonzero(members.any(axis=1))
-    if some.size == 0:
-        return out
-    n_modes = members.shape[1]
-    at = _compact(members[some], [np.broadcast_to(np.arange(n_modes), (some.size, n_modes))],
-                  [-1])[0]  # (s, G) member positions, -1 padding
-    real = at >= 0
-    design = index[row[some]]
-    width = spectra.loads.width[design]
-    loads = spectra.loads.gather(design, at)  # (s, G, max L)
-    wanted = np.unique(orders[some])
-    column = np.searchsorted(wanted, orders[some])
-    for size in np.unique(width):
-        sel = np.flatnonzero(width == size)
-        c = loads[sel, :, :int(size)]
-        part_cls = np.where(real[sel], cls[row[some[sel]][:, None], np.maximum(at[sel], 0)], 0)
-        # one group: every member at one frequency
-        fk = force_factors(np.ones(at[sel].shape), c, part_cls, designs.n_blades[design[sel]],
-                           n_p[some[sel]], wanted)
-        out[some[sel]] = fk[np.arange(sel.size), 0, column[sel]]
-    return out

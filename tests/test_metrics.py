@@ -19,7 +19,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from pipeline import metrics
 from pipeline.errors import DesignError
 from pipeline.metrics import (
     DEFAULT_CLUSTER_TOLERANCE,
@@ -571,14 +570,12 @@ def _tricky_designs():
 
 
 @pytest.mark.parametrize("threshold", [0.0, 0.1, 0.5, 0.9, 1.0])
-@pytest.mark.parametrize("rounds", [12, 1])
-def test_safe_columns_from_few_pairs_equal_all_factors(threshold, rounds, monkeypatch):
+def test_safe_columns_from_few_pairs_equal_all_factors(threshold):
     """exactness: the SAFE columns from the candidate pairs tried one after the other
-    (excited_resonance, F_k computed for few pairs) equal safe_resonance over every stored
-    mode's factors (stored_factors); with one round most designs take the fallback.
-    Shapes include m = 1 (12 blades in 12 packets), m = 2, one packet, no shroud (F_k = 1
-    exactly: threshold 1 keeps them), springs of 1e10, and more than 64 orders."""
-    monkeypatch.setattr(metrics, "EXCITED_ROUNDS", rounds)
+    (excited_resonance: the compiled scan, F_k computed for few pairs) equal
+    safe_resonance over every stored mode's factors (stored_factors). Shapes include
+    m = 1 (12 blades in 12 packets), m = 2, one packet, no shroud (F_k = 1 exactly:
+    threshold 1 keeps them), springs of 1e10, and more than 64 orders."""
     for designs in (_safe_designs(7, 40), _tricky_designs()):
         spectra = _with_loads(designs)
         _assert_safe_routes_agree(spectra, designs, threshold)

@@ -8,6 +8,7 @@ The workflow, bottom up (each module uses only those before it)::
     basis        assumed functions per blade: cantilever modes or the enriched basis
     blade        blade matrices M, K, K^G and the spring-point values (eqs. 18-21)
     assembly     cyclic reduction: harmonic problems, path modes, mirror splits
+    kernels      compiled per-root / per-design loops: eigenvector loads, the SAFE scan
     secular      batched diagonal-plus-rank-one eigenvalues (the fast path)
     spectra      Spectra: frequencies with harmonic and set labels, ragged per design
     bending      the bending model (eq. 30), cyclic and dense (also blade loads of the modes)

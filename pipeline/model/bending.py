@@ -41,8 +41,9 @@ from pipeline.model.assembly import (
     whiten,
 )
 from pipeline.model.blade import BladeMatrices, blade_matrices
+from pipeline.model.kernels import CyclicArrays, ScanSource, cyclic_loads, part_loads
 from pipeline.model.parameters import DesignBatch
-from pipeline.model.secular import rank_one_eigenvalues, rank_one_root_projections
+from pipeline.model.secular import rank_one_eigenvalues
 from pipeline.model.spectra import LoadPart, ModeLoads, Spectra, StoredLoads, signed_sqrt
 
 FloatArray = npt.NDArray[np.float64]
@@ -487,14 +488,11 @@ class CyclicLoads:
                  h: IntArray, n_packets: IntArray, values: FloatArray, n_roots: int,
                  standing: dict[bool, tuple[IntArray, FloatArray, IntArray]]):
         theta, weight, vectors = modes
-        self.standing = standing
         self.standing_row = np.full(owner.shape[0], -1, dtype=np.int64)
         for sel, _, _ in standing.values():
             self.standing_row[sel] = np.arange(sel.shape[0])
         mu = theta.shape[2]
         self.m, self.mu, self.n_roots = m, mu, int(n_roots)
-        self.theta, self.weight = theta, weight
-        self.owner, self.h, self.n_packets, self.values = owner, h, n_packets, values
         # D = d dᵀ (rank one): d from the pivot column of D
         disc = system.disc
         pivot = np.argmax(np.einsum("bii->bi", disc), axis=1)
@@ -506,88 +504,32 @@ class CyclicLoads:
         sl = np.einsum("bjki,bk->bji", vectors, load_w)  # P_jᵀℓ
         # row (j, i): what a unit amplitude of path coordinate (j, i) adds to column j,
         # the sign of z_ji folded in
-        self.rows = sl * np.where(t < 0.0, -1.0, 1.0)  # (B, m, μ)
+        rows = sl * np.where(t < 0.0, -1.0, 1.0)  # (B, m, μ)
         self.q = path_vectors(m)  # (m blades, m modes)
+        d = m * mu
+        empty = (np.zeros((0, 0)), np.zeros((0, d), dtype=np.int64))
+        zero = standing.get(True)
+        half = standing.get(False)
+        self.arrays = CyclicArrays(
+            theta=np.ascontiguousarray(theta), weight=np.ascontiguousarray(weight),
+            rows=np.ascontiguousarray(rows), q=self.q, owner=owner.astype(np.int64),
+            h=h.astype(np.int64), n_packets=n_packets.astype(np.int64),
+            values=np.ascontiguousarray(values), n_roots=self.n_roots,
+            standing_row=self.standing_row,
+            solved_zero=np.ascontiguousarray(zero[1]) if zero else empty[0],
+            order_zero=zero[2].astype(np.int64) if zero else empty[1],
+            solved_half=np.ascontiguousarray(half[1]) if half else empty[0],
+            order_half=half[2].astype(np.int64) if half else empty[1])
 
     def part(self, first: IntArray, order: IntArray, n_packets: int) -> CyclicPart:
         """The loads of designs whose harmonic 0 is problem ``first`` (b,), their spectra
         merged by ``order`` (b, H·mμ) (:func:`_merged_spectrum`)."""
         return CyclicPart(self, first, order, n_packets)
 
-    def _project(self, design: IntArray) -> FloatArray:
-        """(u, mμ, m): row (j, i) of design's path coordinates onto path-mode column j."""
-        m, mu = self.m, self.mu
-        out = np.zeros((design.shape[0], m, mu, m))
-        out[:, np.arange(m), :, np.arange(m)] = np.swapaxes(self.rows[design], 0, 1)
-        return out.reshape(-1, m * mu, m)
-
     def problem_loads(self, problem: IntArray, root: IntArray) -> ComplexArray:
         """Loads c (u, m) of root ``root[i]`` (< n_roots) of problem ``problem[i]``: the
-        travelling wave of class h."""
-        m, mu = self.m, self.mu
-        out = np.empty((problem.shape[0], m), dtype=np.complex128)
-        h, n_p = self.h[problem], self.n_packets[problem]
-        standing = (h == 0) | (2 * h == n_p)
-        general = np.flatnonzero(~standing)
-        if general.size:
-            uniq, inv = np.unique(problem[general], return_inverse=True)
-            own = self.owner[uniq]
-            w = harmonic_weights(self.weight[own], self.h[uniq], self.n_packets[uniq])
-            inv = inv.reshape(-1)
-            picked = _root_projections(
-                self.theta[own].reshape(-1, m * mu), w.reshape(-1, m * mu), self.values[uniq],
-                self._project(own), inv, root[general])  # (g, m)
-            z = np.exp(2j * np.pi * h[general] / n_p[general])
-            even = np.arange(m) % 2 == 0
-            phase = np.where(even, 1.0, -1.0)[None, :] - z[:, None]  # (−1)^j − z
-            out[general] = (picked * (phase / np.abs(phase))) @ self.q.T
-        for zero_h in (True, False):
-            sel = np.flatnonzero(standing & ((h == 0) == zero_h))
-            if sel.size:
-                out[sel] = self._standing_loads(problem[sel], root[sel], zero_h)
-        return out
-
-    def _standing_loads(self, problem: IntArray, root: IntArray, zero_h: bool
-                        ) -> ComplexArray:
-        """Loads of roots of standing problems: free poles are unit vectors (path mode j
-        alone, no sign), the active roots follow from their rank-one problem."""
-        m, mu = self.m, self.mu
-        uniq, inv = np.unique(problem, return_inverse=True)
-        inv = inv.reshape(-1)
-        own = self.owner[uniq]
-        theta, weight = self.theta[own], self.weight[own]
-        _, solved_all, order_all = self.standing[zero_h]
-        at_row = self.standing_row[uniq]
-        solved, order = solved_all[at_row], order_all[at_row]
-        even = np.arange(m) % 2 == 0
-        active = ~even if zero_h else even
-        p_sel = self._project(own).reshape(-1, m, mu, m)
-        rows = np.abs(p_sel[:, ~active].reshape(uniq.size, -1, m))
-        src = order[inv, root]  # active roots first, then the free poles
-        picked = np.empty((src.shape[0], m))
-        on_free = np.flatnonzero(src >= solved.shape[1])
-        picked[on_free] = rows[inv[on_free], src[on_free] - solved.shape[1]]
-        on_active = np.flatnonzero(src < solved.shape[1])
-        if on_active.size:
-            at = inv[on_active]
-            sign = -1.0 if zero_h else 1.0  # (−1)^j − z on the active path modes
-            picked[on_active] = sign * _root_projections(
-                theta[:, active].reshape(uniq.size, -1),
-                4.0 * weight[:, active].reshape(uniq.size, -1), solved,
-                p_sel[:, active].reshape(uniq.size, -1, m), at, src[on_active])
-        return (picked @ self.q.T).astype(np.complex128)
-
-
-def _root_projections(poles: FloatArray, weights: FloatArray, values: FloatArray,
-                      project: FloatArray, problem: IntArray, root: IntArray) -> FloatArray:
-    """Projections (u, c) of the eigenvectors of roots ``root`` of problems ``problem``
-    (rows of the (p, d) problems diag(poles) + z zᵀ, z² = weights), one root at a time;
-    many roots of few problems (all loads of a design) share each problem's sorting."""
-    if problem.size < 4 * poles.shape[0]:
-        return rank_one_root_projections(poles[problem], weights[problem], values[problem],
-                                         project[problem], root)
-    every = np.broadcast_to(np.arange(int(root.max()) + 1), (poles.shape[0], int(root.max()) + 1))
-    return rank_one_root_projections(poles, weights, values, project, every)[problem, root]
+        travelling wave of class h (:func:`pipeline.model.kernels.cyclic_load`)."""
+        return cyclic_loads(self.arrays, problem, root)
 
 
 class CyclicPart:
@@ -596,40 +538,13 @@ class CyclicPart:
     def __init__(self, source: CyclicLoads, first: IntArray, order: IntArray, n_packets: int):
         self.source, self.first, self.order, self.n_packets = source, first, order, n_packets
         self.width = np.full(first.shape[0], source.m, dtype=np.int64)
-        n_harm = n_packets // 2 + 1
-        h = np.arange(n_harm)
-        self.twice = np.where((h == 0) | (2 * h == n_packets), 1, 2)
-        self._src: npt.NDArray[np.int32] | None = None
-        self._second: npt.NDArray[np.bool_] | None = None
-
-    def _sources(self) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.bool_]]:
-        """(b, N) for every merged position: the flat index h·mμ + root it copies, and
-        whether it is the second copy (the mirror image); built on first use."""
-        if self._src is None:
-            d = self.source.m * self.source.mu
-            b = self.order.shape[0]
-            copies = self.twice[self.order // d].reshape(-1)
-            src = np.repeat(self.order.reshape(-1).astype(np.int32), copies)
-            second = np.ones(src.shape[0], dtype=bool)
-            second[np.cumsum(copies) - copies] = False
-            self._src, self._second = src.reshape(b, -1), second.reshape(b, -1)
-        assert self._second is not None
-        return self._src, self._second
 
     def take(self, row: IntArray, position: IntArray) -> ComplexArray:
-        d = self.source.m * self.source.mu
-        out = np.full((row.shape[0], self.source.m), np.nan + 0j)
-        if row.size == 0:
-            return out
-        src_all, second_all = self._sources()
-        src = src_all[row, position].astype(np.int64)
-        second = second_all[row, position]
-        root = src % d
-        have = np.flatnonzero(root < self.source.n_roots)
-        if have.size:
-            c = self.source.problem_loads(self.first[row[have]] + src[have] // d, root[have])
-            out[have] = np.where(second[have, None], np.conj(c), c)
-        return out
+        return part_loads(self.source.arrays, self.first, self.order, self.n_packets, row,
+                          position)
+
+    def scan_source(self, row: IntArray) -> ScanSource:
+        return ScanSource(self.source.arrays, self.first[row], self.order[row])
 
 
 #: Diagonal-plus-rank-one problems at least this large use the secular solver (O(d²)

@@ -15,6 +15,8 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.model.kernels import ScanSource
+
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -31,6 +33,10 @@ class LoadPart(Protocol):
         without loads, NaN columns past a row's width."""
         ...
 
+    def scan_source(self, row: IntArray) -> ScanSource:
+        """The loads of rows ``row`` for :func:`pipeline.model.kernels.excited_scan`."""
+        ...
+
 
 class StoredLoads:
     """A :class:`LoadPart` of computed loads, (b, N, L) with NaN rows for modes without."""
@@ -41,6 +47,9 @@ class StoredLoads:
 
     def take(self, row: IntArray, position: IntArray) -> ComplexArray:
         return self.loads[row, position]
+
+    def scan_source(self, row: IntArray) -> ScanSource:
+        return ScanSource(self.loads[row])
 
 
 class ModeLoads:
@@ -95,6 +104,17 @@ class ModeLoads:
             got = self.take(design[rows], position[rows, cols])
             out[rows, cols, :got.shape[1]] = got
         return out
+
+    def scan_sources(self, design: IntArray) -> Iterator[tuple[IntArray, ScanSource]]:
+        """The loads of designs ``design`` (b,) for
+        :func:`pipeline.model.kernels.excited_scan`, part by part: (positions in
+        ``design``, their source); designs without loads are left out."""
+        part = self.part_of[design]
+        for j in np.unique(part):
+            if j < 0:
+                continue
+            sel = np.flatnonzero(part == j)
+            yield sel, self.parts[int(j)].scan_source(self.row_of[design[sel]])
 
     def design(self, i: int, n_modes: int) -> ComplexArray:
         """All loads (N, L) of design ``i`` (N = ``n_modes``)."""
