@@ -41,7 +41,13 @@ from pipeline.model.assembly import (
     whiten,
 )
 from pipeline.model.blade import BladeMatrices, blade_matrices
-from pipeline.model.kernels import CyclicArrays, ScanSource, cyclic_loads, part_loads
+from pipeline.model.kernels import (
+    CyclicArrays,
+    ScanSource,
+    cyclic_loads,
+    merge_copies,
+    part_loads,
+)
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.secular import rank_one_eigenvalues
 from pipeline.model.spectra import LoadPart, ModeLoads, Spectra, StoredLoads, signed_sqrt
@@ -315,21 +321,11 @@ def _merged_spectrum(values: FloatArray, n_packets: int, m: int, classes: bool =
     eigenvalue (b, n_p·d) ascending, harmonic (b, n_p·d), set (b, n_p·d), the sort order
     (b, H·d) of the flattened ``values`` (before the copies), class (b, n_p·d) or None
     """
-    b, n_harm, d = values.shape
-    h = np.arange(n_harm)
+    b, _, d = values.shape
     flat = values.reshape(b, -1)
     order = np.argsort(flat, axis=1, kind="stable")
-    copies = np.repeat(np.where((h == 0) | (2 * h == n_packets), 1, 2), d)[order].ravel()
-    harmonic = np.repeat(np.repeat(h, d)[order].ravel(), copies)
-    cls = None
-    if classes:
-        second = np.ones(harmonic.shape[0], dtype=bool)
-        second[np.cumsum(copies) - copies] = False
-        cls = np.where(second, n_packets - harmonic, harmonic).reshape(b, -1)
-    return (np.repeat(np.take_along_axis(flat, order, axis=1).ravel(), copies).reshape(b, -1),
-            harmonic.reshape(b, -1),
-            np.repeat(np.tile(np.arange(d) // m + 1, n_harm)[order].ravel(), copies
-                      ).reshape(b, -1), order, cls)
+    eigenvalue, harmonic, set_, cls = merge_copies(flat, order, d, m, n_packets)
+    return eigenvalue, harmonic, set_, order, cls if classes else None
 
 
 def harmonic_modes(

@@ -435,6 +435,55 @@ class ScanSource(NamedTuple):
     merge_order: IntArray | None = None
 
 
+@_compiled
+def _merge_copies(flat: FloatArray, order: IntArray, d: int, m: int, n_packets: int,
+                  eigenvalue: FloatArray, harmonic: IntArray, set_: IntArray,
+                  cls: IntArray) -> None:
+    """Fill the merged spectra (b, n_p·d) of :func:`merge_copies`."""
+    for i in range(flat.shape[0]):
+        pos = 0
+        for j in range(order.shape[1]):
+            o = order[i, j]
+            hh = o // d
+            copies = 1 if hh == 0 or 2 * hh == n_packets else 2
+            for c in range(copies):
+                eigenvalue[i, pos] = flat[i, o]
+                harmonic[i, pos] = hh
+                set_[i, pos] = (o % d) // m + 1
+                cls[i, pos] = n_packets - hh if c == 1 else hh
+                pos += 1
+
+
+def merge_copies(flat: FloatArray, order: IntArray, d: int, m: int, n_packets: int
+                 ) -> tuple[FloatArray, IntArray, IntArray, IntArray]:
+    """The n_p·d values of each design from its H·d harmonic values in sorted order.
+
+    Parameters
+    ----------
+    flat : (b, H·d)
+        Values h·d + root of the harmonics 0..⌊n_p/2⌋ of each design.
+    order : (b, H·d)
+        Their ascending (stable) order.
+    d, m, n_packets : problem size mμ, blades per packet, n_p
+
+    Returns
+    -------
+    eigenvalue, harmonic, set, class : (b, n_p·d) each
+        Values in ``order``, harmonics other than 0 and n_p/2 twice in a row (the second
+        copy the mirror image, load class n_p − h); the set of root r is r // m + 1.
+    """
+    b = flat.shape[0]
+    width = n_packets * d
+    eigenvalue = np.empty((b, width))
+    harmonic = np.empty((b, width), dtype=np.int64)
+    set_ = np.empty((b, width), dtype=np.int64)
+    cls = np.empty((b, width), dtype=np.int64)
+    _merge_copies(np.ascontiguousarray(flat, dtype=np.float64),
+                  np.ascontiguousarray(order, dtype=np.int64), int(d), int(m), int(n_packets),
+                  eigenvalue, harmonic, set_, cls)
+    return eigenvalue, harmonic, set_, cls
+
+
 # --------------------------------------------------------------------------- force factors
 
 
