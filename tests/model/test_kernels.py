@@ -1,0 +1,109 @@
+"""exactness: the compiled kernels of pipeline.model.kernels against numpy routes and oracles.
+
+- group_force against excitation.force_factors (numpy: amplitudes per mode summed in
+  squares, exact projection for groups with several modes of a class), one group of one
+  class at a time, one and several modes, zero loads;
+- merge_copies against sorting all n_p copies of the harmonic values literally;
+- excited_scan from stored loads (the mode-shape path's StoredLoads) against the cyclic
+  arrays of the eigenvalue-only path: the same SAFE columns;
+- part_loads against loads taken one request at a time (each row's merged sources
+  reused for many requests gives the same loads).
+
+The per-root eigenvector projections (root_projection) are checked against the
+all-roots oracle in tests/model/test_excitation.py, the whole SAFE scan against every
+mode's force factors in tests/test_metrics.py.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.metrics import MetricOptions, design_metrics
+from pipeline.model.excitation import force_factors
+from pipeline.model.kernels import group_force, merge_copies
+from pipeline.model.parameters import make_designs
+from pipeline.model.solver import solve
+
+
+def test_group_force_matches_force_factors() -> None:
+    rng = np.random.default_rng(3)
+    m, n_p = 6, 8
+    n = m * n_p
+    for count in (1, 2, 3):
+        for trial in range(30):
+            loads = rng.standard_normal((count, m)) + 1j * rng.standard_normal((count, m))
+            if trial % 5 == 0 and count > 1:  # a repeated direction: rank below count
+                loads[1] = 2.0 * loads[0]
+            if trial % 7 == 0:
+                loads[0] = 0.0
+            k = int(rng.integers(1, 60))
+            t = k % n_p
+            ref = force_factors(np.ones((1, count)), loads[None], np.full((1, count), t),
+                                np.array([n]), np.array([n_p]), np.array([k]))
+            got = group_force(np.ascontiguousarray(loads), n, k)
+            expected = float(ref[0, 0, 0])
+            if count == 1 and not np.any(loads[0]):
+                expected = 0.0  # no load: nothing excited (force_factors: 0 as well)
+            assert abs(got - expected) <= 1e-14, (count, trial, got, expected)
+
+
+def test_merge_copies_equals_sorting_every_copy() -> None:
+    rng = np.random.default_rng(5)
+    for n_p, m, mu in ((8, 6, 5), (5, 3, 4), (1, 4, 2), (2, 1, 3)):
+        n_harm = n_p // 2 + 1
+        d = m * mu
+        values = np.sort(rng.standard_normal((7, n_harm, d)), axis=2)
+        flat = values.reshape(7, -1)
+        order = np.argsort(flat, axis=1, kind="stable")
+        eigenvalue, harmonic, set_, cls = merge_copies(flat, order, d, m, n_p)
+        h = np.arange(n_p)
+        copies = np.minimum(h, n_p - h)  # harmonic of each copy
+        for i in range(7):
+            spectrum = values[i, np.sort(copies)].reshape(-1)
+            np.testing.assert_array_equal(eigenvalue[i], np.sort(spectrum, kind="stable"))
+            # each (harmonic, set) pair occurs as often as in the literal copies
+            literal = np.stack([np.repeat(np.sort(copies), d),
+                                np.tile(np.arange(d) // m + 1, n_p)])
+            got = np.stack([harmonic[i], set_[i]])
+            assert sorted(map(tuple, literal.T)) == sorted(map(tuple, got.T))
+            # a second copy (class n_p - h) follows its first (class h)
+            second = cls[i] != harmonic[i]
+            assert np.all(cls[i][second] == n_p - harmonic[i][second])
+            assert not second[0]
+
+
+def test_scan_from_stored_loads_equals_cyclic_arrays() -> None:
+    rng = np.random.default_rng(11)
+    count = 10
+    designs = make_designs(n_blades=[48, 24, 30, 12, 36, 40, 48, 24, 30, 12][:count],
+                           n_packets=[8, 4, 5, 12, 6, 8, 8, 4, 5, 12][:count],
+                           speed=rng.uniform(1.0, 9.0, count),
+                           shroud_stiffness=rng.uniform(0.0, 40.0, count),
+                           disc_stiffness=10 ** rng.uniform(3.0, 6.0, count))
+    fast = solve(designs, load_sets=4)
+    shapes = solve(designs, load_sets=4, mode_shapes=True)
+    for threshold in (0.0, 0.1, 0.5):
+        options = MetricOptions(resonance_orders=16, excitation_threshold=threshold)
+        a = design_metrics(fast, designs, options)
+        b = design_metrics(shapes, designs, options)
+        np.testing.assert_array_equal(a["safe_order"], b["safe_order"])
+        np.testing.assert_array_equal(a["safe_set"], b["safe_set"])
+        # the mode-shape path has LAPACK's eigenvalues: margins agree to their rounding
+        np.testing.assert_allclose(a["safe_margin"], b["safe_margin"], rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(a["safe_force"], b["safe_force"], atol=1e-8)
+
+
+def test_part_loads_one_request_at_a_time() -> None:
+    designs = make_designs(n_blades=[48, 48, 24], n_packets=[8, 8, 4], speed=[2.0, 5.0, 7.0])
+    spectra = solve(designs, load_sets=4)
+    assert spectra.loads is not None
+    n_modes = int(spectra.offsets[1])
+    rng = np.random.default_rng(2)
+    design = rng.integers(0, 2, 200)
+    position = rng.integers(0, n_modes, 200)
+    together = spectra.loads.take(design, position)
+    apart = np.concatenate([spectra.loads.take(design[i:i + 1], position[i:i + 1])
+                            for i in range(200)])
+    np.testing.assert_array_equal(together, apart)
+    # modes above the loaded sets have none
+    assert np.isnan(together[spectra.set[spectra.offsets[design] + position] > 4]).all()
