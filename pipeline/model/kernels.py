@@ -436,39 +436,31 @@ class ScanSource(NamedTuple):
 
 
 @_compiled
-def _merge_harmonics(values: FloatArray, n_packets: int, m: int, eigenvalue: FloatArray,
-                     harmonic: IntArray, set_: IntArray, order: IntArray, cls: IntArray
-                     ) -> None:
-    """Fill the outputs of :func:`merge_harmonics`."""
-    b, n_harm, d = values.shape
-    at = np.empty(n_harm, dtype=np.int64)
-    for i in range(b):
-        at[:] = 0
-        out = 0
-        for t in range(n_harm * d):
-            best = -1  # ties to the lower harmonic: a stable sort of the flattened rows
-            for h in range(n_harm):
-                if at[h] < d and (best < 0 or values[i, h, at[h]] < values[i, best, at[best]]):
-                    best = h
-            k = at[best]
-            at[best] += 1
-            order[i, t] = best * d + k
-            copies = 1 if best == 0 or 2 * best == n_packets else 2
+def _merge_harmonics(flat: FloatArray, order: IntArray, d: int, m: int, n_packets: int,
+                     eigenvalue: FloatArray, harmonic: IntArray, set_: IntArray,
+                     cls: IntArray) -> None:
+    """Fill the outputs of :func:`merge_harmonics` from the values in sorted ``order``."""
+    for i in range(flat.shape[0]):
+        pos = 0
+        for j in range(order.shape[1]):
+            o = order[i, j]
+            hh = o // d
+            copies = 1 if hh == 0 or 2 * hh == n_packets else 2
             for c in range(copies):
-                eigenvalue[i, out] = values[i, best, k]
-                harmonic[i, out] = best
-                set_[i, out] = k // m + 1
-                cls[i, out] = n_packets - best if c == 1 else best
-                out += 1
+                eigenvalue[i, pos] = flat[i, o]
+                harmonic[i, pos] = hh
+                set_[i, pos] = (o % d) // m + 1
+                cls[i, pos] = n_packets - hh if c == 1 else hh
+                pos += 1
 
 
 def merge_harmonics(values: FloatArray, n_packets: int, m: int
                     ) -> tuple[FloatArray, IntArray, IntArray, IntArray, IntArray]:
     """The n_p·d values of each design from its harmonics 0..⌊n_p/2⌋, ascending.
 
-    A k-way merge of the H ascending rows of each design (ties to the lower harmonic, then
-    the lower root: the stable sort of the flattened rows), each value written once for
-    h = 0 and n_p/2 and twice in a row otherwise (the second copy the mirror image).
+    The stable sort of the flattened rows (ties to the lower harmonic, then the lower
+    root), each value written once for h = 0 and n_p/2 and twice in a row otherwise (the
+    second copy the mirror image).
 
     Parameters
     ----------
@@ -482,15 +474,17 @@ def merge_harmonics(values: FloatArray, n_packets: int, m: int
     order : (b, H·d), the merge order of the flattened values (h·d + root);
     class : (b, n_p·d), the load class h of a first copy, n_p − h of a second
     """
-    b, n_harm, d = values.shape
+    b, _, d = values.shape
+    flat = np.ascontiguousarray(values.reshape(b, -1), dtype=np.float64)
+    # numpy's stable sort (timsort) merges the H ascending runs of each row
+    order = np.argsort(flat, axis=1, kind="stable")
     width = n_packets * d
     eigenvalue = np.empty((b, width))
     harmonic = np.empty((b, width), dtype=np.int64)
     set_ = np.empty((b, width), dtype=np.int64)
-    order = np.empty((b, n_harm * d), dtype=np.int64)
     cls = np.empty((b, width), dtype=np.int64)
-    _merge_harmonics(np.ascontiguousarray(values, dtype=np.float64), int(n_packets), int(m),
-                     eigenvalue, harmonic, set_, order, cls)
+    _merge_harmonics(flat, order, int(d), int(m), int(n_packets), eigenvalue, harmonic, set_,
+                     cls)
     return eigenvalue, harmonic, set_, order, cls
 
 
