@@ -34,7 +34,8 @@ LAYERS: list[tuple[str, ...]] = [
 
 SIBLINGS = [("pipeline.grid", "pipeline.search")]
 
-MODEL_ORDER = ["parameters", "units", "section", "basis", "blade", "assembly", "kernels", "secular",
+MODEL_ORDER = ["parameters", "units", "section", "basis", "blade", "symmetric", "assembly",
+               "kernels", "secular",
                "spectra", "bending", "excitation", "coupled", "solver"]
 
 

@@ -7,6 +7,7 @@ The workflow, bottom up (each module uses only those before it)::
     section      taper laws EI(ξ), ρA(ξ) and the centrifugal tension g(ξ) (eq. 17)
     basis        assumed functions per blade: cantilever modes or the enriched basis
     blade        blade matrices M, K, K^G and the spring-point values (eqs. 18-21)
+    symmetric    compiled eigen-decomposition of many small symmetric matrices
     assembly     cyclic reduction: harmonic problems, path modes, mirror splits
     kernels      compiled per-root / per-design loops: eigenvector loads, the SAFE scan
     secular      batched diagonal-plus-rank-one eigenvalues (the fast path)

@@ -30,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.model.blade import BladeMatrices
+from pipeline.model.symmetric import symmetric_eigh
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -158,7 +159,7 @@ def packet_mode_vectors(system: BladeSystem, m: int
     sigma, end = path_modes(m)
     springs = system.disc + system.shroud
     blocks = system.stiffness[:, None] + sigma[None, :, None, None] * springs[:, None]
-    theta, vectors = np.linalg.eigh(blocks)
+    theta, vectors = symmetric_eigh(blocks)  # compiled: LAPACK's set-up dominates at μ ≤ 9
     coupling = np.sum(vectors * (system.disc[:, None] @ vectors), axis=-2)  # diag PᵀDP
     return theta, end[None, :, None] * np.maximum(coupling, 0.0), vectors
 
