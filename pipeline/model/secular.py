@@ -252,17 +252,19 @@ def _iterate(delta: FloatArray, w: FloatArray, n: int, x: float, lo: float, hi: 
             lo = x
         d1 = p_lo - x
         d2 = p_hi - x
-        r1 = w_lo / d1  # the near terms of f, and of f' (r / d)
-        r2 = w_hi / d2
-        n1 = r1 / d1
-        n2 = r2 / d2
+        i1 = 1.0 / d1
+        i2 = 1.0 / d2
+        r1 = w_lo * i1  # the near terms of f, and of f' (r / d)
+        r2 = w_hi * i2
+        n1 = r1 * i1
+        n2 = r2 * i2
         if lower_free:
             s1 = (slope - n2) * (d1 * d1)
             s2 = w_hi
         else:
             s1 = w_lo
             s2 = (slope - n1) * (d2 * d2)
-        c = f - s1 / d1 - s2 / d2
+        c = f - s1 * i1 - s2 * i2
         a = c * (d1 + d2) + s1 + s2
         b = c * d1 * d2 + s1 * d2 + s2 * d1
         root = np.sqrt(abs(a * a - 4.0 * b * c))
