@@ -136,9 +136,9 @@ def breakdown(count: int) -> None:
     print(f"\nwhere the time goes ({count} designs, n=48, n_p=8, μ=5, total {total*1e3:.1f} ms, "
           f"{total / count * 1e6:.1f} µs/design):")
     for name, t in (("blade matrices (shared, deduplicated)", blades), ("whitening", white),
-                    ("path-mode blocks B_j: 6 eigh 5×5", modes),
+                    ("path-mode blocks B_j: 6 × 5×5 (symmetric_eigh)", modes),
                     ("secular solver, h = 1, 2, 3 (3 × 30)", secular),
-                    ("h = 0, 4: half free, 15×15 eigvalsh", standing),
+                    ("h = 0, 4: half free, secular 15 poles", standing),
                     ("labels, sorting, flags, rest", rest)):
         print(f"  {name:45s} {t*1e3:8.1f} ms  {100*t/total:5.1f} %")
     print(f"  replaced: eigvalsh of R_h 3 × 30×30 {old_general*1e3:.1f} ms, 4 mirror halves "
