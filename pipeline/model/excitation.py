@@ -30,6 +30,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.model.kernels import packet_factors
+
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -111,62 +113,15 @@ def force_factors(
     labels = mode_groups(f, tolerance)
     full = cls[:, 0] < 0
     if not full.any():
-        return _packet_factors(c, cls, labels, np.asarray(n_blades), np.asarray(n_packets), k)
+        return packet_factors(c, cls, labels, np.asarray(n_blades), np.asarray(n_packets), k)
     out = np.full((b, n_modes, k.size), np.nan)
     for i in np.flatnonzero(full):
         out[i] = _full_factors(c[i], labels[i], int(n_blades[i]), k)
     rows = np.flatnonzero(~full)
     if rows.size:
-        out[rows] = _packet_factors(c[rows], cls[rows], labels[rows],
+        out[rows] = packet_factors(c[rows], cls[rows], labels[rows],
                                     np.asarray(n_blades)[rows], np.asarray(n_packets)[rows], k)
     return out
-
-
-def _packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: IntArray,
-                    n_packets: IntArray, k: IntArray) -> FloatArray:
-    """F_k from packet loads (b, N, m): amplitudes per mode, summed in squares per group."""
-    b, n_modes, m = c.shape
-    blade = np.arange(m)
-    # g_kb = e^{−2πikb/n}/√m, (b, K, m)
-    g = np.exp(-2j * np.pi * k[None, :, None] * blade[None, None, :]
-               / n_blades[:, None, None]) / np.sqrt(m)
-    norm = np.sqrt(np.einsum("bni,bni->bn", c.real, c.real)
-                   + np.einsum("bni,bni->bn", c.imag, c.imag))  # (b, N), NaN rows stay NaN
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # |⟨c, g_k⟩| = |Σ_b conj(c_b) g_kb| = |Σ_b c_b conj(g_kb)|
-        if np.all(n_blades == n_blades[0]):  # one pattern for all: one matrix product
-            prod = (c.reshape(-1, m) @ np.conj(g[0]).T).reshape(b, n_modes, k.size)
-        else:
-            prod = c @ np.conj(np.swapaxes(g, 1, 2))
-        amp = np.abs(prod) / norm[..., None]  # (b, N, K)
-    match = cls[:, :, None] == order_class(k, n_packets)[:, None, :]
-    valid = np.isfinite(norm)
-    amp2 = np.where(match & valid[..., None] & (norm[..., None] > 0.0), amp * amp, 0.0)
-    # sum of squares per group (classes are orthogonal); groups are runs along each row
-    flat_labels = (labels + np.arange(b)[:, None] * (n_modes + 1)).reshape(-1)
-    starts = np.flatnonzero(np.diff(flat_labels, prepend=-1) != 0)
-    sums = np.add.reduceat(amp2.reshape(-1, k.size), starts, axis=0)
-    sizes = np.diff(np.append(starts, flat_labels.size))
-    np.minimum(sums, 1.0, out=sums)  # sums of squares ≥ 0; rounding may pass 1
-    np.sqrt(sums, out=sums)
-    factor = np.repeat(sums, sizes, axis=0).reshape(b, n_modes, k.size)
-    # groups with several valid modes of one class: project exactly
-    width = int(n_packets.max()) + 1
-    key = np.where(valid, labels * width + cls, -1 - np.arange(n_modes))
-    ordered = np.sort(key, axis=1)
-    dup = (ordered[:, 1:] == ordered[:, :-1]) & (ordered[:, 1:] >= 0)
-    for row, col in zip(*np.nonzero(dup), strict=True):
-        group_label = int(ordered[row, col]) // width
-        local = np.flatnonzero((labels[row] == group_label) & valid[row])
-        fk = np.zeros(k.size)
-        for t in np.unique(cls[row, local]):
-            sel = local[cls[row, local] == t]
-            basis = _orthonormal(c[row, sel].T)  # (m, rank)
-            proj = np.linalg.norm(np.conj(basis.T) @ g[row].T, axis=0)  # (K,)
-            hit = order_class(k, n_packets[row:row + 1])[0] == t
-            fk += np.where(hit, proj * proj, 0.0)
-        factor[row, local] = np.sqrt(np.minimum(fk, 1.0))[None, :]
-    return np.where(valid[..., None], factor, np.nan)
 
 
 def _orthonormal(vectors: ComplexArray) -> ComplexArray:

@@ -566,6 +566,70 @@ def group_force(loads: ComplexArray, n_blades: int, order: int) -> float:
     return math.sqrt(min(total, 1.0))
 
 
+@_compiled
+def _packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: IntArray,
+                    n_packets: IntArray, orders: IntArray, out: FloatArray) -> None:
+    """Fill ``out`` (b, N, K) as :func:`packet_factors`."""
+    b, n_modes, m = c.shape
+    members = np.empty((n_modes, m), dtype=np.complex128)
+    valid = np.empty(n_modes, dtype=np.bool_)
+    for i in range(b):
+        for j in range(n_modes):
+            ok = True
+            for blade in range(m):
+                if not np.isfinite(c[i, j, blade]):
+                    ok = False
+            valid[j] = ok
+        start = 0
+        while start < n_modes:
+            end = start + 1
+            while end < n_modes and labels[i, end] == labels[i, start]:
+                end += 1
+            for ki in range(orders.shape[0]):
+                target = orders[ki] % n_packets[i]  # the class order k excites
+                count = 0
+                for j in range(start, end):
+                    if valid[j] and cls[i, j] == target:
+                        members[count] = c[i, j]
+                        count += 1
+                factor = group_force(members[:count], n_blades[i], orders[ki]) if count else 0.0
+                for j in range(start, end):
+                    out[i, j, ki] = factor if valid[j] else np.nan
+            start = end
+
+
+def packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: IntArray,
+                   n_packets: IntArray, orders: IntArray) -> FloatArray:
+    """F_k of every mode's group from packet loads (:func:`group_force` per group).
+
+    Parameters
+    ----------
+    c : (b, N, m) complex
+        Packet loads; NaN rows for modes without loads.
+    cls : (b, N)
+        Load class of each mode.
+    labels : (b, N)
+        Group labels, non-decreasing along each row
+        (:func:`pipeline.model.excitation.mode_groups`).
+    n_blades, n_packets : (b,)
+    orders : (K,) engine orders
+
+    Returns
+    -------
+    array (b, N, K): F_k of each mode's group (its modes of class k mod n_p with loads),
+    0 where the group has none; NaN for modes without loads
+    """
+    b, n_modes, _ = c.shape
+    out = np.empty((b, n_modes, orders.shape[0]))
+    _packet_factors(np.ascontiguousarray(c, dtype=np.complex128),
+                    np.ascontiguousarray(cls, dtype=np.int64),
+                    np.ascontiguousarray(labels, dtype=np.int64),
+                    np.ascontiguousarray(n_blades, dtype=np.int64),
+                    np.ascontiguousarray(n_packets, dtype=np.int64),
+                    np.ascontiguousarray(orders, dtype=np.int64), out)
+    return out
+
+
 # --------------------------------------------------------------------------- SAFE scan
 
 

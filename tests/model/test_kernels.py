@@ -1,8 +1,9 @@
 """exactness: the compiled kernels of pipeline.model.kernels against numpy routes and oracles.
 
-- group_force against excitation.force_factors (numpy: amplitudes per mode summed in
-  squares, exact projection for groups with several modes of a class), one group of one
-  class at a time, one and several modes, zero loads;
+- group_force and force_factors of packet loads (which runs group_force over every
+  group) against the definition, the projection of g_k onto the span of a group's loads
+  of class k mod n_p (numpy SVD): one and several modes, repeated directions, zero loads,
+  modes without loads, several groups and classes per row;
 - merge_harmonics against sorting all n_p copies of the harmonic values literally;
 - excited_scan from stored loads (the mode-shape path's StoredLoads) against the cyclic
   arrays of the eigenvalue-only path: the same SAFE columns;
@@ -25,7 +26,22 @@ from pipeline.model.parameters import make_designs
 from pipeline.model.solver import solve
 
 
-def test_group_force_matches_force_factors() -> None:
+def _projection_oracle(loads: np.ndarray, n: int, k: int) -> float:
+    """‖Q^H g_k‖ for an orthonormal basis Q of the span of the loads (numpy SVD, rank by
+    singular values above 1e-10 of the largest), g_kb = e^{−2πikb/n}/√m: the definition."""
+    m = loads.shape[1]
+    g = np.exp(-2j * np.pi * k * np.arange(m) / n) / np.sqrt(m)
+    kept = loads[np.linalg.norm(loads, axis=1) > 0]
+    if kept.shape[0] == 0:
+        return 0.0
+    u, sv, _ = np.linalg.svd((kept / np.linalg.norm(kept, axis=1)[:, None]).T,
+                             full_matrices=False)
+    q = u[:, sv > 1e-10 * sv[0]]
+    return float(min(np.linalg.norm(np.conj(q.T) @ g), 1.0))
+
+
+def test_group_force_matches_the_projection() -> None:
+    """One group of one class: one and several modes, a repeated direction, zero loads."""
     rng = np.random.default_rng(3)
     m, n_p = 6, 8
     n = m * n_p
@@ -37,14 +53,35 @@ def test_group_force_matches_force_factors() -> None:
             if trial % 7 == 0:
                 loads[0] = 0.0
             k = int(rng.integers(1, 60))
-            t = k % n_p
-            ref = force_factors(np.ones((1, count)), loads[None], np.full((1, count), t),
-                                np.array([n]), np.array([n_p]), np.array([k]))
             got = group_force(np.ascontiguousarray(loads), n, k)
-            expected = float(ref[0, 0, 0])
-            if count == 1 and not np.any(loads[0]):
-                expected = 0.0  # no load: nothing excited (force_factors: 0 as well)
+            expected = _projection_oracle(loads, n, k)
             assert abs(got - expected) <= 1e-14, (count, trial, got, expected)
+
+
+def test_force_factors_of_packet_loads_match_the_projection() -> None:
+    """force_factors (packet loads, the kernel route) on rows with several groups of mixed
+    classes, NaN rows (no loads) and zero rows, against the oracle per group and order."""
+    rng = np.random.default_rng(4)
+    m, n_p = 4, 5
+    n = m * n_p
+    b, n_modes = 20, 12
+    freq = np.sort(rng.choice([1.0, 2.0, 3.0, 5.0, 8.0], (b, n_modes)), axis=1)
+    loads = rng.standard_normal((b, n_modes, m)) + 1j * rng.standard_normal((b, n_modes, m))
+    cls = rng.integers(0, n_p, (b, n_modes))
+    loads[rng.random((b, n_modes)) < 0.1] = np.nan
+    loads[rng.random((b, n_modes)) < 0.1] = 0.0
+    orders = np.arange(1, 13)
+    got = force_factors(freq, loads, cls, np.full(b, n), np.full(b, n_p), orders)
+    for i in range(b):
+        for j in range(n_modes):
+            if np.isnan(loads[i, j]).any():
+                assert np.all(np.isnan(got[i, j]))
+                continue
+            for ki, k in enumerate(orders):
+                group = (freq[i] == freq[i, j]) & (cls[i] == k % n_p) & \
+                    ~np.isnan(loads[i]).any(axis=1)
+                expected = _projection_oracle(loads[i, group], n, int(k))
+                assert abs(got[i, j, ki] - expected) <= 1e-14, (i, j, k)
 
 
 def test_merge_harmonics_equals_sorting_every_copy() -> None:
