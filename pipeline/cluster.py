@@ -74,17 +74,24 @@ def _sigint_deferred() -> Iterator[list[int]]:
     raises KeyboardInterrupt once the cluster exists, so that it is closed cleanly.
     """
     received: list[int] = []
-    if (not hasattr(signal, "pthread_sigmask")  # pragma: no cover - not POSIX
-            or threading.current_thread() is not threading.main_thread()):
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
         yield received
         return
-    previous = signal.signal(signal.SIGINT, lambda sig, frame: received.append(sig))
+
+    def record(sig: int, frame: object) -> None:
+        received.append(sig)
+        if len(received) > 1:  # pressed again: the start-up may hang, give up waiting
+            raise KeyboardInterrupt
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, record) if main else None
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield received
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)  # a pending SIGINT runs the recorder
-        signal.signal(signal.SIGINT, previous)
+        if main:  # a handler installed outside Python reads as None: restore the default
+            signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
 
 
 @contextlib.contextmanager
@@ -121,33 +128,30 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
     if n < 1:
         raise RunError(f"workers must be >= 1, got {n}")
     kwargs: dict[str, Any] = {"env": dict(BLAS_ENV)} if processes else {}
-    with _sigint_deferred() as interrupted:
-        with _pinned_blas():
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
-                                   dashboard_address=None, silence_logs=logging.CRITICAL,
-                                   **kwargs)
-        try:
-            client = Client(cluster, set_as_default=False)
-        except BaseException:
+    cluster: LocalCluster | None = None
+    local: Client | None = None
+    try:
+        with _sigint_deferred() as interrupted:
+            with _pinned_blas():
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
+                                       dashboard_address=None, silence_logs=logging.CRITICAL,
+                                       **kwargs)
+            local = Client(cluster, set_as_default=False)
+        if interrupted:
+            raise KeyboardInterrupt
+        yield local, f"LocalCluster {cluster.scheduler_address}"
+    except KeyboardInterrupt:
+        # closing a cluster mid-task makes distributed log lost heartbeats and
+        # connections with tracebacks: nothing a user who pressed Ctrl-C can act on
+        for name in ("distributed", "tornado", "asyncio"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+        raise
+    finally:
+        if local is not None:
+            local.close()
+        if cluster is not None:
             with _pinned_blas():
                 cluster.close()
-            raise
-    try:
-        try:
-            if interrupted:
-                raise KeyboardInterrupt
-            yield client, f"LocalCluster {cluster.scheduler_address}"
-        except KeyboardInterrupt:
-            # closing a cluster mid-task makes distributed log lost heartbeats and
-            # connections with tracebacks: nothing a user who pressed Ctrl-C can act on
-            for name in ("distributed", "tornado", "asyncio"):
-                logging.getLogger(name).setLevel(logging.CRITICAL)
-            raise
-        finally:
-            client.close()
-    finally:
-        with _pinned_blas():
-            cluster.close()
 
 
 def _import_engine() -> str:

@@ -61,3 +61,29 @@ def test_sigint_while_the_cluster_starts_is_held_back() -> None:
         # its handler then runs in this one at the next bytecode: it only records
     assert received == [signal.SIGINT]
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_ctrl_c_while_the_local_cluster_starts_closes_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: a Ctrl-C during LocalCluster's start-up surfaces as KeyboardInterrupt when
+    connect() is entered, with the cluster closed and the SIGINT handler restored."""
+    import signal
+
+    import distributed
+
+    from pipeline.cluster import connect
+
+    made: list[distributed.LocalCluster] = []
+
+    class Interrupted(distributed.LocalCluster):  # type: ignore[misc]
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            super().__init__(*args, **kwargs)
+            made.append(self)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+
+    before = signal.getsignal(signal.SIGINT)
+    monkeypatch.setattr(distributed, "LocalCluster", Interrupted)
+    with pytest.raises(KeyboardInterrupt), connect(None, 1, processes=False):
+        raise AssertionError("the body must not run after a Ctrl-C at start-up")
+    assert len(made) == 1 and made[0].status.name == "closed"
+    assert signal.getsignal(signal.SIGINT) is before

@@ -474,7 +474,10 @@ def merge_harmonics(values: FloatArray, n_packets: int, m: int
     order : (b, H·d), the merge order of the flattened values (h·d + root);
     class : (b, n_p·d), the load class h of a first copy, n_p − h of a second
     """
-    b, _, d = values.shape
+    b, n_harm, d = values.shape
+    if n_harm != n_packets // 2 + 1 or d % m:
+        raise ValueError(f"values must be (b, n_p // 2 + 1, m·μ) = (b, {n_packets // 2 + 1}, "
+                         f"{m}·μ), got {values.shape}")
     flat = np.ascontiguousarray(values.reshape(b, -1), dtype=np.float64)
     # numpy's stable sort (timsort) merges the H ascending runs of each row
     order = np.argsort(flat, axis=1, kind="stable")

@@ -30,7 +30,8 @@ than that level are deflated.
 
 Several problems may share their poles (weights of shape (P, H, d): the harmonics of one
 design do); each is still solved on its own, so a design's eigenvalues do not depend on
-the batch it is solved in.
+the batch it is solved in (on one kind of CPU: the sums of f and f' may be reassociated
+for its vector width). NaN or inf in a problem gives NaN eigenvalues.
 
 The iteration is compiled (numba): one problem at a time, one root at a time, each
 iteration one pass over the d poles for f and f' (2.5 iterations per root on average for
@@ -132,13 +133,18 @@ def _solve_all(poles: FloatArray, weights: FloatArray, out: FloatArray) -> None:
             for i in range(d):
                 total += weights[p, s, i]
             tol = DEFLATION_FACTOR * _EPS * (biggest + total)
+            if not np.isfinite(tol):  # NaN or inf in the problem: no eigenvalues
+                out[p, s] = np.nan
+                continue
+            root_total = np.sqrt(total)
             # active poles ascending in delta[:n]; a deflated pole is an eigenvalue
-            # (dropping z_i perturbs the matrix by at most 2|z_i|‖z‖ in norm)
+            # (dropping z_i perturbs the matrix by at most 2|z_i|‖z‖ in norm; in square
+            # roots, which neither overflow nor underflow at extreme scales)
             n = 0
             free = d
             for j in range(d):
                 i = order[j]
-                if 4.0 * weights[p, s, i] * total > tol * tol:
+                if 2.0 * np.sqrt(weights[p, s, i]) * root_total > tol:
                     delta[n] = poles[p, i]
                     w[n] = weights[p, s, i]
                     n += 1

@@ -59,7 +59,8 @@ def _eigh_all(v: FloatArray, d: FloatArray) -> None:
         for i in range(n):
             for j in range(i + 1):
                 biggest = max(biggest, abs(v[b, i, j]))
-        scale = math.ldexp(1.0, math.frexp(biggest)[1]) if 0.0 < biggest < np.inf else 1.0
+        # 2^(e−1) ≤ biggest < 2^e: entries then in [0, 2), and 2^(e−1) finite up to 2^1023
+        scale = math.ldexp(1.0, math.frexp(biggest)[1] - 1) if 0.0 < biggest < np.inf else 1.0
         for i in range(n):
             for j in range(n):
                 v[b, i, j] /= scale

@@ -18,6 +18,7 @@ mode's force factors in tests/test_metrics.py.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pipeline.metrics import MetricOptions, design_metrics
 from pipeline.model.excitation import force_factors
@@ -85,30 +86,31 @@ def test_force_factors_of_packet_loads_match_the_projection() -> None:
 
 
 def test_merge_harmonics_equals_sorting_every_copy() -> None:
+    """Position by position against a literal construction: the flattened values sorted
+    stably (ties to the lower harmonic, then the lower root), each written once for
+    h = 0 and n_p/2 and twice otherwise (class h, then n_p − h); a wrong shape is refused."""
     rng = np.random.default_rng(5)
-    for n_p, m, mu in ((8, 6, 5), (5, 3, 4), (1, 4, 2), (2, 1, 3)):
+    for n_p, m, mu in ((8, 6, 5), (5, 3, 4), (1, 4, 2), (2, 1, 3), (12, 2, 3)):
         n_harm = n_p // 2 + 1
         d = m * mu
-        values = np.sort(rng.standard_normal((7, n_harm, d)), axis=2)
-        values[:, -1, : d // 2] = values[:, 0, : d // 2]  # ties between harmonics
+        values = np.round(rng.standard_normal((7, n_harm, d)), 1)  # many ties
         values = np.sort(values, axis=2)
-        flat = values.reshape(7, -1)
         eigenvalue, harmonic, set_, order, cls = merge_harmonics(values, n_p, m)
-        np.testing.assert_array_equal(order, np.argsort(flat, axis=1, kind="stable"))
-        h = np.arange(n_p)
-        copies = np.minimum(h, n_p - h)  # harmonic of each copy
         for i in range(7):
-            spectrum = values[i, np.sort(copies)].reshape(-1)
-            np.testing.assert_array_equal(eigenvalue[i], np.sort(spectrum, kind="stable"))
-            # each (harmonic, set) pair occurs as often as in the literal copies
-            literal = np.stack([np.repeat(np.sort(copies), d),
-                                np.tile(np.arange(d) // m + 1, n_p)])
-            got = np.stack([harmonic[i], set_[i]])
-            assert sorted(map(tuple, literal.T)) == sorted(map(tuple, got.T))
-            # a second copy (class n_p - h) follows its first (class h)
-            second = cls[i] != harmonic[i]
-            assert np.all(cls[i][second] == n_p - harmonic[i][second])
-            assert not second[0]
+            flat = [(values[i, h, r], h, r) for h in range(n_harm) for r in range(d)]
+            ranked = sorted(range(len(flat)), key=lambda t: flat[t][0])  # stable
+            assert order[i].tolist() == ranked
+            rows = []
+            for t in ranked:
+                value, h, r = flat[t]
+                copies = [h] if h == 0 or 2 * h == n_p else [h, n_p - h]
+                rows.extend((value, h, r // m + 1, c) for c in copies)
+            assert eigenvalue[i].tolist() == [row[0] for row in rows]
+            assert harmonic[i].tolist() == [row[1] for row in rows]
+            assert set_[i].tolist() == [row[2] for row in rows]
+            assert cls[i].tolist() == [row[3] for row in rows]
+    with pytest.raises(ValueError, match="values must be"):
+        merge_harmonics(np.zeros((2, 4, 6)), 4, 2)
 
 
 def test_scan_from_stored_loads_equals_cyclic_arrays() -> None:

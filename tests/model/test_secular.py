@@ -117,7 +117,7 @@ def test_matches_lapack_random_sizes(d: int, seed: int, spread: float, heavy: fl
 def test_problems_sharing_poles(deflate: bool) -> None:
     """exactness: H weight vectors sharing each row of poles (the harmonics of a design)
     give, within 32 u‖A‖, LAPACK's eigenvalues of every diag(δ) + z_h z_hᵀ; with zero
-    weights in some problems only, rows whose problems deflate differently are split."""
+    weights in some problems only (each problem deflates on its own)."""
     rng = np.random.default_rng(5)
     p, h, d = 80, 3, 24
     poles = rng.standard_normal((p, d)) * 50.0
@@ -231,3 +231,20 @@ def test_standing_harmonics_keep_the_block_eigenvalues() -> None:
         # and the other parity does feel it: its block values are not all eigenvalues
         other = theta[0, 1::2] if angle == 0.0 else theta[0, ::2]
         assert max(np.min(np.abs(r - v)) for v in other.ravel()) > 1e-6 * np.abs(r).max()
+
+
+def test_extreme_scales_and_non_finite_input() -> None:
+    """analytic: deflation does not overflow or underflow at extreme scales (0 + zzᵀ with
+    z_i² = 1e200 has the eigenvalues 0 and 2e200; a lone pole gets its weight); NaN or
+    inf in a problem gives NaN eigenvalues, the other problems of the batch unaffected."""
+    np.testing.assert_allclose(rank_one_eigenvalues(np.zeros((1, 2)), np.full((1, 2), 1e200))[0],
+                               [0.0, 2e200], rtol=UNITS * EPS, atol=0)
+    np.testing.assert_allclose(rank_one_eigenvalues(np.zeros((1, 2)), np.full((1, 2), 1e-200))[0],
+                               [0.0, 2e-200], rtol=UNITS * EPS, atol=0)
+    np.testing.assert_allclose(rank_one_eigenvalues(np.array([[1e-3]]), np.array([[1e300]]))[0],
+                               [1e300], rtol=UNITS * EPS)
+    poles = np.array([[0.0, 1.0], [0.0, 1.0], [np.inf, 1.0], [0.0, 1.0]])
+    weights = np.array([[np.nan, 1.0], [0.5, np.inf], [0.5, 1.0], [0.5, 1.0]])
+    got = rank_one_eigenvalues(poles, weights)
+    assert np.all(np.isnan(got[:3]))
+    np.testing.assert_allclose(got[3], _dense(poles[3:], weights[3:])[0], rtol=1e-14)

@@ -50,7 +50,7 @@ def test_closed_forms() -> None:
 @pytest.mark.parametrize("kind", ["random", "repeated", "graded", "tiny", "rank-one"])
 def test_matches_lapack(n: int, kind: str) -> None:
     """exactness: within 64 u‖A‖ of LAPACK, residual and orthonormality to 64 u, on random
-    matrices, repeated eigenvalues (Q diag Qᵀ with ties), entries graded over 12 decades,
+    matrices, repeated eigenvalues (Q diag Qᵀ with ties), eigenvalues graded over 12 decades,
     tiny norms (1e-300) and rank one."""
     rng = np.random.default_rng(n)
     b = 300
@@ -81,3 +81,25 @@ def test_stack_shapes_and_errors() -> None:
     assert w.shape == (0, 5) and v.shape == (0, 5, 5)
     with pytest.raises(ValueError, match="square"):
         symmetric_eigh(np.zeros((3, 4)))
+
+
+def test_lower_triangle_only_huge_entries_and_nan() -> None:
+    """contract: only the lower triangle is read (garbage above the diagonal changes
+    nothing); entries near the largest double (1.5e308) are not overflowed by the scaling;
+    NaN input terminates with NaN values."""
+    rng = np.random.default_rng(9)
+    a = rng.standard_normal((50, 6, 6))
+    a = a + np.swapaxes(a, 1, 2)
+    garbage = a.copy()
+    upper = np.triu_indices(6, 1)
+    garbage[:, upper[0], upper[1]] = np.nan
+    w, v = symmetric_eigh(a)
+    wg, vg = symmetric_eigh(garbage)
+    np.testing.assert_array_equal(w, wg)
+    np.testing.assert_array_equal(v, vg)
+    w, _ = symmetric_eigh(np.array([[0.0, 1.5e308], [1.5e308, 0.0]]))
+    np.testing.assert_allclose(w, [-1.5e308, 1.5e308], rtol=1e-15)
+    w, _ = symmetric_eigh(np.array([[1e308, 0.0], [0.0, 1.0]]))
+    np.testing.assert_allclose(w, [1.0, 1e308], rtol=1e-15)
+    w, _ = symmetric_eigh(np.full((3, 3), np.nan))
+    assert np.all(np.isnan(w))
