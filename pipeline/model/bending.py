@@ -44,7 +44,6 @@ from pipeline.model.blade import BladeMatrices, blade_matrices
 from pipeline.model.kernels import (
     CyclicArrays,
     ScanSource,
-    cyclic_loads,
     merge_harmonics,
     part_loads,
 )
@@ -445,7 +444,7 @@ def _standing(theta: FloatArray, weight: FloatArray, zero_h: bool
     solved = np.empty((s, 0))
     if active.any():
         solved = rank_one_eigenvalues(theta[:, active].reshape(s, -1),
-                           4.0 * weight[:, active].reshape(s, -1))
+                                      4.0 * weight[:, active].reshape(s, -1))
         free = np.concatenate([solved, free], axis=1)
     order = np.argsort(free, axis=1, kind="stable")
     return np.take_along_axis(free, order, axis=1), solved, order
@@ -456,7 +455,7 @@ class CyclicLoads:
 
     In path-mode coordinates the eigenvector of root λ of harmonic h is y_ji ∝
     u_ji / (Θ_ji − λ), u_ji = q_j(0)((−1)^j − z) (P_jᵀd)_i, z = e^{2πih/n_p}
-    (:func:`pipeline.model.secular.rank_one_projections`, no dense eigenvectors), and
+    (:func:`pipeline.model.kernels.root_projection`, no dense eigenvectors), and
     blade b of packet 0 carries c_b = Σ_j q_j(b) Σ_i (P_jᵀ ℓ)_i y_ji for the whitened
     load ℓ: the travelling wave of class h (packet p is e^{−2πihp/n_p} times packet 0);
     its mirror image (class n_p − h) carries conj(c) (:mod:`pipeline.model.excitation`).
@@ -480,11 +479,11 @@ class CyclicLoads:
                  h: IntArray, n_packets: IntArray, values: FloatArray, n_roots: int,
                  standing: dict[bool, tuple[IntArray, FloatArray, IntArray]]):
         theta, weight, vectors = modes
-        self.standing_row = np.full(owner.shape[0], -1, dtype=np.int64)
+        standing_row = np.full(owner.shape[0], -1, dtype=np.int64)
         for sel, _, _ in standing.values():
-            self.standing_row[sel] = np.arange(sel.shape[0])
+            standing_row[sel] = np.arange(sel.shape[0])
         mu = theta.shape[2]
-        self.m, self.mu, self.n_roots = m, mu, int(n_roots)
+        self.m = m
         # D = d dᵀ (rank one): d from the pivot column of D
         disc = system.disc
         pivot = np.argmax(np.einsum("bii->bi", disc), axis=1)
@@ -497,17 +496,16 @@ class CyclicLoads:
         # row (j, i): what a unit amplitude of path coordinate (j, i) adds to column j,
         # the sign of z_ji folded in
         rows = sl * np.where(t < 0.0, -1.0, 1.0)  # (B, m, μ)
-        self.q = path_vectors(m)  # (m blades, m modes)
         d = m * mu
         empty = (np.zeros((0, 0)), np.zeros((0, d), dtype=np.int64))
         zero = standing.get(True)
         half = standing.get(False)
         self.arrays = CyclicArrays(
             theta=np.ascontiguousarray(theta), weight=np.ascontiguousarray(weight),
-            rows=np.ascontiguousarray(rows), q=self.q, owner=owner.astype(np.int64),
+            rows=np.ascontiguousarray(rows), q=path_vectors(m), owner=owner.astype(np.int64),
             h=h.astype(np.int64), n_packets=n_packets.astype(np.int64),
-            values=np.ascontiguousarray(values), n_roots=self.n_roots,
-            standing_row=self.standing_row,
+            values=np.ascontiguousarray(values), n_roots=int(n_roots),
+            standing_row=standing_row,
             solved_zero=np.ascontiguousarray(zero[1]) if zero else empty[0],
             order_zero=zero[2].astype(np.int64) if zero else empty[1],
             solved_half=np.ascontiguousarray(half[1]) if half else empty[0],
@@ -517,11 +515,6 @@ class CyclicLoads:
         """The loads of designs whose harmonic 0 is problem ``first`` (b,), their spectra
         merged by ``order`` (b, H·mμ) (:func:`_merged_spectrum`)."""
         return CyclicPart(self, first, order, n_packets)
-
-    def problem_loads(self, problem: IntArray, root: IntArray) -> ComplexArray:
-        """Loads c (u, m) of root ``root[i]`` (< n_roots) of problem ``problem[i]``: the
-        travelling wave of class h (:func:`pipeline.model.kernels.cyclic_load`)."""
-        return cyclic_loads(self.arrays, problem, root)
 
 
 class CyclicPart:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.model.kernels import packet_factors
+from pipeline.model.kernels import RANK_TOLERANCE, packet_factors
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -44,9 +44,6 @@ FORCE_TOLERANCE = 1e-9
 springs up to 1e10); a factor this close below the excitation threshold reaches it, so
 that e.g. threshold 1 keeps the modes whose F_k is 1 in exact arithmetic."""
 
-RANK_TOLERANCE = 1e-10
-"""Singular values below this fraction of the largest are dropped when a group's load
-vectors (each normalised) are orthonormalised."""
 
 
 def excited_harmonic(orders: npt.ArrayLike, n_packets: int) -> IntArray:

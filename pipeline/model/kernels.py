@@ -35,10 +35,14 @@ def _compiled(fn: Callable[..., Any]) -> Any:
 
 
 _EPS = float(np.finfo(np.float64).eps)
-#: as :data:`pipeline.model.secular.DEFLATION_FACTOR` (poles this close are rotated together)
-_DEFLATION = 8.0
-#: as :data:`pipeline.model.excitation.RANK_TOLERANCE`
-_RANK_TOLERANCE = 1e-10
+#: Tolerance factor (units of roundoff times the matrix norm) for the deflation of the
+#: secular solver (:mod:`pipeline.model.secular`) and the close poles rotated together here.
+DEFLATION_FACTOR = 8.0
+#: Newton steps refining each root relative to its nearest pole (eigenvectors).
+REFINE_STEPS = 1
+#: Singular values below this fraction of the largest are dropped when a group's load
+#: vectors (each normalised) are orthonormalised (:mod:`pipeline.model.excitation`).
+RANK_TOLERANCE = 1e-10
 
 
 # --------------------------------------------------------------------------- root vectors
@@ -52,7 +56,8 @@ def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
     The algorithm of :func:`pipeline.model.secular.rank_one_root_projections` for one
     problem and one root: poles sorted (stable), adjacent poles closer than the roundoff
     level rotated together (LAPACK's dlaed2), the root re-expressed relative to its
-    nearest pole and refined by one safeguarded Newton step on η(g − η) f(δ_o + η), then
+    nearest pole and refined by :data:`REFINE_STEPS` safeguarded Newton steps on
+    η(g − η) f(δ_o + η), then
     v ∝ (diag(δ) − λ)⁻¹ z, or the unit vector of the pole the root sits on.
 
     Parameters
@@ -87,7 +92,7 @@ def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
             rows[j, col] = project[order[j], col]
     lam = values[root]
     # deflation of close poles (rotations in order, a weight may combine again)
-    tol = 2.0 * _DEFLATION * _EPS * (biggest + total)
+    tol = 2.0 * DEFLATION_FACTOR * _EPS * (biggest + total)
     for k in range(d - 1):
         if delta[k + 1] - delta[k] <= tol:
             a = math.sqrt(w[k])
@@ -127,20 +132,21 @@ def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
     w_n = 0.0 if other == near else w[other]
     lo_b = delta[near - 1] - pole_o if near > 0 else -np.inf
     hi_b = delta[near + 1] - pole_o if near < d - 1 else np.inf
-    psi = 0.0
-    dpsi = 0.0
-    for j in range(d):
-        if j == near or j == other:
-            continue
-        t = 1.0 / ((delta[j] - pole_o) - eta)
-        psi += t * w[j]
-        dpsi += (t * t) * w[j]
-    span = eta * (g - eta)
-    big_g = span * (1.0 + psi) - w_o * (g - eta) + w_n * eta
-    slope = (g - 2.0 * eta) * (1.0 + psi) + span * dpsi + w_o + w_n
-    new = eta - big_g / slope
-    if np.isfinite(new) and new > lo_b and new < hi_b:
-        eta = new
+    for _ in range(REFINE_STEPS):
+        psi = 0.0
+        dpsi = 0.0
+        for j in range(d):
+            if j == near or j == other:
+                continue
+            t = 1.0 / ((delta[j] - pole_o) - eta)
+            psi += t * w[j]
+            dpsi += (t * t) * w[j]
+        span = eta * (g - eta)
+        big_g = span * (1.0 + psi) - w_o * (g - eta) + w_n * eta
+        slope = (g - 2.0 * eta) * (1.0 + psi) + span * dpsi + w_o + w_n
+        new = eta - big_g / slope
+        if np.isfinite(new) and new > lo_b and new < hi_b:
+            eta = new
     # v ∝ (diag(δ) − λ)⁻¹ z, or the pole's unit vector
     y = np.empty(d)
     norm2 = 0.0
@@ -306,29 +312,6 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
         turned = picked[j] * (phase / abs(phase))
         for b in range(m):
             out[b] += turned * q[b, j]
-
-
-@_compiled
-def _cyclic_loads(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: FloatArray,
-                  owner: IntArray, h: IntArray, n_packets: IntArray, values: FloatArray,
-                  standing_row: IntArray, solved_zero: FloatArray, order_zero: IntArray,
-                  solved_half: FloatArray, order_half: IntArray, problem: IntArray,
-                  root: IntArray) -> ComplexArray:
-    """:func:`cyclic_load` of every (problem, root) pair: (u, m)."""
-    out = np.empty((problem.shape[0], theta.shape[1]), dtype=np.complex128)
-    for r in range(problem.shape[0]):
-        cyclic_load(theta, weight, rows, q, owner, h, n_packets, values, standing_row,
-                    solved_zero, order_zero, solved_half, order_half, problem[r], root[r],
-                    out[r])
-    return out
-
-
-def cyclic_loads(arrays: CyclicArrays, problem: IntArray, root: IntArray) -> ComplexArray:
-    """Typed wrapper of :func:`cyclic_load`: loads (u, m) of roots ``root`` (u,) (each
-    below ``arrays.n_roots``) of problems ``problem`` (u,)."""
-    return _cyclic_loads(
-        *_source(arrays), np.ascontiguousarray(problem, dtype=np.int64),
-        np.ascontiguousarray(root, dtype=np.int64))
 
 
 def _source(a: CyclicArrays) -> tuple[np.ndarray, ...]:
@@ -501,7 +484,7 @@ def group_force(loads: ComplexArray, n_blades: int, order: int) -> float:
 
     One mode: |⟨c, g_k⟩| / ‖c‖, g_kb = e^{−2πikb/n}/√m; several: the length of the
     projection of g_k onto the span of the loads (each normalised, orthonormalised by an
-    SVD, singular values below :data:`pipeline.model.excitation.RANK_TOLERANCE` of the
+    SVD, singular values below :data:`RANK_TOLERANCE` of the
     largest dropped). Capped at 1.
 
     Parameters
@@ -561,7 +544,7 @@ def group_force(loads: ComplexArray, n_blades: int, order: int) -> float:
     u, sv, _ = np.linalg.svd(vectors, full_matrices=False)
     total = 0.0
     for col in range(sv.shape[0]):
-        if sv[col] > _RANK_TOLERANCE * sv[0]:
+        if sv[col] > RANK_TOLERANCE * sv[0]:
             acc = 0.0j
             for b in range(m):
                 acc += u[b, col].conjugate() * g[b]

@@ -46,20 +46,16 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.model.kernels import root_projections
+from pipeline.model.kernels import DEFLATION_FACTOR, root_projections
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 
 _EPS = float(np.finfo(np.float64).eps)
-#: Tolerance factor (units of roundoff times the matrix norm) for deflation and gaps.
-DEFLATION_FACTOR = 8.0
 #: Iteration cap per root (quadratic convergence needs a handful; bisection guards it).
 MAX_ITERATIONS = 60
 #: Newton steps refining each start on its model (the far terms linear).
 START_NEWTON = 2
-#: Newton steps refining each root relative to its nearest pole (eigenvectors).
-REFINE_STEPS = 1
 
 
 def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
@@ -324,7 +320,7 @@ def rank_one_root_projections(
     """Projection of one eigenvector of diag(δ) + z zᵀ per problem, from its eigenvalues.
 
     The eigenvector of root λ_k is v ∝ (diag(δ) − λ_k)⁻¹ z, its differences δ_i − λ_k
-    computed relative to the nearest pole (one safeguarded Newton step on
+    computed relative to the nearest pole (safeguarded Newton steps on
     η(g − η) f(δ_o + η), relative accuracy also next to a pole); poles closer than the
     roundoff level are rotated together first (as LAPACK's dlaed2), and a root on a pole
     (a zero weight) has the unit vector of that pole. Only the signs of z come from the

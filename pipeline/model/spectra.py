@@ -85,14 +85,18 @@ class ModeLoads:
         position = np.asarray(position, dtype=np.int64)
         width = int(self.width[design].max()) if design.size else 0
         out = np.full((design.shape[0], width), np.nan + 0j)
-        part = self.part_of[design]
-        for j in np.unique(part):
-            if j < 0:
-                continue
-            sel = np.flatnonzero(part == j)
-            got = self.parts[int(j)].take(self.row_of[design[sel]], position[sel])
+        for sel, part in self._by_part(design):
+            got = part.take(self.row_of[design[sel]], position[sel])
             out[sel, :got.shape[1]] = got
         return out
+
+    def _by_part(self, design: IntArray) -> Iterator[tuple[IntArray, LoadPart]]:
+        """(positions in ``design``, their part) for each part holding some of
+        ``design``; designs without loads are left out."""
+        part = self.part_of[design]
+        for j in np.unique(part):
+            if j >= 0:
+                yield np.flatnonzero(part == j), self.parts[int(j)]
 
     def gather(self, design: IntArray, position: IntArray) -> ComplexArray:
         """Loads (b, G, max L) of modes ``position`` (b, G) of designs ``design`` (b,);
@@ -109,12 +113,8 @@ class ModeLoads:
         """The loads of designs ``design`` (b,) for
         :func:`pipeline.model.kernels.excited_scan`, part by part: (positions in
         ``design``, their source); designs without loads are left out."""
-        part = self.part_of[design]
-        for j in np.unique(part):
-            if j < 0:
-                continue
-            sel = np.flatnonzero(part == j)
-            yield sel, self.parts[int(j)].scan_source(self.row_of[design[sel]])
+        for sel, part in self._by_part(design):
+            yield sel, part.scan_source(self.row_of[design[sel]])
 
     def design(self, i: int, n_modes: int) -> ComplexArray:
         """All loads (N, L) of design ``i`` (N = ``n_modes``)."""

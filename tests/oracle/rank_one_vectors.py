@@ -17,12 +17,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.model.secular import (
-    _EPS,
-    DEFLATION_FACTOR,
-    REFINE_STEPS,
-    FloatArray,
-)
+from pipeline.model.kernels import _EPS, DEFLATION_FACTOR, REFINE_STEPS
+from pipeline.model.secular import FloatArray
 
 IntArray = npt.NDArray[np.intp]
 
