@@ -53,12 +53,18 @@ def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
                     project: FloatArray, root: int, out: FloatArray) -> None:
     """Projection of the unit eigenvector of one root of diag(δ) + z zᵀ.
 
-    The algorithm of :func:`pipeline.model.secular.rank_one_root_projections` for one
-    problem and one root: poles sorted (stable), adjacent poles closer than the roundoff
-    level rotated together (LAPACK's dlaed2), the root re-expressed relative to its
-    nearest pole and refined by :data:`REFINE_STEPS` safeguarded Newton steps on
-    η(g − η) f(δ_o + η), then
-    v ∝ (diag(δ) − λ)⁻¹ z, or the unit vector of the pole the root sits on.
+    The eigenvector of root λ_k is v ∝ (diag(δ) − λ_k)⁻¹ z. Its differences δ_i − λ_k are
+    computed relative to the nearest pole: poles sorted (stable), adjacent poles closer
+    than the roundoff level rotated together (as LAPACK's dlaed2), the root re-expressed
+    relative to its nearest pole δ_o and refined by :data:`REFINE_STEPS` safeguarded
+    Newton steps on η(g − η) f(δ_o + η), so that they keep relative accuracy also next to
+    a pole. A root on a pole (a zero weight) has the unit vector of that pole. Only the
+    signs of z come from the problem (fold them into ``project``). The residual
+    ‖(A − λ_k)v‖ = |f(λ_k)| ‖z‖ / ‖y‖ (f the secular function, y the unnormalised vector)
+    is O(u‖A‖) since Σ z_i² / |δ_i − λ_k| ≤ ‖z‖ ‖y‖; the direction is accurate to u‖A‖
+    over the gap to the neighbouring roots, as for any eigenvector. Unlike the
+    eigenvectors of all roots at once (Gu & Eisenstat 1994: weights recomputed from every
+    root) this costs O(d) per root, with no O(d²) step.
 
     Parameters
     ----------

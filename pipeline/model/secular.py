@@ -46,7 +46,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.model.kernels import DEFLATION_FACTOR, root_projections
+from pipeline.model.kernels import DEFLATION_FACTOR
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -311,42 +311,3 @@ def _iterate(delta: FloatArray, w: FloatArray, n: int, x: float, lo: float, hi: 
         if (tiny and not bisect) or hi - lo <= 2.0 * level:
             return x
     return x  # not reached in practice: bisection has shrunk the bracket
-
-
-def rank_one_root_projections(
-    poles: FloatArray, weights: FloatArray, values: FloatArray, project: FloatArray,
-    root: IntArray,
-) -> FloatArray:
-    """Projection of one eigenvector of diag(δ) + z zᵀ per problem, from its eigenvalues.
-
-    The eigenvector of root λ_k is v ∝ (diag(δ) − λ_k)⁻¹ z, its differences δ_i − λ_k
-    computed relative to the nearest pole (safeguarded Newton steps on
-    η(g − η) f(δ_o + η), relative accuracy also next to a pole); poles closer than the
-    roundoff level are rotated together first (as LAPACK's dlaed2), and a root on a pole
-    (a zero weight) has the unit vector of that pole. Only the signs of z come from the
-    problem (fold them into ``project``). The residual ‖(A − λ_k)v‖ = |f(λ_k)| ‖z‖ / ‖y‖
-    (f the secular function, y the unnormalised vector) is O(u‖A‖) since
-    Σ z_i² / |δ_i − λ_k| ≤ ‖z‖ ‖y‖; the direction is accurate to u‖A‖ over the gap to the
-    neighbouring roots, as for any eigenvector. Unlike the eigenvectors of all roots at
-    once (Gu & Eisenstat 1994: weights recomputed from every root) this costs O(d) per
-    root, with no O(d²) step. Compiled, one root at a time
-    (:func:`pipeline.model.kernels.root_projection`).
-
-    Parameters
-    ----------
-    poles : (u, d) δ, any order; weights : (u, d) z_i² ≥ 0
-    values : (u, d) all eigenvalues of each problem, ascending
-        (:func:`rank_one_eigenvalues`)
-    project : (u, d, c) row i: what a unit amplitude of coordinate i contributes (sign of
-        z_i included)
-    root : (u,) which eigenvalue of each problem, 0-based; or (u, R): R roots of each
-
-    Returns
-    -------
-    array (u, c) (or (u, R, c)): Σ_i project_i v_i of the unit eigenvector v of root
-    ``root[j]``
-    """
-    root = np.asarray(root, dtype=np.intp)
-    single = root.ndim == 1
-    out = root_projections(poles, weights, values, project, root[:, None] if single else root)
-    return out[:, 0] if single else out

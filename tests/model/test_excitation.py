@@ -1,6 +1,5 @@
 """Engine-order force factors F_k (pipeline.model.excitation) and the closed-form
-eigenvectors behind them (pipeline.model.secular.rank_one_root_projections, against the
-all-roots oracle tests/oracle/rank_one_vectors.py)."""
+eigenvectors behind them (pipeline.model.kernels.root_projection, against LAPACK's)."""
 
 from __future__ import annotations
 
@@ -9,8 +8,8 @@ import pytest
 
 from pipeline.model import make_designs, solve
 from pipeline.model.excitation import excited_harmonic, force_factors, mode_groups
-from pipeline.model.secular import rank_one_eigenvalues, rank_one_root_projections
-from tests.oracle.rank_one_vectors import rank_one_projections
+from pipeline.model.kernels import root_projections
+from pipeline.model.secular import rank_one_eigenvalues
 
 ORDERS = np.arange(1, 41)
 
@@ -183,45 +182,18 @@ for _gap in (1e-8, 1e-10, 1e-13, 0.0):
 
 @pytest.mark.parametrize("family", sorted(HARD))
 @pytest.mark.parametrize("d", [7, 30])
-def test_rank_one_vectors_are_accurate(family, d):
-    """exactness (oracle self-test): the all-roots eigenvectors of diag(δ) + z zᵀ
-    (tests/oracle/rank_one_vectors.py) have residuals within 64 u‖A‖ and are orthonormal
-    to 1e-12, on hard families: tiny and zero weights, weights over 28
-    decades, poles 1e-8 .. 1e-13 apart and equal."""
-    rng = np.random.default_rng(d)
-    poles, weights = HARD[family](rng, 12, d)
-    signs = np.where(rng.random((12, d)) < 0.5, -1.0, 1.0)
-    values = rank_one_eigenvalues(poles, weights[:, None])
-    vec, _ = rank_one_projections(poles, weights[:, None], values,
-                                  np.eye(d)[None] * signs[:, :, None])
-    eps = np.finfo(float).eps
-    for p in range(12):
-        z = np.sqrt(weights[p]) * signs[p]
-        a = np.diag(poles[p]) + np.outer(z, z)
-        v = vec[p, 0].T
-        scale = np.abs(poles[p]).max() + weights[p].sum()
-        residual = np.linalg.norm(a @ v - v * values[p, 0], axis=0).max()
-        assert residual <= 64 * eps * scale, (p, residual)
-        assert np.abs(v.T @ v - np.eye(d)).max() <= 1e-12
-
-
-@pytest.mark.parametrize("family", sorted(HARD))
-@pytest.mark.parametrize("d", [7, 30])
 def test_one_root_vectors_are_accurate(family, d):
     """exactness: the eigenvector of one root at a time (no recomputed weights) has a
-    residual within 64 u‖A‖ on the hard families; away from close roots it is the
-    all-roots (Gu-Eisenstat) vector to 1e-10, and roots more than 1e-6‖A‖ from every
-    other root have vectors orthogonal to 1e-9."""
+    residual within 64 u‖A‖ on the hard families; roots more than 1e-6‖A‖ from every
+    other root have LAPACK's eigenvector (``numpy.linalg.eigh`` of the dense matrix) to
+    the perturbation bound 2·64 u‖A‖ / gap of two such residuals, and are orthogonal to
+    1e-9."""
     rng = np.random.default_rng(d + 100)
     poles, weights = HARD[family](rng, 12, d)
     signs = np.where(rng.random((12, d)) < 0.5, -1.0, 1.0)
     values = rank_one_eigenvalues(poles, weights[:, None])[:, 0]
     eye = np.eye(d)[None] * signs[:, :, None]
-    every, _ = rank_one_projections(poles, weights[:, None], values[:, None], eye)
-    problem = np.repeat(np.arange(12), d)
-    root = np.tile(np.arange(d), 12)
-    one = rank_one_root_projections(poles[problem], weights[problem], values[problem],
-                                    eye[problem], root).reshape(12, d, d)
+    one = root_projections(poles, weights, values, eye, np.tile(np.arange(d), (12, 1)))
     eps = np.finfo(float).eps
     checked = 0
     for p in range(12):
@@ -232,10 +204,13 @@ def test_one_root_vectors_are_accurate(family, d):
         residual = np.linalg.norm(a @ v - v * values[p], axis=0).max()
         assert residual <= 64 * eps * scale, (p, residual)
         gaps = np.abs(values[p][:, None] - values[p][None, :]) + np.diag(np.full(d, np.inf))
-        apart = gaps.min(axis=1) > 1e-6 * scale
-        sign = np.sign(np.sum(v * every[p, 0].T, axis=0))
-        diff = np.abs(v - every[p, 0].T * sign).max(axis=0)
-        assert np.all(diff[apart] <= 1e-10), (p, diff[apart].max())
+        gap = gaps.min(axis=1)
+        apart = gap > 1e-6 * scale
+        _, ref = np.linalg.eigh(a)
+        sign = np.sign(np.sum(v * ref, axis=0))
+        diff = np.linalg.norm(v - ref * sign, axis=0)
+        bound = 2.0 * 64.0 * eps * scale / gap
+        assert np.all(diff[apart] <= bound[apart]), (p, (diff[apart] / bound[apart]).max())
         gram = v[:, apart].T @ v[:, apart]
         assert np.abs(gram - np.eye(int(apart.sum()))).max() <= 1e-9
         checked += int(apart.sum())

@@ -11,7 +11,7 @@
   reused for many requests gives the same loads).
 
 The per-root eigenvector projections (root_projection) are checked against the
-all-roots oracle in tests/model/test_excitation.py, the whole SAFE scan against every
+eigenvectors of LAPACK in tests/model/test_excitation.py, the whole SAFE scan against every
 mode's force factors in tests/test_metrics.py.
 """
 
