@@ -949,17 +949,16 @@ def excited_resonance(
                 np.full(b, -1, dtype=np.int64), np.full(b, np.nan))
     if b == 0 or np.any(cls < 0):  # the dense path: loads over all blades
         factors = stored_factors(spectra, designs, index, freq, stored, orders)
-        return safe_resonance(f_stored[:, :factors.shape[1]], speed, orders, factors, threshold)
+        return safe_resonance(f_stored, speed, orders, factors, threshold)
     have = _with_loads(spectra, rows_in, cls)
     position = _compact(stored, [np.broadcast_to(np.arange(n_modes), (b, n_modes))], [-1])[0]
-    f = f_stored[:, :position.shape[1]]
-    margin = np.where((f > 0.0).any(axis=1), np.inf, np.nan)
+    margin = np.where((f_stored > 0.0).any(axis=1), np.inf, np.nan)
     order = np.zeros(b, dtype=np.int64)
     mode = np.full(b, -1, dtype=np.int64)
     force = np.full(b, np.nan)
     n_blades, n_packets = designs.n_blades[index], designs.n_packets[index]
     for sel, source in loads.scan_sources(index):
-        got = excited_scan(f[sel], position[sel], freq[sel], cls[sel], have[sel], speed[sel],
+        got = excited_scan(f_stored[sel], position[sel], freq[sel], cls[sel], have[sel], speed[sel],
                            k, n_blades[sel], n_packets[sel], threshold, FORCE_TOLERANCE,
                            GROUP_TOLERANCE, source)
         margin[sel], order[sel], mode[sel], force[sel] = got

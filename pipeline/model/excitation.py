@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.model.kernels import RANK_TOLERANCE, packet_factors
+from pipeline.model.kernels import packet_factors
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -50,16 +50,6 @@ def excited_harmonic(orders: npt.ArrayLike, n_packets: int) -> IntArray:
     """Packet harmonic h in 0..⌊n_p/2⌋ that engine order k can excite: h ≡ ±k (mod n_p)."""
     k = np.mod(np.asarray(orders, dtype=np.int64), n_packets)
     return np.minimum(k, n_packets - k)
-
-
-def order_class(orders: npt.ArrayLike, n_packets: npt.ArrayLike) -> IntArray:
-    """Load class t ≡ k (mod n_p) of the travelling waves engine order k can excite.
-
-    orders (K,), n_packets (b,) -> (b, K)
-    """
-    k = np.asarray(orders, dtype=np.int64)[None, :]
-    n_p = np.asarray(n_packets, dtype=np.int64).reshape(-1, 1)
-    return np.mod(k, n_p)
 
 
 def mode_groups(frequency: FloatArray, tolerance: float = GROUP_TOLERANCE) -> IntArray:
@@ -108,40 +98,8 @@ def force_factors(
     if b == 0 or n_modes == 0 or k.size == 0:
         return np.full((b, n_modes, k.size), np.nan)
     labels = mode_groups(f, tolerance)
+    # loads over all n blades (class −1): one "packet" of n blades, every mode of class 0
     full = cls[:, 0] < 0
-    if not full.any():
-        return packet_factors(c, cls, labels, np.asarray(n_blades), np.asarray(n_packets), k)
-    out = np.full((b, n_modes, k.size), np.nan)
-    for i in np.flatnonzero(full):
-        out[i] = _full_factors(c[i], labels[i], int(n_blades[i]), k)
-    rows = np.flatnonzero(~full)
-    if rows.size:
-        out[rows] = packet_factors(c[rows], cls[rows], labels[rows],
-                                    np.asarray(n_blades)[rows], np.asarray(n_packets)[rows], k)
-    return out
-
-
-def _orthonormal(vectors: ComplexArray) -> ComplexArray:
-    """Orthonormal basis (L, rank) of the span of the columns (each normalised first)."""
-    norms = np.linalg.norm(vectors, axis=0)
-    keep = norms > 0.0
-    if not keep.any():
-        return np.zeros((vectors.shape[0], 0), dtype=np.complex128)
-    u, sv, _ = np.linalg.svd(vectors[:, keep] / norms[keep], full_matrices=False)
-    return np.asarray(u[:, sv > RANK_TOLERANCE * sv[0]], dtype=np.complex128)
-
-
-def _full_factors(loads: ComplexArray, labels: IntArray, n_blades: int, k: IntArray
-                  ) -> FloatArray:
-    """F_k from loads over all n blades (N, n), by the literal projection, group by group."""
-    j = np.arange(n_blades)
-    e = np.exp(-2j * np.pi * np.outer(k, j) / n_blades) / np.sqrt(n_blades)  # (K, n)
-    out = np.full((loads.shape[0], k.size), np.nan)
-    valid = np.all(np.isfinite(loads), axis=1)
-    for label in np.unique(labels):
-        members = np.flatnonzero((labels == label) & valid)
-        if members.size == 0:
-            continue
-        basis = _orthonormal(loads[members].T)  # (n, rank)
-        out[members] = np.linalg.norm(np.conj(basis.T) @ e.T, axis=0)[None, :]
-    return out
+    cls = np.where(full[:, None], 0, cls)
+    n_p = np.where(full, 1, np.asarray(n_packets))
+    return packet_factors(c, cls, labels, np.asarray(n_blades), n_p, k)

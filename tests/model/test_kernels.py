@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from pipeline.metrics import MetricOptions, design_metrics
-from pipeline.model.excitation import force_factors
+from pipeline.model.excitation import FORCE_TOLERANCE, force_factors
 from pipeline.model.kernels import group_force, merge_harmonics
 from pipeline.model.parameters import make_designs
 from pipeline.model.solver import solve
@@ -131,7 +131,8 @@ def test_scan_from_stored_loads_equals_cyclic_arrays() -> None:
         np.testing.assert_array_equal(a["safe_set"], b["safe_set"])
         # the mode-shape path has LAPACK's eigenvalues: margins agree to their rounding
         np.testing.assert_allclose(a["safe_margin"], b["safe_margin"], rtol=1e-9, atol=1e-10)
-        np.testing.assert_allclose(a["safe_force"], b["safe_force"], atol=1e-8)
+        # F_k to the accuracy the closed-form vectors are documented to (measured: 7e-12)
+        np.testing.assert_allclose(a["safe_force"], b["safe_force"], atol=FORCE_TOLERANCE)
 
 
 def test_part_loads_one_request_at_a_time() -> None:
