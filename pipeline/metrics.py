@@ -43,7 +43,7 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.model.excitation import FORCE_TOLERANCE, GROUP_TOLERANCE, force_factors
+from pipeline.model.excitation import FORCE_TOLERANCE, force_factors, mode_groups
 from pipeline.model.kernels import excited_scan
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
@@ -957,9 +957,10 @@ def excited_resonance(
     mode = np.full(b, -1, dtype=np.int64)
     force = np.full(b, np.nan)
     n_blades, n_packets = designs.n_blades[index], designs.n_packets[index]
+    groups = mode_groups(freq)
     for sel, source in loads.scan_sources(index):
-        got = excited_scan(f_stored[sel], position[sel], freq[sel], cls[sel], have[sel], speed[sel],
-                           k, n_blades[sel], n_packets[sel], threshold, FORCE_TOLERANCE,
-                           GROUP_TOLERANCE, source)
+        got = excited_scan(f_stored[sel], position[sel], groups[sel], cls[sel], have[sel],
+                           speed[sel], k, n_blades[sel], n_packets[sel], threshold,
+                           FORCE_TOLERANCE, source)
         margin[sel], order[sel], mode[sel], force[sel] = got
     return margin, order, mode, force

@@ -627,10 +627,10 @@ def packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: I
 
 @_compiled
 def _excited_scan(
-    f_stored: FloatArray, position: IntArray, freq: FloatArray, cls: IntArray, have: BoolArray,
-    speed: FloatArray, orders: IntArray, n_blades: IntArray, n_packets: IntArray,
-    threshold: float, force_tolerance: float, group_tolerance: float,
-    stored: ComplexArray, theta: FloatArray, weight: FloatArray, rows: FloatArray,
+    f_stored: FloatArray, position: IntArray, labels: IntArray, cls: IntArray,
+    have: BoolArray, speed: FloatArray, orders: IntArray, n_blades: IntArray,
+    n_packets: IntArray, threshold: float, force_tolerance: float, stored: ComplexArray,
+    theta: FloatArray, weight: FloatArray, rows: FloatArray,
     q: FloatArray, owner: IntArray, h: IntArray, prob_packets: IntArray, values: FloatArray,
     standing_row: IntArray, solved_zero: FloatArray, order_zero: IntArray,
     solved_half: FloatArray, order_half: IntArray, n_roots: int, first: IntArray,
@@ -645,7 +645,7 @@ def _excited_scan(
     only for the groups tried (and once per mode).
     """
     b, width = position.shape
-    n_modes = freq.shape[1]
+    n_modes = labels.shape[1]
     n_k = orders.shape[0]
     use_stored = stored.shape[0] > 0
     m = stored.shape[2] if use_stored else theta.shape[1]
@@ -653,7 +653,6 @@ def _excited_scan(
     rel = np.empty((width, n_k))
     best_k = np.empty(width, dtype=np.int64)
     best_rel = np.empty(width)
-    group = np.empty(n_modes, dtype=np.int64)
     start = np.empty(n_modes + 1, dtype=np.int64)  # start[g]: first mode of group g
     done = np.zeros(n_modes, dtype=np.bool_)
     cache = np.empty((n_modes, m), dtype=np.complex128)
@@ -665,18 +664,13 @@ def _excited_scan(
         npk = n_packets[i]
         for j in range(n_k):
             k_class[j] = orders[j] % npk
-        # groups: runs of equal frequency (excitation.mode_groups)
-        label = 0
-        start[0] = 0
+        group = labels[i]  # non-decreasing from 0 (excitation.mode_groups)
         for n in range(n_modes):
-            if n > 0:
-                scale = max(abs(freq[i, n]), abs(freq[i, n - 1]))
-                if not abs(freq[i, n] - freq[i, n - 1]) <= group_tolerance * scale:
-                    label += 1
-                    start[label] = n
-            group[n] = label
+            if n == 0 or group[n] != group[n - 1]:
+                start[group[n]] = n
             done[n] = False
-        start[label + 1] = n_modes
+        if n_modes:
+            start[group[n_modes - 1] + 1] = n_modes
         if not use_stored:  # merged position -> (h·d + root, mirror copy) of the design
             merged_sources(merge_order[i], d, npk, src, second)
         any_positive = False
@@ -765,10 +759,9 @@ class ScanResult(NamedTuple):
 
 
 def excited_scan(
-    f_stored: FloatArray, position: IntArray, freq: FloatArray, cls: IntArray,
+    f_stored: FloatArray, position: IntArray, labels: IntArray, cls: IntArray,
     have: BoolArray, speed: FloatArray, orders: IntArray, n_blades: IntArray,
-    n_packets: IntArray, threshold: float, force_tolerance: float, group_tolerance: float,
-    source: ScanSource,
+    n_packets: IntArray, threshold: float, force_tolerance: float, source: ScanSource,
 ) -> ScanResult:
     """SAFE margin of b designs of equal spectrum length N from few force factors.
 
@@ -784,9 +777,10 @@ def excited_scan(
     ----------
     f_stored : (b, S) stored frequencies, NaN padding
     position : (b, S) position in the spectrum of each stored mode, −1 padding
-    freq, cls, have : (b, N) frequencies (ascending), load classes, modes with loads
+    labels, cls, have : (b, N) group labels (:func:`pipeline.model.excitation.mode_groups`),
+        load classes, modes with loads
     speed : (b,); orders : (K,); n_blades, n_packets : (b,)
-    threshold, force_tolerance, group_tolerance : as in :mod:`pipeline.model.excitation`
+    threshold, force_tolerance : as in :mod:`pipeline.model.excitation`
     source : the designs' loads (:class:`ScanSource`)
 
     Returns
@@ -814,12 +808,12 @@ def excited_scan(
     _excited_scan(
         np.ascontiguousarray(f_stored, dtype=np.float64),
         np.ascontiguousarray(position, dtype=np.int64),
-        np.ascontiguousarray(freq, dtype=np.float64), np.ascontiguousarray(cls, dtype=np.int64),
+        np.ascontiguousarray(labels, dtype=np.int64), np.ascontiguousarray(cls, dtype=np.int64),
         np.ascontiguousarray(have, dtype=np.bool_), np.ascontiguousarray(speed, dtype=np.float64),
         np.ascontiguousarray(orders, dtype=np.int64),
         np.ascontiguousarray(n_blades, dtype=np.int64),
         np.ascontiguousarray(n_packets, dtype=np.int64), float(threshold),
-        float(force_tolerance), float(group_tolerance), stored, *arrays, int(n_roots),
+        float(force_tolerance), stored, *arrays, int(n_roots),
         np.ascontiguousarray(first, dtype=np.int64),
         np.ascontiguousarray(merge_order, dtype=np.int64), margin, order, mode, force)
     return ScanResult(margin, order, mode, force)
