@@ -429,18 +429,18 @@ def _merge_harmonics(flat: FloatArray, order: IntArray, d: int, m: int, n_packet
                      eigenvalue: FloatArray, harmonic: IntArray, set_: IntArray,
                      cls: IntArray) -> None:
     """Fill the outputs of :func:`merge_harmonics` from the values in sorted ``order``."""
+    width = n_packets * d
+    src = np.empty(width, dtype=np.int64)
+    second = np.empty(width, dtype=np.bool_)
     for i in range(flat.shape[0]):
-        pos = 0
-        for j in range(order.shape[1]):
-            o = order[i, j]
+        merged_sources(order[i], d, n_packets, src, second)
+        for pos in range(width):
+            o = src[pos]
             hh = o // d
-            copies = 1 if hh == 0 or 2 * hh == n_packets else 2
-            for c in range(copies):
-                eigenvalue[i, pos] = flat[i, o]
-                harmonic[i, pos] = hh
-                set_[i, pos] = (o % d) // m + 1
-                cls[i, pos] = n_packets - hh if c == 1 else hh
-                pos += 1
+            eigenvalue[i, pos] = flat[i, o]
+            harmonic[i, pos] = hh
+            set_[i, pos] = (o % d) // m + 1
+            cls[i, pos] = n_packets - hh if second[pos] else hh
 
 
 def merge_harmonics(values: FloatArray, n_packets: int, m: int
