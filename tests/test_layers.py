@@ -34,7 +34,7 @@ LAYERS: list[tuple[str, ...]] = [
 
 SIBLINGS = [("pipeline.grid", "pipeline.search")]
 
-MODEL_ORDER = ["parameters", "units", "section", "basis", "blade", "symmetric", "assembly",
+MODEL_ORDER = ["parameters", "units", "section", "symmetric", "basis", "blade", "assembly",
                "kernels", "secular",
                "spectra", "bending", "excitation", "coupled", "solver"]
 

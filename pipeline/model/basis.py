@@ -18,13 +18,22 @@ derivatives. Arrays of values have shape ``(..., Q, μ)``: ``Q`` points, ``μ`` 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from pipeline.model.section import flexural_rigidity, mass_density, tension_hub, tension_tip
+from pipeline.model.symmetric import (
+    TOP_WORK,
+    reflect,
+    top_eigenpairs,
+    tridiagonal_factor,
+    tridiagonal_solve,
+)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -356,8 +365,8 @@ def enriched_basis(
     """μ − 2 modes of the rotating tapered blade alone plus rotating attachment modes at
     ξ_D and ξ_S, orthonormalised.
 
-    The blade's own modes (:func:`blade_modes`) make each frequency set exact for an
-    uncoupled blade; the attachment modes (:func:`rotating_attachment`) let the blade bend
+    The blade's own modes (:func:`rotating_pool_modes`) make each frequency set exact for an
+    uncoupled blade; the attachment modes (same function) let the blade bend
     sharply at the springs. Both live in a pool of C¹ piecewise polynomials with panel
     ends at the springs, which resolves the bending boundary layers of a fast-rotating
     blade. Together they converge to 7.6e-5 in the lowest three sets with μ = 9 across
@@ -406,42 +415,37 @@ def enriched_basis(
     # candidates as coefficients on (pool, attachment modes): blade modes 1..μ-2,
     # attachment D, attachment S, blade mode μ-1 (the stand-in for a dependent S)
     zero = np.zeros_like(alpha)
-    ritz = _pool_ritz(grams, inverse, zero if speed is None else speed,
-                      zero if hub_radius is None else hub_radius)
-    modes = blade_modes(ritz, u_pool[0][:, -1, :], inverse, n_cant + 1)  # (B, P, μ-1)
-    loads = rotating_attachment(ritz)  # (B, P, 2)
+    modes, loads = rotating_pool_modes(  # (B, P, μ-1), (B, P, 2)
+        grams, u_pool[0][:, -1, :], inverse, zero if speed is None else speed,
+        zero if hub_radius is None else hub_radius, n_cant + 1)
     n_att = loads.shape[2]
     pool_coef = np.concatenate([modes[..., :n_cant], loads, modes[..., n_cant:]], axis=2)
     att_coef = np.zeros((b, n_att, n_modes + 1))
     att_coef[:, np.arange(n_att), n_cant + np.arange(n_att)] = 1.0
 
-    def values(which: int, coef_p: FloatArray, coef_a: FloatArray, rows: slice) -> FloatArray:
-        """Functions with coefficients (coef_p, coef_a): derivative ``which`` at ``rows``."""
-        return (_apply(u_pool[which][:, rows], inverse, coef_p)
-                + _apply(u_attached[which][:, rows], inverse, coef_a))
-
-    curvature = values(2, pool_coef, att_coef, slice(0, q))  # (B, Q, μ+1)
+    # pool and attachment modes side by side: (U, Q', P + A) per derivative
+    u_all = [np.concatenate([p, w], axis=2) for p, w in zip(u_pool, u_attached, strict=True)]
+    coef = np.concatenate([pool_coef, att_coef], axis=1)  # (B, P + A, μ + 1)
+    curvature = _apply(u_all[2][:, :q], inverse, coef)  # (B, Q, μ+1)
     ei = weights * flexural_rigidity(points, alpha[:, None], beta[:, None])
     root_weight = np.sqrt(ei)
 
     # columns used: blade modes 1..μ-2, attachment D, attachment S (or blade mode μ-1)
-    cols = np.tile(np.arange(n_modes), (b, 1))
-    r = _qr_r(root_weight[..., None] * curvature, cols)
+    r = _qr_r(root_weight[..., None] * curvature[..., :n_modes])
     pivot = np.abs(np.diagonal(r, axis1=1, axis2=2))
-    scale = np.sqrt(np.einsum("bq,bqi->bi", ei, np.take_along_axis(
-        curvature, cols[:, None, :], axis=2) ** 2))
-    dependent = pivot[:, -1] < DEPENDENT_TOL * scale[:, -1]
-    if np.any(dependent):
-        cols[dependent, -1] = n_modes  # the next blade mode
-        r[dependent] = _qr_r(root_weight[dependent, :, None] * curvature[dependent],
-                             cols[dependent])
+    scale = np.sqrt(np.einsum("bq,bq->b", ei, curvature[..., n_modes - 1] ** 2))
+    dependent = np.flatnonzero(pivot[:, -1] < DEPENDENT_TOL * scale)
+    chosen = coef[:, :, :n_modes]
+    if dependent.size:  # the next blade mode in place of attachment S
+        chosen = chosen.copy()
+        chosen[dependent, :, -1] = coef[dependent, :, n_modes]
+        bent = curvature[dependent, :, :n_modes].copy()
+        bent[:, :, -1] = curvature[dependent, :, n_modes]
+        r[dependent] = _qr_r(root_weight[dependent, :, None] * bent)
 
     # F R^{-1} on the coefficients (R is μ × μ): the functions are formed once
-    r_inv = np.linalg.inv(r)
-    coef_p = np.take_along_axis(pool_coef, cols[:, None, :], axis=2) @ r_inv
-    coef_a = np.take_along_axis(att_coef, cols[:, None, :], axis=2) @ r_inv
-    every = slice(None)
-    phi, dphi, ddphi = (values(k, coef_p, coef_a, every) for k in range(3))
+    coef = chosen @ np.linalg.inv(r)
+    phi, dphi, ddphi = (_apply(u_all[k], inverse, coef) for k in range(3))
     return BasisValues(
         points=points, weights=weights,
         phi=phi[:, :q], dphi=dphi[:, :q], ddphi=ddphi[:, :q],
@@ -515,70 +519,183 @@ def _pool_grams(
     )
 
 
-@dataclass(frozen=True)
-class _PoolRitz:
-    """The rotating blade's matrices in the polynomial pool, per design."""
+def rotating_pool_modes(
+    grams: _PoolGrams, tip: FloatArray, inverse: npt.NDArray[np.intp], speed: FloatArray,
+    hub_radius: FloatArray, count: int,
+) -> tuple[FloatArray, FloatArray]:
+    """The rotating blade's own modes and the rotating correction of the attachment modes,
+    as pool coefficients, per design.
 
-    mass: FloatArray  # (B, P, P)
-    bending: FloatArray
-    rotating: FloatArray  # K^B + γ²(K^G − M)
-    stiffening: FloatArray  # K^B + γ²K^G, positive definite
-    load: FloatArray  # (B, P, A): γ²(K^G − M) applied to the attachment modes, pool rows
+    Modes: the first ``count`` Ritz vectors of K v = ω² M v in the polynomial pool
+    (eq. 15), K = K^B + γ²(K^G − M). Solved as the equivalent M v = θ (K + γ²M) v,
+    θ = 1/(ω² + γ²): K + γ²M = K^B + γ²K^G = UᵀU is positive definite whatever the speed,
+    and the lowest modes are the LARGEST θ of U⁻ᵀMU⁻¹, which a symmetric eigensolver
+    returns to rounding relative to the largest, whereas the mass matrix of a polynomial
+    pool has condition ~P⁴ and whitening by it would cost digits. Only those eigenpairs are
+    computed (:func:`pipeline.model.symmetric.top_eigenpairs`). The sign makes each mode
+    positive at the tip (``tip``: the pool's tip values, (U, P)), where no mode vanishes.
 
+    Attachment: the static response of the ROTATING blade to the unit loads is w + v: w
+    solves the non-rotating problem exactly, and K v = −γ²(K^G − M) w (Galerkin in the
+    pool). The pool has panel ends at the springs, so it resolves the bending boundary
+    layers that tension puts on both sides of the load; the kink of the curvature stays
+    in w. K = Uᵀ(I − γ²U⁻ᵀMU⁻¹)U, and the middle factor is Q(I − γ²T)Qᵀ in the
+    tridiagonal form the eigensolver already made: one tridiagonal solve per load.
 
-def _pool_ritz(
-    grams: _PoolGrams, inverse: npt.NDArray[np.intp],
-    speed: FloatArray, hub_radius: FloatArray,
-) -> _PoolRitz:
-    """Per-design matrices from the per-geometry ``grams`` (designs → geometry ``inverse``,
-    shape (B,)) at ``speed`` and ``hub_radius`` (B,): K^G = δ·K^G_hub + K^G_tip."""
-    g2 = (speed**2)[:, None, None]
-    d = hub_radius[:, None, None]
-    mass, bending = grams.mass[inverse], grams.bending[inverse]
-    stiffening = bending + g2 * (d * grams.tension_hub[inverse] + grams.tension_tip[inverse])
-    rotating = stiffening - g2 * mass
-    load = g2 * (d * grams.load_hub[inverse] + grams.load_tip[inverse]
-                 - grams.load_mass[inverse])
-    return _PoolRitz(mass, bending, rotating, stiffening, load)
-
-
-def blade_modes(ritz: _PoolRitz, tip: FloatArray, inverse: npt.NDArray[np.intp], count: int
-                ) -> FloatArray:
-    """The first ``count`` modes of the rotating tapered blade alone, as pool coefficients.
-
-    Ritz vectors of K v = ω² M v in the polynomial pool (eq. 15). Solved as the equivalent
-    M v = θ (K + γ²M) v, θ = 1/(ω² + γ²): K + γ²M = K^B + γ²K^G is positive definite
-    whatever the speed, and the lowest modes are the LARGEST θ, which a symmetric
-    eigensolver returns to rounding relative to the largest, whereas the mass matrix of a
-    polynomial pool has condition ~P⁴ and whitening by it would cost digits. The sign
-    makes each mode positive at the tip (``tip``: the pool's tip values, (U, P), per
-    geometry ``inverse``), where no mode vanishes.
+    Parameters
+    ----------
+    grams : per-geometry pool matrices; inverse : (B,) geometry of each design
+    speed, hub_radius : (B,) γ and δ; count : modes wanted
 
     Returns
     -------
-    coefficients : (B, P, count)
+    modes (B, P, count), K-orthonormal, lowest first; attached (B, P, A)
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If K^B + γ²K^G is not positive definite (it always is for δ ≥ 0).
     """
-    inv = np.linalg.inv(np.linalg.cholesky(ritz.stiffening))
-    _, vec = np.linalg.eigh(inv @ ritz.mass @ np.swapaxes(inv, 1, 2))
-    coef = np.swapaxes(inv, 1, 2) @ vec[:, :, ::-1][:, :, :count]  # (B, P, count)
-    at_tip = np.einsum("bp,bpc->bc", tip[inverse], coef)
-    return coef * np.where(at_tip < 0.0, -1.0, 1.0)[:, None, :]
+    n_designs = inverse.shape[0]
+    size = grams.mass.shape[1]
+    modes = np.empty((n_designs, size, count))
+    attached = np.empty((n_designs, size, grams.load_mass.shape[2]))
+    failed = _pool_modes(
+        grams.mass, grams.bending, grams.tension_hub, grams.tension_tip, grams.load_mass,
+        grams.load_hub, grams.load_tip, np.ascontiguousarray(tip), inverse.astype(np.intp),
+        np.ascontiguousarray(speed, dtype=np.float64),
+        np.ascontiguousarray(hub_radius, dtype=np.float64), modes, attached)
+    if failed >= 0:
+        raise np.linalg.LinAlgError(
+            f"K^B + γ²K^G of the blade pool is not positive definite (design {failed})")
+    return modes, attached
 
 
-def rotating_attachment(ritz: _PoolRitz) -> FloatArray:
-    """Pool coefficients (B, P, A) of the rotating correction of the attachment modes.
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: FloatArray,
+                load_mass: FloatArray, load_hub: FloatArray, load_tip: FloatArray,
+                tip_values: FloatArray, inverse: npt.NDArray[np.intp], speed: FloatArray,
+                hub_radius: FloatArray, modes: FloatArray, attached: FloatArray) -> int:
+    """:func:`rotating_pool_modes` per design; returns the first design whose K^B + γ²K^G
+    is not positive definite, or −1. Every loop runs along rows (vectorises as it is)."""
+    size = mass.shape[1]
+    count = modes.shape[2]
+    u = np.empty((size, size))
+    a = np.empty((size, size))
+    x = np.empty((size, size))
+    work = np.empty((TOP_WORK, size))
+    values = np.empty(count)
+    vectors = np.empty((size, count))
+    rhs = np.empty(size)
+    diag = np.empty(size)
+    off = np.empty(size)
+    for b in range(inverse.shape[0]):
+        g = inverse[b]
+        g2 = speed[b] * speed[b]
+        delta = hub_radius[b]
+        for i in range(size):
+            for j in range(i, size):
+                u[i, j] = bending[g, i, j] + g2 * (delta * hub[g, i, j] + tip[g, i, j])
+        if not _cholesky_upper(u):
+            return b
+        # x = U⁻ᵀ M (forward substitution, row by row), then a = U⁻ᵀ xᵀ = U⁻ᵀ M U⁻¹
+        x[:, :] = mass[g]
+        _forward_rows(u, x)
+        for i in range(size):
+            for j in range(size):
+                a[i, j] = x[j, i]
+        _forward_rows(u, a)
+        for i in range(size):
+            for j in range(i):
+                a[i, j] = a[j, i] = 0.5 * (a[i, j] + a[j, i])
+        scale = top_eigenpairs(a, work, values, vectors)
+        _backward_rows(u, vectors)
+        for c in range(count):
+            at_tip = 0.0
+            for i in range(size):
+                at_tip += tip_values[g, i] * vectors[i, c]
+            sign = -1.0 if at_tip < 0.0 else 1.0
+            for i in range(size):
+                modes[b, i, c] = sign * vectors[i, c]
+        # the attachment corrections: K v = −γ²(δ K^G_hub + K^G_tip − M) w
+        for i in range(size):
+            diag[i] = 1.0 - g2 * scale * work[0, i]
+            off[i] = -g2 * scale * work[1, i]
+        tridiagonal_factor(diag, off, work[8], work[9], work[10], work[3], 0.0)
+        for k in range(attached.shape[2]):
+            if g2 == 0.0:
+                attached[b, :, k] = 0.0
+                continue
+            for i in range(size):
+                rhs[i] = -g2 * (delta * load_hub[g, i, k] + load_tip[g, i, k]
+                                - load_mass[g, i, k])
+            for i in range(size):  # U⁻ᵀ rhs
+                rhs[i] /= u[i, i]
+                for j in range(i + 1, size):
+                    rhs[j] -= u[i, j] * rhs[i]
+            reflect(a, work[2], rhs, True)
+            tridiagonal_solve(work[8], work[9], work[10], work[3], rhs)
+            reflect(a, work[2], rhs, False)
+            for i in range(size - 1, -1, -1):  # U⁻¹
+                s = rhs[i]
+                for j in range(i + 1, size):
+                    s -= u[i, j] * rhs[j]
+                rhs[i] = s / u[i, i]
+            attached[b, :, k] = rhs
+    return -1
 
-    The static response of the ROTATING blade to the unit loads is w + v: w solves the
-    non-rotating problem exactly, and K_rot v = −γ²(K^G − M) w (Galerkin in the pool). The
-    pool has panel ends at the springs, so it resolves the bending boundary layers that
-    tension puts on both sides of the load; the kink of the curvature stays in w.
-    """
-    return np.asarray(np.linalg.solve(ritz.rotating, -ritz.load), dtype=np.float64)
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _cholesky_upper(u: FloatArray) -> bool:
+    """In place: the upper triangle of the SPD u becomes U with UᵀU = u (right-looking,
+    rows contiguous); False if a pivot is not positive."""
+    n = u.shape[0]
+    for k in range(n):
+        pivot = u[k, k]
+        if not pivot > 0.0:
+            return False
+        root = math.sqrt(pivot)
+        u[k, k] = root
+        inv = 1.0 / root
+        for j in range(k + 1, n):
+            u[k, j] *= inv
+        for i in range(k + 1, n):
+            f = u[k, i]
+            for j in range(i, n):
+                u[i, j] -= f * u[k, j]
+    return True
 
 
-def _qr_r(weighted: FloatArray, cols: npt.NDArray[np.int64]) -> FloatArray:
-    """R factor (B, μ, μ) of the columns ``cols`` (B, μ) of ``weighted`` (B, Q, P)."""
-    chosen = np.take_along_axis(weighted, cols[:, None, :], axis=2)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _forward_rows(u: FloatArray, y: FloatArray) -> None:
+    """In place y ← U⁻ᵀ y for the upper-triangular U, all columns at once."""
+    n = u.shape[0]
+    for i in range(n):
+        inv = 1.0 / u[i, i]
+        for j in range(y.shape[1]):
+            y[i, j] *= inv
+        for k in range(i + 1, n):
+            f = u[i, k]
+            for j in range(y.shape[1]):
+                y[k, j] -= f * y[i, j]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _backward_rows(u: FloatArray, y: FloatArray) -> None:
+    """In place y ← U⁻¹ y for the upper-triangular U, all columns at once."""
+    n = u.shape[0]
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, n):
+            f = u[i, k]
+            for j in range(y.shape[1]):
+                y[i, j] -= f * y[k, j]
+        inv = 1.0 / u[i, i]
+        for j in range(y.shape[1]):
+            y[i, j] *= inv
+
+
+def _qr_r(chosen: FloatArray) -> FloatArray:
+    """R factor (B, μ, μ) of the weighted curvatures ``chosen`` (B, Q, μ)."""
     r = np.linalg.qr(chosen, mode="r")
     # fix signs so the diagonal is positive (a deterministic basis)
     sign = np.sign(np.diagonal(r, axis1=1, axis2=2))

@@ -220,3 +220,364 @@ def _tql2(v: FloatArray, d: FloatArray, e: FloatArray) -> None:
                 p = v[j, i]
                 v[j, i] = v[j, k]
                 v[j, k] = p
+
+
+# ---------------------------------------------------------------------------------------
+# The largest eigenpairs of a definite pencil M x = θ K x (the rotating blade's own modes
+# in the enriched basis' polynomial pool, 36 × 36): Cholesky K = L Lᵀ, the standard
+# problem A = L⁻¹ M L⁻ᵀ reduced to tridiagonal T = Qᵀ A Q by Householder reflections
+# (kept, not accumulated), all eigenvalues of T by implicit QL (values only), and only the
+# wanted eigenvectors by inverse iteration on T, reflected back by Q and L⁻ᵀ. That is
+# about 5n³/3 flops against LAPACK's ~9n³ for every eigenvector; the inner loops run
+# along rows, so they vectorise without reassociation.
+
+#: Inverse-iteration steps per eigenvector on T (the eigenvalue is accurate to rounding,
+#: so the first step already gains a factor ~1/u; two more make it converge).
+INVERSE_STEPS = 3
+#: Eigenvectors whose eigenvalues lie within this fraction of ‖T‖ are re-orthogonalised
+#: against each other (LAPACK ``dstein``'s criterion).
+CLUSTER_FRACTION = 1e-3
+
+
+def symmetric_top(a: FloatArray, count: int) -> tuple[FloatArray, FloatArray]:
+    """The ``count`` largest eigenvalues (descending) and their orthonormal eigenvectors.
+
+    Parameters
+    ----------
+    a : (B, n, n) symmetric matrices (both triangles are read)
+    count : eigenpairs wanted, 1 <= count <= n
+
+    Returns
+    -------
+    values (B, count) descending, vectors (B, n, count)
+    """
+    a = np.array(a, dtype=np.float64, order="C")
+    if a.ndim != 3 or a.shape[1] != a.shape[2]:
+        raise ValueError(f"a must be (B, n, n), got shape {a.shape}")
+    n = a.shape[1]
+    if not 1 <= count <= n:
+        raise ValueError(f"count must be in 1..{n}, got {count}")
+    values = np.empty((a.shape[0], count))
+    vectors = np.empty((a.shape[0], n, count))
+    _top_all(a, values, vectors)
+    return values, vectors
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _top_all(a: FloatArray, values: FloatArray, vectors: FloatArray) -> None:
+    n = a.shape[1]
+    work = np.empty((TOP_WORK, n))
+    for b in range(a.shape[0]):
+        top_eigenpairs(a[b], work, values[b], vectors[b])
+
+
+#: Rows of the work array of :func:`top_eigenpairs` (each of length n).
+TOP_WORK = 11
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def top_eigenpairs(a: FloatArray, work: FloatArray, values: FloatArray, vectors: FloatArray
+                   ) -> float:
+    """Largest eigenpairs of the symmetric a (n, n; both triangles read, destroyed).
+
+    values (k,) descending, vectors (n, k) orthonormal; ``work`` (TOP_WORK, n). On return
+    a holds the reflectors, work[0] and work[1] the tridiagonal T (diagonal, off-diagonal)
+    of a / scale, and the scale is returned: a = scale · Q T Qᵀ (:func:`reflect`).
+    """
+    n = a.shape[0]
+    count = values.shape[0]
+    d, e, tau, p, w, all_values, y = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
+    biggest = 0.0
+    for i in range(n):
+        for j in range(n):
+            biggest = max(biggest, abs(a[i, j]))
+    scale = math.ldexp(1.0, math.frexp(biggest)[1] - 1) if 0.0 < biggest < np.inf else 1.0
+    inv = 1.0 / scale
+    for i in range(n):
+        for j in range(n):
+            a[i, j] *= inv
+    _tridiagonalize(a, d, e, tau, p, w)
+    # T is graded, large at the top (A's eigenvalues decay fast); QL wants the large
+    # entries at the bottom (as LAPACK dsteqr chooses), so it runs on T reversed
+    for i in range(n):
+        all_values[i] = d[n - 1 - i]
+        y[i] = e[n - 2 - i] if i < n - 1 else 0.0
+    norm = 0.0
+    for i in range(n):
+        off = abs(e[i - 1]) if i > 0 else 0.0
+        if i < n - 1:
+            off += abs(e[i])
+        norm = max(norm, abs(d[i]) + off)
+    _tridiagonal_values(all_values, y, norm)  # ascending
+    previous = np.inf
+    for c in range(count):
+        lam = all_values[n - 1 - c]
+        values[c] = lam * scale
+        # equal eigenvalues: shifts apart by 10 u‖T‖ (as LAPACK dstein), so the solves differ
+        lam = min(lam, previous - 10.0 * 2.0 ** -52 * norm)
+        previous = lam
+        for i in range(n):  # the start: no special structure, different for every vector
+            w[i] = 1.0 + 0.5 * math.sin(1.0 + 7.0 * i + 3.3 * c)
+        _inverse_iteration(work, lam, norm, c, vectors)
+    _reflect_columns(a, tau, vectors, p)
+    return scale
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _tridiagonalize(a: FloatArray, d: FloatArray, e: FloatArray, tau: FloatArray,
+                    p: FloatArray, w: FloatArray) -> None:
+    """Householder reduction of the symmetric a (n, n; both triangles) to tridiagonal form.
+
+    On return d (n,) is the diagonal and e (n-1 used) the off-diagonal of T = Qᵀ a Q,
+    Q = H_0 ⋯ H_{n−3}, H_k = I − τ_k v_k v_kᵀ acting on rows k+1.. with v_k stored in
+    a[k, k+1:] (its first entry 1) and τ_k in tau[k].
+    """
+    n = a.shape[0]
+    for k in range(n - 2):
+        m = n - k - 1
+        alpha = a[k, k + 1]
+        tail = 0.0
+        for i in range(k + 2, n):
+            tail += a[k, i] * a[k, i]
+        d[k] = a[k, k]
+        if tail == 0.0:
+            tau[k] = 0.0
+            e[k] = alpha
+            continue
+        beta = -math.copysign(math.sqrt(alpha * alpha + tail), alpha)
+        tau[k] = (beta - alpha) / beta
+        inv = 1.0 / (alpha - beta)
+        a[k, k + 1] = 1.0
+        for i in range(k + 2, n):
+            a[k, i] *= inv
+        e[k] = beta
+        t = tau[k]
+        # p = τ A₂₂ v as a sum of the rows of A₂₂ (symmetric), each scaled by v_j
+        for i in range(m):
+            p[i] = 0.0
+        for j in range(m):
+            vj = t * a[k, k + 1 + j]
+            row = k + 1 + j
+            for i in range(m):
+                p[i] += a[row, k + 1 + i] * vj
+        pv = 0.0
+        for i in range(m):
+            pv += p[i] * a[k, k + 1 + i]
+        half = 0.5 * t * pv
+        for i in range(m):
+            w[i] = p[i] - half * a[k, k + 1 + i]
+        # A₂₂ −= v wᵀ + w vᵀ
+        for i in range(m):
+            vi = a[k, k + 1 + i]
+            wi = w[i]
+            row = k + 1 + i
+            for j in range(m):
+                a[row, k + 1 + j] -= vi * w[j] + wi * a[k, k + 1 + j]
+    if n >= 2:
+        d[n - 2] = a[n - 2, n - 2]
+        e[n - 2] = a[n - 2, n - 1]
+        tau[n - 2] = 0.0
+    d[n - 1] = a[n - 1, n - 1]
+    e[n - 1] = 0.0
+    tau[n - 1] = 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def reflect(a: FloatArray, tau: FloatArray, y: FloatArray, transpose: bool) -> None:
+    """In place y ← Q y (or Qᵀ y) with the reflectors of :func:`_tridiagonalize`."""
+    n = a.shape[0]
+    for step in range(n - 2):
+        k = step if transpose else n - 3 - step
+        t = tau[k]
+        if t == 0.0:
+            continue
+        s = y[k + 1]
+        for i in range(k + 2, n):
+            s += a[k, i] * y[i]
+        s *= t
+        y[k + 1] -= s
+        for i in range(k + 2, n):
+            y[i] -= s * a[k, i]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _reflect_columns(a: FloatArray, tau: FloatArray, y: FloatArray, s: FloatArray) -> None:
+    """In place Y ← Q Y for the columns of y (n, k), all at once (the inner loops run
+    along a row of y); s (≥ k) is work."""
+    n, k = y.shape
+    for step in range(n - 2):
+        r = n - 3 - step
+        t = tau[r]
+        if t == 0.0:
+            continue
+        for c in range(k):
+            s[c] = y[r + 1, c]
+        for i in range(r + 2, n):
+            v = a[r, i]
+            for c in range(k):
+                s[c] += v * y[i, c]
+        for c in range(k):
+            s[c] *= t
+            y[r + 1, c] -= s[c]
+        for i in range(r + 2, n):
+            v = a[r, i]
+            for c in range(k):
+                y[i, c] -= s[c] * v
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _tridiagonal_values(d: FloatArray, e: FloatArray, norm: float) -> None:
+    """Eigenvalues of the symmetric tridiagonal (d, off-diagonal e[:n−1]) into d,
+    ascending (implicit QL, ``tql1``; e is destroyed), each to u·``norm`` (‖T‖): an
+    off-diagonal entry below that is negligible from the start, so the tiny eigenvalues
+    of a graded matrix cost no iterations."""
+    n = d.shape[0]
+    e[n - 1] = 0.0
+    f = 0.0
+    tst1 = norm
+    eps = 2.0 ** -52
+    for ll in range(n):
+        m = ll
+        while m < n - 1 and not abs(e[m]) <= eps * tst1:
+            m += 1
+        if m > ll:
+            for _ in range(MAX_QL_ITERATIONS):
+                g = d[ll]
+                p = (d[ll + 1] - g) / (2.0 * e[ll])
+                r = math.sqrt(p * p + 1.0) if abs(p) < 1e150 else abs(p)
+                if p < 0.0:
+                    r = -r
+                d[ll] = e[ll] / (p + r)
+                d[ll + 1] = e[ll] * (p + r)
+                dl1 = d[ll + 1]
+                h = g - d[ll]
+                for i in range(ll + 2, n):
+                    d[i] -= h
+                f += h
+                p = d[m]
+                c = 1.0
+                c2 = c
+                c3 = c
+                el1 = e[ll + 1]
+                s = 0.0
+                s2 = 0.0
+                for i in range(m - 1, ll - 1, -1):
+                    c3 = c2
+                    c2 = c
+                    s2 = s
+                    g = c * e[i]
+                    h = c * p
+                    r = math.sqrt(p * p + e[i] * e[i])
+                    if not 1e-150 < r < 1e150:  # the squares under- or overflowed
+                        r = math.hypot(p, e[i])
+                    e[i + 1] = s * r
+                    s = e[i] / r
+                    c = p / r
+                    p = c * d[i] - s * g
+                    d[i + 1] = h + s * (c * g + s * d[i])
+                p = -s * s2 * c3 * el1 * e[ll] / dl1
+                e[ll] = s * p
+                d[ll] = c * p
+                if not abs(e[ll]) > eps * tst1:
+                    break
+        d[ll] += f
+        e[ll] = 0.0
+    d.sort()
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def tridiagonal_factor(diag: FloatArray, off: FloatArray, dl: FloatArray, dd: FloatArray,
+                       du: FloatArray, pivot: FloatArray, tiny: float) -> None:
+    """LU with partial pivoting of the symmetric tridiagonal (diag, off-diagonal off[:n−1])
+    (LAPACK ``dgttrf``): dd the reciprocal pivots, du and dl the first and second
+    super-diagonals of U, pivot[i] the multiplier of step i, negative-zero-free sign flag
+    in its interchange (``pivot[i] = fact + 2`` marks a swap: |fact| ≤ 1). A zero pivot
+    becomes ``tiny`` (0 leaves it: the solution is then inf or NaN)."""
+    n = diag.shape[0]
+    for i in range(n):
+        dd[i] = diag[i]
+        du[i] = off[i] if i < n - 1 else 0.0
+        dl[i] = 0.0
+    sub = off[0] if n > 1 else 0.0
+    for i in range(n - 1):
+        if abs(dd[i]) >= abs(sub):
+            if dd[i] == 0.0:
+                dd[i] = tiny
+            fact = sub / dd[i]
+            dd[i + 1] -= fact * du[i]
+            pivot[i] = fact
+        else:
+            fact = dd[i] / sub
+            dd[i] = sub
+            temp = dd[i + 1]
+            dd[i + 1] = du[i] - fact * temp
+            if i < n - 2:
+                dl[i] = off[i + 1]
+                du[i + 1] = -fact * dl[i]
+            du[i] = temp
+            pivot[i] = fact + 4.0  # |fact| <= 1: an interchange
+        sub = off[i + 1] if i < n - 2 else 0.0
+    if dd[n - 1] == 0.0:
+        dd[n - 1] = tiny
+    for i in range(n):
+        dd[i] = 1.0 / dd[i]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def tridiagonal_solve(dl: FloatArray, dd: FloatArray, du: FloatArray, pivot: FloatArray,
+                      rhs: FloatArray) -> None:
+    """Solve in place with the factors of :func:`tridiagonal_factor` (``dgttrs``)."""
+    n = dd.shape[0]
+    for i in range(n - 1):
+        fact = pivot[i]
+        if fact > 2.0:  # rows i and i+1 were interchanged
+            fact -= 4.0
+            temp = rhs[i]
+            rhs[i] = rhs[i + 1]
+            rhs[i + 1] = temp - fact * rhs[i + 1]
+        else:
+            rhs[i + 1] -= fact * rhs[i]
+    rhs[n - 1] *= dd[n - 1]
+    if n > 1:
+        rhs[n - 2] = (rhs[n - 2] - du[n - 2] * rhs[n - 1]) * dd[n - 2]
+    for i in range(n - 3, -1, -1):
+        rhs[i] = (rhs[i] - du[i] * rhs[i + 1] - dl[i] * rhs[i + 2]) * dd[i]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _inverse_iteration(work: FloatArray, lam: float, norm: float, c: int,
+                       vectors: FloatArray) -> None:
+    """Eigenvector c of T (work[0], work[1]) for its eigenvalue ``lam`` into vectors[:, c],
+    orthogonal to the earlier columns whose eigenvalues (work[5], ascending) are within
+    CLUSTER_FRACTION·‖T‖; work[4] holds the start vector."""
+    d, e, all_values, x, shifted = work[0], work[1], work[5], work[6], work[7]
+    dl, dd, du, pivot = work[8], work[9], work[10], work[3]
+    n = d.shape[0]
+    for i in range(n):
+        x[i] = work[4, i]
+        shifted[i] = d[i] - lam
+    # T is scaled (‖T‖ ≥ 1, or T = 0, whose every vector is an eigenvector): a zero pivot
+    # becomes u‖T‖, which T − λI has anyway within its rounding
+    tridiagonal_factor(shifted, e, dl, dd, du, pivot, 2.0 ** -52 * norm if norm > 0.0 else 1.0)
+    clustered = c > 0 and abs(all_values[n - c] - lam) <= CLUSTER_FRACTION * norm
+    for _ in range(INVERSE_STEPS + (2 if clustered else 0)):
+        tridiagonal_solve(dl, dd, du, pivot, x)
+        for j in range(c):
+            if abs(all_values[n - 1 - j] - lam) <= CLUSTER_FRACTION * norm:
+                s = 0.0
+                for i in range(n):
+                    s += vectors[i, j] * x[i]
+                for i in range(n):
+                    x[i] -= s * vectors[i, j]
+        size = 0.0
+        for i in range(n):
+            size = max(size, abs(x[i]))
+        s = 0.0
+        for i in range(n):
+            x[i] /= size
+            s += x[i] * x[i]
+        s = 1.0 / math.sqrt(s)
+        for i in range(n):
+            x[i] *= s
+    for i in range(n):
+        vectors[i, c] = x[i]

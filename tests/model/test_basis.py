@@ -166,3 +166,66 @@ def test_pool_breaks_are_distinct_and_interior() -> None:
     assert np.all((b[:, 0] > 0) & (b[:, 1] - b[:, 0] > 1e-7) & (b[:, 1] < 1 - 1e-7))
     np.testing.assert_array_equal(b[[0, 1, 4], 0], [0.1, 0.4, 0.2])
     assert b[4, 1] == 0.7
+
+
+def _pool(alpha: np.ndarray, beta: np.ndarray, xd: np.ndarray, xs: np.ndarray):
+    """The enriched basis' polynomial pool and its matrices for each geometry (as
+    :func:`enriched_basis` builds them)."""
+    from pipeline.model.basis import (
+        POOL_PER_PANEL,
+        _pool_grams,
+        enriched_quadrature_order,
+    )
+
+    springs = np.stack([xd, xs], axis=1)
+    breaks = pool_breaks(np.sort(springs, axis=1))
+    points, weights = panel_quadrature(breaks, enriched_quadrature_order(POOL_PER_PANEL))
+    at = np.concatenate([points, springs, np.ones((xd.shape[0], 1))], axis=1)
+    pool = panel_polynomials(at, breaks, POOL_PER_PANEL)
+    attached = attachment_modes(at, springs, alpha, beta)
+    return pool, _pool_grams(pool, attached, points, weights, alpha, beta)
+
+
+def test_rotating_pool_modes_solve_their_definitions() -> None:
+    """exactness: the compiled pool solve against its definitions by LAPACK. The modes are
+    the lowest eigenvectors of K v = ω² M v, K = K^B + γ²(δK^G_hub + K^G_tip − M), solved
+    as M v = θ(K + γ²M) v: θ within 1e-12 relative of LAPACK's ``eigh`` of the same
+    whitened matrix (the former implementation; ``scipy.linalg.eigh(K, M)`` whitens by
+    the mass matrix, condition ~1e6, and is off by up to 2e-6 here), residuals
+    ‖Mv − θ(K + γ²M)v‖ within 1e-12 of ‖M‖‖v‖, the vectors (K + γ²M)-orthonormal to 1e-12
+    and positive at the tip; the attachment corrections solve K v = −γ²(δ L_hub + L_tip −
+    L_M) to a residual of 1e-12 relative. Speeds 0-50, hub radii 0-5, tapers 0-0.7,
+    springs anywhere, ξ_S = ξ_D and ξ_S = 1 included."""
+    from pipeline.model.basis import rotating_pool_modes
+
+    rng = np.random.default_rng(21)
+    n = 40
+    alpha, beta = rng.uniform(0, 0.7, n), rng.uniform(0, 0.7, n)
+    xd, xs = rng.uniform(0.05, 0.4, n), rng.uniform(0.4, 1.0, n)
+    xs[:5] = xd[:5]
+    xs[5:10] = 1.0
+    speed, hub = rng.uniform(0, 50, n), rng.uniform(0, 5, n)
+    speed[:3] = 0.0
+    pool, grams = _pool(alpha, beta, xd, xs)
+    count = 8
+    modes, attached = rotating_pool_modes(grams, pool[0][:, -1, :], np.arange(n), speed, hub,
+                                          count)
+    assert modes.shape == (n, grams.mass.shape[1], count)
+    for i in range(n):
+        g2 = speed[i] ** 2
+        mass = grams.mass[i]
+        stiff = grams.bending[i] + g2 * (hub[i] * grams.tension_hub[i] + grams.tension_tip[i])
+        root = np.linalg.inv(np.linalg.cholesky(stiff))
+        theta = np.linalg.eigvalsh(root @ mass @ root.T)[::-1][:count]
+        x = modes[i]
+        np.testing.assert_allclose(x.T @ stiff @ x, np.eye(count), atol=1e-12)
+        np.testing.assert_allclose(np.diag(x.T @ mass @ x), theta, rtol=1e-12)
+        residual = np.abs(mass @ x - stiff @ x * theta).max(axis=0)
+        assert np.all(residual <= 1e-12 * np.abs(mass).max() * np.abs(x).max(axis=0))
+        assert np.all(pool[0][i, -1] @ x > 0)
+        k = stiff - g2 * mass
+        rhs = -g2 * (hub[i] * grams.load_hub[i] + grams.load_tip[i] - grams.load_mass[i])
+        residual = np.abs(k @ attached[i] - rhs).max()
+        assert residual <= 1e-12 * (np.abs(k).max() * np.abs(attached[i]).max()
+                                    + np.abs(rhs).max() + 1e-300)
+    assert np.all(attached[:3] == 0.0)  # no rotation, no correction

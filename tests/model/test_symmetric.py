@@ -2,14 +2,20 @@
 
 Tiers: analytic (diagonal, 2 × 2 closed form, zero matrix), exactness (against LAPACK's
 ``syevd`` through numpy on the same matrices, and on the packet blocks it serves),
-properties (residual, orthonormality, ascending order)."""
+properties (residual, orthonormality, ascending order). The same tiers for the largest
+eigenpairs alone (:func:`symmetric_top`) and the tridiagonal solver beside it."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.model.symmetric import symmetric_eigh
+from pipeline.model.symmetric import (
+    symmetric_eigh,
+    symmetric_top,
+    tridiagonal_factor,
+    tridiagonal_solve,
+)
 
 EPS = float(np.finfo(float).eps)
 #: Units of roundoff times ‖A‖ allowed against LAPACK and for the residual (both solvers
@@ -103,3 +109,73 @@ def test_lower_triangle_only_huge_entries_and_nan() -> None:
     np.testing.assert_allclose(w, [1.0, 1e308], rtol=1e-15)
     w, _ = symmetric_eigh(np.full((3, 3), np.nan))
     assert np.all(np.isnan(w))
+
+
+def _families(n: int, b: int = 200) -> dict[str, np.ndarray]:
+    """Symmetric test matrices (b, n, n): random, repeated eigenvalues, graded over 12
+    decades (the spectrum of the blade pool's whitened mass), tiny norms, rank one."""
+    rng = np.random.default_rng(100 + n)
+    q, _ = np.linalg.qr(rng.standard_normal((b, n, n)))
+    out = {"random": rng.standard_normal((b, n, n))}
+    for kind, lam in (("repeated", np.round(rng.standard_normal((b, n)), 1)),
+                      ("graded", 10.0 ** rng.uniform(-12, 0, (b, n)))):
+        out[kind] = q @ (lam[:, :, None] * np.swapaxes(q, 1, 2))
+    out["tiny"] = 1e-300 * rng.standard_normal((b, n, n))
+    z = rng.standard_normal((b, n))
+    out["rank-one"] = z[:, :, None] * z[:, None, :]
+    return {k: 0.5 * (a + np.swapaxes(a, 1, 2)) for k, a in out.items()}
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 8, 20, 36])
+def test_top_eigenpairs_match_lapack(n: int) -> None:
+    """exactness: the k largest eigenvalues within 64 u‖A‖ of LAPACK's, descending; each
+    vector's residual ‖Av − λv‖ within 64 u‖A‖ and the vectors orthonormal to 64 u where
+    the eigenvalues are apart (clusters: orthonormal to 64 u, residual as above)."""
+    count = min(n, 8)
+    for kind, a in _families(n).items():
+        w, v = symmetric_top(a, count)
+        ref = np.linalg.eigvalsh(a)[:, ::-1][:, :count]
+        norm = n * np.abs(a).max(axis=(1, 2))[:, None]
+        assert np.all(np.abs(w - ref) <= UNITS * EPS * norm), kind
+        assert np.all(np.diff(w, axis=1) <= 0.0), kind
+        residual = np.linalg.norm(a @ v - v * w[:, None, :], axis=1)
+        assert np.all(residual <= UNITS * EPS * norm), kind
+        gram = np.swapaxes(v, 1, 2) @ v
+        assert np.all(np.abs(gram - np.eye(count)) <= UNITS * EPS * n), kind
+
+
+def test_top_eigenpairs_contract() -> None:
+    """contract: the count must lie in 1..n and the input be a (B, n, n) stack; a diagonal
+    matrix gives its largest entries and unit vectors (analytic); NaN input terminates
+    with NaN values."""
+    w, v = symmetric_top(np.diag([3.0, -1.0, 2.0, 0.5])[None], 2)
+    np.testing.assert_array_equal(w, [[3.0, 2.0]])
+    np.testing.assert_allclose(np.abs(v[0]), np.eye(4)[:, [0, 2]], atol=1e-15)
+    w, _ = symmetric_top(np.full((1, 4, 4), np.nan), 2)
+    assert np.all(np.isnan(w))
+    with pytest.raises(ValueError, match="count"):
+        symmetric_top(np.eye(3)[None], 4)
+    with pytest.raises(ValueError, match=r"\(B, n, n\)"):
+        symmetric_top(np.eye(3), 1)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 36])
+def test_tridiagonal_solve_matches_dense(n: int) -> None:
+    """exactness: LU with partial pivoting of symmetric tridiagonal matrices (indefinite,
+    some with zero diagonal, which forces every interchange) solves to the accuracy of
+    ``numpy.linalg.solve`` (relative residual within 64 u n)."""
+    rng = np.random.default_rng(n)
+    for trial in range(50):
+        diag = rng.standard_normal(n) * (0.0 if trial % 5 == 0 else 1.0)
+        off = rng.standard_normal(n)
+        off[n - 1] = 0.0
+        if trial % 5 == 0 and n % 2:  # an odd all-zero diagonal is singular: shift one
+            diag[0] = 1.0
+        t = np.diag(diag) + np.diag(off[:n - 1], 1) + np.diag(off[:n - 1], -1)
+        rhs = rng.standard_normal(n)
+        x = rhs.copy()
+        work = np.empty((4, n))
+        tridiagonal_factor(diag, off, work[0], work[1], work[2], work[3], 0.0)
+        tridiagonal_solve(work[0], work[1], work[2], work[3], x)
+        scale = np.abs(t).sum(axis=1).max() * np.abs(x).max() + np.abs(rhs).max()
+        assert np.abs(t @ x - rhs).max() <= UNITS * EPS * n * scale * np.linalg.cond(t)
