@@ -28,9 +28,10 @@ import numpy.typing as npt
 
 from pipeline.model.section import flexural_rigidity, mass_density, tension_hub, tension_tip
 from pipeline.model.symmetric import (
-    TOP_WORK,
+    inverse_start,
     reflect,
     top_eigenpairs,
+    top_work,
     tridiagonal_factor,
     tridiagonal_solve,
 )
@@ -583,7 +584,8 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
     u = np.empty((size, size))
     a = np.empty((size, size))
     x = np.empty((size, size))
-    work = np.empty((TOP_WORK, size))
+    work = top_work(size)
+    start = inverse_start(size, count)
     values = np.empty(count)
     vectors = np.empty((size, count))
     rhs = np.empty(size)
@@ -604,11 +606,11 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
         for i in range(size):
             for j in range(size):
                 a[i, j] = x[j, i]
-        _forward_rows(u, a)
+        _forward_upper(u, a)  # a is symmetric: its upper triangle, then mirrored
         for i in range(size):
             for j in range(i):
-                a[i, j] = a[j, i] = 0.5 * (a[i, j] + a[j, i])
-        scale = top_eigenpairs(a, work, values, vectors)
+                a[i, j] = a[j, i]
+        scale = top_eigenpairs(a, work, start, values, vectors)
         _backward_rows(u, vectors)
         for c in range(count):
             at_tip = 0.0
@@ -619,8 +621,8 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
                 modes[b, i, c] = sign * vectors[i, c]
         # the attachment corrections: K v = −γ²(δ K^G_hub + K^G_tip − M) w
         for i in range(size):
-            diag[i] = 1.0 - g2 * scale * work[0, i]
-            off[i] = -g2 * scale * work[1, i]
+            diag[i] = 1.0 - g2 * scale * work[0][i]
+            off[i] = -g2 * scale * work[1][i]
         tridiagonal_factor(diag, off, work[8], work[9], work[10], work[3], 0.0)
         for k in range(attached.shape[2]):
             if g2 == 0.0:
@@ -677,6 +679,22 @@ def _forward_rows(u: FloatArray, y: FloatArray) -> None:
         for k in range(i + 1, n):
             f = u[i, k]
             for j in range(y.shape[1]):
+                y[k, j] -= f * y[i, j]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _forward_upper(u: FloatArray, y: FloatArray) -> None:
+    """The upper triangle of U⁻ᵀ y in place (n, n): entry (k, j ≥ k) needs only entries
+    (i < k, j) of the rows above, which are upper too; half the work of
+    :func:`_forward_rows` where the result is known to be symmetric."""
+    n = u.shape[0]
+    for i in range(n):
+        inv = 1.0 / u[i, i]
+        for j in range(i, n):
+            y[i, j] *= inv
+        for k in range(i + 1, n):
+            f = u[i, k]
+            for j in range(k, n):
                 y[k, j] -= f * y[i, j]
 
 

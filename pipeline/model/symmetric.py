@@ -266,21 +266,38 @@ def symmetric_top(a: FloatArray, count: int) -> tuple[FloatArray, FloatArray]:
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _top_all(a: FloatArray, values: FloatArray, vectors: FloatArray) -> None:
     n = a.shape[1]
-    work = np.empty((TOP_WORK, n))
+    work = top_work(n)
+    start = inverse_start(n, values.shape[1])
     for b in range(a.shape[0]):
-        top_eigenpairs(a[b], work, values[b], vectors[b])
+        top_eigenpairs(a[b], work, start, values[b], vectors[b])
 
 
-#: Rows of the work array of :func:`top_eigenpairs` (each of length n).
-TOP_WORK = 11
+@numba.njit(cache=True, nogil=True)
+def top_work(n: int) -> tuple[FloatArray, ...]:
+    """Work vectors of :func:`top_eigenpairs`: eleven of length n, each its own allocation
+    (views of one array would alias, and the compiler would not vectorise their loops)."""
+    return (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+            np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def top_eigenpairs(a: FloatArray, work: FloatArray, values: FloatArray, vectors: FloatArray
-                   ) -> float:
+def inverse_start(n: int, count: int) -> FloatArray:
+    """Start vectors (n, count) of inverse iteration: no special structure, a different
+    one for every eigenvector (as LAPACK ``dstein`` starts from random vectors)."""
+    start = np.empty((n, count))
+    for i in range(n):
+        for c in range(count):
+            start[i, c] = 1.0 + 0.5 * math.sin(1.0 + 7.0 * i + 3.3 * c)
+    return start
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def top_eigenpairs(a: FloatArray, work: tuple[FloatArray, ...], start: FloatArray,
+                   values: FloatArray, vectors: FloatArray) -> float:
     """Largest eigenpairs of the symmetric a (n, n; both triangles read, destroyed).
 
-    values (k,) descending, vectors (n, k) orthonormal; ``work`` (TOP_WORK, n). On return
+    values (k,) descending, vectors (n, k) orthonormal; ``work`` from :func:`top_work`, ``start``
+    (n, k) from :func:`inverse_start`. On return
     a holds the reflectors, work[0] and work[1] the tridiagonal T (diagonal, off-diagonal)
     of a / scale, and the scale is returned: a = scale · Q T Qᵀ (:func:`reflect`).
     """
@@ -316,8 +333,8 @@ def top_eigenpairs(a: FloatArray, work: FloatArray, values: FloatArray, vectors:
         # equal eigenvalues: shifts apart by 10 u‖T‖ (as LAPACK dstein), so the solves differ
         lam = min(lam, previous - 10.0 * 2.0 ** -52 * norm)
         previous = lam
-        for i in range(n):  # the start: no special structure, different for every vector
-            w[i] = 1.0 + 0.5 * math.sin(1.0 + 7.0 * i + 3.3 * c)
+        for i in range(n):
+            w[i] = start[i, c]
         _inverse_iteration(work, lam, norm, c, vectors)
     _reflect_columns(a, tau, vectors, p)
     return scale
@@ -545,7 +562,7 @@ def tridiagonal_solve(dl: FloatArray, dd: FloatArray, du: FloatArray, pivot: Flo
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _inverse_iteration(work: FloatArray, lam: float, norm: float, c: int,
+def _inverse_iteration(work: tuple[FloatArray, ...], lam: float, norm: float, c: int,
                        vectors: FloatArray) -> None:
     """Eigenvector c of T (work[0], work[1]) for its eigenvalue ``lam`` into vectors[:, c],
     orthogonal to the earlier columns whose eigenvalues (work[5], ascending) are within
@@ -554,13 +571,12 @@ def _inverse_iteration(work: FloatArray, lam: float, norm: float, c: int,
     dl, dd, du, pivot = work[8], work[9], work[10], work[3]
     n = d.shape[0]
     for i in range(n):
-        x[i] = work[4, i]
+        x[i] = work[4][i]
         shifted[i] = d[i] - lam
     # T is scaled (‖T‖ ≥ 1, or T = 0, whose every vector is an eigenvector): a zero pivot
     # becomes u‖T‖, which T − λI has anyway within its rounding
     tridiagonal_factor(shifted, e, dl, dd, du, pivot, 2.0 ** -52 * norm if norm > 0.0 else 1.0)
-    clustered = c > 0 and abs(all_values[n - c] - lam) <= CLUSTER_FRACTION * norm
-    for _ in range(INVERSE_STEPS + (2 if clustered else 0)):
+    for _ in range(INVERSE_STEPS):
         tridiagonal_solve(dl, dd, du, pivot, x)
         for j in range(c):
             if abs(all_values[n - 1 - j] - lam) <= CLUSTER_FRACTION * norm:
@@ -572,9 +588,10 @@ def _inverse_iteration(work: FloatArray, lam: float, norm: float, c: int,
         size = 0.0
         for i in range(n):
             size = max(size, abs(x[i]))
+        size = 1.0 / size  # to O(1) first: the solves grow x by up to 1/u
         s = 0.0
         for i in range(n):
-            x[i] /= size
+            x[i] *= size
             s += x[i] * x[i]
         s = 1.0 / math.sqrt(s)
         for i in range(n):
