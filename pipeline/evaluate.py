@@ -83,8 +83,8 @@ def evaluate_frame(
     metrics = design_metrics(spectra, designs, options)
     metrics.index = frame.index
     # axial frequencies of stretch-coupled designs, apart from the bending metrics
-    metrics["axial_frequencies"] = pd.Series(
-        [spectra.axial(i) for i in range(len(designs))], index=frame.index, dtype=object)
+    metrics["axial_frequencies"] = pd.Series(spectra.axial_lists(), index=frame.index,
+                                             dtype=object)
     if mode_shapes:
         nodal, tips = stored_mode_shapes(spectra, designs, options.n_sets)
         metrics["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)

@@ -822,9 +822,10 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
                 scalar[name] = np.empty(n_designs, dtype=value.dtype)
             scalar[name][index] = value
 
-    owner = np.repeat(np.arange(n_designs), np.diff(spectra.offsets))
-    scalar["n_unstable"] = np.bincount(owner[spectra.eigenvalue < 0.0],
-                                       minlength=n_designs).astype(np.int64)
+    # the few negative ω² located by their offsets (no per-entry owner array)
+    negative = np.flatnonzero(spectra.eigenvalue < 0.0)
+    owner = np.searchsorted(spectra.offsets, negative, side="right") - 1
+    scalar["n_unstable"] = np.bincount(owner, minlength=n_designs).astype(np.int64)
     scalar["stable"] = np.asarray(spectra.stable, dtype=bool)
     scalar["sets_overlap"] = np.asarray(spectra.sets_overlap, dtype=bool)
     scalar["cluster_tolerance"] = np.full(n_designs, tol)
