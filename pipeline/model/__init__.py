@@ -5,9 +5,9 @@ The workflow, bottom up (each module uses only those before it)::
     parameters   DesignBatch, make_designs: validated designs, one array per field
     units        engineering units: metres, pascals, rpm, N/m onto γ, δ, β, ξ; T and Hz
     section      taper laws EI(ξ), ρA(ξ) and the centrifugal tension g(ξ) (eq. 17)
+    symmetric    compiled eigen-decomposition of many small symmetric matrices
     basis        assumed functions per blade: cantilever modes or the enriched basis
     blade        blade matrices M, K, K^G and the spring-point values (eqs. 18-21)
-    symmetric    compiled eigen-decomposition of many small symmetric matrices
     assembly     cyclic reduction: harmonic problems, path modes, mirror splits
     kernels      compiled per-root / per-design loops: eigenvector loads, the SAFE scan
     secular      batched diagonal-plus-rank-one eigenvalues (the fast path)

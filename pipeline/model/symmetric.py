@@ -8,6 +8,12 @@ by the implicit QL method with shifts (``tql2``), as in Wilkinson & Reinsch, *Ha
 for Automatic Computation* II (1971), in the form of the public-domain JAMA library.
 Both steps are backward stable: eigenvalues within a few units of roundoff times ‖B‖ of
 LAPACK's, eigenvectors orthonormal to working accuracy (the tests hold both).
+
+The enriched basis needs only the largest eigenpairs of a 36 × 36 matrix per design
+(:func:`symmetric_top`, :func:`top_eigenpairs`): the Householder reflections are kept
+instead of accumulated, the tridiagonal matrix gives all its eigenvalues by QL without
+vectors, and only the wanted eigenvectors come by inverse iteration on it (LAPACK's
+``dstein`` scheme), reflected back: about a third of the work of the full decomposition.
 """
 
 from __future__ import annotations

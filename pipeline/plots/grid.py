@@ -73,7 +73,9 @@ def draw_loci(ax: plt.Axes, frame: pd.DataFrame, s: int, x: str = "speed",
     ax.set_xlabel(SYMBOLS.get(x, x) if axes is None else axes.x_label)
     ax.set_ylabel(f"ωT, set {s}" if axes is None else f"{axes.y_label}, set {s}")
     at = f"{SYMBOLS.get(x, x)} = {xs[mid]:g}" if axes is None else axes.value(xs[mid])
-    ax.set_title(f"{int(labels.max()) + 1} clusters at {at}", fontsize=8)
+    ax.axvline(xs[mid], color="0.6", lw=0.8, ls=":")
+    ax.set_title(f"colour = frequency cluster at {at} (dotted): {int(labels.max()) + 1} "
+                 "clusters", fontsize=8)
 
 
 def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path,

@@ -50,6 +50,9 @@ SHORT = {"n_blades": "n", "n_packets": "np", "speed": "g", "hub_radius": "d",
 """Short parameter names for file names (``n90-np15-g6``)."""
 
 
+LABEL_BOX = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}
+"""Background of the order labels: readable over markers and grid lines."""
+
 def panel_tag(keys: Sequence[str], values: Sequence[object]) -> str:
     """A file-name fragment of parameter values: ``np12-kS20``."""
     return "-".join(f"{SHORT.get(k, k)}{v:g}" if isinstance(v, (int, float, np.number))
@@ -131,8 +134,9 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
                label=f"engine order {order_label} at h(k)")
     for k, hh in zip(orders, hk, strict=True):
         if k * gamma <= top:
-            ax.annotate(f"{k}E", (hh, k * gamma), textcoords="offset points", xytext=(5, -3),
-                        fontsize=7, color="tab:red")
+            # right of the cross and clear of an "excited" ring around it (radius ~7 pt)
+            ax.annotate(f"{k}E", (hh, k * gamma), textcoords="offset points", xytext=(9, 0),
+                        va="center", fontsize=7, color="tab:red", bbox=LABEL_BOX)
     # excited near-coincidences: same harmonic, F_k ≥ threshold, |f − kγ|/f ≤ band
     first = True
     for j, k in enumerate(orders):
@@ -150,7 +154,7 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
             ax.annotate(f"{k}E: {100 * abs(f[i] - k * gamma) / f[i]:.2f} %, F = "
                         f"{forces[i, j]:.2f}", (h[i], f[i]), textcoords="offset points",
                         xytext=(0, 12), ha=edge, fontsize=7, color="tab:orange",
-                        bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.8))
+                        bbox=LABEL_BOX)
     ax.set_xticks(np.arange(n_p // 2 + 1))
     ax.set_xlim(-0.5, n_p // 2 + 0.5)
     ax.set_ylim(0, top)
@@ -209,8 +213,10 @@ def zzenf_figure(row: pd.Series, options: MetricOptions, title: str, path: Path)
         ax.plot(zigzag(stored, n), stored * gamma, "o", ms=4, color="tab:red",
                 label="stored orders")
         for k in stored:
+            # above-left of the point, away from the rising line and clear of a ring
             ax.annotate(f"{k}E", (zigzag(np.array([k]), n)[0], k * gamma),
-                        textcoords="offset points", xytext=(4, 2), fontsize=7, color="tab:red")
+                        textcoords="offset points", xytext=(-7, 7), ha="right", va="bottom",
+                        fontsize=7, color="tab:red", bbox=LABEL_BOX)
         first = True
         for j, k in enumerate(options.orders):
             sel = np.flatnonzero((forces[:, j] >= thr)
