@@ -38,18 +38,23 @@ from pipeline.model.symmetric import (
 
 FloatArray = npt.NDArray[np.float64]
 
-def attachment_gauss_order(max_taper: float) -> int:
-    """Gauss points for the inner integrals of the attachment modes, to rounding.
+def attachment_gauss_order(max_taper: npt.ArrayLike) -> npt.NDArray[np.int64]:
+    """Gauss points for the inner integrals of the attachment modes of blades whose larger
+    taper is ``max_taper`` (any shape), to rounding.
 
     The integrand (c − s)/[(1−αs)³(1−βs)] is analytic except for poles at 1/α, 1/β > 1.
     Gauss-Legendre on [0, 1] converges like ρ^(−2G), ρ the Bernstein-ellipse parameter of
-    the nearest pole; G is chosen so that ρ^(−2G) < 1e-18 (16 for tapers ≤ 0.7).
+    the nearest pole; G is chosen so that ρ^(−2G) < 1e-18 (17 at taper 0.7, 8 for
+    none).
     """
-    if max_taper <= 0.0:
-        return 8
-    t = 2.0 / max_taper - 1.0
+    taper = np.asarray(max_taper, dtype=np.float64)
+    tapered = taper > 1e-8  # below, the poles lie beyond 1e8: 8 points resolve them
+    t = 2.0 / np.where(tapered, np.minimum(taper, 1.0), 0.5) - 1.0  # in [1, 2e8)
     rho = t + np.sqrt(t * t - 1.0)
-    return int(np.clip(np.ceil(np.log(1e18) / (2.0 * np.log(rho))), 8, 96))
+    with np.errstate(divide="ignore"):  # ρ = 1 at taper 1: the cap
+        order = np.ceil(np.log(1e18) / (2.0 * np.log(rho)))
+    return np.where(tapered, np.clip(order, 8, 96), 8).astype(np.int64)
+
 
 POOL_PER_PANEL = 12
 """Pool polynomials per panel (:func:`panel_polynomials`) the blade's own modes and the
@@ -290,18 +295,26 @@ def attachment_modes(
     -------
     w, dw, ddw : arrays, shape (B, Q, A)
     """
-    g, gw = gauss_legendre(attachment_gauss_order(float(max(np.max(alpha, initial=0.0),
-                                                            np.max(beta, initial=0.0)))))
-    x = xi[:, :, None]  # (B, Q, 1)
-    c = load_at[:, None, :]  # (B, 1, A)
-    a = alpha[:, None, None, None]
-    b = beta[:, None, None, None]
-    top = np.minimum(x, c)  # (B, Q, A)
-    s = top[..., None] * g  # (B, Q, A, G)
-    curvature_at_s = (c[..., None] - s) / flexural_rigidity(s, a, b)
-    ws = top[..., None] * gw
-    dw = np.sum(ws * curvature_at_s, axis=-1)
-    w = np.sum(ws * (x[..., None] - s) * curvature_at_s, axis=-1)
+    # each blade its own rule (sized by its own tapers), so that a blade's functions do
+    # not depend on the other blades of its batch
+    orders = attachment_gauss_order(np.maximum(alpha, beta))
+    w = np.empty((*xi.shape, load_at.shape[1]))
+    dw = np.empty_like(w)
+    for order in np.unique(orders):
+        rows = np.flatnonzero(orders == order)
+        g, gw = gauss_legendre(int(order))
+        x = xi[rows, :, None]  # (b, Q, 1)
+        c = load_at[rows, None, :]  # (b, 1, A)
+        a = alpha[rows, None, None, None]
+        b = beta[rows, None, None, None]
+        top = np.minimum(x, c)  # (b, Q, A)
+        s = top[..., None] * g  # (b, Q, A, G)
+        curvature_at_s = (c[..., None] - s) / flexural_rigidity(s, a, b)
+        ws = top[..., None] * gw
+        dw[rows] = np.sum(ws * curvature_at_s, axis=-1)
+        w[rows] = np.sum(ws * (x[..., None] - s) * curvature_at_s, axis=-1)
+    x = xi[:, :, None]
+    c = load_at[:, None, :]
     ddw = np.maximum(c - x, 0.0) / flexural_rigidity(x, alpha[:, None, None], beta[:, None, None])
     return w, dw, ddw
 

@@ -40,7 +40,7 @@ from pipeline.model.assembly import (
     unmirror,
     whiten,
 )
-from pipeline.model.blade import BladeMatrices, blade_matrices
+from pipeline.model.blade import BladeMatrices, cached_blade_matrices
 from pipeline.model.kernels import (
     CyclicArrays,
     ScanSource,
@@ -103,11 +103,7 @@ def design_blade_matrices(
         for mu in np.unique(designs.n_modes[designs.basis == basis]):
             index = np.flatnonzero((designs.basis == basis) & (designs.n_modes == mu))
             uniq, inverse = np.unique(keys[index, :width], axis=0, return_inverse=True)
-            rotating = width == 6
-            mats = blade_matrices(str(basis), int(mu), uniq[:, 0], uniq[:, 1], uniq[:, 2],
-                                  uniq[:, 3], speed=uniq[:, 4] if rotating else None,
-                                  hub_radius=uniq[:, 5] if rotating else None,
-                                  quadrature_order=quadrature_order)
+            mats = cached_blade_matrices(str(basis), int(mu), uniq, quadrature_order)
             inverse = inverse.reshape(-1)
             out[(str(basis), int(mu))] = (index, BladeMatrices(
                 **{k: getattr(mats, k)[inverse] for k in mats.__dataclass_fields__}))

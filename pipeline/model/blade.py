@@ -13,6 +13,9 @@ differ only in hub radius, speed or spring stiffness share one evaluation.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,8 +30,8 @@ from pipeline.model.section import (
     tension_tip,
 )
 
-__all__ = ["BladeMatrices", "blade_matrices", "blade_matrices_from_basis",
-           "centrifugal_tension"]
+__all__ = ["BLADE_CACHE", "BladeCache", "BladeMatrices", "blade_matrices",
+           "blade_matrices_from_basis", "cached_blade_matrices", "centrifugal_tension"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -71,9 +74,12 @@ class BladeMatrices:
 
 def _weighted_gram(weight: FloatArray, f: FloatArray) -> FloatArray:
     """∫ weight f_i f_j: weight (B, Q), f (B, Q, μ) -> (B, μ, μ)."""
-    if f.strides[0] == 0:  # one basis for all designs (broadcast): one matrix product
+    if f.strides[0] == 0:  # one basis for all designs (broadcast): products formed once
         products = f[0][:, :, None] * f[0][:, None, :]  # (Q, μ, μ), symmetric
-        return (weight @ products.reshape(f.shape[1], -1)).reshape(-1, *products.shape[1:])
+        # one product per design (stacked), not one (B, Q) @ (Q, μ²): a BLAS product's
+        # rounding may depend on its row count, and a blade must not depend on its batch
+        rows = np.matmul(weight[:, None, :], products.reshape(f.shape[1], -1))[:, 0]
+        return rows.reshape(-1, *products.shape[1:])
     wf = weight[:, :, None] * f
     gram = np.matmul(np.swapaxes(f, 1, 2), wf)
     return 0.5 * (gram + np.swapaxes(gram, 1, 2))
@@ -133,3 +139,127 @@ def blade_matrices(
     else:
         raise ValueError(f"unknown basis {basis!r}")
     return blade_matrices_from_basis(values, alpha, beta)
+
+
+class BladeCache:
+    """Blade matrices of the blades solved last in this process, within a byte budget
+    (least recently used out first).
+
+    A blade's matrices do not depend on the other blades of its batch, bit for bit
+    (tests/model/test_basis.py), so a hit gives exactly the bits a fresh computation
+    would: a grid that repeats blades across its chunks (``grid-million``: 5,000 distinct
+    blades, 1,000 of them in each chunk of 2,000 designs) builds each basis once per
+    worker instead of once per chunk. Entries are flat float64 rows (:func:`_flatten`);
+    safe to share between threads.
+    """
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self._rows: OrderedDict[Hashable, FloatArray] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def get(self, keys: Sequence[Hashable]) -> list[FloatArray | None]:
+        """The stored row of each key, or None (hits become the most recent)."""
+        out: list[FloatArray | None] = []
+        with self._lock:
+            for key in keys:
+                row = self._rows.get(key)
+                if row is not None:
+                    self._rows.move_to_end(key)
+                out.append(row)
+        return out
+
+    def put(self, keys: Sequence[Hashable], rows: FloatArray) -> None:
+        """Store ``rows`` (len(keys), L) under ``keys``, evicting the oldest over budget."""
+        with self._lock:
+            for key, row in zip(keys, rows, strict=True):
+                if row.nbytes > self.max_bytes:
+                    return
+                old = self._rows.pop(key, None)
+                if old is not None:
+                    self._bytes -= old.nbytes
+                stored = row.copy()
+                stored.setflags(write=False)
+                self._rows[key] = stored
+                self._bytes += stored.nbytes
+                while self._bytes > self.max_bytes:
+                    _, dropped = self._rows.popitem(last=False)
+                    self._bytes -= dropped.nbytes
+
+    def clear(self) -> None:
+        with self._lock:
+            self._rows.clear()
+            self._bytes = 0
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the stored rows."""
+        return self._bytes
+
+
+BLADE_CACHE = BladeCache(64 * 2**20)
+"""The process's blade cache (64 MiB: ~20,000 blades at μ = 9), used by
+:func:`cached_blade_matrices`."""
+
+_MATRIX_FIELDS = ("mass", "bending", "geometric_hub", "geometric_tip")
+_VECTOR_FIELDS = ("at_disc", "at_shroud", "at_tip", "load")
+
+
+def _flatten(mats: BladeMatrices) -> FloatArray:
+    """(B, 4μ² + 4μ) rows: the matrices, then the vectors, in field order."""
+    b = mats.mass.shape[0]
+    return np.concatenate([getattr(mats, k).reshape(b, -1)
+                           for k in (*_MATRIX_FIELDS, *_VECTOR_FIELDS)], axis=1)
+
+
+def _unflatten(rows: FloatArray, mu: int) -> BladeMatrices:
+    """Inverse of :func:`_flatten`."""
+    out: dict[str, FloatArray] = {}
+    at = 0
+    for k in _MATRIX_FIELDS:
+        out[k] = np.ascontiguousarray(rows[:, at:at + mu * mu]).reshape(-1, mu, mu)
+        at += mu * mu
+    for k in _VECTOR_FIELDS:
+        out[k] = np.ascontiguousarray(rows[:, at:at + mu])
+        at += mu
+    return BladeMatrices(**out)
+
+
+def cached_blade_matrices(
+    basis: str, n_modes: int, blades: FloatArray, quadrature_order: int | None = None,
+    cache: BladeCache | None = None,
+) -> BladeMatrices:
+    """:func:`blade_matrices` of distinct blades, through the process's :class:`BladeCache`.
+
+    Parameters
+    ----------
+    basis, n_modes, quadrature_order : as :func:`blade_matrices`
+    blades : (B, 4) rows (α, β, ξ_D, ξ_S), or (B, 6) with (γ, δ) for ``enriched``
+    cache : default :data:`BLADE_CACHE`
+
+    Returns
+    -------
+    BladeMatrices with leading dimension B, bit for bit those of :func:`blade_matrices`
+    """
+    cache = BLADE_CACHE if cache is None else cache
+    prefix = (basis, n_modes, quadrature_order or 0)
+    keys = [prefix + tuple(row) for row in blades.tolist()]
+    found = cache.get(keys)
+    missing = np.array([i for i, row in enumerate(found) if row is None], dtype=np.intp)
+    if missing.size:
+        sub = blades[missing]
+        rotating = blades.shape[1] == 6
+        fresh = _flatten(blade_matrices(
+            basis, n_modes, sub[:, 0], sub[:, 1], sub[:, 2], sub[:, 3],
+            speed=sub[:, 4] if rotating else None, hub_radius=sub[:, 5] if rotating else None,
+            quadrature_order=quadrature_order))
+        cache.put([keys[i] for i in missing], fresh)
+        for j, i in enumerate(missing):
+            found[i] = fresh[j]
+    rows = np.stack([row for row in found if row is not None]) if keys else \
+        np.empty((0, 4 * n_modes * (n_modes + 1)))
+    return _unflatten(rows, n_modes)

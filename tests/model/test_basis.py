@@ -229,3 +229,44 @@ def test_rotating_pool_modes_solve_their_definitions() -> None:
         assert residual <= 1e-12 * (np.abs(k).max() * np.abs(attached[i]).max()
                                     + np.abs(rhs).max() + 1e-300)
     assert np.all(attached[:3] == 0.0)  # no rotation, no correction
+
+
+def test_rotating_pool_modes_refuse_an_indefinite_pool() -> None:
+    """contract: a pool whose K^B + γ²K^G is not positive definite (never for δ ≥ 0; here
+    forced by flipping K^B at rest) raises numpy's LinAlgError naming the design, which
+    evaluate_frame turns into a flagged row."""
+    import dataclasses
+
+    from pipeline.model.basis import rotating_pool_modes
+
+    one = np.ones(2)
+    pool, grams = _pool(0 * one, 0 * one, 0.2 * one, 0.8 * one)
+    # geometry 0 as it is, geometry 1 with K^B flipped
+    bad = dataclasses.replace(grams, bending=grams.bending * np.array([1.0, -1.0])[:, None, None])
+    with pytest.raises(np.linalg.LinAlgError, match="design 1"):
+        rotating_pool_modes(bad, pool[0][:, -1, :], np.array([0, 1]),
+                            np.array([30.0, 0.0]), np.zeros(2), 4)
+
+
+@pytest.mark.parametrize("basis", ["enriched", "cantilever"])
+def test_blade_matrices_do_not_depend_on_the_batch(basis: str) -> None:
+    """exactness: a blade's matrices are the same bits whichever other blades share its
+    batch (geometries repeated or not, tapers from 0 to 0.7: each blade's attachment
+    modes use the Gauss rule of its own tapers), so a cache of blades can never change a
+    result."""
+    rng = np.random.default_rng(5)
+    n = 400
+    a, b = rng.uniform(0, 0.7, n), rng.uniform(0, 0.7, n)
+    a[:150], b[:150] = 0.3, 0.0  # one geometry many times
+    a[150:160] = 0.0
+    xd = rng.choice([0.1, 0.2], n)
+    xs = rng.choice([0.6, 0.8, 1.0], n)
+    speed, hub = rng.uniform(0, 50, n), rng.uniform(0, 5, n)
+    full = blade_matrices(basis, 9 if basis == "enriched" else 5, a, b, xd, xs, speed=speed,
+                          hub_radius=hub)
+    for sel in (np.arange(3), np.arange(145, 165), np.array([0, 155, 399]), np.arange(n)[::7]):
+        part = blade_matrices(basis, 9 if basis == "enriched" else 5, a[sel], b[sel], xd[sel],
+                              xs[sel], speed=speed[sel], hub_radius=hub[sel])
+        for field in full.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(part, field), getattr(full, field)[sel],
+                                          err_msg=field)

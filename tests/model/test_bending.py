@@ -260,9 +260,10 @@ def test_ritz_values_fall_monotonically_with_basis_size(basis: str, sizes: list[
 
 def test_unstable_design_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
     """property: ω² < 0 is reported as stable=False with a negative (signed) frequency."""
-    import pipeline.model.bending as es
+    import pipeline.model.blade as es
 
     real = es.blade_matrices
+    monkeypatch.setattr(es, "BLADE_CACHE", es.BladeCache(2**20))  # no blades from before
 
     def soft(*args: object, **kwargs: object) -> object:
         mats = real(*args, **kwargs)  # type: ignore[arg-type]

@@ -1,0 +1,95 @@
+"""The per-process blade cache (:class:`pipeline.model.blade.BladeCache`).
+
+Tiers: exactness (a cached blade is the same bits as a fresh one, and a solve gives the
+same bits with a cold or a warm cache), properties (least-recently-used eviction within
+the byte budget, keys that tell blades apart)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import pipeline.model.blade as blade
+from pipeline.model.blade import BladeCache, blade_matrices, cached_blade_matrices
+from pipeline.model.parameters import make_designs
+from pipeline.model.solver import solve
+
+
+def _blades(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.stack([rng.uniform(0, 0.7, n), rng.uniform(0, 0.7, n), rng.uniform(0.05, 0.3, n),
+                     rng.uniform(0.5, 1, n), rng.uniform(0, 50, n), rng.uniform(0, 5, n)],
+                    axis=1)
+
+
+def test_cached_blades_are_the_fresh_bits() -> None:
+    """exactness: misses, then hits, then a mix give blade_matrices' own bits; a hit
+    computes nothing (the cache does not grow)."""
+    cache = BladeCache(2**24)
+    rows = _blades(30)
+    fresh = blade_matrices("enriched", 9, *rows[:, :4].T, speed=rows[:, 4], hub_radius=rows[:, 5])
+    first = cached_blade_matrices("enriched", 9, rows, cache=cache)
+    assert len(cache) == 30
+    again = cached_blade_matrices("enriched", 9, rows[::-1], cache=cache)
+    assert len(cache) == 30
+    mixed_rows = np.concatenate([rows[:5], _blades(5, seed=1)])
+    mixed = cached_blade_matrices("enriched", 9, mixed_rows, cache=cache)
+    assert len(cache) == 35
+    for field in fresh.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(first, field), getattr(fresh, field))
+        np.testing.assert_array_equal(getattr(again, field), getattr(fresh, field)[::-1])
+        np.testing.assert_array_equal(getattr(mixed, field)[:5], getattr(fresh, field)[:5])
+
+
+def test_keys_tell_blades_apart() -> None:
+    """property: basis, μ, quadrature order, speed and hub radius are part of the key of an
+    enriched blade; a cantilever blade is keyed by its geometry alone."""
+    cache = BladeCache(2**24)
+    rows = _blades(4)
+    cached_blade_matrices("enriched", 9, rows, cache=cache)
+    cached_blade_matrices("enriched", 8, rows, cache=cache)
+    cached_blade_matrices("enriched", 9, rows, quadrature_order=40, cache=cache)
+    faster = rows.copy()
+    faster[:, 4] += 1.0
+    cached_blade_matrices("enriched", 9, faster, cache=cache)
+    assert len(cache) == 16
+    cached_blade_matrices("cantilever", 5, rows[:, :4], cache=cache)
+    cached_blade_matrices("cantilever", 5, rows[:, :4].copy(), cache=cache)
+    assert len(cache) == 20
+
+
+def test_least_recently_used_blades_leave_first() -> None:
+    """property: the stored bytes never exceed the budget; the oldest row leaves first and
+    a hit makes a row the newest; a row larger than the budget is not stored."""
+    row = np.zeros((1, 100))
+    cache = BladeCache(3 * row.nbytes)
+    for key in "abc":
+        cache.put([key], row)
+    assert cache.get(["a"])[0] is not None  # a becomes the newest
+    cache.put(["d"], row)
+    assert [r is not None for r in cache.get(["a", "b", "c", "d"])] == [True, False, True, True]
+    assert cache.nbytes <= cache.max_bytes
+    cache.put(["huge"], np.zeros((1, 1000)))
+    assert cache.get(["huge"]) == [None]
+    cache.clear()
+    assert len(cache) == 0 and cache.nbytes == 0
+
+
+@pytest.mark.parametrize("basis", ["enriched", "cantilever"])
+def test_a_warm_cache_changes_no_bit_of_a_solve(basis: str, monkeypatch: pytest.MonkeyPatch
+                                                 ) -> None:
+    """exactness: the same designs solved with a cold cache, then with every blade cached
+    by a different batch (other designs around them), give the same bits."""
+    monkeypatch.setattr(blade, "BLADE_CACHE", BladeCache(2**24))
+    rng = np.random.default_rng(3)
+    n = 40
+    kwargs = dict(n_blades=12, n_packets=3, basis=basis, speed=rng.uniform(0, 20, n),
+                  thickness_taper=rng.choice([0.0, 0.3, 0.7], n), hub_radius=rng.uniform(0, 5, n),
+                  shroud_position=rng.choice([0.6, 1.0], n))
+    designs = make_designs(**kwargs)
+    cold = solve(designs.take(np.arange(0, n, 2)))
+    solve(designs)  # caches every blade, in another batch
+    assert len(blade.BLADE_CACHE) > 0
+    warm = solve(designs.take(np.arange(0, n, 2)))
+    np.testing.assert_array_equal(cold.eigenvalue, warm.eigenvalue)
+    np.testing.assert_array_equal(cold.harmonic, warm.harmonic)
