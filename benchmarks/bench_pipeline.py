@@ -21,7 +21,10 @@ Grid-million mode
     summed RSS, and the end-to-end rate per core against the bare solver over 10 chunks
     spread across the grid, on one core alone and per worker with ``--workers`` workers
     solving at once (the same contention for cores, caches and memory as the run; target
-    >= 70 %).
+    >= 70 %). Those bare workers start with an empty blade cache, while a run's workers
+    keep the blades of the chunks they already solved; a third figure times the sample
+    with every blade cached, which is the solve alone (no basis built), the strictest
+    baseline.
 """
 
 from __future__ import annotations
@@ -59,13 +62,20 @@ BENCH = """
 """
 
 
-def bare_solve(study: Study, chunks: list[int]) -> tuple[int, float]:
-    """Designs solved and seconds: chunk designs -> DesignBatch -> solve, nothing more."""
+def bare_solve(study: Study, chunks: list[int], warm: bool = False) -> tuple[int, float]:
+    """Designs solved and seconds: chunk designs -> DesignBatch -> solve, nothing more.
+
+    ``warm``: the chunks are solved once untimed first, so that every blade is in the
+    process's blade cache (``pipeline.model.blade.BLADE_CACHE``): the solver's own work,
+    without building any basis."""
     from pipeline.model.parameters import designs_from_frame
     from pipeline.model.solver import solve
 
     frames = [study.chunk(i) for i in chunks]
     solve(designs_from_frame(frames[0].head(50)))  # warm caches
+    if warm:
+        for frame in frames:
+            solve(designs_from_frame(frame), method=study.method)
     t0 = time.perf_counter()
     n = 0
     for frame in frames:
@@ -151,14 +161,15 @@ class MemorySampler(threading.Thread):
         self.join()
 
 
-def bare_sample_rate(study: Study, samples: int = 10, workers: int = 1) -> float:
+def bare_sample_rate(study: Study, samples: int = 10, workers: int = 1, warm: bool = False
+                     ) -> float:
     """Bare-solver designs/s per worker on ``workers`` single-threaded workers solving at
     once, over ``samples`` chunks per worker spread across the study (the whole study would
-    take as long as the run itself)."""
+    take as long as the run itself); ``warm``: every blade already cached."""
     chunks = [int(i) for i in np.linspace(0, study.n_chunks - 1, samples * workers)]
     with connect(None, workers) as (client, _):
         addresses = sorted(client.nthreads())
-        futures = [client.submit(bare_solve, study, chunks[w::workers], pure=False,
+        futures = [client.submit(bare_solve, study, chunks[w::workers], warm, pure=False,
                                  workers=[addresses[w]]) for w in range(workers)]
         results = client.gather(futures)
     return float(sum(n for n, _ in results) / max(sec for _, sec in results) / workers)
@@ -183,21 +194,27 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
         shutil.rmtree(root, ignore_errors=True)
     bare = bare_sample_rate(study)
     bare_n = bare_sample_rate(study, workers=workers) if workers > 1 else bare
+    warm = bare_sample_rate(study, warm=True)
     per_core = summary.designs_computed / summary.compute_seconds / workers
     model = f"{study.model['basis']} μ = {study.model['n_modes']}"
     print(f"grid-million, {model}: wall {wall:.0f} s ({wall / 60:.1f} min), compute "
           f"{summary.compute_seconds:.0f} s on {workers} workers, peak memory "
           f"{sampler.peak / 2**30:.2f} GiB over {sampler.peak_processes} processes (driver + "
           f"nannies + workers), results {size / 2**30:.2f} GiB on disk", flush=True)
+
+    def verdict(ratio: float) -> str:
+        return f"{ratio:.0%}" + ("" if ratio >= 0.70 else "  (below the 70 % target)")
+
     print(f"    end to end {per_core:,.0f} designs/s per core; bare solver {bare:,.0f} "
-          f"designs/s on one core (10 chunks): {per_core / bare:.0%}"
-          f"{'' if per_core / bare >= 0.70 else '  (below the 70 % target)'}", flush=True)
+          f"designs/s on one core (10 chunks, blade cache cold): {verdict(per_core / bare)}",
+          flush=True)
     if workers > 1:
         print(f"    bare solver {bare_n:,.0f} designs/s per worker with {workers} workers "
               f"solving at once (10 chunks each): end to end per core / that "
-              f"{per_core / bare_n:.0%}"
-              f"{'' if per_core / bare_n >= 0.70 else '  (below the 70 % target)'}",
-              flush=True)
+              f"{verdict(per_core / bare_n)}", flush=True)
+    print(f"    bare solver {warm:,.0f} designs/s on one core with every blade cached (the "
+          f"solve alone, no basis built): end to end per core / that "
+          f"{verdict(per_core / warm)}", flush=True)
 
 
 def grid_million(args: argparse.Namespace) -> None:
