@@ -13,10 +13,18 @@ def pin_blas_threads() -> None:
         os.environ[var] = "1"
 
 
-def best_of(fn: Callable[[], object], repeat: int = 3) -> float:
-    """Smallest wall time of ``repeat`` calls, seconds."""
+def best_of(fn: Callable[[], object], repeat: int = 3, cold: bool = True) -> float:
+    """Smallest wall time of ``repeat`` calls, seconds.
+
+    ``cold``: the process's blade cache (``pipeline.model.blade.BLADE_CACHE``) is emptied
+    before each call, so that a repeated call builds its blades again as the first did
+    (the benchmarks time the solver as it meets new designs)."""
     times = []
     for _ in range(repeat):
+        if cold:
+            from pipeline.model.blade import BLADE_CACHE
+
+            BLADE_CACHE.clear()
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
