@@ -169,22 +169,33 @@ def panel_polynomials(
     value_c, slope_c, curvature_c = _legendre_coefficients(per_panel)
     edges = np.concatenate([np.zeros_like(breaks[:, :1]), breaks,
                             np.ones_like(breaks[:, :1])], axis=1)
-    lo, h = edges[:, :-1, None], np.diff(edges, axis=1)[:, :, None]  # (B, 3, 1)
-    x = xi[:, None, :]  # (B, 1, Q)
-    t = 2.0 * (x - lo) / h - 1.0  # (B, 3, Q)
+    lo, h = edges[:, None, :-1], np.diff(edges, axis=1)[:, None, :]  # (B, 1, 3)
+    x = xi[:, :, None]  # (B, Q, 1)
+    t = 2.0 * (x - lo) / h - 1.0  # (B, Q, 3): points by panel, the output's layout
     tc = np.clip(t, -1.0, 1.0)
-    beyond = np.maximum(x - (lo + h), 0.0)
-    inside = (t >= -1.0) & (t <= 1.0)
-    half = 0.5 * h[..., None]  # (B, 3, 1, 1)
-    root = np.sqrt(h[..., None])
+    beyond = np.maximum(x - (lo + h), 0.0)[..., None]  # (B, Q, 3, 1)
+    root = np.sqrt(h[..., None])  # (B, 1, 3, 1)
 
-    def local(c: FloatArray) -> FloatArray:
-        return np.moveaxis(np.polynomial.legendre.legval(tc, c), 0, -1)  # (B, 3, Q, k)
+    # the Legendre polynomials P_0..P_{K+2} at every point once (three-term recurrence),
+    # then each family as one matrix product with its coefficients, written in place
+    # (B, Q, 3, k) and scaled there: curvature P̂_k/√h inside the panel, slope and value
+    # the integrals (h/2)·∫ and (h/2)²·∫∫ of it, plus the slope times the distance beyond
+    terms = value_c.shape[0]
+    vander = np.polynomial.legendre.legvander(tc, terms - 1).reshape(-1, terms)
+    shape = (*t.shape, per_panel)
 
-    slope = half * local(slope_c) / root
-    value = half * half * local(value_c) / root + slope * beyond[..., None]
-    curvature = np.where(inside[..., None], local(curvature_c) / root, 0.0)
-    w, dw, ddw = (np.asarray(np.moveaxis(v, 1, 2).reshape(*xi.shape, -1), dtype=np.float64)
+    def family(c: FloatArray) -> FloatArray:  # one (B·Q·3, K) @ (K, k) product
+        padded = np.zeros((terms, per_panel))
+        padded[:c.shape[0]] = c
+        return np.asarray(vander @ padded, dtype=np.float64).reshape(shape)
+
+    slope, value, curvature = (family(c) for c in (slope_c, value_c, curvature_c))
+    started = (t > -1.0)[..., None]  # before its panel a function is exactly zero
+    slope *= 0.5 * root * started  # (h/2)/√h
+    value *= 0.25 * h[..., None] * root * started
+    value += slope * beyond
+    curvature *= ((t >= -1.0) & (t <= 1.0))[..., None] / root
+    w, dw, ddw = (np.asarray(v, dtype=np.float64).reshape(*xi.shape, 3 * per_panel)
                   for v in (value, slope, curvature))
     return w, dw, ddw
 
@@ -420,8 +431,14 @@ def enriched_basis(
     breaks = pool_breaks(np.sort(u_springs, axis=1))
     u_points, u_weights = panel_quadrature(breaks, order)
     u_at = np.concatenate([u_points, u_springs, np.ones((uniq.shape[0], 1))], axis=1)
-    u_pool = panel_polynomials(u_at, breaks, per_panel)
+    # pool and attachment modes side by side, (U, Q', P + A) per derivative; the pool's
+    # own arrays are views of them
+    pool = panel_polynomials(u_at, breaks, per_panel)
     u_attached = attachment_modes(u_at, u_springs, uniq[:, 0], uniq[:, 1])
+    u_all = [np.concatenate([p, w], axis=2) for p, w in zip(pool, u_attached, strict=True)]
+    del pool
+    u_pool = (u_all[0][..., :3 * per_panel], u_all[1][..., :3 * per_panel],
+              u_all[2][..., :3 * per_panel])
     grams = _pool_grams(u_pool, u_attached, u_points, u_weights, uniq[:, 0], uniq[:, 1])
     points, weights = u_points[inverse], u_weights[inverse]
     q = points.shape[1]
@@ -437,8 +454,6 @@ def enriched_basis(
     att_coef = np.zeros((b, n_att, n_modes + 1))
     att_coef[:, np.arange(n_att), n_cant + np.arange(n_att)] = 1.0
 
-    # pool and attachment modes side by side: (U, Q', P + A) per derivative
-    u_all = [np.concatenate([p, w], axis=2) for p, w in zip(u_pool, u_attached, strict=True)]
     coef = np.concatenate([pool_coef, att_coef], axis=1)  # (B, P + A, μ + 1)
     curvature = _apply(u_all[2][:, :q], inverse, coef)  # (B, Q, μ+1)
     ei = weights * flexural_rigidity(points, alpha[:, None], beta[:, None])
@@ -474,6 +489,10 @@ def _apply(per_geometry: FloatArray, inverse: npt.NDArray[np.intp], coef: FloatA
     u = per_geometry.shape[0]
     if u == 1:
         return np.matmul(per_geometry[0], coef)
+    if u == inverse.shape[0]:  # every design its own geometry: permute the coefficients
+        order = np.empty(u, dtype=np.intp)
+        order[inverse] = np.arange(u)
+        return np.matmul(per_geometry, coef[order])[inverse]
     if 8 * u > inverse.shape[0]:
         return np.matmul(per_geometry[inverse], coef)
     out = np.empty((inverse.shape[0], per_geometry.shape[1], coef.shape[2]))
