@@ -160,58 +160,7 @@ def _tql2(v: FloatArray, d: FloatArray, e: FloatArray) -> None:
     for i in range(1, n):
         e[i - 1] = e[i]
     e[n - 1] = 0.0
-    f = 0.0
-    tst1 = 0.0
-    eps = 2.0 ** -52
-    for ll in range(n):
-        tst1 = max(tst1, abs(d[ll]) + abs(e[ll]))
-        m = ll
-        while m < n - 1 and not abs(e[m]) <= eps * tst1:  # find a negligible subdiagonal
-            m += 1
-        if m > ll:
-            for _ in range(MAX_QL_ITERATIONS):
-                g = d[ll]  # the shift, from the leading 2 × 2 block
-                p = (d[ll + 1] - g) / (2.0 * e[ll])
-                r = math.hypot(p, 1.0)
-                if p < 0.0:
-                    r = -r
-                d[ll] = e[ll] / (p + r)
-                d[ll + 1] = e[ll] * (p + r)
-                dl1 = d[ll + 1]
-                h = g - d[ll]
-                for i in range(ll + 2, n):
-                    d[i] -= h
-                f += h
-                p = d[m]
-                c = 1.0
-                c2 = c
-                c3 = c
-                el1 = e[ll + 1]
-                s = 0.0
-                s2 = 0.0
-                for i in range(m - 1, ll - 1, -1):
-                    c3 = c2
-                    c2 = c
-                    s2 = s
-                    g = c * e[i]
-                    h = c * p
-                    r = math.hypot(p, e[i])
-                    e[i + 1] = s * r
-                    s = e[i] / r
-                    c = p / r
-                    p = c * d[i] - s * g
-                    d[i + 1] = h + s * (c * g + s * d[i])
-                    for k in range(n):
-                        h = v[k, i + 1]
-                        v[k, i + 1] = s * v[k, i] + c * h
-                        v[k, i] = c * v[k, i] - s * h
-                p = -s * s2 * c3 * el1 * e[ll] / dl1
-                e[ll] = s * p
-                d[ll] = c * p
-                if not abs(e[ll]) > eps * tst1:
-                    break
-        d[ll] += f
-        e[ll] = 0.0
+    _implicit_ql(d, e, v, True, 0.0)
     for i in range(n - 1):  # ascending, the vectors with them
         k = i
         p = d[i]
@@ -451,21 +400,32 @@ def _reflect_columns(a: FloatArray, tau: FloatArray, y: FloatArray, s: FloatArra
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _tridiagonal_values(d: FloatArray, e: FloatArray, norm: float) -> None:
     """Eigenvalues of the symmetric tridiagonal (d, off-diagonal e[:n−1]) into d,
-    ascending (implicit QL, ``tql1``; e is destroyed), each to u·``norm`` (‖T‖): an
-    off-diagonal entry below that is negligible from the start, so the tiny eigenvalues
-    of a graded matrix cost no iterations."""
+    ascending (implicit QL without vectors, ``tql1``; e is destroyed), each to u·``norm``
+    (‖T‖): an off-diagonal entry below that is negligible from the start, so the tiny
+    eigenvalues of a graded matrix cost no iterations."""
+    e[d.shape[0] - 1] = 0.0
+    _implicit_ql(d, e, np.empty((1, 1)), False, norm)
+    d.sort()
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _implicit_ql(d: FloatArray, e: FloatArray, v: FloatArray, vectors: bool, tst1: float
+                 ) -> None:
+    """Implicit QL with shifts on the tridiagonal (d, off-diagonal e[:n−1], e[n−1] = 0):
+    the eigenvalues into d (unsorted), the rotations applied to the columns of v if
+    ``vectors``. An off-diagonal entry is negligible below u·tst1, tst1 the running
+    largest |d| + |e| (JAMA's relative test; start at ‖T‖ for an absolute one)."""
     n = d.shape[0]
-    e[n - 1] = 0.0
     f = 0.0
-    tst1 = norm
     eps = 2.0 ** -52
     for ll in range(n):
+        tst1 = max(tst1, abs(d[ll]) + abs(e[ll]))
         m = ll
-        while m < n - 1 and not abs(e[m]) <= eps * tst1:
+        while m < n - 1 and not abs(e[m]) <= eps * tst1:  # find a negligible subdiagonal
             m += 1
         if m > ll:
             for _ in range(MAX_QL_ITERATIONS):
-                g = d[ll]
+                g = d[ll]  # the shift, from the leading 2 × 2 block
                 p = (d[ll + 1] - g) / (2.0 * e[ll])
                 r = math.sqrt(p * p + 1.0) if abs(p) < 1e150 else abs(p)
                 if p < 0.0:
@@ -498,6 +458,11 @@ def _tridiagonal_values(d: FloatArray, e: FloatArray, norm: float) -> None:
                     c = p / r
                     p = c * d[i] - s * g
                     d[i + 1] = h + s * (c * g + s * d[i])
+                    if vectors:
+                        for k in range(v.shape[0]):
+                            h = v[k, i + 1]
+                            v[k, i + 1] = s * v[k, i] + c * h
+                            v[k, i] = c * v[k, i] - s * h
                 p = -s * s2 * c3 * el1 * e[ll] / dl1
                 e[ll] = s * p
                 d[ll] = c * p
@@ -505,7 +470,6 @@ def _tridiagonal_values(d: FloatArray, e: FloatArray, norm: float) -> None:
                     break
         d[ll] += f
         e[ll] = 0.0
-    d.sort()
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
