@@ -582,12 +582,13 @@ def rotating_pool_modes(
 
     Returns
     -------
-    modes (B, P, count), K-orthonormal, lowest first; attached (B, P, A)
+    modes (B, P, count), (K^B + γ²K^G)-orthonormal, lowest first; attached (B, P, A)
 
     Raises
     ------
     numpy.linalg.LinAlgError
-        If K^B + γ²K^G is not positive definite (it always is for δ ≥ 0).
+        If K^B + γ²K^G is not positive definite (it always is for δ ≥ 0), or the rotating
+        K is exactly singular (as ``numpy.linalg.solve`` would).
     """
     n_designs = inverse.shape[0]
     size = grams.mass.shape[1]
@@ -601,6 +602,9 @@ def rotating_pool_modes(
     if failed >= 0:
         raise np.linalg.LinAlgError(
             f"K^B + γ²K^G of the blade pool is not positive definite (design {failed})")
+    if failed < -1:
+        raise np.linalg.LinAlgError(
+            f"K^B + γ²(K^G − M) of the blade pool is singular (design {-2 - failed})")
     return modes, attached
 
 
@@ -610,7 +614,8 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
                 tip_values: FloatArray, inverse: npt.NDArray[np.intp], speed: FloatArray,
                 hub_radius: FloatArray, modes: FloatArray, attached: FloatArray) -> int:
     """:func:`rotating_pool_modes` per design; returns the first design whose K^B + γ²K^G
-    is not positive definite, or −1. Every loop runs along rows (vectorises as it is)."""
+    is not positive definite, −2 − (the first design whose K^B + γ²(K^G − M) is singular),
+    or −1. Every loop runs along rows (vectorises as it is)."""
     size = mass.shape[1]
     count = modes.shape[2]
     u = np.empty((size, size))
@@ -655,7 +660,9 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
         for i in range(size):
             diag[i] = 1.0 - g2 * scale * work[0][i]
             off[i] = -g2 * scale * work[1][i]
-        tridiagonal_factor(diag, off, work[8], work[9], work[10], work[3], 0.0)
+        if not tridiagonal_factor(diag, off, work[8], work[9], work[10], work[3], work[11],
+                                  0.0):
+            return -2 - b  # K^B + γ²(K^G − M) singular
         for k in range(attached.shape[2]):
             if g2 == 0.0:
                 attached[b, :, k] = 0.0
@@ -668,7 +675,7 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
                 for j in range(i + 1, size):
                     rhs[j] -= u[i, j] * rhs[i]
             reflect(a, work[2], rhs, True)
-            tridiagonal_solve(work[8], work[9], work[10], work[3], rhs)
+            tridiagonal_solve(work[8], work[9], work[10], work[3], work[11], rhs)
             reflect(a, work[2], rhs, False)
             for i in range(size - 1, -1, -1):  # U⁻¹
                 s = rhs[i]

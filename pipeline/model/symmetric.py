@@ -229,10 +229,10 @@ def _top_all(a: FloatArray, values: FloatArray, vectors: FloatArray) -> None:
 
 @numba.njit(cache=True, nogil=True)
 def top_work(n: int) -> tuple[FloatArray, ...]:
-    """Work vectors of :func:`top_eigenpairs`: eleven of length n, each its own allocation
+    """Work vectors of :func:`top_eigenpairs`: twelve of length n, each its own allocation
     (views of one array would alias, and the compiler would not vectorise their loops)."""
     return (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-            np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n))
+            np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -264,10 +264,9 @@ def top_eigenpairs(a: FloatArray, work: tuple[FloatArray, ...], start: FloatArra
         for j in range(n):
             biggest = max(biggest, abs(a[i, j]))
     scale = math.ldexp(1.0, math.frexp(biggest)[1] - 1) if 0.0 < biggest < np.inf else 1.0
-    inv = 1.0 / scale
     for i in range(n):
         for j in range(n):
-            a[i, j] *= inv
+            a[i, j] /= scale  # a division: 1/scale overflows for a subnormal scale
     _tridiagonalize(a, d, e, tau, p, w)
     # T is graded, large at the top (A's eigenvalues decay fast); QL wants the large
     # entries at the bottom (as LAPACK dsteqr chooses), so it runs on T reversed
@@ -474,25 +473,29 @@ def _implicit_ql(d: FloatArray, e: FloatArray, v: FloatArray, vectors: bool, tst
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def tridiagonal_factor(diag: FloatArray, off: FloatArray, dl: FloatArray, dd: FloatArray,
-                       du: FloatArray, pivot: FloatArray, tiny: float) -> None:
+                       du: FloatArray, pivot: FloatArray, swap: FloatArray, tiny: float
+                       ) -> bool:
     """LU with partial pivoting of the symmetric tridiagonal (diag, off-diagonal off[:n−1])
     (LAPACK ``dgttrf``): dd the reciprocal pivots, du and dl the first and second
-    super-diagonals of U, pivot[i] the multiplier of step i, negative-zero-free sign flag
-    in its interchange (``pivot[i] = fact + 2`` marks a swap: |fact| ≤ 1). A zero pivot
-    becomes ``tiny`` (0 leaves it: the solution is then inf or NaN)."""
+    super-diagonals of U, pivot[i] the multiplier of step i and swap[i] = 1 where rows i
+    and i + 1 were interchanged (else 0). A zero pivot becomes ``tiny``; with ``tiny`` = 0
+    it stays, and the return value is False (the matrix is singular)."""
     n = diag.shape[0]
     for i in range(n):
         dd[i] = diag[i]
         du[i] = off[i] if i < n - 1 else 0.0
         dl[i] = 0.0
+    regular = True
     sub = off[0] if n > 1 else 0.0
     for i in range(n - 1):
         if abs(dd[i]) >= abs(sub):
             if dd[i] == 0.0:
                 dd[i] = tiny
-            fact = sub / dd[i]
+            # nothing to eliminate below a zero sub-diagonal entry (as dgttrf)
+            fact = sub / dd[i] if sub != 0.0 else 0.0
             dd[i + 1] -= fact * du[i]
             pivot[i] = fact
+            swap[i] = 0.0
         else:
             fact = dd[i] / sub
             dd[i] = sub
@@ -502,23 +505,26 @@ def tridiagonal_factor(diag: FloatArray, off: FloatArray, dl: FloatArray, dd: Fl
                 dl[i] = off[i + 1]
                 du[i + 1] = -fact * dl[i]
             du[i] = temp
-            pivot[i] = fact + 4.0  # |fact| <= 1: an interchange
+            pivot[i] = fact
+            swap[i] = 1.0
         sub = off[i + 1] if i < n - 2 else 0.0
     if dd[n - 1] == 0.0:
         dd[n - 1] = tiny
     for i in range(n):
+        if dd[i] == 0.0:
+            regular = False
         dd[i] = 1.0 / dd[i]
+    return regular
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def tridiagonal_solve(dl: FloatArray, dd: FloatArray, du: FloatArray, pivot: FloatArray,
-                      rhs: FloatArray) -> None:
+                      swap: FloatArray, rhs: FloatArray) -> None:
     """Solve in place with the factors of :func:`tridiagonal_factor` (``dgttrs``)."""
     n = dd.shape[0]
     for i in range(n - 1):
         fact = pivot[i]
-        if fact > 2.0:  # rows i and i+1 were interchanged
-            fact -= 4.0
+        if swap[i] != 0.0:  # rows i and i+1 were interchanged
             temp = rhs[i]
             rhs[i] = rhs[i + 1]
             rhs[i + 1] = temp - fact * rhs[i + 1]
@@ -538,16 +544,17 @@ def _inverse_iteration(work: tuple[FloatArray, ...], lam: float, norm: float, c:
     orthogonal to the earlier columns whose eigenvalues (work[5], ascending) are within
     CLUSTER_FRACTION·‖T‖; work[4] holds the start vector."""
     d, e, all_values, x, shifted = work[0], work[1], work[5], work[6], work[7]
-    dl, dd, du, pivot = work[8], work[9], work[10], work[3]
+    dl, dd, du, pivot, swap = work[8], work[9], work[10], work[3], work[11]
     n = d.shape[0]
     for i in range(n):
         x[i] = work[4][i]
         shifted[i] = d[i] - lam
     # T is scaled (‖T‖ ≥ 1, or T = 0, whose every vector is an eigenvector): a zero pivot
     # becomes u‖T‖, which T − λI has anyway within its rounding
-    tridiagonal_factor(shifted, e, dl, dd, du, pivot, 2.0 ** -52 * norm if norm > 0.0 else 1.0)
+    tridiagonal_factor(shifted, e, dl, dd, du, pivot, swap,
+                       2.0 ** -52 * norm if norm > 0.0 else 1.0)
     for _ in range(INVERSE_STEPS):
-        tridiagonal_solve(dl, dd, du, pivot, x)
+        tridiagonal_solve(dl, dd, du, pivot, swap, x)
         for j in range(c):
             if abs(all_values[n - 1 - j] - lam) <= CLUSTER_FRACTION * norm:
                 s = 0.0

@@ -32,13 +32,17 @@ def test_cached_blades_are_the_fresh_bits() -> None:
     assert len(cache) == 30
     again = cached_blade_matrices("enriched", 9, rows[::-1], cache=cache)
     assert len(cache) == 30
-    mixed_rows = np.concatenate([rows[:5], _blades(5, seed=1)])
-    mixed = cached_blade_matrices("enriched", 9, mixed_rows, cache=cache)
+    new_rows = _blades(5, seed=1)
+    mixed = cached_blade_matrices("enriched", 9, np.concatenate([rows[:5], new_rows]),
+                                  cache=cache)
     assert len(cache) == 35
+    new = blade_matrices("enriched", 9, *new_rows[:, :4].T, speed=new_rows[:, 4],
+                         hub_radius=new_rows[:, 5])
     for field in fresh.__dataclass_fields__:
         np.testing.assert_array_equal(getattr(first, field), getattr(fresh, field))
         np.testing.assert_array_equal(getattr(again, field), getattr(fresh, field)[::-1])
         np.testing.assert_array_equal(getattr(mixed, field)[:5], getattr(fresh, field)[:5])
+        np.testing.assert_array_equal(getattr(mixed, field)[5:], getattr(new, field))
 
 
 def test_keys_tell_blades_apart() -> None:
@@ -52,10 +56,13 @@ def test_keys_tell_blades_apart() -> None:
     faster = rows.copy()
     faster[:, 4] += 1.0
     cached_blade_matrices("enriched", 9, faster, cache=cache)
-    assert len(cache) == 16
+    wider = rows.copy()
+    wider[:, 5] += 1.0
+    cached_blade_matrices("enriched", 9, wider, cache=cache)
+    assert len(cache) == 20
     cached_blade_matrices("cantilever", 5, rows[:, :4], cache=cache)
     cached_blade_matrices("cantilever", 5, rows[:, :4].copy(), cache=cache)
-    assert len(cache) == 20
+    assert len(cache) == 24
 
 
 def test_least_recently_used_blades_leave_first() -> None:
@@ -88,7 +95,8 @@ def test_a_warm_cache_changes_no_bit_of_a_solve(basis: str, monkeypatch: pytest.
                   shroud_position=rng.choice([0.6, 1.0], n))
     designs = make_designs(**kwargs)
     cold = solve(designs.take(np.arange(0, n, 2)))
-    solve(designs)  # caches every blade, in another batch
+    blade.BLADE_CACHE.clear()  # the blades of `cold` must not be what `warm` reads
+    solve(designs)  # caches every blade, computed in another batch
     assert len(blade.BLADE_CACHE) > 0
     warm = solve(designs.take(np.arange(0, n, 2)))
     np.testing.assert_array_equal(cold.eigenvalue, warm.eigenvalue)

@@ -130,7 +130,8 @@ def _families(n: int, b: int = 200) -> dict[str, np.ndarray]:
 def test_top_eigenpairs_match_lapack(n: int) -> None:
     """exactness: the k largest eigenvalues within 64 u‖A‖ of LAPACK's, descending; each
     vector's residual ‖Av − λv‖ within 64 u‖A‖ and the vectors orthonormal to 64 u where
-    the eigenvalues are apart (clusters: orthonormal to 64 u, residual as above)."""
+    the eigenvalues are apart (orthonormal to 64 u n: inverse iteration, like LAPACK's
+    dstein, loses orthogonality like u/gap within 1e-3‖A‖, where it re-orthogonalises)."""
     count = min(n, 8)
     for kind, a in _families(n).items():
         w, v = symmetric_top(a, count)
@@ -147,35 +148,69 @@ def test_top_eigenpairs_match_lapack(n: int) -> None:
 def test_top_eigenpairs_contract() -> None:
     """contract: the count must lie in 1..n and the input be a (B, n, n) stack; a diagonal
     matrix gives its largest entries and unit vectors (analytic); NaN input terminates
-    with NaN values."""
+    with NaN values; a subnormal norm (1e-310) is scaled by division, not by an infinite
+    reciprocal."""
     w, v = symmetric_top(np.diag([3.0, -1.0, 2.0, 0.5])[None], 2)
     np.testing.assert_array_equal(w, [[3.0, 2.0]])
     np.testing.assert_allclose(np.abs(v[0]), np.eye(4)[:, [0, 2]], atol=1e-15)
     w, _ = symmetric_top(np.full((1, 4, 4), np.nan), 2)
     assert np.all(np.isnan(w))
+    w, v = symmetric_top(1e-310 * np.eye(3)[None], 3)  # a subnormal scale
+    assert np.all(np.isfinite(v)) and np.allclose(w, 1e-310, rtol=1e-12, atol=0)
     with pytest.raises(ValueError, match="count"):
         symmetric_top(np.eye(3)[None], 4)
     with pytest.raises(ValueError, match=r"\(B, n, n\)"):
         symmetric_top(np.eye(3), 1)
 
 
+def _tridiagonal(diag: np.ndarray, off: np.ndarray, rhs: np.ndarray, tiny: float = 0.0
+                 ) -> tuple[np.ndarray, bool]:
+    n = diag.shape[0]
+    x = rhs.copy()
+    work = np.empty((5, n))
+    regular = tridiagonal_factor(diag, off, work[0], work[1], work[2], work[3], work[4], tiny)
+    tridiagonal_solve(work[0], work[1], work[2], work[3], work[4], x)
+    return x, regular
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 36])
-def test_tridiagonal_solve_matches_dense(n: int) -> None:
+def test_tridiagonal_solve_is_backward_stable(n: int) -> None:
     """exactness: LU with partial pivoting of symmetric tridiagonal matrices (indefinite,
-    some with zero diagonal, which forces every interchange) solves to the accuracy of
-    ``numpy.linalg.solve`` (relative residual within 64 u n)."""
+    some with zero diagonal, which forces every interchange, some graded over 16 decades,
+    which makes tiny multipliers inside interchanges) solves with a residual
+    ‖Tx − b‖ ≤ 64 u n (‖T‖‖x‖ + ‖b‖), a backward error as small as LAPACK's (no
+    condition-number factor)."""
     rng = np.random.default_rng(n)
-    for trial in range(50):
+    for trial in range(60):
         diag = rng.standard_normal(n) * (0.0 if trial % 5 == 0 else 1.0)
         off = rng.standard_normal(n)
+        if trial % 3 == 0:  # graded
+            diag *= 10.0 ** rng.uniform(-16, 0, n)
+            off *= 10.0 ** rng.uniform(-16, 0, n)
         off[n - 1] = 0.0
         if trial % 5 == 0 and n % 2:  # an odd all-zero diagonal is singular: shift one
             diag[0] = 1.0
         t = np.diag(diag) + np.diag(off[:n - 1], 1) + np.diag(off[:n - 1], -1)
         rhs = rng.standard_normal(n)
-        x = rhs.copy()
-        work = np.empty((4, n))
-        tridiagonal_factor(diag, off, work[0], work[1], work[2], work[3], 0.0)
-        tridiagonal_solve(work[0], work[1], work[2], work[3], x)
-        scale = np.abs(t).sum(axis=1).max() * np.abs(x).max() + np.abs(rhs).max()
-        assert np.abs(t @ x - rhs).max() <= UNITS * EPS * n * scale * np.linalg.cond(t)
+        x, regular = _tridiagonal(diag, off, rhs)
+        assert regular
+        norm = np.abs(t).sum(axis=1).max()
+        residual = np.abs(t @ x - rhs).max()
+        assert residual <= UNITS * EPS * n * (norm * np.abs(x).max() + np.abs(rhs).max())
+
+
+def test_tridiagonal_solve_flags_a_singular_matrix() -> None:
+    """contract: an exactly singular matrix is reported (False) with ``tiny`` = 0 (a zero
+    pivot above a zero off-diagonal included, where an unguarded elimination would divide
+    0 by 0), and solved as perturbed (finite) with ``tiny`` > 0, as inverse iteration
+    needs."""
+    diag, off = np.array([1.0, 0.0, 1.0]), np.zeros(3)
+    _, regular = _tridiagonal(diag, off, np.ones(3))
+    assert not regular
+    x, regular = _tridiagonal(diag, off, np.ones(3), tiny=1e-30)
+    assert regular and np.all(np.isfinite(x))
+    x, regular = _tridiagonal(np.array([2.0, 1.0]), np.array([2.0, 0.0]), np.array([4.0, 3.0]))
+    assert regular  # [[2, 2], [2, 1]] x = [4, 3]: x = [1, 1]
+    np.testing.assert_allclose(x, [1.0, 1.0], rtol=1e-15)
+    _, regular = _tridiagonal(np.array([1.0, 1.0]), np.array([1.0, 0.0]), np.ones(2))
+    assert not regular  # [[1, 1], [1, 1]]
