@@ -212,3 +212,59 @@ def test_takeover_is_conditional_on_the_stale_version(s3: str) -> None:
     first.release()  # a lost lease is not deleted
     assert fs.exists(key)
     fs.rm_file(key)
+
+
+def test_lease_without_conditional_writes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """property: on a store whose fsspec driver cannot send If-Match (fsspec's memory
+    filesystem here, as any driver but s3fs) the lease falls back to create-if-absent,
+    delete-and-create takeover and read-before-write renewal: a live holder refuses a second
+    driver, a dead holder's lease is taken over, a holder whose lease was taken learns it
+    at renewal and leaves the new lease alone, and a second taker that wins the delete +
+    create window is detected by the re-read."""
+    import fsspec
+
+    fs = fsspec.filesystem("memory")
+    url = "memory://fallback-lease"
+    key = "/fallback-lease/_run.lock"
+    first = objstore.Lease(url)
+    assert not first.conditional
+    first.acquire()
+    try:
+        with pytest.raises(StorageError, match="another run of this study is active"):
+            objstore.Lease(url).acquire()
+        before = json.loads(fs.cat_file(key))["updated"]
+        time.sleep(0.01)
+        assert first.renew()
+        assert json.loads(fs.cat_file(key))["updated"] > before
+    finally:
+        first.release()
+    assert not fs.exists(key)
+
+    dead = {"token": "x", "host": socket.gethostname(), "pid": 2**22 + 12345, "start": 1.0,
+            "updated": time.time()}
+    fs.pipe_file(key, json.dumps(dead).encode())
+    taker = objstore.Lease(url)
+    taker.acquire()  # delete + create, then the re-read after 0.2 s
+    assert json.loads(fs.cat_file(key))["token"] == taker.token
+    fs.pipe_file(key, json.dumps({**dead, "token": "thief"}).encode())
+    assert not taker.renew() and taker.lost
+    assert json.loads(fs.cat_file(key))["token"] == "thief"  # not overwritten
+    taker.release()  # a lost lease is not deleted
+    assert fs.exists(key)
+
+    fs.pipe_file(key, json.dumps(dead).encode())
+    loser = objstore.Lease(url)
+    real_sleep = time.sleep
+
+    def other_taker_wins(seconds: float) -> None:  # inside the delete + create window
+        fs.pipe_file(key, json.dumps({**dead, "token": "winner"}).encode())
+        real_sleep(0)
+
+    import types
+
+    # objstore's own clock, with its sleep replaced (the time module itself is untouched)
+    monkeypatch.setattr(objstore, "time", types.SimpleNamespace(
+        time=time.time, monotonic=time.monotonic, sleep=other_taker_wins))
+    with pytest.raises(StorageError, match=r"took the lease .* at the same moment"):
+        loser.acquire()
+    fs.rm_file(key)
