@@ -625,7 +625,8 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
     start = inverse_start(size, count)
     values = np.empty(count)
     vectors = np.empty((size, count))
-    rhs = np.empty(size)
+    rhs = np.empty((size, attached.shape[2]))
+    scratch = np.empty(max(count, attached.shape[2]))
     diag = np.empty(size)
     off = np.empty(size)
     for b in range(inverse.shape[0]):
@@ -643,7 +644,7 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
         for i in range(size):
             for j in range(size):
                 a[i, j] = x[j, i]
-        _forward_upper(u, a)  # a is symmetric: its upper triangle, then mirrored
+        _forward_rows(u, a, True)  # a is symmetric: its upper triangle, then mirrored
         for i in range(size):
             for j in range(i):
                 a[i, j] = a[j, i]
@@ -656,33 +657,28 @@ def _pool_modes(mass: FloatArray, bending: FloatArray, hub: FloatArray, tip: Flo
             sign = -1.0 if at_tip < 0.0 else 1.0
             for i in range(size):
                 modes[b, i, c] = sign * vectors[i, c]
-        # the attachment corrections: K v = −γ²(δ K^G_hub + K^G_tip − M) w
+        # the attachment corrections: K v = −γ²(δ K^G_hub + K^G_tip − M) w, all loads at
+        # once: v = U⁻¹ Q (I − γ²·scale·T)⁻¹ Qᵀ U⁻ᵀ rhs
+        if g2 == 0.0:
+            attached[b] = 0.0
+            continue
         for i in range(size):
             diag[i] = 1.0 - g2 * scale * work[0][i]
             off[i] = -g2 * scale * work[1][i]
         if not tridiagonal_factor(diag, off, work[8], work[9], work[10], work[3], work[11],
                                   0.0):
             return -2 - b  # K^B + γ²(K^G − M) singular
-        for k in range(attached.shape[2]):
-            if g2 == 0.0:
-                attached[b, :, k] = 0.0
-                continue
-            for i in range(size):
-                rhs[i] = -g2 * (delta * load_hub[g, i, k] + load_tip[g, i, k]
-                                - load_mass[g, i, k])
-            for i in range(size):  # U⁻ᵀ rhs
-                rhs[i] /= u[i, i]
-                for j in range(i + 1, size):
-                    rhs[j] -= u[i, j] * rhs[i]
-            reflect(a, work[2], rhs, True)
-            tridiagonal_solve(work[8], work[9], work[10], work[3], work[11], rhs)
-            reflect(a, work[2], rhs, False)
-            for i in range(size - 1, -1, -1):  # U⁻¹
-                s = rhs[i]
-                for j in range(i + 1, size):
-                    s -= u[i, j] * rhs[j]
-                rhs[i] = s / u[i, i]
-            attached[b, :, k] = rhs
+        for i in range(size):
+            for k in range(rhs.shape[1]):
+                rhs[i, k] = -g2 * (delta * load_hub[g, i, k] + load_tip[g, i, k]
+                                   - load_mass[g, i, k])
+        _forward_rows(u, rhs)
+        reflect(a, work[2], rhs, True, scratch)
+        for k in range(rhs.shape[1]):
+            tridiagonal_solve(work[8], work[9], work[10], work[3], work[11], rhs[:, k])
+        reflect(a, work[2], rhs, False, scratch)
+        _backward_rows(u, rhs)
+        attached[b] = rhs
     return -1
 
 
@@ -708,32 +704,18 @@ def _cholesky_upper(u: FloatArray) -> bool:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _forward_rows(u: FloatArray, y: FloatArray) -> None:
-    """In place y ← U⁻ᵀ y for the upper-triangular U, all columns at once."""
+def _forward_rows(u: FloatArray, y: FloatArray, upper: bool = False) -> None:
+    """In place y ← U⁻ᵀ y for the upper-triangular U, all columns at once; with ``upper``
+    (y square, U⁻ᵀy known to be symmetric) only its upper triangle: entry (k, j ≥ k) needs
+    only entries (i < k, j) of the rows above, which are upper too (half the work)."""
     n = u.shape[0]
     for i in range(n):
         inv = 1.0 / u[i, i]
-        for j in range(y.shape[1]):
+        for j in range(i if upper else 0, y.shape[1]):
             y[i, j] *= inv
         for k in range(i + 1, n):
             f = u[i, k]
-            for j in range(y.shape[1]):
-                y[k, j] -= f * y[i, j]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _forward_upper(u: FloatArray, y: FloatArray) -> None:
-    """The upper triangle of U⁻ᵀ y in place (n, n): entry (k, j ≥ k) needs only entries
-    (i < k, j) of the rows above, which are upper too; half the work of
-    :func:`_forward_rows` where the result is known to be symmetric."""
-    n = u.shape[0]
-    for i in range(n):
-        inv = 1.0 / u[i, i]
-        for j in range(i, n):
-            y[i, j] *= inv
-        for k in range(i + 1, n):
-            f = u[i, k]
-            for j in range(k, n):
+            for j in range(k if upper else 0, y.shape[1]):
                 y[k, j] -= f * y[i, j]
 
 

@@ -290,7 +290,7 @@ def top_eigenpairs(a: FloatArray, work: tuple[FloatArray, ...], start: FloatArra
         for i in range(n):
             w[i] = start[i, c]
         _inverse_iteration(work, lam, norm, c, vectors)
-    _reflect_columns(a, tau, vectors, p)
+    reflect(a, tau, vectors, False, p)
     return scale
 
 
@@ -354,30 +354,14 @@ def _tridiagonalize(a: FloatArray, d: FloatArray, e: FloatArray, tau: FloatArray
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def reflect(a: FloatArray, tau: FloatArray, y: FloatArray, transpose: bool) -> None:
-    """In place y ← Q y (or Qᵀ y) with the reflectors of :func:`_tridiagonalize`."""
-    n = a.shape[0]
-    for step in range(n - 2):
-        k = step if transpose else n - 3 - step
-        t = tau[k]
-        if t == 0.0:
-            continue
-        s = y[k + 1]
-        for i in range(k + 2, n):
-            s += a[k, i] * y[i]
-        s *= t
-        y[k + 1] -= s
-        for i in range(k + 2, n):
-            y[i] -= s * a[k, i]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _reflect_columns(a: FloatArray, tau: FloatArray, y: FloatArray, s: FloatArray) -> None:
-    """In place Y ← Q Y for the columns of y (n, k), all at once (the inner loops run
-    along a row of y); s (≥ k) is work."""
+def reflect(a: FloatArray, tau: FloatArray, y: FloatArray, transpose: bool, s: FloatArray
+            ) -> None:
+    """In place Y ← Q Y (or Qᵀ Y) for the columns of y (n, k), with the reflectors of
+    :func:`_tridiagonalize`, all columns at once (the inner loops run along a row of y);
+    s (≥ k) is work."""
     n, k = y.shape
     for step in range(n - 2):
-        r = n - 3 - step
+        r = step if transpose else n - 3 - step
         t = tau[r]
         if t == 0.0:
             continue
