@@ -44,7 +44,7 @@ import pyarrow as pa
 
 from pipeline.errors import DesignError
 from pipeline.model.excitation import FORCE_TOLERANCE, force_factors, mode_groups
-from pipeline.model.kernels import excited_scan
+from pipeline.model.kernels import RowClusters, cluster_rows, excited_scan, nearest_orders
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
 
@@ -197,19 +197,6 @@ class MetricOptions:
 # --------------------------------------------------------------------------- clustering
 
 
-@dataclass(frozen=True)
-class _Clusters:
-    """Clusters of r sorted sets of c values each."""
-
-    labels: IntArray  # (r, c) 0-based cluster of each value
-    count: IntArray  # (r,)
-    gap_min: FloatArray  # (r,) smallest gap between clusters / scale, NaN if one cluster
-    inner_gap_max: FloatArray  # (r,) largest gap inside a cluster / scale, 0 if none
-    spread_max: FloatArray  # (r,) largest cluster width / |cluster centre|
-    centres: FloatArray  # (r, c) cluster means, NaN beyond count
-    widths: FloatArray  # (r, c) cluster max - min, NaN beyond count
-
-
 def _scaled_gaps(values: FloatArray) -> FloatArray:
     """Gaps between consecutive values over the set scale mean(|f|), shape (..., c-1)."""
     scale = np.mean(np.abs(values), axis=-1, keepdims=True)
@@ -217,39 +204,10 @@ def _scaled_gaps(values: FloatArray) -> FloatArray:
     return np.diff(values, axis=-1) / scale
 
 
-def _clusters(values: FloatArray, tolerance: float) -> _Clusters:
-    """Cluster every row of ``values`` (r, c), c >= 1, rows sorted ascending."""
-    r, c = values.shape
-    gaps = _scaled_gaps(values)  # (r, c-1)
-    split = gaps > tolerance
-    labels = np.zeros((r, c), dtype=np.int64)
-    np.cumsum(split, axis=1, out=labels[:, 1:])
-    count = labels[:, -1] + 1
-    gap_min = np.min(np.where(split, gaps, np.inf), axis=1, initial=np.inf)
-    gap_min[count == 1] = np.nan
-    inner_gap_max = np.max(np.where(split, 0.0, gaps), axis=1, initial=0.0)
-
-    start = np.ones((r, c), dtype=bool)
-    start[:, 1:] = split
-    end = np.ones((r, c), dtype=bool)
-    end[:, :-1] = split
-    lowest, highest = values[start], values[end]  # (Σ count,) row-major, aligned
-    flat = (labels + np.arange(r)[:, None] * c).reshape(-1)
-    sums = np.bincount(flat, weights=values.reshape(-1), minlength=r * c)
-    sizes = np.bincount(flat, minlength=r * c)
-    present = (sizes > 0).reshape(r, c)  # columns 0..count-1 of each row
-    centre = sums[sizes > 0] / sizes[sizes > 0]
-    width = highest - lowest
-    with np.errstate(divide="ignore", invalid="ignore"):
-        spread = np.where(width > 0.0, width / np.abs(centre), 0.0)
-    centres = np.full((r, c), np.nan)
-    centres[present] = centre
-    widths = np.full((r, c), np.nan)
-    widths[present] = width
-    spreads = np.full((r, c), -np.inf)
-    spreads[present] = spread
-    return _Clusters(labels=labels, count=count, gap_min=gap_min, inner_gap_max=inner_gap_max,
-                     spread_max=spreads.max(axis=1), centres=centres, widths=widths)
+def _clusters(values: FloatArray, tolerance: float) -> RowClusters:
+    """Cluster every row of ``values`` (r, c), c >= 1, rows sorted ascending (compiled,
+    one pass per row: :func:`pipeline.model.kernels.cluster_rows`)."""
+    return cluster_rows(values, tolerance)
 
 
 def cluster_labels(frequency: npt.ArrayLike, tolerance: float) -> IntArray:
@@ -373,7 +331,7 @@ def set_metrics(
             values = np.sort(f[rows][in_set[rows]].reshape(-1, c), axis=1)
             cl = _clusters(values, tol)
             lo[rows], hi[rows] = values[:, 0], values[:, -1]
-            n_clusters[rows] = cl.count
+            n_clusters[rows] = cl.clusters
             gap_min[rows] = cl.gap_min
             spread_max[rows] = cl.spread_max
             inner_gap_max[rows] = cl.inner_gap_max
@@ -419,7 +377,7 @@ def _one_set_columns(out: dict[str, np.ndarray], f: FloatArray, first: np.ndarra
         values = f[:, cols[0]:cols[-1] + 1]
         cl = _clusters(values, tol)
         lo, hi = values[:, 0].copy(), values[:, -1].copy()
-        n_clusters, gap_min, spread_max = cl.count, cl.gap_min, cl.spread_max
+        n_clusters, gap_min, spread_max = cl.clusters, cl.gap_min, cl.spread_max
         inner_gap_max, centres, widths = cl.inner_gap_max, cl.centres, cl.widths
         following = np.flatnonzero(first == s + 1)
         if following.size:
@@ -514,46 +472,14 @@ stay in cache, where whole-batch ones would stream through memory."""
 
 def _resonance_rows(f: FloatArray, speed: FloatArray, k_max: int
                     ) -> tuple[FloatArray, IntArray, IntArray]:
-    """:func:`resonance` for rows of positive speed (r, S), in row blocks.
+    """:func:`resonance` for rows of positive speed (r, S), compiled
+    (:func:`pipeline.model.kernels.nearest_orders`).
 
     The nearest engine order to f/γ in 1..K is floor(f/γ) or floor(f/γ) + 1 (after
-    clipping), the higher one only if strictly nearer (smallest k on ties). Only the
-    distance is formed per frequency; the order is formed at the minimum only.
+    clipping), the higher one only if strictly nearer (smallest k on ties); the first
+    minimum of a row wins.
     """
-    r = f.shape[0]
-    margin = np.empty(r)
-    order = np.empty(r, dtype=np.int64)
-    mode = np.empty(r, dtype=np.int64)
-    huge = np.finfo(np.float64).max
-    for lo in range(0, r, _ROW_BLOCK):
-        fm = f[lo:lo + _ROW_BLOCK]
-        g = speed[lo:lo + _ROW_BLOCK, None]
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            k_low = np.floor(fm / g)
-            np.clip(k_low, 1, k_max, out=k_low)
-            d_low = k_low * g
-            np.subtract(fm, d_low, out=d_low)
-            np.abs(d_low, out=d_low)
-            d_high = np.minimum(k_low + 1, k_max)
-            d_high *= g
-            np.subtract(fm, d_high, out=d_high)
-            np.abs(d_high, out=d_high)
-            positive = fm > 0.0
-            rel = np.minimum(d_low, d_high)
-            rel /= fm
-            # keep a positive frequency ahead of a non-positive one even if its ratio
-            # overflowed
-            rel[positive & np.isinf(rel)] = huge
-            rel[~positive] = np.inf
-        at = np.argmin(rel, axis=1)
-        rows = np.arange(fm.shape[0])
-        found = positive.any(axis=1)
-        k_at = np.minimum(k_low[rows, at] + (d_high[rows, at] < d_low[rows, at]), k_max)
-        block = slice(lo, lo + fm.shape[0])
-        margin[block] = np.where(found, rel[rows, at], np.nan)
-        order[block] = np.where(found, k_at, 0).astype(np.int64)
-        mode[block] = np.where(found, at, -1)
-    return margin, order, mode
+    return nearest_orders(f, speed, k_max)
 
 
 def _resonance_listed(frequency: npt.ArrayLike, speed: npt.ArrayLike, orders: IntArray

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.model.kernels import packet_factors
+from pipeline.model.kernels import group_rows, packet_factors
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -57,14 +57,7 @@ def mode_groups(frequency: FloatArray, tolerance: float = GROUP_TOLERANCE) -> In
 
     frequency (b, N), ascending per row -> labels (b, N), non-decreasing per row
     """
-    f = np.asarray(frequency, dtype=np.float64)
-    labels = np.zeros(f.shape, dtype=np.int64)
-    if f.shape[-1] > 1:
-        scale = np.maximum(np.abs(f[..., 1:]), np.abs(f[..., :-1]))
-        with np.errstate(invalid="ignore"):
-            split = ~(np.abs(np.diff(f, axis=-1)) <= tolerance * scale)
-        np.cumsum(split, axis=-1, out=labels[..., 1:])
-    return labels
+    return group_rows(np.asarray(frequency, dtype=np.float64), tolerance)
 
 
 def force_factors(

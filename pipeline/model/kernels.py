@@ -49,22 +49,22 @@ RANK_TOLERANCE = 1e-10
 
 
 @_compiled
-def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
-                    project: FloatArray, root: int, out: FloatArray) -> None:
-    """Projection of the unit eigenvector of one root of diag(δ) + z zᵀ.
+def root_vector(poles: FloatArray, weights: FloatArray, values: FloatArray, root: int,
+                y: FloatArray, work: FloatArray, order: IntArray) -> None:
+    """Unit eigenvector of one root of diag(δ) + z zᵀ, for z ≥ 0 (fold the signs of z into
+    what it is projected on).
 
     The eigenvector of root λ_k is v ∝ (diag(δ) − λ_k)⁻¹ z. Its differences δ_i − λ_k are
     computed relative to the nearest pole: poles sorted (stable), adjacent poles closer
     than the roundoff level rotated together (as LAPACK's dlaed2), the root re-expressed
     relative to its nearest pole δ_o and refined by :data:`REFINE_STEPS` safeguarded
     Newton steps on η(g − η) f(δ_o + η), so that they keep relative accuracy also next to
-    a pole. A root on a pole (a zero weight) has the unit vector of that pole. Only the
-    signs of z come from the problem (fold them into ``project``). The residual
-    ‖(A − λ_k)v‖ = |f(λ_k)| ‖z‖ / ‖y‖ (f the secular function, y the unnormalised vector)
-    is O(u‖A‖) since Σ z_i² / |δ_i − λ_k| ≤ ‖z‖ ‖y‖; the direction is accurate to u‖A‖
-    over the gap to the neighbouring roots, as for any eigenvector. Unlike the
-    eigenvectors of all roots at once (Gu & Eisenstat 1994: weights recomputed from every
-    root) this costs O(d) per root, with no O(d²) step.
+    a pole. A root on a pole (a zero weight) has the unit vector of that pole (in the
+    rotated coordinates). The residual ‖(A − λ_k)v‖ = |f(λ_k)| ‖z‖ / ‖y‖ (f the secular
+    function, y the unnormalised vector) is O(u‖A‖) since Σ z_i² / |δ_i − λ_k| ≤ ‖z‖ ‖y‖;
+    the direction is accurate to u‖A‖ over the gap to the neighbouring roots, as for any
+    eigenvector. Unlike the eigenvectors of all roots at once (Gu & Eisenstat 1994: weights
+    recomputed from every root) this costs O(d) per root, with no O(d²) step.
 
     Parameters
     ----------
@@ -74,19 +74,25 @@ def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
         z_i² ≥ 0.
     values : (d,)
         All eigenvalues, ascending.
-    project : (d, c)
-        Row i: what a unit amplitude of coordinate i contributes (sign of z_i included).
     root : int
         Which eigenvalue, 0-based.
-    out : (c,)
-        Filled with Σ_i project_i v_i.
+    y : (d,)
+        Filled with the unit eigenvector, in the order of ``poles``.
+    work : (≥ 5, ≥ d), order : (≥ d,) int
+        Scratch (nothing is allocated here: this runs once per root).
     """
     d = poles.shape[0]
-    c = project.shape[1]
-    order = np.argsort(poles, kind="mergesort")
-    delta = np.empty(d)
-    w = np.empty(d)
-    rows = np.empty((d, c))
+    for i in range(d):  # stable insertion sort: short rows, sorted within blocks
+        j = i
+        while j > 0 and poles[order[j - 1]] > poles[i]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = i
+    delta = work[0]
+    w = work[1]
+    turn_a = work[2]
+    turn_b = work[3]
+    v = work[4]
     total = 0.0
     biggest = 0.0
     for j in range(d):
@@ -94,24 +100,21 @@ def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
         w[j] = weights[order[j]]
         total += w[j]
         biggest = max(biggest, abs(delta[j]))
-        for col in range(c):
-            rows[j, col] = project[order[j], col]
     lam = values[root]
-    # deflation of close poles (rotations in order, a weight may combine again)
+    # deflation of close poles (rotations in order, a weight may combine again); the
+    # rotation (c_a, c_b) of pair (k, k+1) is kept to turn the vector back at the end
     tol = 2.0 * DEFLATION_FACTOR * _EPS * (biggest + total)
+    for k in range(d):
+        turn_a[k] = 0.0
+        turn_b[k] = 1.0
     for k in range(d - 1):
         if delta[k + 1] - delta[k] <= tol:
             a = math.sqrt(w[k])
             b = math.sqrt(w[k + 1])
             rho = math.sqrt(a * a + b * b)
             if rho > 0.0:
-                ca = a / rho
-                cb = b / rho
-                for col in range(c):
-                    pk = rows[k, col]
-                    pn = rows[k + 1, col]
-                    rows[k, col] = cb * pk - ca * pn
-                    rows[k + 1, col] = ca * pk + cb * pn
+                turn_a[k] = a / rho
+                turn_b[k] = b / rho
                 w[k + 1] = rho * rho
                 w[k] = 0.0
                 if k == root:
@@ -153,26 +156,61 @@ def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
         new = eta - big_g / slope
         if np.isfinite(new) and new > lo_b and new < hi_b:
             eta = new
-    # v ∝ (diag(δ) − λ)⁻¹ z, or the pole's unit vector
-    y = np.empty(d)
+    # v ∝ (diag(δ) − λ)⁻¹ z, or the pole's unit vector (sorted, rotated coordinates)
     norm2 = 0.0
+    on_pole = -1
     for j in range(d):
         gap = (delta[j] - pole_o) - eta
         if gap == 0.0:
-            for col in range(c):
-                out[col] = rows[j, col]
-            return
-        y[j] = math.sqrt(w[j]) / gap
-        norm2 += y[j] * y[j]
-    norm = math.sqrt(norm2)
-    if not norm > 0.0:
-        norm = 1.0
-    for col in range(c):
+            on_pole = j
+            break
+        v[j] = math.sqrt(w[j]) / gap
+        norm2 += v[j] * v[j]
+    if on_pole >= 0:
+        for j in range(d):
+            v[j] = 0.0
+        v[on_pole] = 1.0
+    else:
+        norm = math.sqrt(norm2)
+        if not norm > 0.0:
+            norm = 1.0
+        for j in range(d):
+            v[j] = v[j] / norm
+    # turned back through the rotations (last first), then unsorted
+    for k in range(d - 2, -1, -1):
+        if turn_a[k] != 0.0:
+            ca = turn_a[k]
+            cb = turn_b[k]
+            vk = v[k]
+            vn = v[k + 1]
+            v[k] = cb * vk + ca * vn
+            v[k + 1] = cb * vn - ca * vk
+    for j in range(d):
+        y[order[j]] = v[j]
+
+
+@_compiled
+def root_projection(poles: FloatArray, weights: FloatArray, values: FloatArray,
+                    project: FloatArray, root: int, out: FloatArray) -> None:
+    """Projection Σ_i project_i v_i of the unit eigenvector v of one root of
+    diag(δ) + z zᵀ (:func:`root_vector`; the signs of z folded into ``project``).
+
+    Parameters
+    ----------
+    poles, weights, values, root : as :func:`root_vector`
+    project : (d, c)
+        Row i: what a unit amplitude of coordinate i contributes (sign of z_i included).
+    out : (c,)
+        Filled.
+    """
+    d = poles.shape[0]
+    y = np.empty(d)
+    root_vector(poles, weights, values, root, y, np.empty((5, d)), np.empty(d, dtype=np.int64))
+    for col in range(project.shape[1]):
         out[col] = 0.0
     for j in range(d):
-        yj = y[j] / norm
-        for col in range(c):
-            out[col] += yj * rows[j, col]
+        for col in range(project.shape[1]):
+            out[col] += y[j] * project[j, col]
 
 
 @_compiled
@@ -231,12 +269,12 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
                 owner: IntArray, h: IntArray, n_packets: IntArray, values: FloatArray,
                 standing_row: IntArray, solved_zero: FloatArray, order_zero: IntArray,
                 solved_half: FloatArray, order_half: IntArray, problem: int, root: int,
-                out: ComplexArray) -> None:
+                out: ComplexArray, work: FloatArray, order_work: IntArray) -> None:
     """Loads c (m,) of blades 0..m−1 of packet 0 in root ``root`` of harmonic problem
     ``problem``: the travelling wave of class h (:class:`pipeline.model.bending.CyclicLoads`).
 
     General harmonics: the rank-one eigenvector y_ji ∝ u_ji / (Θ_ji − λ) in path-mode
-    coordinates (:func:`root_projection`), each path mode's amplitude turned by the phase
+    coordinates (:func:`root_vector`), each path mode's amplitude turned by the phase
     of (−1)^j − z, z = e^{2πih/n_p}, then c_b = Σ_j q_j(b) Σ_i (P_jᵀℓ)_i y_ji. Standing
     harmonics (h = 0, n_p/2): free poles are path mode j alone (no sign), the active
     roots come from their own rank-one problem (sign −1 for h = 0).
@@ -247,13 +285,17 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
     order_zero, solved_half, order_half : the fields of :class:`CyclicArrays`
     problem, root : which root of which problem (root < n_roots)
     out : (m,) complex, filled
+    work : (≥ 9, ≥ mμ), order_work : (≥ mμ,) int
+        Scratch (:func:`load_work`; nothing is allocated per root).
     """
     m, mu = theta.shape[1], theta.shape[2]
     d = m * mu
     own = owner[problem]
     hp = h[problem]
     npk = n_packets[problem]
-    picked = np.zeros(m)
+    picked = work[8]
+    for j in range(m):
+        picked[j] = 0.0
     if hp == 0 or 2 * hp == npk:
         zero_h = hp == 0
         srow = standing_row[problem]
@@ -276,9 +318,8 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
                     break
                 count += mu
         else:
-            poles = np.empty(n_active)
-            wts = np.empty(n_active)
-            project = np.zeros((n_active, m))
+            poles = work[5, :n_active]
+            wts = work[6, :n_active]
             at = 0
             for j in range(m):
                 if (j % 2 == 1) != zero_h:  # inactive
@@ -286,12 +327,19 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
                 for i in range(mu):
                     poles[at] = theta[own, j, i]
                     wts[at] = 4.0 * weight[own, j, i]
-                    project[at, j] = rows[own, j, i]
                     at += 1
-            root_projection(poles, wts, solved, project, src, picked)
+            y = work[7, :n_active]
+            root_vector(poles, wts, solved, src, y, work, order_work)
             sign = -1.0 if zero_h else 1.0
-            for j in range(m):
-                picked[j] = sign * picked[j]
+            at = 0
+            for j in range(m):  # each pole projects on its own path mode j only
+                if (j % 2 == 1) != zero_h:
+                    continue
+                acc = 0.0
+                for i in range(mu):
+                    acc += y[at] * rows[own, j, i]
+                    at += 1
+                picked[j] = sign * acc
         for b in range(m):
             acc = 0.0
             for j in range(m):
@@ -299,16 +347,20 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
             out[b] = acc
         return
     s2 = math.sin(np.pi * hp / npk) ** 2
-    poles = np.empty(d)
-    wts = np.empty(d)
-    project = np.zeros((d, m))
+    poles = work[5, :d]
+    wts = work[6, :d]
     for j in range(m):
         scale = 4.0 * (s2 if j % 2 == 0 else 1.0 - s2)
         for i in range(mu):
             poles[j * mu + i] = theta[own, j, i]
             wts[j * mu + i] = weight[own, j, i] * scale
-            project[j * mu + i, j] = rows[own, j, i]
-    root_projection(poles, wts, values[problem], project, root, picked)
+    y = work[7, :d]
+    root_vector(poles, wts, values[problem], root, y, work, order_work)
+    for j in range(m):  # each pole projects on its own path mode j only
+        acc = 0.0
+        for i in range(mu):
+            acc += y[j * mu + i] * rows[own, j, i]
+        picked[j] = acc
     angle = 2.0 * np.pi * hp / npk
     z = complex(math.cos(angle), math.sin(angle))
     for b in range(m):
@@ -323,6 +375,14 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
 def _source(a: CyclicArrays) -> tuple[np.ndarray, ...]:
     return (a.theta, a.weight, a.rows, a.q, a.owner, a.h, a.n_packets, a.values,
             a.standing_row, a.solved_zero, a.order_zero, a.solved_half, a.order_half)
+
+
+@_compiled
+def quotient(o: int, inverse: float) -> int:
+    """⌊o / q⌋ for 0 ≤ o < 2³⁰ from ``inverse`` = 1/q (q ≥ 1) without an integer division
+    (tens of cycles each, in the hot loops of the merge): (o + ½)/q lies at least 1/(2q)
+    from every integer, far beyond the rounding of the product."""
+    return int((o + 0.5) * inverse)
 
 
 @_compiled
@@ -342,14 +402,23 @@ def merged_sources(merge_order: IntArray, d: int, n_packets: int, src: IntArray,
         copy.
     """
     pos = 0
+    inverse = 1.0 / d
     for j in range(merge_order.shape[0]):
         o = merge_order[j]
-        hh = o // d
-        copies = 1 if hh == 0 or 2 * hh == n_packets else 2
-        for c in range(copies):
+        hh = quotient(o, inverse)
+        src[pos] = o
+        second[pos] = False
+        pos += 1
+        if hh != 0 and 2 * hh != n_packets:
             src[pos] = o
-            second[pos] = c == 1
+            second[pos] = True
             pos += 1
+
+
+@_compiled
+def load_work(d: int) -> tuple[FloatArray, IntArray]:
+    """Scratch of :func:`cyclic_load` for problems of size ≤ d, allocated once per batch."""
+    return np.empty((9, max(d, 1))), np.empty(max(d, 1), dtype=np.int64)
 
 
 @_compiled
@@ -357,7 +426,8 @@ def mode_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: FloatA
               owner: IntArray, h: IntArray, n_packets: IntArray, values: FloatArray,
               standing_row: IntArray, solved_zero: FloatArray, order_zero: IntArray,
               solved_half: FloatArray, order_half: IntArray, n_roots: int, first: int,
-              src: int, second: bool, out: ComplexArray) -> None:
+              src: int, second: bool, out: ComplexArray, work: FloatArray,
+              order_work: IntArray) -> None:
     """Loads (m,) of the merged-spectrum mode copying flat value ``src`` = h·d + root of
     the design whose harmonic 0 is problem ``first``: :func:`cyclic_load`, conjugated
     for the second copy (class n_p − h); NaN for roots without loads (≥ ``n_roots``)."""
@@ -368,7 +438,8 @@ def mode_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: FloatA
             out[x] = np.nan + 0.0j
         return
     cyclic_load(theta, weight, rows, q, owner, h, n_packets, values, standing_row,
-                solved_zero, order_zero, solved_half, order_half, first + src // d, root, out)
+                solved_zero, order_zero, solved_half, order_half, first + src // d, root, out,
+                work, order_work)
     if second:
         for x in range(out.shape[0]):
             out[x] = out[x].conjugate()
@@ -389,6 +460,7 @@ def _part_loads(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
     n_modes = merge_order.shape[1] * 2
     src = np.empty(n_modes, dtype=np.int64)
     second = np.empty(n_modes, dtype=np.bool_)
+    work, order_work = load_work(d)
     last = -1
     for r in sequence:
         if row[r] != last:
@@ -397,7 +469,7 @@ def _part_loads(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
         p = position[r]
         mode_load(theta, weight, rows, q, owner, h, n_packets, values, standing_row,
                   solved_zero, order_zero, solved_half, order_half, n_roots, first[last],
-                  src[p], second[p], out[r])
+                  src[p], second[p], out[r], work, order_work)
     return out
 
 
@@ -429,18 +501,26 @@ def _merge_harmonics(flat: FloatArray, order: IntArray, d: int, m: int, n_packet
                      eigenvalue: FloatArray, harmonic: IntArray, set_: IntArray,
                      cls: IntArray) -> None:
     """Fill the outputs of :func:`merge_harmonics` from the values in sorted ``order``."""
-    width = n_packets * d
-    src = np.empty(width, dtype=np.int64)
-    second = np.empty(width, dtype=np.bool_)
+    inv_d = 1.0 / d
+    inv_m = 1.0 / m
     for i in range(flat.shape[0]):
-        merged_sources(order[i], d, n_packets, src, second)
-        for pos in range(width):
-            o = src[pos]
-            hh = o // d
-            eigenvalue[i, pos] = flat[i, o]
+        pos = 0
+        for j in range(order.shape[1]):
+            o = order[i, j]
+            hh = quotient(o, inv_d)
+            value = flat[i, o]
+            set_no = quotient(o - hh * d, inv_m) + 1
+            eigenvalue[i, pos] = value
             harmonic[i, pos] = hh
-            set_[i, pos] = (o % d) // m + 1
-            cls[i, pos] = n_packets - hh if second[pos] else hh
+            set_[i, pos] = set_no
+            cls[i, pos] = hh
+            pos += 1
+            if hh != 0 and 2 * hh != n_packets:  # the mirror copy, class n_p − h
+                eigenvalue[i, pos] = value
+                harmonic[i, pos] = hh
+                set_[i, pos] = set_no
+                cls[i, pos] = n_packets - hh
+                pos += 1
 
 
 def merge_harmonics(values: FloatArray, n_packets: int, m: int
@@ -660,6 +740,7 @@ def _excited_scan(
     second = np.empty(n_modes, dtype=np.bool_)
     members = np.empty((n_modes, m), dtype=np.complex128)
     k_class = np.empty(n_k, dtype=np.int64)
+    work, order_work = load_work(d)
     for i in range(b):
         npk = n_packets[i]
         for j in range(n_k):
@@ -723,7 +804,8 @@ def _excited_scan(
                     else:
                         mode_load(theta, weight, rows, q, owner, h, prob_packets, values,
                                   standing_row, solved_zero, order_zero, solved_half,
-                                  order_half, n_roots, first[i], src[n], second[n], cache[n])
+                                  order_half, n_roots, first[i], src[n], second[n], cache[n],
+                                  work, order_work)
                     done[n] = True
                 for x in range(m):
                     members[count, x] = cache[n, x]
@@ -826,3 +908,183 @@ _EMPTY = CyclicArrays(
     standing_row=np.zeros(0, dtype=np.int64), solved_zero=np.zeros((0, 0)),
     order_zero=np.zeros((0, 1), dtype=np.int64), solved_half=np.zeros((0, 0)),
     order_half=np.zeros((0, 1), dtype=np.int64))
+
+
+# --------------------------------------------------------------------------- runs of sorted rows
+
+
+@_compiled
+def _cluster_rows(values: FloatArray, scales: FloatArray, tolerance: float, labels: IntArray,
+                  count: IntArray, gap_min: FloatArray, inner_gap_max: FloatArray,
+                  spread_max: FloatArray, centres: FloatArray, widths: FloatArray) -> None:
+    """Fill the outputs of :func:`cluster_rows`, one row at a time."""
+    r, c = values.shape
+    for i in range(r):
+        v = values[i]
+        scale = scales[i]
+        if not scale > 0.0:
+            scale = 1.0
+        label = 0
+        smallest = np.inf
+        inner = 0.0
+        widest = -np.inf
+        start = 0
+        labels[i, 0] = 0
+        for j in range(1, c + 1):
+            split = True
+            if j < c:
+                gap = (v[j] - v[j - 1]) / scale
+                split = gap > tolerance
+                if split:
+                    smallest = min(smallest, gap)
+                elif np.isnan(gap) or gap > inner:  # a NaN gap propagates, as np.max
+                    inner = gap
+            if not split:
+                labels[i, j] = label
+                continue
+            # cluster `label` is v[start:j]: its mean, width and spread
+            acc = 0.0
+            for x in range(start, j):
+                acc += v[x]
+            centre = acc / (j - start)
+            width = v[j - 1] - v[start]
+            spread = width / abs(centre) if width > 0.0 else 0.0
+            if np.isnan(spread) or spread > widest:
+                widest = spread
+            centres[i, label] = centre
+            widths[i, label] = width
+            if j < c:
+                label += 1
+                labels[i, j] = label
+                start = j
+        count[i] = label + 1
+        for x in range(label + 1, c):
+            centres[i, x] = np.nan
+            widths[i, x] = np.nan
+        gap_min[i] = np.nan if label == 0 else smallest
+        inner_gap_max[i] = inner
+        spread_max[i] = widest
+
+
+class RowClusters(NamedTuple):
+    """Clusters of r sorted rows of c values (:func:`cluster_rows`)."""
+
+    labels: IntArray  # (r, c) 0-based cluster of each value
+    clusters: IntArray  # (r,) how many
+    gap_min: FloatArray  # (r,) smallest gap between clusters / scale, NaN if one cluster
+    inner_gap_max: FloatArray  # (r,) largest gap inside a cluster / scale, 0 if none
+    spread_max: FloatArray  # (r,) largest cluster width / |cluster centre|
+    centres: FloatArray  # (r, c) cluster means, NaN beyond the count
+    widths: FloatArray  # (r, c) cluster max − min, NaN beyond the count
+
+
+def cluster_rows(values: FloatArray, tolerance: float) -> RowClusters:
+    """Clusters of every sorted row: a gap above ``tolerance`` × mean(|v|) starts one.
+
+    The scale is the row's mean |v| (1 where that is 0 or NaN). In one pass per row:
+    labels, count, the smallest gap between clusters (NaN for one cluster), the largest
+    gap inside one (0 if none; NaN gaps propagate), each cluster's mean and width
+    (max − min) and the largest width / |mean| (0 for a cluster of equal values).
+
+    Parameters
+    ----------
+    values : (r, c), c ≥ 1, each row ascending
+    tolerance : relative gap
+
+    Returns
+    -------
+    RowClusters
+    """
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    r, c = v.shape
+    out = RowClusters(np.empty((r, c), dtype=np.int64), np.empty(r, dtype=np.int64),
+                      np.empty(r), np.empty(r), np.empty(r), np.empty((r, c)), np.empty((r, c)))
+    if r and c:
+        # numpy's pairwise mean, so that the scale is the same bits as np.mean's
+        _cluster_rows(v, np.mean(np.abs(v), axis=1), float(tolerance), *out)
+    return out
+
+
+@_compiled
+def _group_rows(f: FloatArray, tolerance: float, labels: IntArray) -> None:
+    r, c = f.shape
+    for i in range(r):
+        label = 0
+        if c:
+            labels[i, 0] = 0
+        for j in range(1, c):
+            scale = max(abs(f[i, j]), abs(f[i, j - 1]))
+            if not abs(f[i, j] - f[i, j - 1]) <= tolerance * scale:  # NaN splits
+                label += 1
+            labels[i, j] = label
+
+
+def group_rows(frequency: FloatArray, tolerance: float) -> IntArray:
+    """0-based runs of equal values of ascending rows (r, c): a new run wherever
+    |f_j − f_{j−1}| > tolerance × max(|f_j|, |f_{j−1}|) (or either is NaN); (r, c) labels."""
+    f = np.ascontiguousarray(frequency, dtype=np.float64)
+    labels = np.empty(f.shape, dtype=np.int64)
+    _group_rows(f.reshape(-1, f.shape[-1]) if f.ndim else f.reshape(1, 1), float(tolerance),
+                labels.reshape(-1, f.shape[-1]) if f.ndim else labels.reshape(1, 1))
+    return labels
+
+
+@_compiled
+def _nearest_orders(f: FloatArray, speed: FloatArray, k_max: int, margin: FloatArray,
+                    order: IntArray, mode: IntArray) -> None:
+    r, c = f.shape
+    huge = np.finfo(np.float64).max
+    for i in range(r):
+        g = speed[i]
+        best = np.inf
+        at = 0
+        found = False
+        best_k = 0
+        for j in range(c):
+            fj = f[i, j]
+            positive = fj > 0.0
+            found = found or positive
+            k_low = min(max(math.floor(fj / g), 1.0), float(k_max)) if positive else 1.0
+            d_low = abs(fj - k_low * g)
+            k_high = min(k_low + 1.0, float(k_max))
+            d_high = abs(fj - k_high * g)
+            if not positive:
+                rel = np.inf
+            else:
+                rel = min(d_low, d_high) / fj
+                if np.isinf(rel):
+                    rel = huge
+            if rel < best or (np.isnan(rel) and not np.isnan(best)):
+                best = rel
+                at = j
+                best_k = int(k_high) if d_high < d_low else int(k_low)
+                if np.isnan(rel):
+                    break
+        margin[i] = best if found else np.nan
+        order[i] = min(best_k, k_max) if found else 0
+        mode[i] = at if found else -1
+
+
+def nearest_orders(frequency: FloatArray, speed: FloatArray, k_max: int
+                   ) -> tuple[FloatArray, IntArray, IntArray]:
+    """Least |f − kγ| / f over the positive f of each row and k = 1..K (γ > 0).
+
+    The nearest order to f/γ is ⌊f/γ⌋ or ⌊f/γ⌋ + 1 (clipped to 1..K), the higher only if
+    strictly nearer; the first minimum of a row wins (lowest column, then lowest k).
+
+    Parameters
+    ----------
+    frequency : (r, S), NaN and f ≤ 0 ignored
+    speed : (r,) γ > 0
+    k_max : K ≥ 1
+
+    Returns
+    -------
+    margin (r,) (NaN if no positive f), order (r,) (0 then), mode (r,) column (−1 then)
+    """
+    f = np.ascontiguousarray(frequency, dtype=np.float64)
+    r = f.shape[0]
+    margin, order, mode = np.empty(r), np.empty(r, dtype=np.int64), np.empty(r, dtype=np.int64)
+    _nearest_orders(f, np.ascontiguousarray(speed, dtype=np.float64), int(k_max), margin,
+                    order, mode)
+    return margin, order, mode

@@ -8,7 +8,10 @@
 - excited_scan from stored loads (the mode-shape path's StoredLoads) against the cyclic
   arrays of the eigenvalue-only path: the same SAFE columns;
 - part_loads against loads taken one request at a time (each row's merged sources
-  reused for many requests gives the same loads).
+  reused for many requests gives the same loads);
+- quotient (the merge's division-free ⌊o/q⌋) against integer division;
+- cluster_rows, group_rows and nearest_orders (the compiled metric passes) against
+  their numpy definitions on rows with ties, NaN, non-positive and overflowing values.
 
 The per-root eigenvector projections (root_projection) are checked against the
 eigenvectors of LAPACK in tests/model/test_excitation.py, the whole SAFE scan against every
@@ -22,7 +25,14 @@ import pytest
 
 from pipeline.metrics import MetricOptions, design_metrics
 from pipeline.model.excitation import FORCE_TOLERANCE, force_factors
-from pipeline.model.kernels import group_force, merge_harmonics
+from pipeline.model.kernels import (
+    cluster_rows,
+    group_force,
+    group_rows,
+    merge_harmonics,
+    nearest_orders,
+    quotient,
+)
 from pipeline.model.parameters import make_designs
 from pipeline.model.solver import solve
 
@@ -149,3 +159,83 @@ def test_part_loads_one_request_at_a_time() -> None:
     np.testing.assert_array_equal(together, apart)
     # modes above the loaded sets have none
     assert np.isnan(together[spectra.set[spectra.offsets[design] + position] > 4]).all()
+
+
+def test_quotient_is_floor_division() -> None:
+    """exactness: quotient(o, 1/q) == o // q for every divisor the merge uses (q = mμ and
+    m up to 400) over o up to 2²⁰ and at the top of its range, 2³⁰."""
+    o = np.concatenate([np.arange(1 << 20, step=7), (1 << 30) - 1 - np.arange(2000)])
+    for q in (*range(1, 64), 81, 90, 135, 200, 399, 400):
+        got = np.array([quotient(int(x), 1.0 / q) for x in o[::5]])
+        np.testing.assert_array_equal(got, o[::5] // q, err_msg=str(q))
+
+
+def test_cluster_rows_follow_the_definition() -> None:
+    """exactness: labels, counts, gaps, centres, widths and spreads of cluster_rows equal
+    the numpy definition (gaps over the mean |v|, runs, bincount means) bit for bit, on
+    random sorted rows with ties, negative values, an all-zero row and a NaN."""
+    rng = np.random.default_rng(3)
+    rows = np.sort(np.round(rng.uniform(-1, 10, (400, 17)), 1), axis=1)
+    rows[0] = 0.0
+    rows[1, 5:] = np.nan
+    tol = 0.02
+    got = cluster_rows(rows, tol)
+    scale = np.mean(np.abs(rows), axis=1, keepdims=True)
+    scale = np.where(scale > 0.0, scale, 1.0)
+    gaps = np.diff(rows, axis=1) / scale
+    split = gaps > tol
+    labels = np.zeros(rows.shape, dtype=np.int64)
+    np.cumsum(split, axis=1, out=labels[:, 1:])
+    np.testing.assert_array_equal(got.labels, labels)
+    np.testing.assert_array_equal(got.clusters, labels[:, -1] + 1)
+    gap_min = np.min(np.where(split, gaps, np.inf), axis=1)
+    np.testing.assert_array_equal(got.gap_min, np.where(labels[:, -1] == 0, np.nan, gap_min))
+    np.testing.assert_array_equal(got.inner_gap_max,
+                                  np.max(np.where(split, 0.0, gaps), axis=1, initial=0.0))
+    for i in range(rows.shape[0]):
+        count = labels[i, -1] + 1
+        members = [rows[i][labels[i] == c] for c in range(count)]
+        centre = np.array([np.add.reduce(x) / x.size for x in members])
+        width = np.array([x[-1] - x[0] for x in members])
+        np.testing.assert_array_equal(got.centres[i, :count], centre)
+        np.testing.assert_array_equal(got.widths[i, :count], width)
+        assert np.all(np.isnan(got.centres[i, count:])) and np.all(np.isnan(got.widths[i, count:]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            spread = np.where(width > 0.0, width / np.abs(centre), 0.0)
+        np.testing.assert_array_equal(got.spread_max[i], np.max(spread))
+
+
+def test_group_rows_and_nearest_orders_follow_the_definition() -> None:
+    """exactness: group_rows splits where |Δf| > tol·max(|f|) or NaN; nearest_orders gives
+    the first least |f − kγ|/f over positive f and k = 1..K (⌊f/γ⌋ or ⌊f/γ⌋ + 1, the
+    higher only if strictly nearer), NaN / 0 / −1 for a row without a positive f, and a
+    huge finite ratio ahead of a non-positive frequency."""
+    rng = np.random.default_rng(4)
+    f = np.sort(np.round(rng.uniform(-2, 30, (300, 12)), 2), axis=1)
+    f[0, 3] = np.nan
+    f[1] = -1.0
+    f[2, -1] = 1e-310
+    labels = group_rows(f, 1e-3)
+    with np.errstate(invalid="ignore"):
+        split = ~(np.abs(np.diff(f, axis=1)) <= 1e-3 * np.maximum(np.abs(f[:, 1:]),
+                                                                   np.abs(f[:, :-1])))
+    want = np.zeros(f.shape, dtype=np.int64)
+    np.cumsum(split, axis=1, out=want[:, 1:])
+    np.testing.assert_array_equal(labels, want)
+    speed = rng.uniform(0.5, 6.0, f.shape[0])
+    speed[2] = 1e300
+    for k_max in (1, 4, 12):
+        margin, order, mode = nearest_orders(f, speed, k_max)
+        k = np.arange(1, k_max + 1)
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            rel = np.abs(f[:, :, None] - k * speed[:, None, None]) / f[:, :, None]
+        rel = np.where(f[:, :, None] > 0.0, rel, np.inf)
+        for i in range(f.shape[0]):
+            if not np.any(f[i] > 0.0):
+                assert np.isnan(margin[i]) and order[i] == 0 and mode[i] == -1
+                continue
+            best = np.nanmin(rel[i])
+            assert margin[i] == best or (np.isinf(best) and margin[i] > 1e300), i
+            j, kk = np.argwhere(rel[i] == best)[0] if np.isfinite(best) else (mode[i], 0)
+            if np.isfinite(best):
+                assert (mode[i], order[i]) == (j, kk + 1), i
