@@ -10,7 +10,8 @@ with BLAS pinned to one thread (best of 3):
   :func:`pipeline.cli.main` (read, validate, solve, metrics, Parquet write with fsync);
 - its parts: reading the CSV, the bare (eigenvalue-only) solve, what making the mode loads
   available adds to it, the metrics without the SAFE columns (no loads: nothing to excite)
-  and what the SAFE columns add, the Parquet write;
+  and what the SAFE columns add (:func:`pipeline.metrics.metric_arrays`: the columns as
+  the writer takes them), the Parquet write of the result table;
 - ``dense eigh``: :func:`scipy.linalg.eigh` (eigenvalues only) of the assembled generalized
   problem K, M of each of ``--dense`` designs (assembly not timed), as in ``bench_solver.py``;
 
@@ -33,8 +34,8 @@ from bench_solver import dense_eigh_rate, random_designs  # noqa: E402
 
 from pipeline.cli import main as cli_main  # noqa: E402
 from pipeline.cli import read_designs, write_table_atomic  # noqa: E402
-from pipeline.evaluate import evaluate_frame  # noqa: E402
-from pipeline.metrics import MetricOptions, design_metrics  # noqa: E402
+from pipeline.evaluate import evaluate_table  # noqa: E402
+from pipeline.metrics import MetricOptions, metric_arrays  # noqa: E402
 from pipeline.model.parameters import designs_from_frame  # noqa: E402
 from pipeline.model.solver import solve  # noqa: E402
 
@@ -61,10 +62,10 @@ def main() -> None:
         options = MetricOptions()
         loaded = best_of(lambda: solve(batch, load_sets=options.n_sets + 1))
         spectra = solve(batch, load_sets=options.n_sets + 1)
-        safe = best_of(lambda: design_metrics(spectra, batch, options))
+        safe = best_of(lambda: metric_arrays(spectra, batch, options))
         plain = solve(batch)
-        metrics = best_of(lambda: design_metrics(plain, batch, options))
-        result = evaluate_frame(table)
+        metrics = best_of(lambda: metric_arrays(plain, batch, options))
+        result = evaluate_table(table)
         write = best_of(lambda: write_table_atomic(result, out, metadata={"command": "solve"}))
         rows = len(pd.read_parquet(out))
     dense = dense_eigh_rate(designs.take(np.arange(args.dense)))

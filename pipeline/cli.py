@@ -19,7 +19,7 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -35,6 +35,9 @@ from pipeline.errors import (
 )
 from pipeline.model.parameters import BASES, COUPLINGS, FIELDS
 from pipeline.model.units import COUNTERPARTS, PHYSICAL_NAMES, QUANTITIES
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -390,7 +393,7 @@ def check_output(target: Path | None, *, inputs: Sequence[Path] = ()) -> Path:
 
 
 def _solve_many(args: argparse.Namespace) -> int:
-    from pipeline.evaluate import evaluate_frame
+    from pipeline.evaluate import evaluate_table
 
     if args.output is None:
         raise UsageError("--designs needs --output OUT.parquet")
@@ -399,9 +402,9 @@ def _solve_many(args: argparse.Namespace) -> int:
     check_output(args.output, inputs=[args.designs])
     frame = read_designs(args.designs)
     options = _metric_options(args)
-    result = evaluate_frame(frame.reset_index(drop=True), options, method=args.method)
+    result = evaluate_table(frame.reset_index(drop=True), options, method=args.method)
     write_table_atomic(result, args.output, metadata={"command": "solve", "version": __version__})
-    print(f"wrote {len(result)} designs to {args.output}", file=sys.stderr)
+    print(f"wrote {result.num_rows} designs to {args.output}", file=sys.stderr)
     return 0
 
 
@@ -484,14 +487,13 @@ def _verify(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_table_atomic(frame: pd.DataFrame, path: Path, metadata: dict[str, str]) -> None:
-    """Write ``frame`` to Parquet at ``path`` atomically (:func:`storage.write_parquet_atomic`),
+def write_table_atomic(rows: pd.DataFrame | pa.Table, path: Path, metadata: dict[str, str]
+                       ) -> None:
+    """Write ``rows`` to Parquet at ``path`` atomically (:func:`storage.write_parquet_atomic`),
     with ``metadata`` as JSON under the file's ``pipeline`` key."""
-    import pyarrow as pa
+    from pipeline.storage import to_table, write_parquet_atomic
 
-    from pipeline.storage import write_parquet_atomic
-
-    table = pa.Table.from_pandas(frame, preserve_index=False)
+    table = to_table(rows)
     meta = dict(table.schema.metadata or {})
     meta[b"pipeline"] = json.dumps(metadata).encode()
     try:

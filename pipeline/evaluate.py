@@ -1,19 +1,24 @@
 """Designs in, result rows out: validation, batched solve and metrics in one call.
 
 This is the unit of work every front end shares: ``solve --designs``, a study chunk on a
-Dask worker and a batch of optuna trials all call :func:`evaluate_frame`.
+Dask worker and a batch of optuna trials all call :func:`evaluate_frame`, or
+:func:`evaluate_table` where the rows go straight to Parquet (the same rows as an Arrow
+table, without an object per list cell on the way).
 """
 
 from __future__ import annotations
 
 import difflib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.metrics import MetricOptions, design_metrics, metric_columns, metric_schema
+from pipeline.metrics import MetricOptions, metric_arrays, metric_columns, metric_schema
 from pipeline.model.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
 from pipeline.model.solver import solve
 from pipeline.model.spectra import Spectra
@@ -55,6 +60,79 @@ def evaluate_frame(
     pipeline.model.parameters.DesignError
         On the first invalid field, before any work is done.
     """
+    solved = _evaluate(frame, options, method, quadrature_order, mode_shapes)
+    return solved if isinstance(solved, pd.DataFrame) else solved.frame()
+
+
+def evaluate_table(
+    frame: pd.DataFrame, options: MetricOptions | None = None, *, method: str = "cyclic",
+    quadrature_order: int | None = None, mode_shapes: bool = False,
+) -> pa.Table:
+    """:func:`evaluate_frame` as an Arrow table: ``pa.Table.from_pandas(evaluate_frame(...),
+    preserve_index=False)``, the same columns, types, values and pandas metadata, built
+    from the metric arrays directly (the list columns are never a NumPy array per row).
+
+    Physical designs, mode shapes and batches with a failed solve take the DataFrame
+    route (their extra columns are built per row anyway).
+    """
+    solved = _evaluate(frame, options, method, quadrature_order, mode_shapes)
+    if isinstance(solved, pd.DataFrame):
+        return pa.Table.from_pandas(solved, preserve_index=False)
+    return solved.table()
+
+
+@dataclass
+class _Solved:
+    """The parts of a result (:func:`evaluate_frame`), before they are one frame."""
+
+    extra: pd.DataFrame  # passed-through input columns
+    params: pd.DataFrame  # every parameter, defaults filled in
+    metrics: dict[str, np.ndarray | pa.Array]  # metric columns, then the model's extras
+    physical: PhysicalColumns | None
+    index: pd.Index
+
+    def metrics_frame(self, rows: slice | None = None) -> pd.DataFrame:
+        data: dict[str, object] = {}
+        for name, value in self.metrics.items():
+            part = value if rows is None else value[rows]
+            if isinstance(part, pa.Array):
+                data[name] = (part.to_numpy(zero_copy_only=False) if len(part)
+                              else np.empty(0, dtype=object))
+            else:
+                data[name] = part
+        index = self.index if rows is None else self.index[rows]
+        return pd.DataFrame(data, index=index, columns=list(self.metrics))
+
+    def frame(self) -> pd.DataFrame:
+        return _with_physical(self.extra, self.params, self.metrics_frame(), self.physical,
+                              self.index)
+
+    def table(self) -> pa.Table:
+        if self.physical is not None or "mode_tip_shapes" in self.metrics \
+                or len(self.index) == 0:
+            return pa.Table.from_pandas(self.frame(), preserve_index=False)
+        left = pa.Table.from_pandas(pd.concat([self.extra, self.params], axis=1),
+                                    preserve_index=False)
+        # the metric columns' types and pandas metadata, as from_pandas gives them, from
+        # one row: every metric column has one type whatever its values
+        head = pa.Schema.from_pandas(self.metrics_frame(slice(0, 1)), preserve_index=False)
+        arrays, fields = list(left.columns), list(left.schema)
+        for field in head:
+            value = self.metrics[field.name]
+            array = value if isinstance(value, pa.Array) else \
+                pa.array(value, type=field.type, from_pandas=True)  # NaN is null, as there
+            arrays.append(array if array.type == field.type else array.cast(field.type))
+            fields.append(field)
+        meta = json.loads(left.schema.metadata[b"pandas"])
+        meta["columns"] += json.loads(head.metadata[b"pandas"])["columns"]
+        schema = pa.schema(fields, metadata={b"pandas": json.dumps(meta).encode()})
+        return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _evaluate(frame: pd.DataFrame, options: MetricOptions | None, method: str,
+              quadrature_order: int | None, mode_shapes: bool) -> _Solved | pd.DataFrame:
+    """Validate, solve and measure ``frame``; a batch whose solve failed comes back as its
+    finished DataFrame (halved until the culprits are alone)."""
     options = options or MetricOptions()
     check_input_columns(frame, options)
     model_frame, physical = frame_designs(frame)
@@ -80,17 +158,35 @@ def evaluate_frame(
     extra = frame[[c for c in frame.columns
                    if c not in PARAMETER_NAMES and c != "blades_per_packet"
                    and c not in PHYSICAL_NAMES]]
-    metrics = design_metrics(spectra, designs, options)
-    metrics.index = frame.index
+    metrics = metric_arrays(spectra, designs, options)
     # axial frequencies of stretch-coupled designs, apart from the bending metrics
-    metrics["axial_frequencies"] = pd.Series(spectra.axial_lists(), index=frame.index,
-                                             dtype=object)
+    metrics["axial_frequencies"] = _axial_array(spectra)
     if mode_shapes:
         nodal, tips = stored_mode_shapes(spectra, designs, options.n_sets)
-        metrics["mode_nodal_diameter"] = pd.Series(nodal, index=frame.index, dtype=object)
-        metrics["mode_tip_shapes"] = pd.Series(tips, index=frame.index, dtype=object)
-    metrics["solve_error"] = ""
-    return _with_physical(extra, params, metrics, physical, frame.index)
+        metrics["mode_nodal_diameter"] = _object_array(nodal)
+        metrics["mode_tip_shapes"] = _object_array(tips)
+    metrics["solve_error"] = np.full(len(frame), "", dtype=object)
+    return _Solved(extra, params, metrics, physical, frame.index)
+
+
+def _axial_array(spectra: Spectra) -> pa.Array:
+    """``axial_frequencies`` as a list<double> array (empty lists for bending designs)."""
+    if spectra.axial_offsets is None or spectra.axial_frequency is None:
+        offsets = np.zeros(len(spectra) + 1, dtype=np.int32)
+        return pa.ListArray.from_arrays(pa.array(offsets), pa.array([], type=pa.float64()))
+    offsets = np.asarray(spectra.axial_offsets, dtype=np.int64)
+    values = pa.array(np.asarray(spectra.axial_frequency, dtype=np.float64))
+    if offsets[-1] <= np.iinfo(np.int32).max:
+        return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), values)
+    return pa.LargeListArray.from_arrays(pa.array(offsets), values)
+
+
+def _object_array(items: Sequence[object]) -> np.ndarray:
+    """A 1-D object array holding ``items`` as they are (never stacked into 2-D)."""
+    out = np.empty(len(items), dtype=object)
+    for i, item in enumerate(items):
+        out[i] = item
+    return out
 
 
 SOLVE_FAILURES: tuple[type[BaseException], ...] = (np.linalg.LinAlgError, ArithmeticError)

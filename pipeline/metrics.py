@@ -651,7 +651,8 @@ def _row_blocks(spectra: Spectra) -> Iterator[tuple[IntArray, FloatArray, IntArr
 
 def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOptions
                    ) -> pd.DataFrame:
-    """One row of metrics per design (RangeIndex, batch order).
+    """One row of metrics per design (RangeIndex, batch order): :func:`metric_arrays` as
+    a DataFrame.
 
     Parameters
     ----------
@@ -690,6 +691,26 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
     and pyarrow 26 a Parquet file written from those cannot be read back by
     ``pd.read_parquet`` (pandas-dev/pandas#57411). The other columns are NumPy float64 /
     int64 / bool.
+    """
+    data = metric_arrays(spectra, designs, options)
+    n_designs = len(designs)
+    frame: dict[str, object] = {}
+    for name, value in data.items():
+        if isinstance(value, pa.Array):
+            frame[name] = (value.to_numpy(zero_copy_only=False) if n_designs
+                           else np.empty(0, dtype=object))
+        else:
+            frame[name] = value
+    return pd.DataFrame(frame, index=pd.RangeIndex(n_designs), columns=list(data))
+
+
+def metric_arrays(spectra: Spectra, designs: DesignBatch, options: MetricOptions
+                  ) -> dict[str, np.ndarray | pa.Array]:
+    """The columns of :func:`design_metrics`, in order, without the DataFrame: list
+    columns as Arrow list arrays (what a Parquet writer takes without converting one
+    object per row), the others as NumPy arrays (``mode_forces`` an object array).
+
+    Parameters and column meanings as :func:`design_metrics`.
     """
     n_designs = len(designs)
     if len(spectra) != n_designs:
@@ -762,22 +783,20 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
             scalar[name] = np.empty(n_designs, dtype=kind)
 
     schema = metric_schema(n_sets)
-    data: dict[str, object] = {}
+    data: dict[str, np.ndarray | pa.Array] = {}
     for name in columns:
         if name in list_names:
             if n_designs == 0:
-                data[name] = np.empty(0, dtype=object)
+                data[name] = pa.array([], type=schema.field(name).type)
             else:
-                arr = ragged[name].to_arrow(schema.field(name).type.value_type)
-                data[name] = arr.to_numpy(zero_copy_only=False)
+                data[name] = ragged[name].to_arrow(schema.field(name).type.value_type)
         elif n_designs == 0:
             data[name] = np.empty(0, dtype=schema.field(name).type.to_pandas_dtype())
         else:
             data[name] = scalar[name]
     if options.mode_forces:
         data["mode_forces"] = np.array([list(f) for f in forces] + [None], dtype=object)[:-1]
-        columns = (*columns, "mode_forces")
-    return pd.DataFrame(data, index=pd.RangeIndex(n_designs), columns=list(columns))
+    return data
 
 
 def stored_factors(spectra: Spectra, designs: DesignBatch, index: IntArray, freq: FloatArray,

@@ -513,7 +513,7 @@ def mark_complete(url: str, rows: int) -> None:
         raise _error(f"cannot update {url}/{MANIFEST}", exc) from None
 
 
-def write_chunk(frame: pd.DataFrame, study: Definition, index: int, url: str,
+def write_chunk(frame: pd.DataFrame | pa.Table, study: Definition, index: int, url: str,
                 reference: pa.Schema | None = None,
                 design_range: tuple[int, int] | None = None) -> ChunkWrite:
     """:func:`pipeline.storage.write_chunk` to a prefix: serialised in memory, one PUT."""

@@ -745,14 +745,17 @@ def provenance(study: Definition, index: int, rows: int, design_range: tuple[int
     }
 
 
-def to_table(frame: pd.DataFrame, reference: pa.Schema | None = None) -> pa.Table:
-    """Arrow table of a result frame, conformed to ``reference`` (types of the first chunk).
+def to_table(frame: pd.DataFrame | pa.Table, reference: pa.Schema | None = None) -> pa.Table:
+    """Arrow table of a result frame (or of a table, :func:`pipeline.evaluate.evaluate_table`),
+    conformed to ``reference`` (types of the first chunk).
 
     Raises
     ------
     StorageError
         If the columns differ from the reference or a column cannot be cast to its type.
     """
+    if isinstance(frame, pa.Table):
+        return frame if reference is None else conform(frame, reference)
     if reference is not None:
         try:  # the reference schema spares the type inference of the list columns
             return conform(pa.Table.from_pandas(frame, schema=reference, preserve_index=False),
@@ -783,7 +786,7 @@ def conform(table: pa.Table, reference: pa.Schema) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=table.schema.metadata))
 
 
-def write_chunk(frame: pd.DataFrame, study: Definition, index: int, directory: Path,
+def write_chunk(frame: pd.DataFrame | pa.Table, study: Definition, index: int, directory: Path,
                 reference: pa.Schema | None = None,
                 design_range: tuple[int, int] | None = None) -> ChunkWrite:
     """Write chunk ``index`` atomically (temporary file, fsync, rename) with provenance.
@@ -810,7 +813,7 @@ def write_chunk(frame: pd.DataFrame, study: Definition, index: int, directory: P
     return ChunkWrite(index, table.num_rows, size, final)
 
 
-def chunk_table(frame: pd.DataFrame, study: Definition, index: int,
+def chunk_table(frame: pd.DataFrame | pa.Table, study: Definition, index: int,
                 reference: pa.Schema | None = None,
                 design_range: tuple[int, int] | None = None) -> pa.Table:
     """The Arrow table of chunk ``index`` as stored: conformed to ``reference``, with its

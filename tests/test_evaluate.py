@@ -43,3 +43,52 @@ def test_a_failing_design_is_a_flagged_row(monkeypatch: pytest.MonkeyPatch) -> N
             assert np.array_equal(a, b)
     schema = pa.Table.from_pandas(out, preserve_index=False).schema.remove_metadata()
     assert schema.equals(pa.Table.from_pandas(clean, preserve_index=False).schema.remove_metadata())
+
+
+def _frames() -> dict[str, pd.DataFrame]:
+    rng = np.random.default_rng(11)
+    mixed = pd.DataFrame({
+        "n_blades": [48, 24, 12, 12], "n_packets": [8, 6, 4, 1],
+        "speed": rng.uniform(0, 40, 4), "hub_radius": [0.0, 1.0, 4.0, 2.0],
+        "basis": ["enriched", "cantilever", "enriched", "cantilever"], "n_modes": [6, 5, 4, 3],
+        "label": ["a", None, "c", "d"], "run": [3, 1, 4, 1], "weight": [0.5, 1.5, 2.5, 3.5],
+        "keep": [True, False, True, True]})
+    stretch = pd.DataFrame({"n_blades": 12, "n_packets": 3, "coupling": "stretch",
+                            "slenderness": 70.0, "speed": [0.0, 10.0, 50.0]})
+    physical = pd.DataFrame({"n_blades": 12, "n_packets": 3, "rpm": [0.0, 3000.0],
+                             "blade_length": 0.1, "thickness": 0.004, "chord": 0.02,
+                             "youngs_modulus": 2.0e11, "density": 7800.0})
+    return {"mixed": mixed, "stretch": stretch, "physical": physical}
+
+
+@pytest.mark.parametrize("case", ["mixed", "stretch", "physical", "n_sets 1",
+                                  "n_sets 5", "mode forces", "mode shapes", "failure"])
+def test_the_table_is_the_frame_as_arrow(case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """exactness: evaluate_table (metric arrays straight to Arrow, what solve --designs
+    and grid chunks write) is pa.Table.from_pandas(evaluate_frame(...)): the same columns,
+    types, values and pandas metadata, so a file reads back as before. Passed-through
+    columns (strings with None, ints, floats, bools), stretch coupling, physical units,
+    missing sets (NaN stored as null, as from_pandas does) and few sets, mode forces, mode
+    shapes and a failed solve."""
+    from pipeline.evaluate import evaluate_table
+    from pipeline.metrics import MetricOptions
+
+    frames = _frames()
+    frame = frames.get(case, frames["mixed"])
+    options = MetricOptions(n_sets=int(case[-1])) if case.startswith("n_sets") else \
+        MetricOptions(mode_forces=case == "mode forces")
+    shapes = case == "mode shapes"
+    if case == "failure":
+        def flaky(designs, **kwargs):  # type: ignore[no-untyped-def]
+            if np.any(designs.n_blades == 24):
+                raise np.linalg.LinAlgError("not positive definite")
+            return real_solve(designs, **kwargs)
+
+        monkeypatch.setattr(evaluate, "solve", flaky)
+    table = evaluate_table(frame, options, mode_shapes=shapes)
+    expected = pa.Table.from_pandas(evaluate_frame(frame, options, mode_shapes=shapes),
+                                    preserve_index=False)
+    assert table.schema.equals(expected.schema, check_metadata=True), case
+    assert table.equals(expected), case
+    if case == "mixed":  # the fast route, not the frame one
+        assert "mode_tip_shapes" not in table.column_names and table.num_rows == 4

@@ -80,11 +80,21 @@ def evaluate_chunk(study: Study, index: int, frame: pd.DataFrame | None = None
                           mode_shapes=study.mode_shapes)
 
 
+def evaluate_chunk_table(study: Study, index: int) -> pa.Table:
+    """:func:`evaluate_chunk` as the Arrow table a chunk file stores
+    (:func:`pipeline.evaluate.evaluate_table`: no pandas object per list cell)."""
+    from pipeline.evaluate import evaluate_table
+
+    return evaluate_table(study.chunk(index), study.options, method=study.method,
+                          quadrature_order=study.quadrature_order,
+                          mode_shapes=study.mode_shapes)
+
+
 def compute_chunk(study: Study, index: int, directory: str,
                   reference: pa.Schema | None = None) -> ChunkStats:
     """The Dask task: build chunk ``index``, evaluate it, write its Parquet file."""
     t0 = time.perf_counter()
-    result = evaluate_chunk(study, index)
+    result = evaluate_chunk_table(study, index)
     t1 = time.perf_counter()
     if objstore.is_remote(directory):
         written = objstore.write_chunk(result, study, index, directory, reference)
