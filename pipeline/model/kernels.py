@@ -741,10 +741,26 @@ def _excited_scan(
     members = np.empty((n_modes, m), dtype=np.complex128)
     k_class = np.empty(n_k, dtype=np.int64)
     work, order_work = load_work(d)
+    most_packets = 1
+    for i in range(b):
+        most_packets = max(most_packets, n_packets[i])
+    class_start = np.empty(most_packets + 1, dtype=np.int64)
+    fill = np.empty(most_packets, dtype=np.int64)
+    by_class = np.empty(n_k, dtype=np.int64)
     for i in range(b):
         npk = n_packets[i]
+        # the orders by the load class they excite (ascending within a class)
+        for t in range(npk + 1):
+            class_start[t] = 0
         for j in range(n_k):
             k_class[j] = orders[j] % npk
+            class_start[k_class[j] + 1] += 1
+        for t in range(npk):
+            class_start[t + 1] += class_start[t]
+            fill[t] = class_start[t]
+        for j in range(n_k):
+            by_class[fill[k_class[j]]] = j
+            fill[k_class[j]] += 1
         group = labels[i]  # non-decreasing from 0 (excitation.mode_groups)
         for n in range(n_modes):
             if n == 0 or group[n] != group[n - 1]:
@@ -761,21 +777,26 @@ def _excited_scan(
                 any_positive = True
             p = position[i, col]
             candidate = p >= 0 and f > 0.0 and have[i, max(p, 0)]
+            for j in range(n_k):
+                rel[col, j] = np.inf
+            if candidate and threshold > 0.0:
+                # only the orders of the classes the group's modes with loads carry
+                gi = group[p]
+                for n in range(start[gi], start[gi + 1]):
+                    if not have[i, n]:
+                        continue
+                    t = cls[i, n]
+                    for x in range(class_start[t], class_start[t + 1]):
+                        j = by_class[x]
+                        rel[col, j] = abs(f - orders[j] * speed[i]) / f
+            elif candidate:
+                for j in range(n_k):
+                    rel[col, j] = abs(f - orders[j] * speed[i]) / f
             best_k[col] = 0
             best_rel[col] = np.inf
-            gi = group[max(p, 0)]
             for j in range(n_k):
-                pair = candidate
-                if pair and threshold > 0.0:
-                    pair = False
-                    for n in range(start[gi], start[gi + 1]):
-                        if have[i, n] and cls[i, n] == k_class[j]:
-                            pair = True
-                            break
-                value = abs(f - orders[j] * speed[i]) / f if pair else np.inf
-                rel[col, j] = value
-                if value < best_rel[col]:
-                    best_rel[col] = value
+                if rel[col, j] < best_rel[col]:
+                    best_rel[col] = rel[col, j]
                     best_k[col] = j
         margin[i] = np.inf if any_positive else np.nan
         order_out[i] = 0
