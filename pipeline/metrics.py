@@ -43,7 +43,7 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.model.excitation import FORCE_TOLERANCE, force_factors, mode_groups
+from pipeline.model.excitation import FORCE_TOLERANCE, GROUP_TOLERANCE, force_factors
 from pipeline.model.kernels import RowClusters, cluster_rows, excited_scan, nearest_orders
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
@@ -752,7 +752,7 @@ def metric_arrays(spectra: Spectra, designs: DesignBatch, options: MetricOptions
                 f_stored, speed_all[index], orders, factors, options.excitation_threshold)
         else:
             s_margin, s_order, s_mode, s_force = excited_resonance(
-                spectra, designs, index, freq, labels, stored, f_stored, orders,
+                spectra, designs, index, freq, labels, n_sets, stored, f_stored, orders,
                 options.excitation_threshold)
         s_set = np.where(s_mode >= 0, s_stored[np.arange(s_mode.size), np.maximum(s_mode, 0)],
                          0)
@@ -855,7 +855,7 @@ def _with_loads(spectra: Spectra, rows_in: IntArray, cls: IntArray) -> BoolArray
 
 def excited_resonance(
     spectra: Spectra, designs: DesignBatch, index: IntArray, freq: FloatArray,
-    labels: IntArray, stored: BoolArray, f_stored: FloatArray, orders: IntArray,
+    labels: IntArray, n_sets: int, stored: BoolArray, f_stored: FloatArray, orders: IntArray,
     threshold: float,
 ) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
     """:func:`safe_resonance` of designs ``index``, computing few force factors.
@@ -875,7 +875,8 @@ def excited_resonance(
     Parameters
     ----------
     spectra, designs : the batch; index : (b,) designs of equal spectrum length N
-    freq, labels : (b, N) frequencies and sets; stored : (b, N) the stored modes
+    freq, labels : (b, N) frequencies and sets; n_sets : sets stored; stored : (b, N) the
+    stored modes (labels ≤ n_sets)
     f_stored : (b, S) stored frequencies moved to the front (NaN padding)
     orders : (K,) engine orders; threshold : F_k at or above which a pair is excited
 
@@ -887,26 +888,23 @@ def excited_resonance(
     k = np.asarray(orders, dtype=np.int64)
     speed = designs.speed[index]
     loads, classes = spectra.loads, spectra.load_class
-    rows_in = spectra.offsets[index][:, None] + np.arange(n_modes)
-    cls = classes[rows_in] if classes is not None else None
-    if loads is None or cls is None:  # no loads: nothing is known to be excited
+    if loads is None or classes is None:  # no loads: nothing is known to be excited
         positive = (f_stored > 0.0).any(axis=1)
         return (np.where(positive, np.inf, np.nan), np.zeros(b, dtype=np.int64),
                 np.full(b, -1, dtype=np.int64), np.full(b, np.nan))
-    if b == 0 or np.any(cls < 0):  # the dense path: loads over all blades
+    starts = spectra.offsets[index]
+    # loads over all blades (class −1 on every mode of a design): the dense path
+    if b == 0 or n_modes == 0 or np.any(classes[starts] < 0):
         factors = stored_factors(spectra, designs, index, freq, stored, orders)
         return safe_resonance(f_stored, speed, orders, factors, threshold)
-    have = _with_loads(spectra, rows_in, cls)
-    position = _compact(stored, [np.broadcast_to(np.arange(n_modes), (b, n_modes))], [-1])[0]
     margin = np.where((f_stored > 0.0).any(axis=1), np.inf, np.nan)
     order = np.zeros(b, dtype=np.int64)
     mode = np.full(b, -1, dtype=np.int64)
     force = np.full(b, np.nan)
     n_blades, n_packets = designs.n_blades[index], designs.n_packets[index]
-    groups = mode_groups(freq)
     for sel, source in loads.scan_sources(index):
-        got = excited_scan(f_stored[sel], position[sel], groups[sel], cls[sel], have[sel],
-                           speed[sel], k, n_blades[sel], n_packets[sel], threshold,
-                           FORCE_TOLERANCE, source)
+        got = excited_scan(freq[sel], labels[sel], n_sets, loads.load_sets, GROUP_TOLERANCE,
+                           classes, starts[sel], f_stored[sel], speed[sel], k, n_blades[sel],
+                           n_packets[sel], threshold, FORCE_TOLERANCE, source)
         margin[sel], order[sel], mode[sel], force[sel] = got
     return margin, order, mode, force

@@ -707,8 +707,9 @@ def packet_factors(c: ComplexArray, cls: IntArray, labels: IntArray, n_blades: I
 
 @_compiled
 def _excited_scan(
-    f_stored: FloatArray, position: IntArray, labels: IntArray, cls: IntArray,
-    have: BoolArray, speed: FloatArray, orders: IntArray, n_blades: IntArray,
+    freq: FloatArray, sets: IntArray, n_sets: int, load_sets: int, group_tolerance: float,
+    classes: IntArray, rows_start: IntArray, f_stored: FloatArray, speed: FloatArray,
+    orders: IntArray, n_blades: IntArray,
     n_packets: IntArray, threshold: float, force_tolerance: float, stored: ComplexArray,
     theta: FloatArray, weight: FloatArray, rows: FloatArray,
     q: FloatArray, owner: IntArray, h: IntArray, prob_packets: IntArray, values: FloatArray,
@@ -724,8 +725,8 @@ def _excited_scan(
     (:func:`cyclic_load`) through the merge order of each design's spectrum, computed
     only for the groups tried (and once per mode).
     """
-    b, width = position.shape
-    n_modes = labels.shape[1]
+    b, width = f_stored.shape
+    n_modes = freq.shape[1]
     n_k = orders.shape[0]
     use_stored = stored.shape[0] > 0
     m = stored.shape[2] if use_stored else theta.shape[1]
@@ -734,6 +735,10 @@ def _excited_scan(
     best_k = np.empty(width, dtype=np.int64)
     best_rel = np.empty(width)
     start = np.empty(n_modes + 1, dtype=np.int64)  # start[g]: first mode of group g
+    group = np.empty(n_modes, dtype=np.int64)
+    cls = np.empty(n_modes, dtype=np.int64)
+    have = np.empty(n_modes, dtype=np.bool_)
+    position = np.empty(width, dtype=np.int64)
     done = np.zeros(n_modes, dtype=np.bool_)
     cache = np.empty((n_modes, m), dtype=np.complex128)
     src = np.empty(n_modes, dtype=np.int64)
@@ -761,7 +766,23 @@ def _excited_scan(
         for j in range(n_k):
             by_class[fill[k_class[j]]] = j
             fill[k_class[j]] += 1
-        group = labels[i]  # non-decreasing from 0 (excitation.mode_groups)
+        # the design's groups (runs of equal frequency, as excitation.mode_groups), load
+        # classes, modes with loads (sets 1..load_sets) and stored modes (1..n_sets)
+        label = 0
+        col = 0
+        for n in range(n_modes):
+            if n > 0:
+                scale = max(abs(freq[i, n]), abs(freq[i, n - 1]))
+                if not abs(freq[i, n] - freq[i, n - 1]) <= group_tolerance * scale:
+                    label += 1
+            group[n] = label
+            cls[n] = classes[rows_start[i] + n]
+            have[n] = sets[i, n] <= load_sets
+            if sets[i, n] <= n_sets and col < width:
+                position[col] = n
+                col += 1
+        for c in range(col, width):
+            position[c] = -1
         for n in range(n_modes):
             if n == 0 or group[n] != group[n - 1]:
                 start[group[n]] = n
@@ -775,17 +796,17 @@ def _excited_scan(
             f = f_stored[i, col]
             if f > 0.0:
                 any_positive = True
-            p = position[i, col]
-            candidate = p >= 0 and f > 0.0 and have[i, max(p, 0)]
+            p = position[col]
+            candidate = p >= 0 and f > 0.0 and have[max(p, 0)]
             for j in range(n_k):
                 rel[col, j] = np.inf
             if candidate and threshold > 0.0:
                 # only the orders of the classes the group's modes with loads carry
                 gi = group[p]
                 for n in range(start[gi], start[gi + 1]):
-                    if not have[i, n]:
+                    if not have[n]:
                         continue
-                    t = cls[i, n]
+                    t = cls[n]
                     for x in range(class_start[t], class_start[t + 1]):
                         j = by_class[x]
                         rel[col, j] = abs(f - orders[j] * speed[i]) / f
@@ -811,12 +832,12 @@ def _excited_scan(
             if not np.isfinite(best):
                 break
             ki = best_k[col]
-            at = position[i, col]
+            at = position[col]
             gi = group[at]
             t = k_class[ki]
             count = 0
             for n in range(start[gi], start[gi + 1]):
-                if not (have[i, n] and cls[i, n] == t):
+                if not (have[n] and cls[n] == t):
                     continue
                 if not done[n]:
                     if use_stored:
@@ -840,7 +861,7 @@ def _excited_scan(
                 break
             # the group has one F_k: its other stored modes drop out at that order
             for cc in range(width):
-                p = position[i, cc]
+                p = position[cc]
                 if p < 0 or group[p] != gi:
                     continue
                 rel[cc, ki] = np.inf
@@ -862,9 +883,10 @@ class ScanResult(NamedTuple):
 
 
 def excited_scan(
-    f_stored: FloatArray, position: IntArray, labels: IntArray, cls: IntArray,
-    have: BoolArray, speed: FloatArray, orders: IntArray, n_blades: IntArray,
-    n_packets: IntArray, threshold: float, force_tolerance: float, source: ScanSource,
+    freq: FloatArray, sets: IntArray, n_sets: int, load_sets: int, group_tolerance: float,
+    classes: IntArray, rows_start: IntArray, f_stored: FloatArray, speed: FloatArray,
+    orders: IntArray, n_blades: IntArray, n_packets: IntArray, threshold: float,
+    force_tolerance: float, source: ScanSource,
 ) -> ScanResult:
     """SAFE margin of b designs of equal spectrum length N from few force factors.
 
@@ -878,10 +900,13 @@ def excited_scan(
 
     Parameters
     ----------
-    f_stored : (b, S) stored frequencies, NaN padding
-    position : (b, S) position in the spectrum of each stored mode, −1 padding
-    labels, cls, have : (b, N) group labels (:func:`pipeline.model.excitation.mode_groups`),
-        load classes, modes with loads
+    freq, sets : (b, N) ascending frequencies and their sets; the modes of sets
+        1..``n_sets`` are stored, those of sets 1..``load_sets`` have loads; groups are
+        runs of frequencies equal to ``group_tolerance``
+        (:func:`pipeline.model.excitation.mode_groups`, formed here per design)
+    classes : (T,) load class of every mode of the batch; rows_start : (b,) where each
+        design's modes start in it
+    f_stored : (b, S) the stored frequencies in order, NaN padding
     speed : (b,); orders : (K,); n_blades, n_packets : (b,)
     threshold, force_tolerance : as in :mod:`pipeline.model.excitation`
     source : the designs' loads (:class:`ScanSource`)
@@ -891,7 +916,7 @@ def excited_scan(
     ScanResult of (b,) arrays: margin (+inf: none excited, NaN: no positive frequency),
     order (0 if none), mode (column of ``f_stored``, −1 if none), force (NaN if none)
     """
-    b = position.shape[0]
+    b = f_stored.shape[0]
     margin = np.empty(b)
     order = np.empty(b, dtype=np.int64)
     mode = np.empty(b, dtype=np.int64)
@@ -909,10 +934,12 @@ def excited_scan(
         first = np.zeros(b, dtype=np.int64)
         merge_order = np.zeros((b, 0), dtype=np.int64)
     _excited_scan(
+        np.ascontiguousarray(freq, dtype=np.float64), np.ascontiguousarray(sets, dtype=np.int64),
+        int(n_sets), int(load_sets), float(group_tolerance),
+        np.ascontiguousarray(classes, dtype=np.int64),
+        np.ascontiguousarray(rows_start, dtype=np.int64),
         np.ascontiguousarray(f_stored, dtype=np.float64),
-        np.ascontiguousarray(position, dtype=np.int64),
-        np.ascontiguousarray(labels, dtype=np.int64), np.ascontiguousarray(cls, dtype=np.int64),
-        np.ascontiguousarray(have, dtype=np.bool_), np.ascontiguousarray(speed, dtype=np.float64),
+        np.ascontiguousarray(speed, dtype=np.float64),
         np.ascontiguousarray(orders, dtype=np.int64),
         np.ascontiguousarray(n_blades, dtype=np.int64),
         np.ascontiguousarray(n_packets, dtype=np.int64), float(threshold),
