@@ -22,9 +22,10 @@ Grid-million mode
     spread across the grid, on one core alone and per worker with ``--workers`` workers
     solving at once (the same contention for cores, caches and memory as the run; target
     >= 70 %). Those bare workers start with an empty blade cache, while a run's workers
-    keep the blades of the chunks they already solved; a third figure times the sample
-    with every blade cached, which is the solve alone (no basis built), the strictest
-    baseline.
+    keep the blades of the chunks they already solved; the third and fourth figures time
+    the sample with every blade cached (the solve alone, no basis built), on one core
+    alone and with ``--workers`` solving at once. The last is the like-for-like baseline:
+    the run's work at the run's contention.
 """
 
 from __future__ import annotations
@@ -195,6 +196,7 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
     bare = bare_sample_rate(study)
     bare_n = bare_sample_rate(study, workers=workers) if workers > 1 else bare
     warm = bare_sample_rate(study, warm=True)
+    warm_n = bare_sample_rate(study, workers=workers, warm=True) if workers > 1 else warm
     per_core = summary.designs_computed / summary.compute_seconds / workers
     model = f"{study.model['basis']} μ = {study.model['n_modes']}"
     print(f"grid-million, {model}: wall {wall:.0f} s ({wall / 60:.1f} min), compute "
@@ -215,6 +217,10 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
     print(f"    bare solver {warm:,.0f} designs/s on one core with every blade cached (the "
           f"solve alone, no basis built): end to end per core / that "
           f"{verdict(per_core / warm)}", flush=True)
+    if workers > 1:
+        print(f"    bare solver {warm_n:,.0f} designs/s per worker with every blade cached and "
+              f"{workers} workers solving at once (the run's work and contention): end to "
+              f"end per core / that {verdict(per_core / warm_n)}", flush=True)
 
 
 def grid_million(args: argparse.Namespace) -> None:

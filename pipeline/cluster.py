@@ -8,6 +8,14 @@ worker processes are spawned (dask's ``distributed.nanny.pre-spawn-environ``, pl
 nanny ``env``), so one worker = one core. Workers of an existing cluster should be started
 with the same variables; :func:`connect` warns when they are not. :func:`warm_up` imports
 the engine on every worker before the first task.
+
+The local workers also get the C allocator settings of :data:`MALLOC_ENV` in place of
+dask's ``MALLOC_TRIM_THRESHOLD_=65536``. Dask's value returns freed memory to the system
+at once, and setting it turns off glibc's adaptive mmap threshold, so every array above
+128 KiB is mapped afresh and page-faulted in, chunk after chunk: a third of the run's
+page faults and about a tenth of a 5-mode chunk's time. Arrays up to 32 MiB (a
+2,000-design chunk's largest is ~4 MiB) are reused from the heap instead, and up to
+128 MiB of free heap is kept per worker.
 """
 
 from __future__ import annotations
@@ -27,18 +35,23 @@ from pipeline.errors import RunError, UsageError
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 BLAS_ENV: Mapping[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
                                "MKL_NUM_THREADS": "1"}
+MALLOC_ENV: Mapping[str, str] = {"MALLOC_MMAP_THRESHOLD_": str(32 * 2**20),
+                                 "MALLOC_TRIM_THRESHOLD_": str(128 * 2**20)}
+"""glibc allocator settings of the local workers (module docstring)."""
+WORKER_ENV: Mapping[str, str] = {**BLAS_ENV, **MALLOC_ENV}
 
 
 @contextlib.contextmanager
 def _pinned_blas() -> Iterator[None]:
-    """BLAS threads = 1 in processes spawned inside the block (restored afterwards)."""
+    """BLAS threads = 1 in processes spawned inside the block (restored afterwards), and
+    the allocator settings of :data:`MALLOC_ENV` in the dask workers spawned."""
     import dask
 
     saved = {k: os.environ.get(k) for k in BLAS_ENV}
     os.environ.update(BLAS_ENV)
     try:
         with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v
-                              for k, v in BLAS_ENV.items()}):
+                              for k, v in WORKER_ENV.items()}):
             yield
     finally:
         for k, v in saved.items():
@@ -127,7 +140,7 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
     n = workers or _cpu_count()
     if n < 1:
         raise RunError(f"workers must be >= 1, got {n}")
-    kwargs: dict[str, Any] = {"env": dict(BLAS_ENV)} if processes else {}
+    kwargs: dict[str, Any] = {"env": dict(WORKER_ENV)} if processes else {}
     cluster: LocalCluster | None = None
     local: Client | None = None
     try:

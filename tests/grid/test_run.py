@@ -89,6 +89,34 @@ def test_workers_pin_blas_threads(tmp_path: Path) -> None:
     assert all(env.get(k) == "1" for k in BLAS1)
 
 
+def _faults_of_fresh_arrays() -> int:
+    """Minor page faults of allocating, filling and freeing a 4 MiB array 40 times."""
+    import resource
+
+    import numpy as np
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(40):
+        a = np.ones(2**19)
+        del a
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+def test_local_workers_reuse_freed_arrays() -> None:
+    """property: the local workers run with the allocator settings of
+    pipeline.cluster.MALLOC_ENV (not dask's MALLOC_TRIM_THRESHOLD_=65536), so a chunk-sized
+    array freed and allocated again is reused from the heap: 40 rounds of a 4 MiB array
+    fault in about one array's pages (1,024), where dask's setting maps each afresh (about
+    20,000 faults measured in a process started with it)."""
+    from pipeline.cluster import MALLOC_ENV, connect
+
+    with connect(None, 1) as (client, _):
+        env = next(iter(client.run(lambda: dict(os.environ)).values()))
+        faults = next(iter(client.run(_faults_of_fresh_arrays).values()))
+    assert all(env.get(k) == v for k, v in MALLOC_ENV.items())
+    assert faults < 8 * 1024, faults
+
+
 @pytest.mark.slow
 def test_resume_after_driver_sigkill(tmp_path: Path) -> None:
     study = make_study(tmp_path, "killed", 2500)  # 10,000 designs in 25 chunks
