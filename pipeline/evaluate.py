@@ -72,13 +72,17 @@ def evaluate_table(
     preserve_index=False)``, the same columns, types, values and pandas metadata, built
     from the metric arrays directly (the list columns are never a NumPy array per row).
 
-    Physical designs, mode shapes and batches with a failed solve take the DataFrame
-    route (their extra columns are built per row anyway).
+    Physical designs, mode shapes, mode forces and batches with a failed solve take the
+    DataFrame route (their extra columns are built per row anyway).
     """
     solved = _evaluate(frame, options, method, quadrature_order, mode_shapes)
     if isinstance(solved, pd.DataFrame):
         return pa.Table.from_pandas(solved, preserve_index=False)
     return solved.table()
+
+
+_METRICS_SCHEMAS: dict[tuple[tuple[str, str], ...], pa.Schema] = {}
+"""Schemas of :meth:`_Solved.metrics_schema` by column layout."""
 
 
 @dataclass
@@ -107,15 +111,32 @@ class _Solved:
         return _with_physical(self.extra, self.params, self.metrics_frame(), self.physical,
                               self.index)
 
+    def metrics_schema(self) -> pa.Schema:
+        """The metric columns' types and pandas metadata, as from_pandas gives them, from
+        one row (every metric column has one type whatever its values), kept per layout
+        (names and array types) for the process."""
+        key = tuple((name, str(value.type) if isinstance(value, pa.Array) else value.dtype.str)
+                    for name, value in self.metrics.items())
+        schema = _METRICS_SCHEMAS.get(key)
+        if schema is None:
+            schema = pa.Schema.from_pandas(self.metrics_frame(slice(0, 1)),
+                                           preserve_index=False)
+            if len(_METRICS_SCHEMAS) > 64:
+                _METRICS_SCHEMAS.clear()
+            _METRICS_SCHEMAS[key] = schema
+        return schema
+
     def table(self) -> pa.Table:
-        if self.physical is not None or "mode_tip_shapes" in self.metrics \
-                or len(self.index) == 0:
+        # columns inferred per row (physical units, mode shapes, mode forces) and empty
+        # batches take the frame route
+        if self.physical is not None or len(self.index) == 0 \
+                or not {"mode_tip_shapes", "mode_forces"}.isdisjoint(self.metrics):
             return pa.Table.from_pandas(self.frame(), preserve_index=False)
+        # one thread: a worker is one core, and the pool's hand-offs cost more than the
+        # few scalar columns' conversion
         left = pa.Table.from_pandas(pd.concat([self.extra, self.params], axis=1),
-                                    preserve_index=False)
-        # the metric columns' types and pandas metadata, as from_pandas gives them, from
-        # one row: every metric column has one type whatever its values
-        head = pa.Schema.from_pandas(self.metrics_frame(slice(0, 1)), preserve_index=False)
+                                    preserve_index=False, nthreads=1)
+        head = self.metrics_schema()
         arrays, fields = list(left.columns), list(left.schema)
         for field in head:
             value = self.metrics[field.name]
