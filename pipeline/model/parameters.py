@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -212,6 +212,15 @@ def _first_unconvertible(arr: np.ndarray, kind: type) -> int:
     return 0
 
 
+def _all_known(values: np.ndarray, known: Iterable[str]) -> bool:
+    """Every entry is one of the ``known`` strings (checked once per distinct entry)."""
+    try:
+        distinct = set(values.tolist())
+    except TypeError:  # an unhashable entry: certainly not a known string
+        return False
+    return all(isinstance(v, str) and v in known for v in distinct)
+
+
 def _check(name: str, values: np.ndarray, ok: np.ndarray, allowed: str) -> None:
     if not np.all(ok):
         bad = int(np.flatnonzero(~ok)[0])
@@ -257,17 +266,22 @@ def make_designs(**columns: Any) -> DesignBatch:
     choices: dict[str, np.ndarray] = {}
     for name, known in (("basis", BASES), ("coupling", COUPLINGS)):
         raw = full(name)
-        ok = np.array([isinstance(v, str) and v in known for v in raw])
-        _check(name, raw, ok, FIELD_BY_NAME[name].allowed)
+        if not _all_known(raw, known):  # name the first bad row
+            ok = np.array([isinstance(v, str) and v in known for v in raw])
+            _check(name, raw, ok, FIELD_BY_NAME[name].allowed)
         choices[name] = raw.astype(str)
     basis = choices["basis"]
 
     modes_raw = full("n_modes")
-    missing = np.array([m is None or (isinstance(m, float) and math.isnan(m)) for m in modes_raw])
-    if missing.any():
-        defaults = np.array([DEFAULT_N_MODES[b] for b in basis], dtype=object)
-        modes_raw = np.where(missing, defaults, modes_raw)
-    n_modes = _as_int("n_modes", modes_raw.tolist())
+    if modes_raw.dtype.kind == "i":  # integers: none missing
+        n_modes = _as_int("n_modes", modes_raw)
+    else:
+        missing = np.array([m is None or (isinstance(m, float) and math.isnan(m))
+                            for m in modes_raw])
+        if missing.any():
+            defaults = np.array([DEFAULT_N_MODES[b] for b in basis], dtype=object)
+            modes_raw = np.where(missing, defaults, modes_raw)
+        n_modes = _as_int("n_modes", modes_raw.tolist())
     allowed = FIELD_BY_NAME["n_modes"].allowed
     _check("n_modes", n_modes, (n_modes >= 1) & (n_modes <= MAX_N_MODES), allowed)
     _check("n_modes", n_modes, (basis != "enriched") | (n_modes >= 3), allowed)
