@@ -304,12 +304,17 @@ def set_metrics(
     if f.ndim != 2 or labels.shape != f.shape or m.shape[0] != f.shape[0]:
         raise ValueError(f"shapes must be frequency (b, N), set_label (b, N), "
                          f"blades_per_packet (b,); got {f.shape}, {labels.shape}, {m.shape}")
-    b = f.shape[0]
-    out: dict[str, np.ndarray] = {}
     # common case: every row has the same labels, in non-decreasing order (no set overlaps
     # another), and its frequencies ascend: set s is then the same column range of every
     # row, already sorted
-    same = _uniform_sorted_sets(f, labels)
+    return _set_metrics(f, labels, n_sets, tol, m, _uniform_sorted_sets(f, labels))
+
+
+def _set_metrics(f: FloatArray, labels: np.ndarray, n_sets: int, tol: float, m: IntArray,
+                 same: np.ndarray | None) -> dict[str, np.ndarray]:
+    """:func:`set_metrics` of checked arrays, ``same`` from :func:`_uniform_sorted_sets`."""
+    b = f.shape[0]
+    out: dict[str, np.ndarray] = {}
     for s in range(1, n_sets + 1):
         if same is not None:
             _one_set_columns(out, f, same, s, tol, m)
@@ -726,8 +731,10 @@ def metric_arrays(spectra: Spectra, designs: DesignBatch, options: MetricOptions
     orders = options.orders
     forces: list[np.ndarray] = [np.empty((0, orders.size))] * n_designs
 
+    tol = _check_tolerance(tol, "cluster_tolerance")
     for index, freq, harm, labels in _row_blocks(spectra):
-        per_set = set_metrics(freq, labels, n_sets, tol, m_all[index])
+        same = _uniform_sorted_sets(freq, labels)
+        per_set = _set_metrics(freq, labels, n_sets, tol, m_all[index].astype(np.int64), same)
         for name, value in per_set.items():
             if name in list_names:
                 count = per_set[name.rsplit("_", 2)[0] + "_clusters"]
@@ -738,12 +745,21 @@ def metric_arrays(spectra: Spectra, designs: DesignBatch, options: MetricOptions
                 scalar[name] = np.empty(n_designs, dtype=value.dtype)
             scalar[name][index] = value
 
-        stored = labels <= n_sets
-        counts = stored.sum(axis=1)
-        ragged["frequencies"].add(index, counts, freq[stored])
-        ragged["harmonics"].add(index, counts, harm[stored].astype(np.int64))
-        ragged["sets"].add(index, counts, labels[stored].astype(np.int64))
-        f_stored, s_stored = _compact(stored, [freq, labels], [np.nan, 0])
+        if same is not None:  # the stored modes are the same leading columns of every row
+            width = int(np.searchsorted(same, n_sets, side="right"))
+            stored = np.broadcast_to(same <= n_sets, labels.shape)
+            counts = np.full(index.shape[0], width, dtype=np.int64)
+            f_stored, s_stored = freq[:, :width], labels[:, :width]
+            ragged["frequencies"].add(index, counts, f_stored.reshape(-1))
+            ragged["harmonics"].add(index, counts, harm[:, :width].astype(np.int64).reshape(-1))
+            ragged["sets"].add(index, counts, s_stored.astype(np.int64).reshape(-1))
+        else:
+            stored = labels <= n_sets
+            counts = stored.sum(axis=1)
+            ragged["frequencies"].add(index, counts, freq[stored])
+            ragged["harmonics"].add(index, counts, harm[stored].astype(np.int64))
+            ragged["sets"].add(index, counts, labels[stored].astype(np.int64))
+            f_stored, s_stored = _compact(stored, [freq, labels], [np.nan, 0])
         margin, order, mode = resonance(f_stored, speed_all[index], k_max)
         res_set = np.where(mode >= 0, s_stored[np.arange(mode.size), np.maximum(mode, 0)], 0)
         if options.mode_forces:
