@@ -50,8 +50,7 @@ def safe_of(designs: DesignBatch) -> None:
     for index, freq, _, labels in spectra.rectangular():
         stored = labels <= N_SETS
         f_stored = _compact(stored, [freq], [np.nan])[0]
-        excited_resonance(spectra, designs, index, freq, labels, N_SETS, stored, f_stored,
-                          orders, 0.1)
+        excited_resonance(spectra, designs, index, freq, labels, N_SETS, f_stored, orders, 0.1)
 
 
 def factors_of(designs: DesignBatch) -> None:

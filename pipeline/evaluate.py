@@ -18,7 +18,13 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DesignError
-from pipeline.metrics import MetricOptions, metric_arrays, metric_columns, metric_schema
+from pipeline.metrics import (
+    MetricOptions,
+    metric_arrays,
+    metric_columns,
+    metric_schema,
+    pandas_column,
+)
 from pipeline.model.parameters import PARAMETER_NAMES, DesignBatch, designs_from_frame
 from pipeline.model.solver import solve
 from pipeline.model.spectra import Spectra
@@ -96,14 +102,8 @@ class _Solved:
     index: pd.Index
 
     def metrics_frame(self, rows: slice | None = None) -> pd.DataFrame:
-        data: dict[str, object] = {}
-        for name, value in self.metrics.items():
-            part = value if rows is None else value[rows]
-            if isinstance(part, pa.Array):
-                data[name] = (part.to_numpy(zero_copy_only=False) if len(part)
-                              else np.empty(0, dtype=object))
-            else:
-                data[name] = part
+        data = {name: pandas_column(value if rows is None else value[rows])
+                for name, value in self.metrics.items()}
         index = self.index if rows is None else self.index[rows]
         return pd.DataFrame(data, index=index, columns=list(self.metrics))
 
@@ -127,10 +127,12 @@ class _Solved:
         return schema
 
     def table(self) -> pa.Table:
-        # columns inferred per row (physical units, mode shapes, mode forces) and empty
-        # batches take the frame route
+        # columns inferred per row (physical units, mode shapes, mode forces), empty
+        # batches and lists past 2³¹ values (large_list, chunked by from_pandas) take the
+        # frame route
         if self.physical is not None or len(self.index) == 0 \
-                or not {"mode_tip_shapes", "mode_forces"}.isdisjoint(self.metrics):
+                or not {"mode_tip_shapes", "mode_forces"}.isdisjoint(self.metrics) \
+                or any(isinstance(v, pa.LargeListArray) for v in self.metrics.values()):
             return pa.Table.from_pandas(self.frame(), preserve_index=False)
         # one thread: a worker is one core, and the pool's hand-offs cost more than the
         # few scalar columns' conversion
@@ -196,7 +198,7 @@ def _axial_array(spectra: Spectra) -> pa.Array:
         offsets = np.zeros(len(spectra) + 1, dtype=np.int32)
         return pa.ListArray.from_arrays(pa.array(offsets), pa.array([], type=pa.float64()))
     offsets = np.asarray(spectra.axial_offsets, dtype=np.int64)
-    values = pa.array(np.asarray(spectra.axial_frequency, dtype=np.float64))
+    values = pa.array(np.asarray(spectra.axial_frequency, dtype=np.float64), from_pandas=True)
     if offsets[-1] <= np.iinfo(np.int32).max:
         return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), values)
     return pa.LargeListArray.from_arrays(pa.array(offsets), values)

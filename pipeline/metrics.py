@@ -622,7 +622,7 @@ class _Ragged:
             values = values[np.repeat(source_start - dest_start, counts) + np.arange(total)]
         offsets = np.zeros(counts.size + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
-        items = pa.array(values, type=dtype)
+        items = pa.array(values, type=dtype, from_pandas=True)  # NaN is null, as there
         if offsets[-1] <= np.iinfo(np.int32).max:
             return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), items)
         return pa.LargeListArray.from_arrays(pa.array(offsets), items)
@@ -698,15 +698,17 @@ def design_metrics(spectra: Spectra, designs: DesignBatch, options: MetricOption
     int64 / bool.
     """
     data = metric_arrays(spectra, designs, options)
-    n_designs = len(designs)
-    frame: dict[str, object] = {}
-    for name, value in data.items():
-        if isinstance(value, pa.Array):
-            frame[name] = (value.to_numpy(zero_copy_only=False) if n_designs
-                           else np.empty(0, dtype=object))
-        else:
-            frame[name] = value
-    return pd.DataFrame(frame, index=pd.RangeIndex(n_designs), columns=list(data))
+    return pd.DataFrame({name: pandas_column(value) for name, value in data.items()},
+                        index=pd.RangeIndex(len(designs)), columns=list(data))
+
+
+def pandas_column(value: np.ndarray | pa.Array) -> np.ndarray:
+    """A column of :func:`metric_arrays` as a DataFrame holds it: an Arrow list array as
+    an object array of read-only NumPy arrays (what ``pd.read_parquet`` gives), the rest
+    as it is."""
+    if not isinstance(value, pa.Array):
+        return value
+    return value.to_numpy(zero_copy_only=False) if len(value) else np.empty(0, dtype=object)
 
 
 def metric_arrays(spectra: Spectra, designs: DesignBatch, options: MetricOptions
@@ -768,7 +770,7 @@ def metric_arrays(spectra: Spectra, designs: DesignBatch, options: MetricOptions
                 f_stored, speed_all[index], orders, factors, options.excitation_threshold)
         else:
             s_margin, s_order, s_mode, s_force = excited_resonance(
-                spectra, designs, index, freq, labels, n_sets, stored, f_stored, orders,
+                spectra, designs, index, freq, labels, n_sets, f_stored, orders,
                 options.excitation_threshold)
         s_set = np.where(s_mode >= 0, s_stored[np.arange(s_mode.size), np.maximum(s_mode, 0)],
                          0)
@@ -871,8 +873,7 @@ def _with_loads(spectra: Spectra, rows_in: IntArray, cls: IntArray) -> BoolArray
 
 def excited_resonance(
     spectra: Spectra, designs: DesignBatch, index: IntArray, freq: FloatArray,
-    labels: IntArray, n_sets: int, stored: BoolArray, f_stored: FloatArray, orders: IntArray,
-    threshold: float,
+    labels: IntArray, n_sets: int, f_stored: FloatArray, orders: IntArray, threshold: float,
 ) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
     """:func:`safe_resonance` of designs ``index``, computing few force factors.
 
@@ -891,8 +892,7 @@ def excited_resonance(
     Parameters
     ----------
     spectra, designs : the batch; index : (b,) designs of equal spectrum length N
-    freq, labels : (b, N) frequencies and sets; n_sets : sets stored; stored : (b, N) the
-    stored modes (labels ≤ n_sets)
+    freq, labels : (b, N) frequencies and sets; n_sets : sets stored (labels ≤ n_sets)
     f_stored : (b, S) stored frequencies moved to the front (NaN padding)
     orders : (K,) engine orders; threshold : F_k at or above which a pair is excited
 
@@ -911,7 +911,7 @@ def excited_resonance(
     starts = spectra.offsets[index]
     # loads over all blades (class −1 on every mode of a design): the dense path
     if b == 0 or n_modes == 0 or np.any(classes[starts] < 0):
-        factors = stored_factors(spectra, designs, index, freq, stored, orders)
+        factors = stored_factors(spectra, designs, index, freq, labels <= n_sets, orders)
         return safe_resonance(f_stored, speed, orders, factors, threshold)
     margin = np.where((f_stored > 0.0).any(axis=1), np.inf, np.nan)
     order = np.zeros(b, dtype=np.int64)

@@ -85,10 +85,36 @@ def test_the_table_is_the_frame_as_arrow(case: str, monkeypatch: pytest.MonkeyPa
             return real_solve(designs, **kwargs)
 
         monkeypatch.setattr(evaluate, "solve", flaky)
-    table = evaluate_table(frame, options, mode_shapes=shapes)
+    with monkeypatch.context() as patch:
+        if case == "mixed":  # the fast route, not the frame one
+            patch.setattr(evaluate._Solved, "frame", lambda self: pytest.fail("frame route"))
+        table = evaluate_table(frame, options, mode_shapes=shapes)
     expected = pa.Table.from_pandas(evaluate_frame(frame, options, mode_shapes=shapes),
                                     preserve_index=False)
     assert table.schema.equals(expected.schema, check_metadata=True), case
     assert table.equals(expected), case
-    if case == "mixed":  # the fast route, not the frame one
-        assert "mode_tip_shapes" not in table.column_names and table.num_rows == 4
+
+
+def test_the_table_schema_is_kept_per_layout_and_nan_in_lists_is_null() -> None:
+    """exactness: two batches of one column layout, the second from the kept schema, are
+    each pa.Table.from_pandas of their frame; a NaN inside a list cell is stored as null,
+    as from_pandas stores it."""
+    from pipeline.evaluate import evaluate_table
+
+    evaluate._METRICS_SCHEMAS.clear()
+    for speed in ([1.0, 2.0], [30.0, 0.0, 7.0]):
+        frame = pd.DataFrame({"n_blades": 12, "n_packets": 3, "speed": speed})
+        table = evaluate_table(frame)
+        assert table.equals(pa.Table.from_pandas(evaluate_frame(frame), preserve_index=False))
+        assert table.schema.equals(pa.Table.from_pandas(
+            evaluate_frame(frame), preserve_index=False).schema, check_metadata=True)
+    assert len(evaluate._METRICS_SCHEMAS) == 1
+    solved = evaluate._evaluate(frame, None, "cyclic", None, False)
+    lists = solved.metrics["frequencies"]
+    values = lists.values.to_numpy().copy()
+    values[3] = np.nan
+    solved.metrics["frequencies"] = pa.ListArray.from_arrays(
+        lists.offsets, pa.array(values, from_pandas=True))
+    table = solved.table()
+    assert table["frequencies"].combine_chunks().values.null_count == 1
+    assert table.equals(pa.Table.from_pandas(solved.frame(), preserve_index=False))

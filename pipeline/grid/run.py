@@ -1,8 +1,8 @@
 """Running a study on Dask: only the missing chunks, bounded in flight, resumable.
 
 :func:`run_study` is the entry point (``python -m pipeline run STUDY.toml``). Each Dask
-task builds one chunk's designs from the study definition, evaluates them
-(:func:`pipeline.evaluate.evaluate_frame`) and writes the chunk's Parquet file itself, on
+task builds one chunk's designs from the study definition, evaluates them into an Arrow
+table (:func:`pipeline.evaluate.evaluate_table`) and writes the chunk's Parquet file itself, on
 the worker; only a few numbers travel back. The driver keeps at most ``max_in_flight``
 futures, so its memory does not grow with the grid.
 
@@ -75,9 +75,7 @@ def evaluate_chunk(study: Study, index: int, frame: pd.DataFrame | None = None
     from pipeline.evaluate import evaluate_frame
 
     designs = study.chunk(index) if frame is None else frame
-    return evaluate_frame(designs, study.options, method=study.method,
-                          quadrature_order=study.quadrature_order,
-                          mode_shapes=study.mode_shapes)
+    return evaluate_frame(designs, study.options, **_model_options(study))
 
 
 def evaluate_chunk_table(study: Study, index: int) -> pa.Table:
@@ -85,9 +83,12 @@ def evaluate_chunk_table(study: Study, index: int) -> pa.Table:
     (:func:`pipeline.evaluate.evaluate_table`: no pandas object per list cell)."""
     from pipeline.evaluate import evaluate_table
 
-    return evaluate_table(study.chunk(index), study.options, method=study.method,
-                          quadrature_order=study.quadrature_order,
-                          mode_shapes=study.mode_shapes)
+    return evaluate_table(study.chunk(index), study.options, **_model_options(study))
+
+
+def _model_options(study: Study) -> dict[str, Any]:
+    return {"method": study.method, "quadrature_order": study.quadrature_order,
+            "mode_shapes": study.mode_shapes}
 
 
 def compute_chunk(study: Study, index: int, directory: str,

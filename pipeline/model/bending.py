@@ -451,7 +451,7 @@ class CyclicLoads:
 
     In path-mode coordinates the eigenvector of root λ of harmonic h is y_ji ∝
     u_ji / (Θ_ji − λ), u_ji = q_j(0)((−1)^j − z) (P_jᵀd)_i, z = e^{2πih/n_p}
-    (:func:`pipeline.model.kernels.root_projection`, no dense eigenvectors), and
+    (:func:`pipeline.model.kernels.root_vector`, no dense eigenvectors), and
     blade b of packet 0 carries c_b = Σ_j q_j(b) Σ_i (P_jᵀ ℓ)_i y_ji for the whitened
     load ℓ: the travelling wave of class h (packet p is e^{−2πihp/n_p} times packet 0);
     its mirror image (class n_p − h) carries conj(c) (:mod:`pipeline.model.excitation`).

@@ -64,7 +64,9 @@ def root_vector(poles: FloatArray, weights: FloatArray, values: FloatArray, root
     function, y the unnormalised vector) is O(u‖A‖) since Σ z_i² / |δ_i − λ_k| ≤ ‖z‖ ‖y‖;
     the direction is accurate to u‖A‖ over the gap to the neighbouring roots, as for any
     eigenvector. Unlike the eigenvectors of all roots at once (Gu & Eisenstat 1994: weights
-    recomputed from every root) this costs O(d) per root, with no O(d²) step.
+    recomputed from every root) this costs O(d) per root beyond sorting its poles (an
+    insertion sort, allocation-free: O(d) for poles that come sorted, up to O(d²) when the
+    path-mode blocks interleave, still below the former dense projection for d ≤ 100).
 
     Parameters
     ----------
@@ -296,7 +298,7 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
     picked = work[8]
     for j in range(m):
         picked[j] = 0.0
-    if hp == 0 or 2 * hp == npk:
+    if not mirrored(hp, npk):  # a standing harmonic
         zero_h = hp == 0
         srow = standing_row[problem]
         if zero_h:
@@ -386,6 +388,12 @@ def quotient(o: int, inverse: float) -> int:
 
 
 @_compiled
+def mirrored(h: int, n_packets: int) -> bool:
+    """Harmonic h has a mirror copy (class n_p − h) in the spectrum: h ∉ {0, n_p/2}."""
+    return h != 0 and 2 * h != n_packets
+
+
+@_compiled
 def merged_sources(merge_order: IntArray, d: int, n_packets: int, src: IntArray,
                    second: BoolArray) -> None:
     """Where each position of a design's merged spectrum comes from.
@@ -409,7 +417,7 @@ def merged_sources(merge_order: IntArray, d: int, n_packets: int, src: IntArray,
         src[pos] = o
         second[pos] = False
         pos += 1
-        if hh != 0 and 2 * hh != n_packets:
+        if mirrored(hh, n_packets):
             src[pos] = o
             second[pos] = True
             pos += 1
@@ -515,7 +523,7 @@ def _merge_harmonics(flat: FloatArray, order: IntArray, d: int, m: int, n_packet
             set_[i, pos] = set_no
             cls[i, pos] = hh
             pos += 1
-            if hh != 0 and 2 * hh != n_packets:  # the mirror copy, class n_p − h
+            if mirrored(hh, n_packets):  # the mirror copy, class n_p − h
                 eigenvalue[i, pos] = value
                 harmonic[i, pos] = hh
                 set_[i, pos] = set_no
@@ -771,10 +779,8 @@ def _excited_scan(
         label = 0
         col = 0
         for n in range(n_modes):
-            if n > 0:
-                scale = max(abs(freq[i, n]), abs(freq[i, n - 1]))
-                if not abs(freq[i, n] - freq[i, n - 1]) <= group_tolerance * scale:
-                    label += 1
+            if n > 0 and not same_group(freq[i, n - 1], freq[i, n], group_tolerance):
+                label += 1
             group[n] = label
             cls[n] = classes[rows_start[i] + n]
             have[n] = sets[i, n] <= load_sets
@@ -807,6 +813,8 @@ def _excited_scan(
                     if not have[n]:
                         continue
                     t = cls[n]
+                    if t < 0 or t >= npk:  # not a packet-load class: excites nothing here
+                        continue
                     for x in range(class_start[t], class_start[t + 1]):
                         j = by_class[x]
                         rel[col, j] = abs(f - orders[j] * speed[i]) / f
@@ -1054,6 +1062,12 @@ def cluster_rows(values: FloatArray, tolerance: float) -> RowClusters:
 
 
 @_compiled
+def same_group(a: float, b: float, tolerance: float) -> bool:
+    """|a − b| ≤ tolerance × max(|a|, |b|) (False if either is NaN): one mode group."""
+    return abs(b - a) <= tolerance * max(abs(a), abs(b))
+
+
+@_compiled
 def _group_rows(f: FloatArray, tolerance: float, labels: IntArray) -> None:
     r, c = f.shape
     for i in range(r):
@@ -1061,8 +1075,7 @@ def _group_rows(f: FloatArray, tolerance: float, labels: IntArray) -> None:
         if c:
             labels[i, 0] = 0
         for j in range(1, c):
-            scale = max(abs(f[i, j]), abs(f[i, j - 1]))
-            if not abs(f[i, j] - f[i, j - 1]) <= tolerance * scale:  # NaN splits
+            if not same_group(f[i, j - 1], f[i, j], tolerance):
                 label += 1
             labels[i, j] = label
 
@@ -1071,9 +1084,10 @@ def group_rows(frequency: FloatArray, tolerance: float) -> IntArray:
     """0-based runs of equal values of ascending rows (r, c): a new run wherever
     |f_j − f_{j−1}| > tolerance × max(|f_j|, |f_{j−1}|) (or either is NaN); (r, c) labels."""
     f = np.ascontiguousarray(frequency, dtype=np.float64)
-    labels = np.empty(f.shape, dtype=np.int64)
-    _group_rows(f.reshape(-1, f.shape[-1]) if f.ndim else f.reshape(1, 1), float(tolerance),
-                labels.reshape(-1, f.shape[-1]) if f.ndim else labels.reshape(1, 1))
+    labels = np.zeros(f.shape, dtype=np.int64)
+    if f.ndim and f.shape[-1] > 1:
+        _group_rows(f.reshape(-1, f.shape[-1]), float(tolerance),
+                    labels.reshape(-1, f.shape[-1]))
     return labels
 
 
@@ -1092,7 +1106,8 @@ def _nearest_orders(f: FloatArray, speed: FloatArray, k_max: int, margin: FloatA
             fj = f[i, j]
             positive = fj > 0.0
             found = found or positive
-            k_low = min(max(math.floor(fj / g), 1.0), float(k_max)) if positive else 1.0
+            # np.floor stays float (math.floor is an int64 in numba: f/γ beyond 2⁶³ wraps)
+            k_low = min(max(np.floor(fj / g), 1.0), float(k_max)) if positive else 1.0
             d_low = abs(fj - k_low * g)
             k_high = min(k_low + 1.0, float(k_max))
             d_high = abs(fj - k_high * g)

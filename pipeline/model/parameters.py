@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Container, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -212,7 +212,7 @@ def _first_unconvertible(arr: np.ndarray, kind: type) -> int:
     return 0
 
 
-def _all_known(values: np.ndarray, known: Iterable[str]) -> bool:
+def _all_known(values: np.ndarray, known: Container[str]) -> bool:
     """Every entry is one of the ``known`` strings (checked once per distinct entry)."""
     try:
         distinct = set(values.tolist())
@@ -325,7 +325,9 @@ def designs_from_frame(frame: pd.DataFrame) -> DesignBatch:
     for name in PARAMETER_NAMES:
         if name in frame.columns:
             col = frame[name]
-            if name in ("n_modes", "basis", "coupling"):
+            if name == "n_modes" and isinstance(col.dtype, np.dtype) and col.dtype.kind == "i":
+                columns[name] = col.to_numpy()  # NumPy integers: none missing
+            elif name in ("n_modes", "basis", "coupling"):
                 columns[name] = col.astype(object).where(col.notna(), None).to_numpy()
             else:
                 columns[name] = col.to_numpy()

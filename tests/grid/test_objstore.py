@@ -119,7 +119,9 @@ def test_s3_resume_after_driver_sigkill(tmp_path: Path, s3: str) -> None:
     """property: while a driver runs, a second one is refused (the lease); the driver is
     SIGKILLed mid-run; the rerun (same host: the dead pid's lease is taken over at once)
     reuses the finished chunk objects and ends with one row per design."""
-    study = _study(tmp_path, "s3killed", 2500)  # 10,000 designs in 25 chunks
+    # 40,000 designs in 100 chunks: the first driver must still be running when the
+    # second one asks for the lease (a 25-chunk run can finish in that time)
+    study = _study(tmp_path, "s3killed", 10000)
     script = textwrap.dedent("""
         import sys
         from pipeline.grid.run import run_study
@@ -150,7 +152,7 @@ def test_s3_resume_after_driver_sigkill(tmp_path: Path, s3: str) -> None:
     assert summary.complete and summary.chunks_reused >= 3
     assert summary.chunks_reused + summary.chunks_computed == study.n_chunks
     frame = pd.read_parquet("s3://" + prefix, storage_options=objstore.storage_options())
-    assert len(frame) == 10_000 and frame["design_id"].is_unique
+    assert len(frame) == 40_000 and frame["design_id"].is_unique
     assert not _fs().exists(f"{prefix}/_run.lock")
 
 

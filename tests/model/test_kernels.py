@@ -224,18 +224,21 @@ def test_group_rows_and_nearest_orders_follow_the_definition() -> None:
     np.testing.assert_array_equal(labels, want)
     speed = rng.uniform(0.5, 6.0, f.shape[0])
     speed[2] = 1e300
+    speed[3], speed[4] = 1e-20, 5e-324  # f/γ beyond 2⁶³ and infinite: clipped to K
     for k_max in (1, 4, 12):
         margin, order, mode = nearest_orders(f, speed, k_max)
-        k = np.arange(1, k_max + 1)
+        g = speed[:, None]
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            rel = np.abs(f[:, :, None] - k * speed[:, None, None]) / f[:, :, None]
-        rel = np.where(f[:, :, None] > 0.0, rel, np.inf)
+            k_low = np.clip(np.floor(f / g), 1, k_max)
+            d_low = np.abs(f - k_low * g)
+            d_high = np.abs(f - np.minimum(k_low + 1, k_max) * g)
+            rel = np.minimum(d_low, d_high) / f
+        rel = np.where(f > 0.0, np.where(np.isinf(rel), np.finfo(float).max, rel), np.inf)
         for i in range(f.shape[0]):
             if not np.any(f[i] > 0.0):
                 assert np.isnan(margin[i]) and order[i] == 0 and mode[i] == -1
                 continue
-            best = np.nanmin(rel[i])
-            assert margin[i] == best or (np.isinf(best) and margin[i] > 1e300), i
-            j, kk = np.argwhere(rel[i] == best)[0] if np.isfinite(best) else (mode[i], 0)
-            if np.isfinite(best):
-                assert (mode[i], order[i]) == (j, kk + 1), i
+            j = int(np.argmin(rel[i]))
+            k = min(k_low[i, j] + (d_high[i, j] < d_low[i, j]), k_max)
+            assert (margin[i], order[i], mode[i]) == (rel[i, j], k, j), i
+        assert np.all(order[3:5] == k_max)
