@@ -925,6 +925,9 @@ def excited_scan(
     order (0 if none), mode (column of ``f_stored``, −1 if none), force (NaN if none)
     """
     b = f_stored.shape[0]
+    if b and int(np.max(rows_start)) + freq.shape[1] > np.shape(classes)[0]:
+        raise ValueError(f"rows_start + N = {int(np.max(rows_start)) + freq.shape[1]} runs past "
+                         f"the {np.shape(classes)[0]} load classes")
     margin = np.empty(b)
     order = np.empty(b, dtype=np.int64)
     mode = np.empty(b, dtype=np.int64)

@@ -242,3 +242,16 @@ def test_group_rows_and_nearest_orders_follow_the_definition() -> None:
             k = min(k_low[i, j] + (d_high[i, j] < d_low[i, j]), k_max)
             assert (margin[i], order[i], mode[i]) == (rel[i, j], k, j), i
         assert np.all(order[3:5] == k_max)
+
+
+def test_excited_scan_refuses_rows_past_the_classes() -> None:
+    """unit: the scan's design rows must lie inside the batch's load classes (the compiled
+    loop would read past them): a ValueError naming both lengths."""
+    from pipeline.model.kernels import ScanSource, excited_scan
+
+    freq = np.array([[1.0, 2.0, 3.0]])
+    with pytest.raises(ValueError, match="runs past the 3 load classes"):
+        excited_scan(freq, np.ones((1, 3), dtype=np.int64), 1, 2, 1e-8,
+                     np.zeros(3, dtype=np.int64), np.array([1]), freq, np.array([1.0]),
+                     np.arange(1, 4), np.array([3]), np.array([1]), 0.1, 1e-9,
+                     ScanSource(np.zeros((1, 3, 3), dtype=np.complex128)))
