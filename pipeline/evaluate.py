@@ -20,6 +20,7 @@ import pyarrow as pa
 from pipeline.errors import DesignError
 from pipeline.metrics import (
     MetricOptions,
+    list_array,
     metric_arrays,
     metric_columns,
     metric_schema,
@@ -195,13 +196,9 @@ def _evaluate(frame: pd.DataFrame, options: MetricOptions | None, method: str,
 def _axial_array(spectra: Spectra) -> pa.Array:
     """``axial_frequencies`` as a list<double> array (empty lists for bending designs)."""
     if spectra.axial_offsets is None or spectra.axial_frequency is None:
-        offsets = np.zeros(len(spectra) + 1, dtype=np.int32)
-        return pa.ListArray.from_arrays(pa.array(offsets), pa.array([], type=pa.float64()))
-    offsets = np.asarray(spectra.axial_offsets, dtype=np.int64)
-    values = pa.array(np.asarray(spectra.axial_frequency, dtype=np.float64), from_pandas=True)
-    if offsets[-1] <= np.iinfo(np.int32).max:
-        return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), values)
-    return pa.LargeListArray.from_arrays(pa.array(offsets), values)
+        return list_array(np.zeros(len(spectra) + 1, dtype=np.int64), np.empty(0), pa.float64())
+    return list_array(np.asarray(spectra.axial_offsets, dtype=np.int64),
+                      np.asarray(spectra.axial_frequency, dtype=np.float64), pa.float64())
 
 
 def _object_array(items: Sequence[object]) -> np.ndarray:

@@ -44,7 +44,7 @@ import pyarrow as pa
 
 from pipeline.errors import DesignError
 from pipeline.model.excitation import FORCE_TOLERANCE, GROUP_TOLERANCE, force_factors
-from pipeline.model.kernels import RowClusters, cluster_rows, excited_scan, nearest_orders
+from pipeline.model.kernels import cluster_rows, excited_scan, nearest_orders
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
 
@@ -204,12 +204,6 @@ def _scaled_gaps(values: FloatArray) -> FloatArray:
     return np.diff(values, axis=-1) / scale
 
 
-def _clusters(values: FloatArray, tolerance: float) -> RowClusters:
-    """Cluster every row of ``values`` (r, c), c >= 1, rows sorted ascending (compiled,
-    one pass per row: :func:`pipeline.model.kernels.cluster_rows`)."""
-    return cluster_rows(values, tolerance)
-
-
 def cluster_labels(frequency: npt.ArrayLike, tolerance: float) -> IntArray:
     """0-based cluster index of every frequency of sorted sets.
 
@@ -334,7 +328,7 @@ def _set_metrics(f: FloatArray, labels: np.ndarray, n_sets: int, tol: float, m: 
             if c == 0:
                 continue
             values = np.sort(f[rows][in_set[rows]].reshape(-1, c), axis=1)
-            cl = _clusters(values, tol)
+            cl = cluster_rows(values, tol)
             lo[rows], hi[rows] = values[:, 0], values[:, -1]
             n_clusters[rows] = cl.clusters
             gap_min[rows] = cl.gap_min
@@ -380,7 +374,7 @@ def _one_set_columns(out: dict[str, np.ndarray], f: FloatArray, first: np.ndarra
         overlaps = np.zeros(b, dtype=bool)
     else:
         values = f[:, cols[0]:cols[-1] + 1]
-        cl = _clusters(values, tol)
+        cl = cluster_rows(values, tol)
         lo, hi = values[:, 0].copy(), values[:, -1].copy()
         n_clusters, gap_min, spread_max = cl.clusters, cl.gap_min, cl.spread_max
         inner_gap_max, centres, widths = cl.inner_gap_max, cl.centres, cl.widths
@@ -622,10 +616,16 @@ class _Ragged:
             values = values[np.repeat(source_start - dest_start, counts) + np.arange(total)]
         offsets = np.zeros(counts.size + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
-        items = pa.array(values, type=dtype, from_pandas=True)  # NaN is null, as there
-        if offsets[-1] <= np.iinfo(np.int32).max:
-            return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), items)
-        return pa.LargeListArray.from_arrays(pa.array(offsets), items)
+        return list_array(offsets, values, dtype)
+
+
+def list_array(offsets: IntArray, values: np.ndarray, dtype: pa.DataType) -> pa.Array:
+    """Arrow list<dtype> of rows ``values[offsets[i]:offsets[i+1]]`` (large_list past 2³¹
+    values); NaN is null, as ``pa.Table.from_pandas`` stores it."""
+    items = pa.array(values, type=dtype, from_pandas=True)
+    if offsets[-1] <= np.iinfo(np.int32).max:
+        return pa.ListArray.from_arrays(pa.array(np.asarray(offsets, dtype=np.int32)), items)
+    return pa.LargeListArray.from_arrays(pa.array(np.asarray(offsets, dtype=np.int64)), items)
 
 
 def _compact(mask: BoolArray, arrays: list[np.ndarray], fill: list[float | int]

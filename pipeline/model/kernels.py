@@ -49,6 +49,18 @@ RANK_TOLERANCE = 1e-10
 
 
 @_compiled
+def stable_argsort(x: FloatArray, order: IntArray) -> None:
+    """Stable ascending order of x into ``order[:len(x)]`` (insertion sort: short rows,
+    often sorted in runs, and no allocation)."""
+    for i in range(x.shape[0]):
+        j = i
+        while j > 0 and x[order[j - 1]] > x[i]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = i
+
+
+@_compiled
 def root_vector(poles: FloatArray, weights: FloatArray, values: FloatArray, root: int,
                 y: FloatArray, work: FloatArray, order: IntArray) -> None:
     """Unit eigenvector of one root of diag(δ) + z zᵀ, for z ≥ 0 (fold the signs of z into
@@ -84,12 +96,7 @@ def root_vector(poles: FloatArray, weights: FloatArray, values: FloatArray, root
         Scratch (nothing is allocated here: this runs once per root).
     """
     d = poles.shape[0]
-    for i in range(d):  # stable insertion sort: short rows, sorted within blocks
-        j = i
-        while j > 0 and poles[order[j - 1]] > poles[i]:
-            order[j] = order[j - 1]
-            j -= 1
-        order[j] = i
+    stable_argsort(poles, order)
     delta = work[0]
     w = work[1]
     turn_a = work[2]
@@ -516,18 +523,12 @@ def _merge_harmonics(flat: FloatArray, order: IntArray, d: int, m: int, n_packet
         for j in range(order.shape[1]):
             o = order[i, j]
             hh = quotient(o, inv_d)
-            value = flat[i, o]
             set_no = quotient(o - hh * d, inv_m) + 1
-            eigenvalue[i, pos] = value
-            harmonic[i, pos] = hh
-            set_[i, pos] = set_no
-            cls[i, pos] = hh
-            pos += 1
-            if mirrored(hh, n_packets):  # the mirror copy, class n_p − h
-                eigenvalue[i, pos] = value
+            for copy in range(2 if mirrored(hh, n_packets) else 1):
+                eigenvalue[i, pos] = flat[i, o]
                 harmonic[i, pos] = hh
                 set_[i, pos] = set_no
-                cls[i, pos] = n_packets - hh
+                cls[i, pos] = n_packets - hh if copy else hh  # the mirror: class n_p − h
                 pos += 1
 
 
@@ -779,20 +780,20 @@ def _excited_scan(
         label = 0
         col = 0
         for n in range(n_modes):
-            if n > 0 and not same_group(freq[i, n - 1], freq[i, n], group_tolerance):
+            if n == 0:
+                start[0] = 0
+            elif not same_group(freq[i, n - 1], freq[i, n], group_tolerance):
                 label += 1
+                start[label] = n  # start[g]: the first mode of group g
             group[n] = label
             cls[n] = classes[rows_start[i] + n]
             have[n] = sets[i, n] <= load_sets
+            done[n] = False
             if sets[i, n] <= n_sets and col < width:
                 position[col] = n
                 col += 1
         for c in range(col, width):
             position[c] = -1
-        for n in range(n_modes):
-            if n == 0 or group[n] != group[n - 1]:
-                start[group[n]] = n
-            done[n] = False
         if n_modes:
             start[group[n_modes - 1] + 1] = n_modes
         if not use_stored:  # merged position -> (h·d + root, mirror copy) of the design

@@ -46,7 +46,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.model.kernels import DEFLATION_FACTOR
+from pipeline.model.kernels import DEFLATION_FACTOR, stable_argsort
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -120,7 +120,7 @@ def _solve_all(poles: FloatArray, weights: FloatArray, out: FloatArray) -> None:
     values = np.empty(d)
     order = np.empty(d, dtype=np.intp)
     for p in range(n_rows):
-        _argsort(poles[p], order)
+        stable_argsort(poles[p], order)
         biggest = 0.0
         for i in range(d):
             biggest = max(biggest, abs(poles[p, i]))
@@ -151,18 +151,6 @@ def _solve_all(poles: FloatArray, weights: FloatArray, out: FloatArray) -> None:
                 values[k] = _root(delta, w, n, k, total, tol)
             _sort(values)
             out[p, s] = values
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _argsort(x: FloatArray, order: IntArray) -> None:
-    """Stable ascending order of x into ``order`` (insertion sort: short rows, no
-    allocation)."""
-    for i in range(x.shape[0]):
-        j = i
-        while j > 0 and x[order[j - 1]] > x[i]:
-            order[j] = order[j - 1]
-            j -= 1
-        order[j] = i
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
