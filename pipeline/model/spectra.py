@@ -183,15 +183,6 @@ class Spectra:
             return np.empty(0)
         return self.axial_frequency[int(self.axial_offsets[i]):int(self.axial_offsets[i + 1])]
 
-    def axial_lists(self) -> list[FloatArray]:
-        """:meth:`axial` of every design, in batch order (one shared read-only empty array
-        for bending-only designs)."""
-        if self.axial_offsets is None or self.axial_frequency is None:
-            empty = np.empty(0)
-            empty.setflags(write=False)
-            return [empty] * len(self)
-        return np.split(self.axial_frequency, np.asarray(self.axial_offsets[1:-1]))
-
     def design(self, i: int) -> dict[str, npt.NDArray[np.generic]]:
         """Arrays of design ``i``: frequency, eigenvalue, harmonic, set (+ shapes)."""
         sl = slice(int(self.offsets[i]), int(self.offsets[i + 1]))
