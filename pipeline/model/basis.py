@@ -181,10 +181,13 @@ def panel_polynomials(
     # (B, Q, 3, k) and scaled there: curvature P̂_k/√h inside the panel, slope and value
     # the integrals (h/2)·∫ and (h/2)²·∫∫ of it, plus the slope times the distance beyond
     terms = value_c.shape[0]
-    vander = np.polynomial.legendre.legvander(tc, terms - 1).reshape(-1, terms)
+    vander = np.polynomial.legendre.legvander(tc, terms - 1).reshape(xi.shape[0], -1, terms)
     shape = (*t.shape, per_panel)
 
-    def family(c: FloatArray) -> FloatArray:  # one (B·Q·3, K) @ (K, k) product
+    # one (Q·3, K) @ (K, k) product per blade, stacked: a single (B·Q·3, K) product gives
+    # a row bits that depend on how many rows share the call (OpenBLAS's edge kernels),
+    # and a blade's functions must not depend on the other blades of its batch
+    def family(c: FloatArray) -> FloatArray:
         padded = np.zeros((terms, per_panel))
         padded[:c.shape[0]] = c
         return np.asarray(vander @ padded, dtype=np.float64).reshape(shape)
