@@ -24,8 +24,10 @@ Grid-million mode
     >= 70 %). Those bare workers start with an empty blade cache, while a run's workers
     keep the blades of the chunks they already solved; the third and fourth figures time
     the sample with every blade cached (the solve alone, no basis built), on one core
-    alone and with ``--workers`` solving at once. The last is the like-for-like baseline:
-    the run's work at the run's contention.
+    alone and with ``--workers`` solving at once; the fifth solves only the sets the run
+    solves (1..n_sets + 1, what its metrics read: ``solve(n_sets=...)``), with every blade
+    cached and ``--workers`` at once. The fifth is the like-for-like baseline: the run's
+    solve at the run's contention.
 """
 
 from __future__ import annotations
@@ -63,35 +65,38 @@ BENCH = """
 """
 
 
-def bare_solve(study: Study, chunks: list[int], warm: bool = False) -> tuple[int, float]:
+def bare_solve(study: Study, chunks: list[int], warm: bool = False,
+               run_sets: bool = False) -> tuple[int, float]:
     """Designs solved and seconds: chunk designs -> DesignBatch -> solve, nothing more.
 
     ``warm``: the chunks are solved once untimed first, so that every blade is in the
     process's blade cache (``pipeline.model.blade.BLADE_CACHE``): the solver's own work,
-    without building any basis."""
+    without building any basis. ``run_sets``: only the sets a run solves (1..n_sets + 1,
+    what its metrics read), else all μ sets."""
     from pipeline.model.parameters import designs_from_frame
     from pipeline.model.solver import solve
 
+    sets = study.options.n_sets + 1 if run_sets else None
     frames = [study.chunk(i) for i in chunks]
     solve(designs_from_frame(frames[0].head(50)))  # warm caches
     if warm:
         for frame in frames:
-            solve(designs_from_frame(frame), method=study.method)
+            solve(designs_from_frame(frame), method=study.method, n_sets=sets)
     t0 = time.perf_counter()
     n = 0
     for frame in frames:
-        solve(designs_from_frame(frame), method=study.method)
+        solve(designs_from_frame(frame), method=study.method, n_sets=sets)
         n += len(frame)
     return n, time.perf_counter() - t0
 
 
-def bare_rate(study: Study, workers: int) -> float:
+def bare_rate(study: Study, workers: int, run_sets: bool = False) -> float:
     """Bare-solver designs/s on ``workers`` single-threaded workers running at once."""
     chunks = list(range(study.n_chunks))
     with connect(None, workers) as (client, _):
         addresses = sorted(client.nthreads())
-        futures = [client.submit(bare_solve, study, chunks[w::workers], pure=False,
-                                 workers=[addresses[w]]) for w in range(workers)]
+        futures = [client.submit(bare_solve, study, chunks[w::workers], False, run_sets,
+                                 pure=False, workers=[addresses[w]]) for w in range(workers)]
         results = client.gather(futures)
     return sum(n for n, _ in results) / max(sec for _, sec in results)
 
@@ -107,9 +112,10 @@ def throughput(args: argparse.Namespace) -> None:
     load = os.getloadavg()[0]
     bare1 = 0.0
     for workers in args.workers:
-        bare, e2e, best = 0.0, 0.0, None
+        bare, bare_run, e2e, best = 0.0, 0.0, 0.0, None
         for _ in range(args.repeat):
             bare = max(bare, bare_rate(study, workers))
+            bare_run = max(bare_run, bare_rate(study, workers, run_sets=True))
             root = Path(tempfile.mkdtemp(prefix="bench-pipeline-"))
             try:
                 summary = run_study(study, workers=workers, progress=False, results_root=root)
@@ -125,6 +131,11 @@ def throughput(args: argparse.Namespace) -> None:
               f"{best.compute_seconds:.1f} s, {best.bytes_written / 2**20:.1f} MiB written)")
         ratio = e2e / bare
         print(f"    end to end / bare on {workers} worker(s): {ratio:.0%}"
+              f"{'' if ratio >= 0.70 else '  (below the 70 % target)'}")
+        ratio = e2e / bare_run
+        print(f"    bare solver of the sets a run solves (1..{study.options.n_sets + 1}) "
+              f"{bare_run:,.0f} designs/s: "
+              f"end to end / that {ratio:.0%}"
               f"{'' if ratio >= 0.70 else '  (below the 70 % target)'}")
         if bare1 and workers > 1:
             print(f"    end to end per core / 1-worker bare: {e2e / workers / bare1:.0%}; "
@@ -162,16 +173,17 @@ class MemorySampler(threading.Thread):
         self.join()
 
 
-def bare_sample_rate(study: Study, samples: int = 10, workers: int = 1, warm: bool = False
-                     ) -> float:
+def bare_sample_rate(study: Study, samples: int = 10, workers: int = 1, warm: bool = False,
+                     run_sets: bool = False) -> float:
     """Bare-solver designs/s per worker on ``workers`` single-threaded workers solving at
     once, over ``samples`` chunks per worker spread across the study (the whole study would
-    take as long as the run itself); ``warm``: every blade already cached."""
+    take as long as the run itself); ``warm``: every blade already cached; ``run_sets``:
+    only the sets a run solves."""
     chunks = [int(i) for i in np.linspace(0, study.n_chunks - 1, samples * workers)]
     with connect(None, workers) as (client, _):
         addresses = sorted(client.nthreads())
-        futures = [client.submit(bare_solve, study, chunks[w::workers], warm, pure=False,
-                                 workers=[addresses[w]]) for w in range(workers)]
+        futures = [client.submit(bare_solve, study, chunks[w::workers], warm, run_sets,
+                                 pure=False, workers=[addresses[w]]) for w in range(workers)]
         results = client.gather(futures)
     return float(sum(n for n, _ in results) / max(sec for _, sec in results) / workers)
 
@@ -197,6 +209,7 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
     bare_n = bare_sample_rate(study, workers=workers) if workers > 1 else bare
     warm = bare_sample_rate(study, warm=True)
     warm_n = bare_sample_rate(study, workers=workers, warm=True) if workers > 1 else warm
+    run_n = bare_sample_rate(study, workers=workers, warm=True, run_sets=True)
     per_core = summary.designs_computed / summary.compute_seconds / workers
     model = f"{study.model['basis']} μ = {study.model['n_modes']}"
     print(f"grid-million, {model}: wall {wall:.0f} s ({wall / 60:.1f} min), compute "
@@ -221,6 +234,11 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
         print(f"    bare solver {warm_n:,.0f} designs/s per worker with every blade cached and "
               f"{workers} workers solving at once (the run's work and contention): end to "
               f"end per core / that {verdict(per_core / warm_n)}", flush=True)
+    sets = study.options.n_sets + 1
+    print(f"    bare solver {run_n:,.0f} designs/s per worker of the sets the run solves "
+          f"(1..{sets}: what its metrics read), every blade cached, {workers} solving at "
+          f"once (the like-for-like baseline): end to end per core / that "
+          f"{verdict(per_core / run_n)}", flush=True)
 
 
 def grid_million(args: argparse.Namespace) -> None:

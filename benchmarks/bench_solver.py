@@ -145,20 +145,23 @@ def breakdown(count: int) -> None:
           f"15×15 {old_halves*1e3:.1f} ms (+ building them)")
 
 
-def speed_sweep(count: int, top: float) -> None:
+def speed_sweep(count: int, top: float, sets: int = 4) -> None:
     """Cost per design of a speed sweep (Table 2 design, γ from 0 to ``top``, every design
-    its own blade) for the default basis against the paper's 5 cantilever modes."""
-    rates = {}
+    its own blade) for the default basis against the paper's 5 cantilever modes: all μ sets,
+    and only the sets 1..``sets`` (what a study storing ``sets`` − 1 sets solves)."""
+    rates: dict[str, tuple[float, float]] = {}
     for label, model in (("cantilever μ=5", {"basis": "cantilever", "n_modes": 5}),
                          ("enriched μ=5", {"n_modes": 5}), ("enriched μ=8", {"n_modes": 8}),
                          ("default (enriched μ=9)", {})):
         designs = make_designs(speed=np.linspace(0.0, top, count), **model)
-        rates[label] = best_of(lambda d=designs: solve(d)) / count * 1e6
-    base = rates["cantilever μ=5"]
-    print(f"\nspeed sweep γ = 0..{top:g} ({count} designs, n=48, n_p=8): µs/design, ratio to "
-          "cantilever μ=5 (target for the default: ≤ 2)")
-    for label, us in rates.items():
-        print(f"  {label:24s} {us:8.1f} µs   ×{us / base:5.2f}")
+        rates[label] = (best_of(lambda d=designs: solve(d)) / count * 1e6,
+                        best_of(lambda d=designs: solve(d, n_sets=sets)) / count * 1e6)
+    base, base_sets = rates["cantilever μ=5"]
+    print(f"\nspeed sweep γ = 0..{top:g} ({count} designs, n=48, n_p=8): µs/design and ratio to "
+          f"cantilever μ=5 (target for the default: ≤ 2), all sets | sets 1..{sets}")
+    for label, (us, us_sets) in rates.items():
+        print(f"  {label:24s} {us:8.1f} µs   ×{us / base:5.2f}   | {us_sets:8.1f} µs   "
+              f"×{us_sets / base_sets:5.2f}")
 
 
 def main() -> None:

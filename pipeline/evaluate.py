@@ -161,11 +161,14 @@ def _evaluate(frame: pd.DataFrame, options: MetricOptions | None, method: str,
     check_input_columns(frame, options)
     model_frame, physical = frame_designs(frame)
     designs = designs_from_frame(model_frame)
-    # loads of one set more than stored: a group reaching above the last stored set
+    # loads of one set more than stored: a group reaching above the last stored set; the
+    # metrics read no set beyond it (set n_sets overlapping the next), so the solver
+    # leaves the others out
     load_sets = options.n_sets + 1
     try:
         spectra = solve(designs, method=method, mode_shapes=mode_shapes,
-                        quadrature_order=quadrature_order, load_sets=load_sets)
+                        quadrature_order=quadrature_order, load_sets=load_sets,
+                        n_sets=load_sets)
     except SOLVE_FAILURES as exc:
         # a design inside the model's domain whose solve still fails is a flagged row,
         # never the end of its batch: halve the batch until the culprits are alone

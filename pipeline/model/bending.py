@@ -60,9 +60,10 @@ METHODS: tuple[str, ...] = ("cyclic", "dense")
 
 def solve_bending(
     designs: DesignBatch, *, method: str = "cyclic", mode_shapes: bool = False,
-    quadrature_order: int | None = None, load_sets: int = 0,
+    quadrature_order: int | None = None, load_sets: int = 0, n_sets: int | None = None,
 ) -> Spectra:
-    """All n·μ natural frequencies of bending-only designs (eq. 30), labelled.
+    """All n·μ natural frequencies of bending-only designs (eq. 30), labelled, or those of
+    the lowest ``n_sets`` sets.
 
     Parameters as :func:`pipeline.model.solve`; every design must have ``coupling = "none"``.
     ``load_sets`` > 0 also gives the blade loads of the modes of sets 1..load_sets
@@ -81,7 +82,7 @@ def solve_bending(
             blade_sel = BladeMatrices(**{k: getattr(blade, k)[sel]
                                          for k in blade.__dataclass_fields__})
             parts.extend(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
-                                       mode_shapes, load_sets))
+                                       mode_shapes, load_sets, n_sets))
     return _merge(parts, len(designs), mode_shapes, load_sets)
 
 
@@ -194,13 +195,19 @@ def harmonic_copies(n_packets: int) -> IntArray:
 
 def _solve_cyclic(
     designs: DesignBatch, blade: BladeMatrices, m: int, index: IntArray, mode_shapes: bool,
-    load_sets: int = 0,
+    load_sets: int = 0, n_sets: int | None = None,
 ) -> list[_Part]:
-    """Designs sharing m and μ (any n_p): one batched eigensolve per problem class."""
+    """Designs sharing m and μ (any n_p): one batched eigensolve per problem class.
+
+    ``n_sets``: only the lowest n_sets·m roots of each harmonic, the sets 1..n_sets (not
+    with mode shapes, whose dense harmonic solve gives all). Unless a design has
+    unstable modes beyond them: then all roots, so that ``n_unstable`` counts them all.
+    """
     system = whiten(blade, designs.speed, designs.hub_radius, designs.disc_stiffness,
                     designs.shroud_stiffness)
     mu = blade.mass.shape[-1]
     d = m * mu
+    count = None if n_sets is None or mode_shapes or n_sets * m >= d else n_sets * m
     n_p = designs.n_packets
 
     # problems: one per (design, h), h = 0..⌊n_p/2⌋, laid out design by design
@@ -211,7 +218,7 @@ def _solve_cyclic(
     theta = 2.0 * np.pi * h / n_p[owner]
     real = (h == 0) | (2 * h == n_p[owner])
 
-    n_roots = min(d, load_sets * m)
+    n_roots = min(d if count is None else count, load_sets * m)
     source: CyclicLoads | None = None
     loads: npt.NDArray[np.complex128] | None = None
     if mode_shapes:
@@ -224,12 +231,16 @@ def _solve_cyclic(
         modes = packet_mode_vectors(system, m)
         standing: dict[bool, tuple[IntArray, FloatArray, IntArray]] = {}
         values = harmonic_values(system, m, owner, h, n_p[owner], modes=modes[:2],
-                                 standing_out=standing)
+                                 standing_out=standing, count=count)
+        if count is not None and np.any(values[:, -1] < 0.0):
+            return _solve_cyclic(designs, blade, m, index, mode_shapes, load_sets)
         source = CyclicLoads(system, blade.load, m, modes, owner, h, n_p[owner], values,
                              n_roots, standing)
         vectors = None
     else:
-        values, vectors = harmonic_values(system, m, owner, h, n_p[owner]), None
+        values, vectors = harmonic_values(system, m, owner, h, n_p[owner], count=count), None
+        if count is not None and np.any(values[:, -1] < 0.0):
+            return _solve_cyclic(designs, blade, m, index, mode_shapes, load_sets)
 
     parts = []
     for npk in np.unique(n_p):
@@ -369,6 +380,7 @@ def harmonic_values(
     system: BladeSystem, m: int, owner: IntArray, h: IntArray, n_packets: IntArray,
     modes: tuple[FloatArray, FloatArray] | None = None,
     standing_out: dict[bool, tuple[IntArray, FloatArray, IntArray]] | None = None,
+    count: int | None = None,
 ) -> FloatArray:
     """Eigenvalues of K_h for each problem (design owner[p], harmonic h[p]), ascending.
 
@@ -387,37 +399,43 @@ def harmonic_values(
     modes : the poles and weights (B, m, μ) of :func:`packet_modes`, if already computed
     standing_out : if given, filled with ``{h == 0: (problems, active roots, order)}`` of
         the standing harmonics (:func:`_standing`), for their eigenvectors
+    count : only the lowest ``count`` eigenvalues of each problem (default all mμ), bit
+        for bit the first ``count`` of all
 
     Returns
     -------
-    array, shape (P, mμ), ascending per row
+    array, shape (P, min(count, mμ)), ascending per row
     """
     theta, weight = packet_modes(system, m) if modes is None else modes  # (B, m, μ) each
     mu = theta.shape[2]
     d = m * mu
-    values = np.empty((owner.shape[0], d))
+    r = d if count is None else min(count, d)
+    values = np.empty((owner.shape[0], r))
     standing = (h == 0) | (2 * h == n_packets)
     # the general harmonics of a design share its poles: solved together, H at a time
     general = np.flatnonzero(~standing)
     general = general[np.argsort(owner[general], kind="stable")]
-    designs, first, count = np.unique(owner[general], return_index=True, return_counts=True)
-    for n_sets in np.unique(count):
-        rows = np.flatnonzero(count == n_sets)
+    designs, first, per_design = np.unique(owner[general], return_index=True,
+                                           return_counts=True)
+    for n_sets in np.unique(per_design):
+        rows = np.flatnonzero(per_design == n_sets)
         problems = general[first[rows][:, None] + np.arange(n_sets)]  # (rows, H)
         w = harmonic_weights(weight[owner[problems.ravel()]], h[problems.ravel()],
                              n_packets[problems.ravel()])
         poles = theta[designs[rows]].reshape(-1, m * mu)
-        values[problems] = rank_one_eigenvalues(poles, w.reshape(rows.size, n_sets, m * mu))
+        values[problems] = rank_one_eigenvalues(poles, w.reshape(rows.size, n_sets, m * mu),
+                                                r)
     for zero_h in (True, False):
         sel = np.flatnonzero(standing & ((h == 0) == zero_h))
         if sel.size:
-            values[sel], solved, order = _standing(theta[owner[sel]], weight[owner[sel]], zero_h)
+            values[sel], solved, order = _standing(theta[owner[sel]], weight[owner[sel]],
+                                                   zero_h, r)
             if standing_out is not None:
                 standing_out[zero_h] = (sel, solved, order)
     return values
 
 
-def _standing(theta: FloatArray, weight: FloatArray, zero_h: bool
+def _standing(theta: FloatArray, weight: FloatArray, zero_h: bool, count: int | None = None
               ) -> tuple[FloatArray, FloatArray, IntArray]:
     """Eigenvalues of standing harmonics (h = 0 or n_p/2) from their designs' path modes.
 
@@ -427,22 +445,25 @@ def _standing(theta: FloatArray, weight: FloatArray, zero_h: bool
     Parameters
     ----------
     theta, weight : (S, m, μ) of each problem's design; zero_h : h = 0 (else n_p/2)
+    count : only the lowest ``count`` values (default all mμ)
 
     Returns
     -------
-    values (S, mμ) ascending; the active roots (S, a) ascending; the order (S, mμ) of
-    the active roots followed by the free poles that gives ``values``
+    values (S, c) ascending, c = min(count, mμ); the active roots (S, a) ascending (the
+    lowest c of them at most); the order (S, c) into the active roots followed by the free
+    poles that gives ``values``
     """
-    s, m, _ = theta.shape
+    s, m, mu = theta.shape
+    c = m * mu if count is None else min(count, m * mu)
     even = np.arange(m) % 2 == 0
     active = ~even if zero_h else even
     free = theta[:, ~active].reshape(s, -1)
     solved = np.empty((s, 0))
     if active.any():
         solved = rank_one_eigenvalues(theta[:, active].reshape(s, -1),
-                                      4.0 * weight[:, active].reshape(s, -1))
+                                      4.0 * weight[:, active].reshape(s, -1), c)
         free = np.concatenate([solved, free], axis=1)
-    order = np.argsort(free, axis=1, kind="stable")
+    order = np.argsort(free, axis=1, kind="stable")[:, :c]
     return np.take_along_axis(free, order, axis=1), solved, order
 
 
@@ -464,8 +485,9 @@ class CyclicLoads:
     modes : poles, weights (B, m, μ) and block eigenvectors P_j (B, m, μ, μ) of
         :func:`pipeline.model.assembly.packet_mode_vectors`
     owner, h, n_packets : (P,) design, harmonic and n_p of each problem
-    values : (P, mμ) eigenvalues of each problem, ascending (:func:`harmonic_values`)
-    n_roots : roots with loads per problem
+    values : (P, r) the lowest r eigenvalues of each problem (r = mμ unless only the
+        lowest sets were solved), ascending (:func:`harmonic_values`)
+    n_roots : roots with loads per problem (≤ r)
     standing : the standing harmonics' ``{h == 0: (problems, active roots, order)}``
         (``standing_out`` of :func:`harmonic_values`)
     """
@@ -478,7 +500,6 @@ class CyclicLoads:
         standing_row = np.full(owner.shape[0], -1, dtype=np.int64)
         for sel, _, _ in standing.values():
             standing_row[sel] = np.arange(sel.shape[0])
-        mu = theta.shape[2]
         self.m = m
         # D = d dᵀ (rank one): d from the pivot column of D
         disc = system.disc
@@ -492,8 +513,7 @@ class CyclicLoads:
         # row (j, i): what a unit amplitude of path coordinate (j, i) adds to column j,
         # the sign of z_ji folded in
         rows = sl * np.where(t < 0.0, -1.0, 1.0)  # (B, m, μ)
-        d = m * mu
-        empty = (np.zeros((0, 0)), np.zeros((0, d), dtype=np.int64))
+        empty = (np.zeros((0, 0)), np.zeros((0, values.shape[1]), dtype=np.int64))
         zero = standing.get(True)
         half = standing.get(False)
         self.arrays = CyclicArrays(

@@ -264,7 +264,7 @@ class CyclicArrays(NamedTuple):
     owner: IntArray  # (P,) design of each problem
     h: IntArray  # (P,) harmonic
     n_packets: IntArray  # (P,)
-    values: FloatArray  # (P, mμ) ascending eigenvalues
+    values: FloatArray  # (P, r) the lowest r ascending eigenvalues (r = mμ, or K·m)
     n_roots: int  # roots with loads per problem
     standing_row: IntArray  # (P,) row of a standing problem in its standing arrays
     solved_zero: FloatArray  # (S0, a0) active roots of the h = 0 problems
@@ -314,7 +314,8 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
         else:
             solved = solved_half[srow]
             order = order_half[srow]
-        n_active = solved.shape[0]
+        n_active = solved.shape[0]  # the active roots computed (all, or the lowest)
+        n_poles = mu * (m // 2 if zero_h else (m + 1) // 2)  # active: odd j (h = 0), even j
         src = order[root]
         if src >= n_active:  # a free pole: path mode j alone
             f = src - n_active
@@ -327,8 +328,8 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
                     break
                 count += mu
         else:
-            poles = work[5, :n_active]
-            wts = work[6, :n_active]
+            poles = work[5, :n_poles]
+            wts = work[6, :n_poles]
             at = 0
             for j in range(m):
                 if (j % 2 == 1) != zero_h:  # inactive
@@ -337,7 +338,7 @@ def cyclic_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
                     poles[at] = theta[own, j, i]
                     wts[at] = 4.0 * weight[own, j, i]
                     at += 1
-            y = work[7, :n_active]
+            y = work[7, :n_poles]
             root_vector(poles, wts, solved, src, y, work, order_work)
             sign = -1.0 if zero_h else 1.0
             at = 0
@@ -445,8 +446,10 @@ def mode_load(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: FloatA
               order_work: IntArray) -> None:
     """Loads (m,) of the merged-spectrum mode copying flat value ``src`` = h·d + root of
     the design whose harmonic 0 is problem ``first``: :func:`cyclic_load`, conjugated
-    for the second copy (class n_p − h); NaN for roots without loads (≥ ``n_roots``)."""
-    d = theta.shape[1] * theta.shape[2]
+    for the second copy (class n_p − h); NaN for roots without loads (≥ ``n_roots``).
+    d is the width of ``values``: the roots computed per problem (mμ, or the lowest
+    sets only)."""
+    d = values.shape[1]
     root = src % d
     if root >= n_roots:
         for x in range(out.shape[0]):
@@ -470,17 +473,16 @@ def _part_loads(theta: FloatArray, weight: FloatArray, rows: FloatArray, q: Floa
     """:func:`mode_load` of requests (row, position), visited in ``sequence`` (sorted by
     row, so each row's merged sources are found once): (u, m)."""
     m = theta.shape[1]
-    d = m * theta.shape[2]
     out = np.empty((row.shape[0], m), dtype=np.complex128)
     n_modes = merge_order.shape[1] * 2
     src = np.empty(n_modes, dtype=np.int64)
     second = np.empty(n_modes, dtype=np.bool_)
-    work, order_work = load_work(d)
+    work, order_work = load_work(m * theta.shape[2])
     last = -1
     for r in sequence:
         if row[r] != last:
             last = row[r]
-            merged_sources(merge_order[last], d, part_packets, src, second)
+            merged_sources(merge_order[last], values.shape[1], part_packets, src, second)
         p = position[r]
         mode_load(theta, weight, rows, q, owner, h, n_packets, values, standing_row,
                   solved_zero, order_zero, solved_half, order_half, n_roots, first[last],
@@ -740,6 +742,7 @@ def _excited_scan(
     use_stored = stored.shape[0] > 0
     m = stored.shape[2] if use_stored else theta.shape[1]
     d = theta.shape[1] * theta.shape[2]
+    computed = values.shape[1]  # roots computed per problem (the merge order's h·d + root)
     rel = np.empty((width, n_k))
     best_k = np.empty(width, dtype=np.int64)
     best_rel = np.empty(width)
@@ -797,7 +800,7 @@ def _excited_scan(
         if n_modes:
             start[group[n_modes - 1] + 1] = n_modes
         if not use_stored:  # merged position -> (h·d + root, mirror copy) of the design
-            merged_sources(merge_order[i], d, npk, src, second)
+            merged_sources(merge_order[i], computed, npk, src, second)
         any_positive = False
         for col in range(width):
             f = f_stored[i, col]

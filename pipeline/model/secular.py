@@ -58,8 +58,15 @@ MAX_ITERATIONS = 60
 START_NEWTON = 2
 
 
-def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
-    """All eigenvalues of diag(δ) + z zᵀ for a stack of problems, ascending.
+def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray, count: int | None = None
+                         ) -> FloatArray:
+    """The eigenvalues of diag(δ) + z zᵀ for a stack of problems, ascending: all of them, or
+    the lowest ``count``.
+
+    The roots increase with their interval (root k lies in [δ_k, δ_{k+1}] of the active
+    poles), so the lowest ``count`` eigenvalues are among the deflated poles and roots
+    0..count−1: only those roots are computed, each as it would be among all of them, so
+    the values are bit for bit the first ``count`` of the full solve.
 
     Parameters
     ----------
@@ -68,10 +75,11 @@ def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
     weights : (P, d) or (P, H, d)
         z_i² ≥ 0 (only the squares matter for the eigenvalues); with (P, H, d), H
         problems share each row of poles.
+    count : eigenvalues wanted per problem (default all d; more than d means d)
 
     Returns
     -------
-    array of the shape of ``weights``, ascending along the last axis
+    array of the shape of ``weights`` (last axis min(count, d)), ascending along it
     """
     poles = np.asarray(poles, dtype=np.float64)
     weights = np.asarray(weights, dtype=np.float64)
@@ -80,13 +88,17 @@ def rank_one_eigenvalues(poles: FloatArray, weights: FloatArray) -> FloatArray:
     if poles.ndim != 2 or stacked.ndim != 3 or stacked.shape[::2] != poles.shape:
         raise ValueError(f"poles must be (P, d) and weights (P, d) or (P, H, d) of the "
                          f"same P and d, got {poles.shape} and {weights.shape}")
-    values = _solve(poles, stacked)
+    d = poles.shape[1]
+    wanted = d if count is None else min(int(count), d)
+    if wanted < 0:
+        raise ValueError(f"count must be >= 0, got {count}")
+    values = _solve(poles, stacked, wanted)
     return values[:, 0] if single else values
 
 
-def _solve(poles: FloatArray, weights: FloatArray) -> FloatArray:
-    """(P, d) poles, (P, H, d) weights -> (P, H, d) ascending eigenvalues."""
-    out = np.empty(weights.shape)
+def _solve(poles: FloatArray, weights: FloatArray, count: int) -> FloatArray:
+    """(P, d) poles, (P, H, d) weights -> (P, H, count) lowest eigenvalues, ascending."""
+    out = np.empty((*weights.shape[:2], count))
     if out.size:
         _solve_all(np.ascontiguousarray(poles), np.ascontiguousarray(weights), out)
     return out
@@ -113,8 +125,10 @@ def _secular_sums(delta: FloatArray, w: FloatArray, n: int, x: float) -> tuple[f
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _solve_all(poles: FloatArray, weights: FloatArray, out: FloatArray) -> None:
-    """Eigenvalues of every problem (p, h): poles (P, d), weights (P, H, d) -> out (P, H, d)."""
+    """The lowest c eigenvalues of every problem (p, h): poles (P, d), weights (P, H, d) ->
+    out (P, H, c), c ≤ d."""
     n_rows, n_sets, d = weights.shape
+    count = out.shape[2]
     delta = np.empty(d)
     w = np.empty(d)
     values = np.empty(d)
@@ -132,6 +146,8 @@ def _solve_all(poles: FloatArray, weights: FloatArray, out: FloatArray) -> None:
             if not np.isfinite(tol):  # NaN or inf in the problem: no eigenvalues
                 out[p, s] = np.nan
                 continue
+            for i in range(d):
+                values[i] = np.inf  # the roots not computed sort last
             root_total = np.sqrt(total)
             # active poles ascending in delta[:n]; a deflated pole is an eigenvalue
             # (dropping z_i perturbs the matrix by at most 2|z_i|‖z‖ in norm; in square
@@ -147,10 +163,11 @@ def _solve_all(poles: FloatArray, weights: FloatArray, out: FloatArray) -> None:
                 else:
                     free -= 1
                     values[free] = poles[p, i]
-            for k in range(n):
+            # roots above the count-th are above count values already: never among them
+            for k in range(min(n, count)):
                 values[k] = _root(delta, w, n, k, total, tol)
             _sort(values)
-            out[p, s] = values
+            out[p, s] = values[:count]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -18,9 +18,10 @@ from pipeline.model.spectra import FloatArray, IntArray, Spectra, signed_sqrt
 
 def solve(
     designs: DesignBatch, *, method: str = "cyclic", mode_shapes: bool = False,
-    quadrature_order: int | None = None, load_sets: int = 0,
+    quadrature_order: int | None = None, load_sets: int = 0, n_sets: int | None = None,
 ) -> Spectra:
-    """All n·μ natural frequencies of every design, with harmonic and set labels.
+    """All n·μ natural frequencies of every design, with harmonic and set labels (or only
+    the lowest ``n_sets`` sets, where the solver can leave the others out).
 
     Designs with ``coupling = "stretch"`` are solved by
     :func:`pipeline.model.coupled.solve_coupled` (their bending frequencies here, the axial ones
@@ -35,7 +36,18 @@ def solve(
     load_sets : also the blade loads of the modes of sets 1..load_sets
         (:attr:`Spectra.packet_load`, for :mod:`pipeline.model.excitation`); not for
         stretch-coupled designs (their entries stay empty)
+    n_sets : the sets 1..n_sets are wanted, not all μ (default: all). The cyclic
+        eigenvalue path then solves only the lowest n_sets·m roots of each harmonic, every
+        one bit for bit as in the full solve (docs/model.md §4.3); the dense, mode-shape
+        and stretch-coupled paths still return all μ sets, and so does a design with
+        unstable modes above set n_sets (``n_unstable`` counts them all). Sets never
+        overlap in the cyclic path (every harmonic's roots interlace with the shared
+        poles), so ``sets_overlap`` does not depend on it. At least ``load_sets``.
     """
+    if n_sets is not None:
+        if int(n_sets) < 1:
+            raise ValueError(f"n_sets must be >= 1, got {n_sets}")
+        n_sets = max(int(n_sets), load_sets)
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
     check_memory(designs, method, mode_shapes)
@@ -43,7 +55,8 @@ def solve(
     if np.any(stretch):
         return _solve_mixed(designs, stretch, method, mode_shapes, quadrature_order)
     return solve_bending(designs, method=method, mode_shapes=mode_shapes,
-                         quadrature_order=quadrature_order, load_sets=load_sets)
+                         quadrature_order=quadrature_order, load_sets=load_sets,
+                         n_sets=n_sets)
 
 
 MEMORY_ENV = "PIPELINE_MAX_MEMORY_GIB"

@@ -76,6 +76,88 @@ def _eigh_all(v: FloatArray, d: FloatArray) -> None:
             d[b, i] *= scale
 
 
+def eigh_projections(a: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Eigenvalues (ascending) of a stack of symmetric matrices and the projections Pᵀx of
+    some vectors on their eigenvectors P, without forming P's QL updates.
+
+    The Householder form is accumulated as in :func:`symmetric_eigh`, but the QL rotations
+    are applied to the c projections (c × n work per rotation) instead of to the n × n
+    eigenvector matrix: for the packet blocks, whose eigenvectors are only ever used
+    through the projections of the disc-spring vector and the load (c = 1 or 2), that is
+    most of the work of the decomposition saved. Each column of Pᵀx is that of
+    :func:`symmetric_eigh`'s P up to the sign of the eigenvector (and to rounding).
+
+    Parameters
+    ----------
+    a : (..., n, n)
+        Symmetric matrices; the lower triangle is used.
+    x : (..., n, c)
+        Vectors to project, as columns.
+
+    Returns
+    -------
+    values (..., n) ascending and projections (..., n, c), row i that of eigenvector i
+    """
+    a = np.asarray(a, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    if a.ndim < 2 or a.shape[-1] != a.shape[-2] or x.shape[:-1] != a.shape[:-1]:
+        raise ValueError(f"a must be a stack of square matrices (..., n, n) and x (..., n, c), "
+                         f"got shapes {a.shape} and {x.shape}")
+    n, c = a.shape[-1], x.shape[-1]
+    work = np.array(a.reshape(-1, n, n), order="C")
+    values = np.empty(work.shape[:2])
+    projections = np.empty((work.shape[0], c, n))  # transposed: QL rotates its columns
+    if work.size:
+        _projections_all(work, np.ascontiguousarray(x.reshape(-1, n, c)), values, projections)
+    return (values.reshape(a.shape[:-1]),
+            np.swapaxes(projections, 1, 2).reshape(x.shape))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _projections_all(v: FloatArray, x: FloatArray, d: FloatArray, y: FloatArray) -> None:
+    """Each v[b] (n, n) overwritten; d[b] (n,) its eigenvalues ascending, y[b] (c, n) the
+    projections of x[b] (n, c) on its eigenvectors (column i: eigenvector i)."""
+    n = v.shape[1]
+    c = x.shape[2]
+    e = np.empty(n)
+    for b in range(v.shape[0]):
+        biggest = 0.0  # the scaling of _eigh_all
+        for i in range(n):
+            for j in range(i + 1):
+                biggest = max(biggest, abs(v[b, i, j]))
+        scale = math.ldexp(1.0, math.frexp(biggest)[1] - 1) if 0.0 < biggest < np.inf else 1.0
+        for i in range(n):
+            for j in range(n):
+                v[b, i, j] /= scale
+        _tred2(v[b], d[b], e)  # v[b] = Q, the Householder form T = Qᵀ A Q
+        for k in range(c):
+            for i in range(n):
+                acc = 0.0
+                for r in range(n):
+                    acc += v[b, r, i] * x[b, r, k]
+                y[b, k, i] = acc  # (Qᵀ x)_i
+        for i in range(1, n):
+            e[i - 1] = e[i]
+        e[n - 1] = 0.0
+        _implicit_ql(d[b], e, y[b], True, 0.0)  # P = Q G: Pᵀx = Gᵀ (Qᵀx), G's rotations
+        for i in range(n - 1):  # ascending, the projections with them
+            k = i
+            p = d[b, i]
+            for j in range(i + 1, n):
+                if d[b, j] < p:
+                    k = j
+                    p = d[b, j]
+            if k != i:
+                d[b, k] = d[b, i]
+                d[b, i] = p
+                for r in range(c):
+                    p = y[b, r, i]
+                    y[b, r, i] = y[b, r, k]
+                    y[b, r, k] = p
+        for i in range(n):
+            d[b, i] *= scale
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _tred2(v: FloatArray, d: FloatArray, e: FloatArray) -> None:
     """Householder tridiagonalisation of v (its lower triangle), the transformations

@@ -280,6 +280,75 @@ def test_unstable_design_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
     np.testing.assert_allclose(signed_sqrt(np.array([-4.0, 9.0])), [-2.0, 3.0])
 
 
+def _random_ring_designs(basis: str, mu: int, n: int, seed: int) -> object:
+    rng = np.random.default_rng(seed)
+    n_p = rng.choice([1, 2, 3, 4, 5, 6, 8], n)
+    m = rng.integers(1, 7, n)
+    return make_designs(
+        n_blades=n_p * m, n_packets=n_p, speed=rng.uniform(0, 50, n),
+        hub_radius=rng.uniform(0, 5, n), thickness_taper=rng.uniform(0, 0.7, n),
+        width_taper=rng.uniform(0, 0.7, n), disc_stiffness=10 ** rng.uniform(0, 7, n),
+        shroud_stiffness=10 ** rng.uniform(-1, 4, n), disc_position=rng.uniform(0.05, 0.5, n),
+        shroud_position=rng.uniform(0.5, 1, n), basis=basis, n_modes=mu)
+
+
+@pytest.mark.parametrize(("basis", "mu"), [("cantilever", 5), ("enriched", 9),
+                                           ("cantilever", 3)])
+@pytest.mark.parametrize("n_sets", [1, 2, 4])
+def test_lowest_sets_equal_the_full_solve(basis: str, mu: int, n_sets: int) -> None:
+    """exactness: ``solve(n_sets=K)`` gives, bit for bit, the sets 1..K of the full solve
+    (frequencies, harmonics, sets, stability, overlap flag, and the SAFE columns built
+    from the closed-form mode loads), for n_p = 1..8 (odd, even, standing harmonics
+    only), m = 1..6 and every basis; K ≥ μ gives everything."""
+    from pipeline.metrics import MetricOptions, metric_arrays
+
+    designs = _random_ring_designs(basis, mu, 300, seed=n_sets)
+    full = solve(designs, load_sets=n_sets)
+    part = solve(designs, load_sets=n_sets, n_sets=n_sets)
+    keep = full.set <= n_sets
+    for name in ("frequency", "eigenvalue", "harmonic", "set"):
+        np.testing.assert_array_equal(getattr(part, name), getattr(full, name)[keep])
+    np.testing.assert_array_equal(np.diff(part.offsets),
+                                  np.minimum(n_sets, mu) * designs.n_blades)
+    np.testing.assert_array_equal(part.stable, full.stable)
+    np.testing.assert_array_equal(part.sets_overlap, full.sets_overlap)
+    assert not full.sets_overlap.any()  # the harmonics' roots interlace with shared poles
+    options = MetricOptions(n_sets=max(1, n_sets - 1))
+    a, b = metric_arrays(full, designs, options), metric_arrays(part, designs, options)
+    for name in a:
+        x, y = a[name], b[name]
+        assert (x.equals(y) if hasattr(x, "equals")
+                else np.array_equal(x, y, equal_nan=x.dtype.kind == "f")), name
+
+
+def test_lowest_sets_keep_every_unstable_mode(monkeypatch: pytest.MonkeyPatch) -> None:
+    """property: a design unstable beyond the wanted sets is solved whole, so that
+    n_unstable counts every ω² < 0; the mode-shape path returns every set."""
+    import pipeline.model.blade as es
+
+    real = es.blade_matrices
+    monkeypatch.setattr(es, "BLADE_CACHE", es.BladeCache(2**20))
+
+    def soft(*args: object, **kwargs: object) -> object:
+        mats = real(*args, **kwargs)  # type: ignore[arg-type]
+        from dataclasses import replace
+
+        return replace(mats, bending=1e-6 * mats.bending, geometric_tip=0 * mats.geometric_tip,
+                       geometric_hub=0 * mats.geometric_hub)
+
+    monkeypatch.setattr(es, "blade_matrices", soft)
+    designs = make_designs(n_blades=4, n_packets=2, speed=[0.0, 3.0], basis="cantilever",
+                           disc_stiffness=1e-3, shroud_stiffness=1e-3)
+    full = solve(designs)
+    assert np.sum(full.design(1)["frequency"] < 0) > 4  # unstable beyond set 1
+    part = solve(designs, n_sets=1)
+    np.testing.assert_array_equal(part.frequency, full.frequency)
+    shapes = solve(designs, n_sets=1, mode_shapes=True)
+    assert shapes.frequency.size == full.frequency.size
+    with pytest.raises(ValueError, match="n_sets must be >= 1"):
+        solve(designs, n_sets=0)
+
+
 @pytest.mark.parametrize("m", [2, 4, 6, 12])
 def test_mirror_fold_equals_projection(m: int) -> None:
     """exactness: the block fold used for standing harmonics equals Qᵀ R Q with the mirror

@@ -102,6 +102,35 @@ def test_matches_lapack_on_hard_families(kind: str) -> None:
     _assert_matches_lapack(poles, weights)
 
 
+@pytest.mark.parametrize("kind", ["random", "coincident", "zeros", "wild", "tiny-weights"])
+def test_lowest_count_equals_the_full_solve(kind: str) -> None:
+    """exactness: the lowest ``count`` eigenvalues are bit for bit the first ``count`` of
+    the full solve (each root is computed as among all of them; deflated poles anywhere),
+    for every count 0..d+2 and for problems sharing their poles."""
+    rng = np.random.default_rng(11)
+    p, h, d = 60, 2, 18
+    poles = rng.standard_normal((p, d))
+    weights = rng.random((p, h, d))
+    if kind == "coincident":
+        poles = np.sort(poles, axis=1)
+        poles[:, 5] = poles[:, 4]
+    elif kind == "zeros":
+        weights[:, :, ::3] = 0.0  # deflated poles among the lowest and the highest
+    elif kind == "wild":
+        weights *= 10.0 ** rng.uniform(-20, 8, (p, h, d))
+    elif kind == "tiny-weights":
+        weights = 10.0 ** rng.uniform(-30, -10, (p, h, d))
+    full = rank_one_eigenvalues(poles, weights)
+    for count in range(d + 3):
+        got = rank_one_eigenvalues(poles, weights, count)
+        assert got.shape == (p, h, min(count, d))
+        np.testing.assert_array_equal(got, full[:, :, :count])
+    np.testing.assert_array_equal(rank_one_eigenvalues(poles, weights[:, 0], 4),
+                                  full[:, 0, :4])
+    with pytest.raises(ValueError, match="count must be >= 0"):
+        rank_one_eigenvalues(poles, weights, -1)
+
+
 @settings(max_examples=60, deadline=None)
 @given(d=st.integers(1, 40), seed=st.integers(0, 2**32 - 1),
        spread=st.floats(-4, 4), heavy=st.floats(-6, 8))
