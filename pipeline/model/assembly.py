@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.model.blade import BladeMatrices
-from pipeline.model.symmetric import symmetric_eigh
+from pipeline.model.symmetric import eigh_projections
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -126,9 +126,19 @@ def path_modes(m: int) -> tuple[FloatArray, FloatArray]:
 
 
 def packet_modes(system: BladeSystem, m: int) -> tuple[FloatArray, FloatArray]:
-    """Poles and weights of :func:`packet_mode_vectors` (without the vectors)."""
-    theta, weight, _ = packet_mode_vectors(system, m)
+    """Poles and weights of :func:`packet_mode_projections` (without the loads)."""
+    theta, weight, _, _ = packet_mode_projections(system, m)
     return theta, weight
+
+
+def disc_vector(system: BladeSystem) -> FloatArray:
+    """d with D = d dᵀ (the disc-spring block has rank one), (B, μ): D's pivot column over
+    the square root of its pivot."""
+    disc = system.disc
+    pivot = np.argmax(np.einsum("bii->bi", disc), axis=1)
+    col = np.take_along_axis(disc, pivot[:, None, None], axis=2)[:, :, 0]
+    top = np.sqrt(np.maximum(np.take_along_axis(col, pivot[:, None], axis=1), 0.0))
+    return np.asarray(col / np.where(top > 0.0, top, 1.0), dtype=np.float64)
 
 
 def path_vectors(m: int) -> FloatArray:
@@ -139,8 +149,8 @@ def path_vectors(m: int) -> FloatArray:
     return np.asarray(q / np.linalg.norm(q, axis=0), dtype=np.float64)
 
 
-def packet_mode_vectors(system: BladeSystem, m: int
-                        ) -> tuple[FloatArray, FloatArray, FloatArray]:
+def packet_mode_projections(system: BladeSystem, m: int, load: FloatArray | None = None
+                            ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]:
     """Split K_h into a block-diagonal part shared by all harmonics and a rank-one rest.
 
     Inside a packet the shroud and disc springs both follow the path of its m blades, so
@@ -151,17 +161,32 @@ def packet_mode_vectors(system: BladeSystem, m: int
     4 q_j(0)² sin²(θ/2) for even j and 4 q_j(0)² cos²(θ/2) for odd j. The eigenvalues of
     K_h are those of diag(Θ) + |u||u|ᵀ (:func:`pipeline.model.secular.rank_one_eigenvalues`).
 
+    The eigenvectors P_j are only ever needed through projections: D = d dᵀ
+    (:func:`disc_vector`) makes (P_jᵀ D P_j)_{ii} = (P_jᵀd)_i², and the mode loads need
+    P_jᵀℓ. Both come from the QL rotations applied to the projections
+    (:func:`pipeline.model.symmetric.eigh_projections`), never to P_j itself.
+
+    Parameters
+    ----------
+    system : whitened blade system of B designs; m : blades per packet
+    load : (B, μ) whitened blade loads ℓ to project as well, or None
+
     Returns
     -------
-    poles Θ (B, m, μ), weights q_j(0)² (P_jᵀ D P_j)_{ii} (B, m, μ) and the block
-    eigenvectors P_j (B, m, μ, μ) (columns)
+    poles Θ (B, m, μ), weights q_j(0)² (P_jᵀd)_i² (B, m, μ), the signed projections
+    P_jᵀd (B, m, μ) and P_jᵀℓ (B, m, μ) (None without ``load``), each eigenvector's sign
+    the same in both
     """
     sigma, end = path_modes(m)
     springs = system.disc + system.shroud
     blocks = system.stiffness[:, None] + sigma[None, :, None, None] * springs[:, None]
-    theta, vectors = symmetric_eigh(blocks)  # compiled: LAPACK's set-up dominates at μ ≤ 9
-    coupling = np.sum(vectors * (system.disc[:, None] @ vectors), axis=-2)  # diag PᵀDP
-    return theta, end[None, :, None] * np.maximum(coupling, 0.0), vectors
+    vectors = disc_vector(system)[..., None] if load is None else \
+        np.stack([disc_vector(system), load], axis=-1)  # (B, μ, c)
+    x = np.broadcast_to(vectors[:, None], (*blocks.shape[:-1], vectors.shape[-1]))
+    theta, proj = eigh_projections(blocks, x)  # compiled: LAPACK's set-up dominates at μ ≤ 9
+    t = proj[..., 0]
+    return (theta, end[None, :, None] * (t * t), t,
+            None if load is None else np.ascontiguousarray(proj[..., 1]))
 
 
 def harmonic_weights(

@@ -32,7 +32,7 @@ from pipeline.model.assembly import (
     harmonic_real,
     harmonic_weights,
     mirror_bases,
-    packet_mode_vectors,
+    packet_mode_projections,
     packet_modes,
     packet_stiffness,
     path_vectors,
@@ -228,14 +228,16 @@ def _solve_cyclic(
             x = vectors[:, :, :n_roots].reshape(-1, m, mu, n_roots)
             loads = np.swapaxes(np.einsum("pbir,pi->pbr", x, load_w[owner]), 1, 2)
     elif n_roots:
-        modes = packet_mode_vectors(system, m)
+        load_w = np.einsum("bji,bj->bi", system.back, blade.load)  # L⁻¹ℓ, whitened load
+        theta_j, weight_j, t, sl = packet_mode_projections(system, m, load_w)
+        assert sl is not None
+        modes = (theta_j, weight_j, t, sl)
         standing: dict[bool, tuple[IntArray, FloatArray, IntArray]] = {}
         values = harmonic_values(system, m, owner, h, n_p[owner], modes=modes[:2],
                                  standing_out=standing, count=count)
         if count is not None and np.any(values[:, -1] < 0.0):
             return _solve_cyclic(designs, blade, m, index, mode_shapes, load_sets)
-        source = CyclicLoads(system, blade.load, m, modes, owner, h, n_p[owner], values,
-                             n_roots, standing)
+        source = CyclicLoads(m, modes, owner, h, n_p[owner], values, n_roots, standing)
         vectors = None
     else:
         values, vectors = harmonic_values(system, m, owner, h, n_p[owner], count=count), None
@@ -480,10 +482,10 @@ class CyclicLoads:
 
     Parameters
     ----------
-    system : whitened blade system of B designs; load : (B, μ) blade loads ∫φ dξ
     m : blades per packet
-    modes : poles, weights (B, m, μ) and block eigenvectors P_j (B, m, μ, μ) of
-        :func:`pipeline.model.assembly.packet_mode_vectors`
+    modes : poles, weights and the projections P_jᵀd and P_jᵀℓ of the disc vector and
+        the whitened blade load ℓ = L⁻¹∫φ dξ (each (B, m, μ)), of
+        :func:`pipeline.model.assembly.packet_mode_projections`
     owner, h, n_packets : (P,) design, harmonic and n_p of each problem
     values : (P, r) the lowest r eigenvalues of each problem (r = mμ unless only the
         lowest sets were solved), ascending (:func:`harmonic_values`)
@@ -492,24 +494,15 @@ class CyclicLoads:
         (``standing_out`` of :func:`harmonic_values`)
     """
 
-    def __init__(self, system: BladeSystem, load: FloatArray, m: int,
-                 modes: tuple[FloatArray, FloatArray, FloatArray], owner: IntArray,
-                 h: IntArray, n_packets: IntArray, values: FloatArray, n_roots: int,
-                 standing: dict[bool, tuple[IntArray, FloatArray, IntArray]]):
-        theta, weight, vectors = modes
+    def __init__(self, m: int,
+                 modes: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+                 owner: IntArray, h: IntArray, n_packets: IntArray, values: FloatArray,
+                 n_roots: int, standing: dict[bool, tuple[IntArray, FloatArray, IntArray]]):
+        theta, weight, t, sl = modes  # t the signed P_jᵀd, sl P_jᵀℓ
         standing_row = np.full(owner.shape[0], -1, dtype=np.int64)
         for sel, _, _ in standing.values():
             standing_row[sel] = np.arange(sel.shape[0])
         self.m = m
-        # D = d dᵀ (rank one): d from the pivot column of D
-        disc = system.disc
-        pivot = np.argmax(np.einsum("bii->bi", disc), axis=1)
-        col = np.take_along_axis(disc, pivot[:, None, None], axis=2)[:, :, 0]
-        top = np.sqrt(np.maximum(np.take_along_axis(col, pivot[:, None], axis=1), 0.0))
-        dvec = col / np.where(top > 0.0, top, 1.0)
-        load_w = np.einsum("bji,bj->bi", system.back, load)  # L⁻¹ℓ, whitened load
-        t = np.einsum("bjki,bk->bji", vectors, dvec)  # (B, m, μ), signed P_jᵀd
-        sl = np.einsum("bjki,bk->bji", vectors, load_w)  # P_jᵀℓ
         # row (j, i): what a unit amplitude of path coordinate (j, i) adds to column j,
         # the sign of z_ji folded in
         rows = sl * np.where(t < 0.0, -1.0, 1.0)  # (B, m, μ)

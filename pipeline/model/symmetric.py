@@ -7,7 +7,10 @@ reflections, accumulated (EISPACK ``tred2``), and the tridiagonal matrix is diag
 by the implicit QL method with shifts (``tql2``), as in Wilkinson & Reinsch, *Handbook
 for Automatic Computation* II (1971), in the form of the public-domain JAMA library.
 Both steps are backward stable: eigenvalues within a few units of roundoff times ‖B‖ of
-LAPACK's, eigenvectors orthonormal to working accuracy (the tests hold both).
+LAPACK's, eigenvectors orthonormal to working accuracy (the tests hold both). The solver
+needs the eigenvectors only through a few projections Pᵀx (the disc-spring vector and the
+blade load): :func:`eigh_projections` applies the QL rotations to those instead of to the
+eigenvector matrix, and :func:`symmetric_eigh` is the same kernel on the identity.
 
 The enriched basis needs only the largest eigenpairs of a 36 × 36 matrix per design
 (:func:`symmetric_top`, :func:`top_eigenpairs`): the Householder reflections are kept
@@ -31,7 +34,8 @@ MAX_QL_ITERATIONS = 60
 
 
 def symmetric_eigh(a: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Eigenvalues (ascending) and orthonormal eigenvectors of a stack of symmetric matrices.
+    """Eigenvalues (ascending) and orthonormal eigenvectors of a stack of symmetric matrices:
+    :func:`eigh_projections` of the identity (the projections of e_k are the rows of Pᵀ).
 
     Parameters
     ----------
@@ -45,35 +49,9 @@ def symmetric_eigh(a: FloatArray) -> tuple[FloatArray, FloatArray]:
     a = np.asarray(a, dtype=np.float64)
     if a.ndim < 2 or a.shape[-1] != a.shape[-2]:
         raise ValueError(f"a must be a stack of square matrices, got shape {a.shape}")
-    n = a.shape[-1]
-    vectors = np.array(a.reshape(-1, n, n), order="C")  # overwritten by the vectors
-    values = np.empty(vectors.shape[:2])
-    if vectors.size:
-        _eigh_all(vectors, values)
-    return values.reshape(a.shape[:-1]), vectors.reshape(a.shape)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _eigh_all(v: FloatArray, d: FloatArray) -> None:
-    """In place: each v[b] (n, n) -> its eigenvectors, d[b] (n,) its eigenvalues ascending."""
-    n = v.shape[1]
-    e = np.empty(n)
-    for b in range(v.shape[0]):
-        # scaled by a power of two near its largest entry (exact), as LAPACK scales
-        # matrices of extreme norm: no underflow in the squares of tiny entries
-        biggest = 0.0
-        for i in range(n):
-            for j in range(i + 1):
-                biggest = max(biggest, abs(v[b, i, j]))
-        # 2^(e−1) ≤ biggest < 2^e: entries then in [0, 2), and 2^(e−1) finite up to 2^1023
-        scale = math.ldexp(1.0, math.frexp(biggest)[1] - 1) if 0.0 < biggest < np.inf else 1.0
-        for i in range(n):
-            for j in range(n):
-                v[b, i, j] /= scale
-        _tred2(v[b], d[b], e)
-        _tql2(v[b], d[b], e)
-        for i in range(n):
-            d[b, i] *= scale
+    identity = np.broadcast_to(np.eye(a.shape[-1]), a.shape)
+    values, projections = eigh_projections(a, identity)
+    return values, np.ascontiguousarray(np.swapaxes(projections, -1, -2))
 
 
 def eigh_projections(a: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -121,10 +99,13 @@ def _projections_all(v: FloatArray, x: FloatArray, d: FloatArray, y: FloatArray)
     c = x.shape[2]
     e = np.empty(n)
     for b in range(v.shape[0]):
-        biggest = 0.0  # the scaling of _eigh_all
+        # scaled by a power of two near its largest entry (exact), as LAPACK scales
+        # matrices of extreme norm: no underflow in the squares of tiny entries
+        biggest = 0.0
         for i in range(n):
             for j in range(i + 1):
                 biggest = max(biggest, abs(v[b, i, j]))
+        # 2^(e−1) ≤ biggest < 2^e: entries then in [0, 2), and 2^(e−1) finite up to 2^1023
         scale = math.ldexp(1.0, math.frexp(biggest)[1] - 1) if 0.0 < biggest < np.inf else 1.0
         for i in range(n):
             for j in range(n):
@@ -232,31 +213,6 @@ def _tred2(v: FloatArray, d: FloatArray, e: FloatArray) -> None:
         v[n - 1, j] = 0.0
     v[n - 1, n - 1] = 1.0
     e[0] = 0.0
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _tql2(v: FloatArray, d: FloatArray, e: FloatArray) -> None:
-    """Implicit QL on the tridiagonal (d, e[1:]), the rotations applied to the columns of
-    v; then the eigenvalues sorted ascending with their vectors."""
-    n = v.shape[0]
-    for i in range(1, n):
-        e[i - 1] = e[i]
-    e[n - 1] = 0.0
-    _implicit_ql(d, e, v, True, 0.0)
-    for i in range(n - 1):  # ascending, the vectors with them
-        k = i
-        p = d[i]
-        for j in range(i + 1, n):
-            if d[j] < p:
-                k = j
-                p = d[j]
-        if k != i:
-            d[k] = d[i]
-            d[i] = p
-            for j in range(n):
-                p = v[j, i]
-                v[j, i] = v[j, k]
-                v[j, k] = p
 
 
 # ---------------------------------------------------------------------------------------

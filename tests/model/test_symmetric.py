@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.model.symmetric import (
+    eigh_projections,
     symmetric_eigh,
     symmetric_top,
     tridiagonal_factor,
@@ -214,3 +215,25 @@ def test_tridiagonal_solve_flags_a_singular_matrix() -> None:
     np.testing.assert_allclose(x, [1.0, 1.0], rtol=1e-15)
     _, regular = _tridiagonal(np.array([1.0, 1.0]), np.array([1.0, 0.0]), np.ones(2))
     assert not regular  # [[1, 1], [1, 1]]
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 9, 12])
+def test_projections_are_those_of_the_eigenvectors(n: int) -> None:
+    """exactness: eigh_projections gives the eigenvalues of symmetric_eigh bit for bit and
+    Pᵀx to rounding, with the same sign for each eigenvector (the kernel is one: the
+    eigenvectors are the projections of the identity), on random, graded and repeated
+    spectra."""
+    rng = np.random.default_rng(n)
+    a = rng.standard_normal((200, n, n))
+    a = a + np.swapaxes(a, 1, 2)
+    a[50:100] *= 10.0 ** rng.uniform(-8, 8, (50, 1, 1))
+    a[100:150] = np.eye(n) * 2.0 + 1e-9 * a[100:150]  # nearly repeated eigenvalues
+    x = rng.standard_normal((200, n, 3))
+    values, proj = eigh_projections(a, x)
+    ref_values, vectors = symmetric_eigh(a)
+    np.testing.assert_array_equal(values, ref_values)
+    ref = np.swapaxes(vectors, 1, 2) @ x
+    scale = np.linalg.norm(x, axis=1, keepdims=True)
+    assert np.max(np.abs(proj - ref) / scale) < 1e-13
+    with pytest.raises(ValueError, match="stack of square matrices"):
+        eigh_projections(a, x[:, :-1])
