@@ -8,7 +8,9 @@ with BLAS pinned to one thread (best of 3):
 
 - ``end to end``: ``python -m pipeline solve --designs IN.csv --output OUT.parquet`` through
   :func:`pipeline.cli.main` (read, validate, solve, metrics, Parquet write with fsync);
-- its parts: reading the CSV, the bare (eigenvalue-only) solve, what making the mode loads
+- its parts: reading the CSV, the bare (eigenvalue-only) solve of the sets it solves (the
+  stored ones and the next, ``solve(n_sets=...)``; the solve of all sets printed beside it),
+  what making the mode loads
   available adds to it, the metrics without the SAFE columns (no loads: nothing to excite)
   and what the SAFE columns add (:func:`pipeline.metrics.metric_arrays`: the columns as
   the writer takes them), the Parquet write of the result table;
@@ -58,12 +60,14 @@ def main() -> None:
         read = best_of(lambda: read_designs(csv))
         table = read_designs(csv)
         batch = designs_from_frame(table)
-        bare = best_of(lambda: solve(batch))
         options = MetricOptions()
-        loaded = best_of(lambda: solve(batch, load_sets=options.n_sets + 1))
-        spectra = solve(batch, load_sets=options.n_sets + 1)
+        sets = options.n_sets + 1  # what evaluate solves: the stored sets and the next
+        every = best_of(lambda: solve(batch))
+        bare = best_of(lambda: solve(batch, n_sets=sets))
+        loaded = best_of(lambda: solve(batch, load_sets=sets, n_sets=sets))
+        spectra = solve(batch, load_sets=sets, n_sets=sets)
         safe = best_of(lambda: metric_arrays(spectra, batch, options))
-        plain = solve(batch)
+        plain = solve(batch, n_sets=sets)
         metrics = best_of(lambda: metric_arrays(plain, batch, options))
         result = evaluate_table(table)
         write = best_of(lambda: write_table_atomic(result, out, metadata={"command": "solve"}))
@@ -74,7 +78,9 @@ def main() -> None:
     print(f"{n} designs, n = 48, n_p = 8, {args.basis} μ = {mu}, one core, best of 3 "
           f"({rows} rows written)")
     print(f"  end to end (solve --designs)  {total:7.2f} s   {per:7.1f} µs/design")
-    for name, t in (("read CSV", read), ("bare solve (eigenvalues)", bare),
+    print(f"    {'(bare solve of all sets)':26s}  {every:7.2f} s   {every / n * 1e6:7.1f} "
+          f"µs/design")
+    for name, t in (("read CSV", read), (f"bare solve, sets 1..{sets}", bare),
                     ("+ loads available", loaded - bare),
                     ("metrics without SAFE", metrics), ("SAFE columns", safe - metrics),
                     ("Parquet write", write)):

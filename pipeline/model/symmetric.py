@@ -58,12 +58,12 @@ def eigh_projections(a: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArr
     """Eigenvalues (ascending) of a stack of symmetric matrices and the projections Pᵀx of
     some vectors on their eigenvectors P, without forming P's QL updates.
 
-    The Householder form is accumulated as in :func:`symmetric_eigh`, but the QL rotations
-    are applied to the c projections (c × n work per rotation) instead of to the n × n
-    eigenvector matrix: for the packet blocks, whose eigenvectors are only ever used
-    through the projections of the disc-spring vector and the load (c = 1 or 2), that is
-    most of the work of the decomposition saved. Each column of Pᵀx is that of
-    :func:`symmetric_eigh`'s P up to the sign of the eigenvector (and to rounding).
+    The Householder transformations Q (``tred2``) are accumulated and applied to x once;
+    the QL rotations then go to the c projections Qᵀx (c values per rotation) instead of
+    to the n × n eigenvector matrix. The packet blocks' eigenvectors are only ever used
+    through the projections of the disc-spring vector and the load (c = 2), and no
+    (B, m, μ, μ) product of them is formed. :func:`symmetric_eigh` is this kernel with
+    x = I, so the eigenvalues are the same bits and each eigenvector has the same sign.
 
     Parameters
     ----------
