@@ -136,7 +136,7 @@ def breakdown(count: int) -> None:
     print(f"\nwhere the time goes ({count} designs, n=48, n_p=8, μ=5, total {total*1e3:.1f} ms, "
           f"{total / count * 1e6:.1f} µs/design):")
     for name, t in (("blade matrices (shared, deduplicated)", blades), ("whitening", white),
-                    ("path-mode blocks B_j: 6 × 5×5 (symmetric_eigh)", modes),
+                    ("path-mode blocks B_j: 6 × 5×5 (eigh_projections)", modes),
                     ("secular solver, h = 1, 2, 3 (3 × 30)", secular),
                     ("h = 0, 4: half free, secular 15 poles", standing),
                     ("labels, sorting, flags, rest", rest)):

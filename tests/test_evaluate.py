@@ -118,3 +118,27 @@ def test_the_table_schema_is_kept_per_layout_and_nan_in_lists_is_null() -> None:
     table = solved.table()
     assert table["frequencies"].combine_chunks().values.null_count == 1
     assert table.equals(pa.Table.from_pandas(solved.frame(), preserve_index=False))
+
+
+def test_bending_rows_of_a_mixed_batch_are_those_of_their_own_batch() -> None:
+    """exactness: in a batch that mixes bending and stretch-coupled designs, the bending
+    rows (SAFE columns included: their mode loads are kept) equal the same designs
+    evaluated alone; the stretch rows have no SAFE pair (margin inf, order 0)."""
+    rng = np.random.default_rng(3)
+    n = 18
+    frame = pd.DataFrame({"n_blades": rng.choice([12, 24], n), "n_packets": 4,
+                          "speed": rng.uniform(0, 10, n), "basis": "cantilever",
+                          "n_modes": 5,
+                          "coupling": np.where(np.arange(n) % 3 == 0, "stretch", "none")})
+    mixed = evaluate_frame(frame)
+    bend = (frame["coupling"] == "none").to_numpy()
+    alone = evaluate_frame(frame[bend].reset_index(drop=True))
+    assert np.isfinite(alone["safe_margin"]).all()
+    for column in alone.columns:
+        for got, want in zip(mixed[column][bend], alone[column], strict=True):
+            if isinstance(want, np.ndarray | list):
+                np.testing.assert_array_equal(np.asarray(got), np.asarray(want), column)
+            else:
+                assert got == want or (got != got and want != want), column
+    assert np.isinf(mixed["safe_margin"][~bend]).all()
+    assert (mixed["safe_order"][~bend] == 0).all()

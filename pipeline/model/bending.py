@@ -200,8 +200,9 @@ def _solve_cyclic(
     """Designs sharing m and μ (any n_p): one batched eigensolve per problem class.
 
     ``n_sets``: only the lowest n_sets·m roots of each harmonic, the sets 1..n_sets (not
-    with mode shapes, whose dense harmonic solve gives all). Unless a design has
-    unstable modes beyond them: then all roots, so that ``n_unstable`` counts them all.
+    with mode shapes, whose dense harmonic solve gives all). A design with a harmonic
+    whose highest root solved is negative gets all its roots (:func:`_unstable_whole`),
+    so that ``n_unstable`` counts every unstable mode.
     """
     system = whiten(blade, designs.speed, designs.hub_radius, designs.disc_stiffness,
                     designs.shroud_stiffness)
@@ -236,13 +237,13 @@ def _solve_cyclic(
         values = harmonic_values(system, m, owner, h, n_p[owner], modes=modes[:2],
                                  standing_out=standing, count=count)
         if count is not None and np.any(values[:, -1] < 0.0):
-            return _solve_cyclic(designs, blade, m, index, mode_shapes, load_sets)
+            return _unstable_whole(designs, blade, m, index, load_sets, n_sets, owner, values)
         source = CyclicLoads(m, modes, owner, h, n_p[owner], values, n_roots, standing)
         vectors = None
     else:
         values, vectors = harmonic_values(system, m, owner, h, n_p[owner], count=count), None
         if count is not None and np.any(values[:, -1] < 0.0):
-            return _solve_cyclic(designs, blade, m, index, mode_shapes, load_sets)
+            return _unstable_whole(designs, blade, m, index, load_sets, n_sets, owner, values)
 
     parts = []
     for npk in np.unique(n_p):
@@ -279,6 +280,23 @@ def _solve_cyclic(
             stable=bottom[:, 0] >= 0.0, sets_overlap=np.any(top[:, :-1] > bottom[:, 1:], axis=1),
             nodal_diameter=nd, tip_shapes=shapes, loads=part_loads, load_class=pc,
         ))
+    return parts
+
+
+def _unstable_whole(designs: DesignBatch, blade: BladeMatrices, m: int, index: IntArray,
+                    load_sets: int, n_sets: int | None, owner: IntArray, values: FloatArray
+                    ) -> list[_Part]:
+    """:func:`_solve_cyclic` again, all roots for the designs with a harmonic whose highest
+    root solved is negative (their unstable modes may go on above it), the lowest sets
+    for the others, so that a design's spectrum does not depend on its batch."""
+    whole = np.zeros(len(designs), dtype=bool)
+    whole[owner[values[:, -1] < 0.0]] = True
+    parts = []
+    for sel, sets in ((np.flatnonzero(whole), None), (np.flatnonzero(~whole), n_sets)):
+        if sel.size:
+            sub = BladeMatrices(**{k: getattr(blade, k)[sel] for k in blade.__dataclass_fields__})
+            parts.extend(_solve_cyclic(designs.take(sel), sub, m, index[sel], False,
+                                       load_sets, sets))
     return parts
 
 
@@ -522,7 +540,7 @@ class CyclicLoads:
 
     def part(self, first: IntArray, order: IntArray, n_packets: int) -> CyclicPart:
         """The loads of designs whose harmonic 0 is problem ``first`` (b,), their spectra
-        merged by ``order`` (b, H·mμ) (:func:`_merged_spectrum`)."""
+        merged by ``order`` (b, H·r) (:func:`_merged_spectrum`), r values per harmonic."""
         return CyclicPart(self, first, order, n_packets)
 
 

@@ -86,8 +86,9 @@ def root_vector(poles: FloatArray, weights: FloatArray, values: FloatArray, root
         Diagonal entries δ, any order.
     weights : (d,)
         z_i² ≥ 0.
-    values : (d,)
-        All eigenvalues, ascending.
+    values : (≥ root + 1,)
+        The eigenvalues, ascending (all of them, or only the lowest; only
+        ``values[root]`` is read).
     root : int
         Which eigenvalue, 0-based.
     y : (d,)
@@ -267,10 +268,10 @@ class CyclicArrays(NamedTuple):
     values: FloatArray  # (P, r) the lowest r ascending eigenvalues (r = mμ, or K·m)
     n_roots: int  # roots with loads per problem
     standing_row: IntArray  # (P,) row of a standing problem in its standing arrays
-    solved_zero: FloatArray  # (S0, a0) active roots of the h = 0 problems
-    order_zero: IntArray  # (S0, mμ) their merge order (active roots, then free poles)
-    solved_half: FloatArray  # (S1, a1) the same for h = n_p/2
-    order_half: IntArray  # (S1, mμ)
+    solved_zero: FloatArray  # (S0, ≤ a0) the (lowest) active roots of the h = 0 problems
+    order_zero: IntArray  # (S0, r) their merge order (active roots, then free poles)
+    solved_half: FloatArray  # (S1, ≤ a1) the same for h = n_p/2
+    order_half: IntArray  # (S1, r)
 
 
 @_compiled
@@ -412,7 +413,7 @@ def merged_sources(merge_order: IntArray, d: int, n_packets: int, src: IntArray,
         The sort order of the design's harmonic values h·d + root
         (:func:`pipeline.model.bending._merged_spectrum`); harmonics other than 0 and
         n_p/2 occur twice in the spectrum, the copy second being the mirror image.
-    d, n_packets : problem size mμ, n_p
+    d, n_packets : values per harmonic (mμ, or the lowest sets' K·m), n_p
     src, second : (n_p·d,)
         Filled: the flat index h·d + root of each position, and whether it is the second
         copy.
@@ -494,7 +495,8 @@ def part_loads(arrays: CyclicArrays, first: IntArray, merge_order: IntArray, n_p
                row: IntArray, position: IntArray) -> ComplexArray:
     """Loads (u, m) of modes ``position`` (u,) of the merged spectra of designs ``row`` (u,)
     of one n_p (:class:`pipeline.model.bending.CyclicPart`): designs whose harmonic 0 is
-    problem ``first`` and whose spectrum is merged by ``merge_order`` (b, H·mμ)."""
+    problem ``first`` and whose spectrum is merged by ``merge_order`` (b, H·r), r the
+    values of each harmonic."""
     row = np.ascontiguousarray(row, dtype=np.int64)
     return _part_loads(
         *_source(arrays), int(arrays.n_roots), np.ascontiguousarray(first, dtype=np.int64),
@@ -506,7 +508,7 @@ def part_loads(arrays: CyclicArrays, first: IntArray, merge_order: IntArray, n_p
 class ScanSource(NamedTuple):
     """The loads of some designs for :func:`excited_scan`: stored (b, N, m), or the
     cyclic arrays of their solver with each design's harmonic-0 problem ``first`` (b,)
-    and merge order (b, H·mμ) (:class:`pipeline.model.bending.CyclicPart`)."""
+    and merge order (b, H·r) (:class:`pipeline.model.bending.CyclicPart`)."""
 
     loads: CyclicArrays | ComplexArray
     first: IntArray | None = None
@@ -545,7 +547,8 @@ def merge_harmonics(values: FloatArray, n_packets: int, m: int
     Parameters
     ----------
     values : (b, H, d)
-        Eigenvalues of harmonic h, ascending along d (d = mμ).
+        Eigenvalues of harmonic h, ascending along d (d = mμ, or K·m for the lowest K
+        sets).
     n_packets, m : n_p and blades per packet
 
     Returns
@@ -556,8 +559,8 @@ def merge_harmonics(values: FloatArray, n_packets: int, m: int
     """
     b, n_harm, d = values.shape
     if n_harm != n_packets // 2 + 1 or d % m:
-        raise ValueError(f"values must be (b, n_p // 2 + 1, m·μ) = (b, {n_packets // 2 + 1}, "
-                         f"{m}·μ), got {values.shape}")
+        raise ValueError(f"values must be (b, n_p // 2 + 1, a multiple of m) = (b, "
+                         f"{n_packets // 2 + 1}, {m}·k), got {values.shape}")
     flat = np.ascontiguousarray(values.reshape(b, -1), dtype=np.float64)
     # numpy's stable sort (timsort) merges the H ascending runs of each row
     order = np.argsort(flat, axis=1, kind="stable")

@@ -13,7 +13,7 @@ from pipeline.errors import DesignError
 from pipeline.model.bending import METHODS, solve_bending
 from pipeline.model.coupled import solve_coupled
 from pipeline.model.parameters import DesignBatch
-from pipeline.model.spectra import FloatArray, IntArray, Spectra, signed_sqrt
+from pipeline.model.spectra import FloatArray, IntArray, ModeLoads, Spectra, signed_sqrt
 
 
 def solve(
@@ -34,26 +34,29 @@ def solve(
     mode_shapes : also return tip displacements per blade and nodal diameters
     quadrature_order : Gauss points for the blade integrals (default resolves mode μ)
     load_sets : also the blade loads of the modes of sets 1..load_sets
-        (:attr:`Spectra.packet_load`, for :mod:`pipeline.model.excitation`); not for
-        stretch-coupled designs (their entries stay empty)
+        (:attr:`Spectra.loads`, for :mod:`pipeline.model.excitation`); not for
+        stretch-coupled designs (their entries stay empty; the bending designs of a mixed
+        batch keep theirs)
     n_sets : the sets 1..n_sets are wanted, not all μ (default: all). The cyclic
         eigenvalue path then solves only the lowest n_sets·m roots of each harmonic, every
-        one bit for bit as in the full solve (docs/model.md §4.3); the dense, mode-shape
-        and stretch-coupled paths still return all μ sets, and so does a design with
-        unstable modes above set n_sets (``n_unstable`` counts them all). Sets never
-        overlap in the cyclic path (every harmonic's roots interlace with the shared
-        poles), so ``sets_overlap`` does not depend on it. At least ``load_sets``.
+        one bit for bit as in the full solve (docs/model.md §4.4); the dense, mode-shape
+        and stretch-coupled paths still return all μ sets, and so does a design with a
+        harmonic whose highest root solved is still negative (so that ``n_unstable``
+        counts every unstable mode). Sets never overlap in the cyclic path (every
+        harmonic's roots interlace with the shared poles), so ``sets_overlap`` does not
+        depend on it. At least ``load_sets``.
     """
     if n_sets is not None:
-        if int(n_sets) < 1:
-            raise ValueError(f"n_sets must be >= 1, got {n_sets}")
+        if isinstance(n_sets, bool) or not isinstance(n_sets, (int, np.integer)) or n_sets < 1:
+            raise ValueError(f"n_sets must be an integer >= 1, got {n_sets!r}")
         n_sets = max(int(n_sets), load_sets)
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
     check_memory(designs, method, mode_shapes)
     stretch = designs.coupling == "stretch"
     if np.any(stretch):
-        return _solve_mixed(designs, stretch, method, mode_shapes, quadrature_order)
+        return _solve_mixed(designs, stretch, method, mode_shapes, quadrature_order,
+                            load_sets, n_sets)
     return solve_bending(designs, method=method, mode_shapes=mode_shapes,
                          quadrature_order=quadrature_order, load_sets=load_sets,
                          n_sets=n_sets)
@@ -129,9 +132,10 @@ def check_memory(designs: DesignBatch, method: str, mode_shapes: bool) -> None:
 
 def _solve_mixed(
     designs: DesignBatch, stretch: npt.NDArray[np.bool_], method: str, mode_shapes: bool,
-    quadrature_order: int | None,
+    quadrature_order: int | None, load_sets: int = 0, n_sets: int | None = None,
 ) -> Spectra:
-    """Bending-only designs by the bending model, stretch-coupled ones by
+    """Bending-only designs by the bending model (with their loads and only the sets
+    wanted, as in a batch of their own), stretch-coupled ones by
     :func:`pipeline.model.coupled.solve_coupled`;
     the bending spectra merged in batch order, the axial ones kept apart."""
     if mode_shapes:
@@ -140,7 +144,8 @@ def _solve_mixed(
     pieces: list[tuple[IntArray, Spectra, list[FloatArray]]] = []
     plain = np.flatnonzero(~stretch)
     if plain.size:
-        sub = solve(designs.take(plain), method=method, quadrature_order=quadrature_order)
+        sub = solve(designs.take(plain), method=method, quadrature_order=quadrature_order,
+                    load_sets=load_sets, n_sets=n_sets)
         pieces.append((plain, sub, [np.empty(0)] * plain.size))
     coupled_at = np.flatnonzero(stretch)
     c = solve_coupled(designs.take(coupled_at), designs.slenderness[coupled_at], method=method,
@@ -169,16 +174,28 @@ def _concat_spectra(
     axial_frequency = np.empty(int(axial_offsets[-1]))
     stable = np.ones(n_designs, dtype=bool)
     overlap = np.zeros(n_designs, dtype=bool)
+    # the loads of the pieces that have them (the bending designs of a mixed batch)
+    loaded = [(index, spec) for index, spec, _ in pieces
+              if spec.loads is not None and spec.load_class is not None]
+    load_class = np.full(total, -1, dtype=np.int64) if loaded else None
     for index, spec, axial in pieces:
         dest = np.repeat(offsets[index], counts[index]) + (
             np.arange(int(counts[index].sum())) - np.repeat(spec.offsets[:-1], counts[index]))
         for name, arr in out.items():
             arr[dest] = getattr(spec, name)
+        if load_class is not None and spec.load_class is not None:
+            load_class[dest] = spec.load_class
         stable[index] = spec.stable
         overlap[index] = spec.sets_overlap
         for i, a in zip(index, axial, strict=True):
             axial_frequency[axial_offsets[i]:axial_offsets[i + 1]] = a
+    loads = None
+    if loaded:
+        sources = [(index, spec.loads) for index, spec in loaded if spec.loads is not None]
+        loads = ModeLoads([(index[rows], part) for index, source in sources
+                           for rows, part in source.pairs()], n_designs,
+                          sources[0][1].load_sets)
     return Spectra(offsets=offsets, frequency=signed_sqrt(out["eigenvalue"]),
                    eigenvalue=out["eigenvalue"], harmonic=out["harmonic"], set=out["set"],
                    stable=stable, sets_overlap=overlap, axial_offsets=axial_offsets,
-                   axial_frequency=axial_frequency)
+                   axial_frequency=axial_frequency, loads=loads, load_class=load_class)

@@ -116,6 +116,17 @@ class ModeLoads:
         for sel, part in self._by_part(design):
             yield sel, part.scan_source(self.row_of[design[sel]])
 
+    def pairs(self) -> list[tuple[IntArray, LoadPart]]:
+        """The (design positions (b,), part) pairs this was made of, each part's designs
+        in its row order: ``ModeLoads(pairs, ...)`` rebuilds it, and a sub-batch's loads
+        move into their parent batch as ``[(where[index], part) for index, part in
+        pairs]``."""
+        out = []
+        for j, part in enumerate(self.parts):
+            local = np.flatnonzero(self.part_of == j)
+            out.append((local[np.argsort(self.row_of[local], kind="stable")], part))
+        return out
+
     def design(self, i: int, n_modes: int) -> ComplexArray:
         """All loads (N, L) of design ``i`` (N = ``n_modes``)."""
         loads = self.take(np.full(n_modes, i), np.arange(n_modes))
@@ -129,7 +140,8 @@ class Spectra:
     Attributes
     ----------
     offsets : (B+1,)
-        Design i owns entries offsets[i]:offsets[i+1] (n_blades·n_modes of them).
+        Design i owns entries offsets[i]:offsets[i+1] (n_blades·n_modes of them, or
+        n_blades·K when only the sets 1..K were solved).
     frequency : (T,)
         Signed dimensionless frequencies ωT: sqrt(ω²), or −sqrt(−ω²) where ω² < 0.
     eigenvalue : (T,)

@@ -323,7 +323,9 @@ def test_lowest_sets_equal_the_full_solve(basis: str, mu: int, n_sets: int) -> N
 
 def test_lowest_sets_keep_every_unstable_mode(monkeypatch: pytest.MonkeyPatch) -> None:
     """property: a design unstable beyond the wanted sets is solved whole, so that
-    n_unstable counts every ω² < 0; the mode-shape path returns every set."""
+    n_unstable counts every ω² < 0, and its stable batch-mate still gets only the sets
+    wanted (a spectrum does not depend on the batch); the mode-shape path returns every
+    set."""
     import pipeline.model.blade as es
 
     real = es.blade_matrices
@@ -342,11 +344,14 @@ def test_lowest_sets_keep_every_unstable_mode(monkeypatch: pytest.MonkeyPatch) -
     full = solve(designs)
     assert np.sum(full.design(1)["frequency"] < 0) > 4  # unstable beyond set 1
     part = solve(designs, n_sets=1)
-    np.testing.assert_array_equal(part.frequency, full.frequency)
+    np.testing.assert_array_equal(part.design(1)["frequency"], full.design(1)["frequency"])
+    np.testing.assert_array_equal(part.design(0)["frequency"], full.design(0)["frequency"][:4])
+    np.testing.assert_array_equal(part.stable, full.stable)
     shapes = solve(designs, n_sets=1, mode_shapes=True)
     assert shapes.frequency.size == full.frequency.size
-    with pytest.raises(ValueError, match="n_sets must be >= 1"):
-        solve(designs, n_sets=0)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="n_sets must be an integer >= 1"):
+            solve(designs, n_sets=bad)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("m", [2, 4, 6, 12])
