@@ -437,14 +437,14 @@ def harmonic_values(
     general = general[np.argsort(owner[general], kind="stable")]
     designs, first, per_design = np.unique(owner[general], return_index=True,
                                            return_counts=True)
-    for n_sets in np.unique(per_design):
-        rows = np.flatnonzero(per_design == n_sets)
-        problems = general[first[rows][:, None] + np.arange(n_sets)]  # (rows, H)
+    for n_general in np.unique(per_design):
+        rows = np.flatnonzero(per_design == n_general)
+        problems = general[first[rows][:, None] + np.arange(n_general)]  # (rows, H)
         w = harmonic_weights(weight[owner[problems.ravel()]], h[problems.ravel()],
                              n_packets[problems.ravel()])
         poles = theta[designs[rows]].reshape(-1, m * mu)
-        values[problems] = rank_one_eigenvalues(poles, w.reshape(rows.size, n_sets, m * mu),
-                                                r)
+        values[problems] = rank_one_eigenvalues(
+            poles, w.reshape(rows.size, n_general, m * mu), r)
     for zero_h in (True, False):
         sel = np.flatnonzero(standing & ((h == 0) == zero_h))
         if sel.size:
