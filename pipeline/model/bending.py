@@ -79,9 +79,7 @@ def solve_bending(
         m_all = sub.blades_per_packet
         for m in np.unique(m_all):
             sel = np.flatnonzero(m_all == m)
-            blade_sel = BladeMatrices(**{k: getattr(blade, k)[sel]
-                                         for k in blade.__dataclass_fields__})
-            parts.extend(_solve_cyclic(sub.take(sel), blade_sel, int(m), index[sel],
+            parts.extend(_solve_cyclic(sub.take(sel), blade.take(sel), int(m), index[sel],
                                        mode_shapes, load_sets, n_sets))
     return _merge(parts, len(designs), mode_shapes, load_sets)
 
@@ -106,8 +104,7 @@ def design_blade_matrices(
             uniq, inverse = np.unique(keys[index, :width], axis=0, return_inverse=True)
             mats = cached_blade_matrices(str(basis), int(mu), uniq, quadrature_order)
             inverse = inverse.reshape(-1)
-            out[(str(basis), int(mu))] = (index, BladeMatrices(
-                **{k: getattr(mats, k)[inverse] for k in mats.__dataclass_fields__}))
+            out[(str(basis), int(mu))] = (index, mats.take(inverse))
     return out
 
 
@@ -236,14 +233,13 @@ def _solve_cyclic(
         standing: dict[bool, tuple[IntArray, FloatArray, IntArray]] = {}
         values = harmonic_values(system, m, owner, h, n_p[owner], modes=modes[:2],
                                  standing_out=standing, count=count)
-        if count is not None and np.any(values[:, -1] < 0.0):
-            return _unstable_whole(designs, blade, m, index, load_sets, n_sets, owner, values)
-        source = CyclicLoads(m, modes, owner, h, n_p[owner], values, n_roots, standing)
         vectors = None
     else:
         values, vectors = harmonic_values(system, m, owner, h, n_p[owner], count=count), None
-        if count is not None and np.any(values[:, -1] < 0.0):
-            return _unstable_whole(designs, blade, m, index, load_sets, n_sets, owner, values)
+    if count is not None and np.any(values[:, -1] < 0.0):
+        return _unstable_whole(designs, blade, m, index, load_sets, n_sets, owner, values)
+    if vectors is None and n_roots:
+        source = CyclicLoads(m, modes, owner, h, n_p[owner], values, n_roots, standing)
 
     parts = []
     for npk in np.unique(n_p):
@@ -294,9 +290,8 @@ def _unstable_whole(designs: DesignBatch, blade: BladeMatrices, m: int, index: I
     parts = []
     for sel, sets in ((np.flatnonzero(whole), None), (np.flatnonzero(~whole), n_sets)):
         if sel.size:
-            sub = BladeMatrices(**{k: getattr(blade, k)[sel] for k in blade.__dataclass_fields__})
-            parts.extend(_solve_cyclic(designs.take(sel), sub, m, index[sel], False,
-                                       load_sets, sets))
+            parts.extend(_solve_cyclic(designs.take(sel), blade.take(sel), m, index[sel],
+                                       False, load_sets, sets))
     return parts
 
 
@@ -612,7 +607,7 @@ def _solve_dense(
     With ``load_sets``, every mode's blade loads over all n blades (load class −1)."""
     parts = []
     for i in range(len(designs)):
-        one = BladeMatrices(**{k: getattr(blade, k)[i:i + 1] for k in blade.__dataclass_fields__})
+        one = blade.take(slice(i, i + 1))
         n, n_p = int(designs.n_blades[i]), int(designs.n_packets[i])
         k, mass = assemble_full(one, float(designs.speed[i]), float(designs.hub_radius[i]),
                                 float(designs.disc_stiffness[i]),

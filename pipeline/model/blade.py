@@ -62,6 +62,10 @@ class BladeMatrices:
     at_tip: FloatArray
     load: FloatArray
 
+    def take(self, rows: npt.ArrayLike | slice) -> BladeMatrices:
+        """The matrices of blades ``rows`` (an index array or a slice)."""
+        return BladeMatrices(**{k: getattr(self, k)[rows] for k in self.__dataclass_fields__})
+
     def geometric(self, hub_radius: FloatArray) -> FloatArray:
         """K^G for hub radii δ, shape (B,) -> (B, μ, μ)."""
         return hub_radius[:, None, None] * self.geometric_hub + self.geometric_tip

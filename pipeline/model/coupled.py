@@ -167,8 +167,7 @@ class CoupledBladeMatrices:
     def take(self, index: npt.ArrayLike) -> CoupledBladeMatrices:
         """Matrices of the designs at ``index``."""
         idx = np.asarray(index)
-        bend = BladeMatrices(**{k: getattr(self.bending, k)[idx]
-                                for k in self.bending.__dataclass_fields__})
+        bend = self.bending.take(idx)
         return CoupledBladeMatrices(bend, self.axial_mass[idx], self.axial_stiffness[idx],
                                     self.coupling[idx])
 

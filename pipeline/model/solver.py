@@ -175,7 +175,7 @@ def _concat_spectra(
     stable = np.ones(n_designs, dtype=bool)
     overlap = np.zeros(n_designs, dtype=bool)
     # the loads of the pieces that have them (the bending designs of a mixed batch)
-    loaded = [(index, spec) for index, spec, _ in pieces
+    loaded = [(index, spec.loads) for index, spec, _ in pieces
               if spec.loads is not None and spec.load_class is not None]
     load_class = np.full(total, -1, dtype=np.int64) if loaded else None
     for index, spec, axial in pieces:
@@ -191,10 +191,9 @@ def _concat_spectra(
             axial_frequency[axial_offsets[i]:axial_offsets[i + 1]] = a
     loads = None
     if loaded:
-        sources = [(index, spec.loads) for index, spec in loaded if spec.loads is not None]
-        loads = ModeLoads([(index[rows], part) for index, source in sources
+        loads = ModeLoads([(index[rows], part) for index, source in loaded
                            for rows, part in source.pairs()], n_designs,
-                          sources[0][1].load_sets)
+                          loaded[0][1].load_sets)
     return Spectra(offsets=offsets, frequency=signed_sqrt(out["eigenvalue"]),
                    eigenvalue=out["eigenvalue"], harmonic=out["harmonic"], set=out["set"],
                    stable=stable, sets_overlap=overlap, axial_offsets=axial_offsets,
