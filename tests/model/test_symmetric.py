@@ -220,9 +220,10 @@ def test_tridiagonal_solve_flags_a_singular_matrix() -> None:
 @pytest.mark.parametrize("n", [1, 2, 5, 9, 12])
 def test_projections_are_those_of_the_eigenvectors(n: int) -> None:
     """exactness: eigh_projections gives the eigenvalues of symmetric_eigh bit for bit and
-    Pᵀx to rounding, with the same sign for each eigenvector (the kernel is one: the
-    eigenvectors are the projections of the identity), on random, graded and repeated
-    spectra."""
+    Pᵀx to rounding, with the same sign for each eigenvector (a consistency check: the
+    kernel is one, the eigenvectors are the projections of the identity), on random,
+    graded and repeated spectra; and |Pᵀx| as LAPACK's eigenvectors give it (the
+    independent reference, on the well-separated random matrices)."""
     rng = np.random.default_rng(n)
     a = rng.standard_normal((200, n, n))
     a = a + np.swapaxes(a, 1, 2)
@@ -235,5 +236,10 @@ def test_projections_are_those_of_the_eigenvectors(n: int) -> None:
     ref = np.swapaxes(vectors, 1, 2) @ x
     scale = np.linalg.norm(x, axis=1, keepdims=True)
     assert np.max(np.abs(proj - ref) / scale) < 1e-13
+    # independently of this kernel: LAPACK's eigenvectors of the well-separated random
+    # matrices give the same projections up to each eigenvector's sign
+    _, lapack = np.linalg.eigh(a[:50])
+    want = np.abs(np.swapaxes(lapack, 1, 2) @ x[:50])
+    assert np.max(np.abs(np.abs(proj[:50]) - want) / scale[:50]) < 1e-10
     with pytest.raises(ValueError, match="stack of square matrices"):
         eigh_projections(a, x[:, :-1])
