@@ -12,8 +12,9 @@ Prints designs per second of
   mass whitened, not timed) with the MRRR driver;
 - ``dense path``: ``solve(method="dense")``, assembly and labels included;
 
-their ratios, the scaling of both with n (m = 6 blades per packet), and where the cyclic
-time goes. BLAS is pinned to one thread before numpy is imported.
+their ratios, the scaling of both with n (m = 6 blades per packet), where the cyclic
+time goes, and what a distinct blade of the default basis costs (``--blades-only``).
+BLAS is pinned to one thread before numpy is imported.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from _timing import best_of, pin_blas_threads
 pin_blas_threads()
 
 import argparse  # noqa: E402
+import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
@@ -164,14 +166,53 @@ def speed_sweep(count: int, top: float, sets: int = 4) -> None:
               f"×{us_sets / base_sets:5.2f}")
 
 
+def blade_build(count: int) -> None:
+    """Cost per distinct blade of the blade matrices (basis, quadrature, matrices), for
+    blades that share nothing (random tapers, spring positions, speed and hub radius: a
+    sampled study, a search) and for a speed sweep of one geometry; the default basis
+    built in blocks of ``ENRICHED_BLOCK`` blades (as the solver does) and in one call."""
+    import pipeline.model.blade as blade_module
+
+    rng = np.random.default_rng(1)
+    cases = {
+        "random blades": (rng.uniform(0, 0.7, count), rng.uniform(0, 0.7, count),
+                          rng.uniform(0.05, 0.3, count), rng.uniform(0.5, 1, count),
+                          rng.uniform(0, 10, count), rng.uniform(0, 5, count)),
+        "sweep γ = 0..50": (np.zeros(count), np.zeros(count), np.full(count, 0.1),
+                            np.ones(count), np.linspace(0, 50, count), np.zeros(count)),
+    }
+    block = blade_module.ENRICHED_BLOCK
+    print(f"\nblade matrices per distinct blade ({count} blades), µs; the default in "
+          f"blocks of {block} against one call, measured alternately (best of 5)")
+    for name, (a, b, xd, xs, speed, hub) in cases.items():
+        best = {"blocks": np.inf, "one call": np.inf, "cantilever μ=5": np.inf}
+        for _ in range(5):
+            for label in best:
+                blade_module.ENRICHED_BLOCK = block if label == "blocks" else count + 1
+                kind, mu = ("cantilever", 5) if label.startswith("cantilever") else ("enriched", 9)
+                t = time.perf_counter()
+                blade_module.blade_matrices(kind, mu, a, b, xd, xs, speed=speed, hub_radius=hub)
+                best[label] = min(best[label], time.perf_counter() - t)
+        blade_module.ENRICHED_BLOCK = block
+        us = {k: v / count * 1e6 for k, v in best.items()}
+        print(f"  {name:18s} default in blocks {us['blocks']:7.1f}   in one call "
+              f"{us['one call']:7.1f}   ×{us['one call'] / us['blocks']:4.2f}   "
+              f"(cantilever μ=5 {us['cantilever μ=5']:5.1f})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--designs", type=int, default=4000)
     parser.add_argument("--dense", type=int, default=10)
     parser.add_argument("--sweep-only", action="store_true",
                         help="only the speed sweep (default basis against 5 cantilever modes)")
+    parser.add_argument("--blades-only", action="store_true",
+                        help="only the cost of building blade matrices (default basis)")
     args = parser.parse_args()
     print("one core (BLAS threads = 1); best of 3; designs/s\n")
+    if args.blades_only:
+        blade_build(args.designs)
+        return
     if args.sweep_only:
         speed_sweep(args.designs, 10.0)
         speed_sweep(args.designs, 50.0)
@@ -184,6 +225,7 @@ def main() -> None:
         compare(n, n // 6, "cantilever", 5, max(200, args.designs * 48 // (n * 4)),
                 max(2, args.dense * 48 // n) if n <= 96 else 2)
     breakdown(args.designs)
+    blade_build(args.designs)
     speed_sweep(args.designs, 10.0)
     speed_sweep(args.designs, 50.0)
 

@@ -30,8 +30,9 @@ from pipeline.model.section import (
     tension_tip,
 )
 
-__all__ = ["BLADE_CACHE", "BladeCache", "BladeMatrices", "blade_matrices",
-           "blade_matrices_from_basis", "cached_blade_matrices", "centrifugal_tension"]
+__all__ = ["BLADE_CACHE", "ENRICHED_BLOCK", "BladeCache", "BladeMatrices", "blade_matrices",
+           "blade_matrices_from_basis", "cached_blade_matrices", "centrifugal_tension",
+           "enriched_blocks"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -65,6 +66,12 @@ class BladeMatrices:
     def take(self, rows: npt.ArrayLike | slice) -> BladeMatrices:
         """The matrices of blades ``rows`` (an index array or a slice)."""
         return BladeMatrices(**{k: getattr(self, k)[rows] for k in self.__dataclass_fields__})
+
+    @staticmethod
+    def concatenate(parts: Sequence[BladeMatrices]) -> BladeMatrices:
+        """The blades of ``parts`` one after the other."""
+        return BladeMatrices(**{k: np.concatenate([getattr(p, k) for p in parts])
+                                for k in BladeMatrices.__dataclass_fields__})
 
     def geometric(self, hub_radius: FloatArray) -> FloatArray:
         """K^G for hub radii δ, shape (B,) -> (B, μ, μ)."""
@@ -133,6 +140,14 @@ def blade_matrices(
     beta = np.asarray(width_taper, dtype=np.float64)
     xd = np.asarray(disc_position, dtype=np.float64)
     xs = np.asarray(shroud_position, dtype=np.float64)
+    if basis == "enriched" and alpha.shape[0] > ENRICHED_BLOCK:
+        rotation = {k: None if v is None else np.asarray(v, dtype=np.float64)
+                    for k, v in (("speed", speed), ("hub_radius", hub_radius))}
+        return BladeMatrices.concatenate([
+            blade_matrices(basis, n_modes, alpha[b], beta[b], xd[b], xs[b],
+                           **{k: None if v is None else v[b] for k, v in rotation.items()},
+                           quadrature_order=quadrature_order)
+            for b in enriched_blocks(alpha.shape[0])])
     if basis == "cantilever":
         values = cantilever_basis(n_modes, xd, xs, quadrature_order)
     elif basis == "enriched":
@@ -143,6 +158,20 @@ def blade_matrices(
     else:
         raise ValueError(f"unknown basis {basis!r}")
     return blade_matrices_from_basis(values, alpha, beta)
+
+
+ENRICHED_BLOCK = 128
+"""Blades whose enriched basis :func:`blade_matrices` builds at once. The basis of a
+blade does not depend on the other blades of its call, bit for bit
+(tests/model/test_basis.py), so the blocks change nothing but the working set: the point
+values of thousands of blades' pools (tens of MB) would not stay in the cache, those of
+a block do (a fifth to a third less time for blades that share nothing,
+``benchmarks/bench_solver.py --blades-only``)."""
+
+
+def enriched_blocks(count: int) -> list[slice]:
+    """Consecutive slices of at most :data:`ENRICHED_BLOCK` of ``count`` blades."""
+    return [slice(start, start + ENRICHED_BLOCK) for start in range(0, count, ENRICHED_BLOCK)]
 
 
 class BladeCache:

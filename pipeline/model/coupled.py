@@ -72,6 +72,7 @@ this count differs from the number of modes with bending fraction > 1/2.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,7 +92,12 @@ from pipeline.model.basis import (
     default_quadrature_order,
     enriched_basis,
 )
-from pipeline.model.blade import BladeMatrices, blade_matrices_from_basis
+from pipeline.model.blade import (
+    ENRICHED_BLOCK,
+    BladeMatrices,
+    blade_matrices_from_basis,
+    enriched_blocks,
+)
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.section import mass_density
 from pipeline.model.spectra import Spectra
@@ -171,6 +177,14 @@ class CoupledBladeMatrices:
         return CoupledBladeMatrices(bend, self.axial_mass[idx], self.axial_stiffness[idx],
                                     self.coupling[idx])
 
+    @staticmethod
+    def concatenate(parts: Sequence[CoupledBladeMatrices]) -> CoupledBladeMatrices:
+        """The blades of ``parts`` one after the other."""
+        return CoupledBladeMatrices(
+            BladeMatrices.concatenate([p.bending for p in parts]),
+            *(np.concatenate([getattr(p, k) for p in parts])
+              for k in ("axial_mass", "axial_stiffness", "coupling")))
+
 
 def _gram(weight: FloatArray, f: FloatArray, g: FloatArray) -> FloatArray:
     """∫ weight f_i g_j: weight (B, Q), f (B, Q, a), g (B, Q, b) -> (B, a, b)."""
@@ -238,6 +252,13 @@ def coupled_blade_matrices(
     elif basis == "enriched":
         rotation = {k: None if v is None else np.atleast_1d(np.asarray(v, dtype=np.float64))
                     for k, v in (("speed", speed), ("hub_radius", hub_radius))}
+        if alpha.shape[0] > ENRICHED_BLOCK:  # as blade_matrices: the same bits, in cache
+            return CoupledBladeMatrices.concatenate([
+                coupled_blade_matrices(
+                    basis, n_modes, n_axial, alpha[b], beta[b], xd[b], xs[b],
+                    **{k: None if v is None else v[b] for k, v in rotation.items()},
+                    quadrature_order=quadrature_order)
+                for b in enriched_blocks(alpha.shape[0])])
         values = enriched_basis(n_modes, alpha, beta, xd, xs, quadrature_order, **rotation)
         per_panel = values.points.shape[1] // 3  # three panels (split at ξ_D, ξ_S)
         if quadrature_order is None and per_panel < axial_order:

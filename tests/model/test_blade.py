@@ -1,8 +1,10 @@
-"""The per-process blade cache (:class:`pipeline.model.blade.BladeCache`).
+"""The per-process blade cache (:class:`pipeline.model.blade.BladeCache`) and the blocks
+the enriched blades are built in.
 
 Tiers: exactness (a cached blade is the same bits as a fresh one, and a solve gives the
-same bits with a cold or a warm cache), properties (least-recently-used eviction within
-the byte budget, keys that tell blades apart)."""
+same bits with a cold or a warm cache; blades built in blocks are those built at once),
+properties (least-recently-used eviction within the byte budget, keys that tell blades
+apart)."""
 
 from __future__ import annotations
 
@@ -20,6 +22,30 @@ def _blades(n: int, seed: int = 0) -> np.ndarray:
     return np.stack([rng.uniform(0, 0.7, n), rng.uniform(0, 0.7, n), rng.uniform(0.05, 0.3, n),
                      rng.uniform(0.5, 1, n), rng.uniform(0, 50, n), rng.uniform(0, 5, n)],
                     axis=1)
+
+
+def test_blocks_are_the_bits_of_one_call(monkeypatch: pytest.MonkeyPatch) -> None:
+    """exactness: the enriched blades built in blocks of 7 (uneven: 40 = 5·7 + 5) are the
+    bits of one call, bending and coupled."""
+    import pipeline.model.coupled as coupled
+
+    rows = _blades(40, seed=3)
+    args = (*rows[:, :4].T,)
+    rotation = {"speed": rows[:, 4], "hub_radius": rows[:, 5]}
+    whole = blade_matrices("enriched", 9, *args, **rotation)
+    whole_coupled = coupled.coupled_blade_matrices("enriched", 9, 4, *args, **rotation)
+    monkeypatch.setattr(blade, "ENRICHED_BLOCK", 7)
+    monkeypatch.setattr(coupled, "ENRICHED_BLOCK", 7)
+    assert blade.enriched_blocks(40)[-1] == slice(35, 42)
+    blocked = blade_matrices("enriched", 9, *args, **rotation)
+    blocked_coupled = coupled.coupled_blade_matrices("enriched", 9, 4, *args, **rotation)
+    for field in whole.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(blocked, field), getattr(whole, field))
+        np.testing.assert_array_equal(getattr(blocked_coupled.bending, field),
+                                      getattr(whole_coupled.bending, field))
+    for field in ("axial_mass", "axial_stiffness", "coupling"):
+        np.testing.assert_array_equal(getattr(blocked_coupled, field),
+                                      getattr(whole_coupled, field))
 
 
 def test_cached_blades_are_the_fresh_bits() -> None:
