@@ -125,21 +125,6 @@ def cantilever_modes(xi: npt.ArrayLike, count: int) -> tuple[FloatArray, FloatAr
     return phi, dphi, ddphi
 
 
-@lru_cache(maxsize=8)
-def _legendre_coefficients(count: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Legendre coefficients (degree + 1, count) of ∫∫P̂_k, ∫P̂_k and P̂_k = √(2k+1) P_k on
-    [−1, 1], integrals from −1 (k = 0..count-1)."""
-    curvature = np.diag(np.sqrt(2.0 * np.arange(count) + 1.0))
-    slope = np.asarray(np.polynomial.legendre.legint(curvature, m=1, lbnd=-1, axis=0),
-                       dtype=np.float64)
-    value = np.asarray(np.polynomial.legendre.legint(curvature, m=2, lbnd=-1, axis=0),
-                       dtype=np.float64)
-    out = (value, slope, curvature)
-    for c in out:
-        c.setflags(write=False)
-    return out
-
-
 def panel_polynomials(
     xi: FloatArray, breaks: FloatArray, per_panel: int
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -166,41 +151,64 @@ def panel_polynomials(
     -------
     w, dw, ddw : arrays, shape (B, Q, 3 · per_panel), panel-major
     """
-    value_c, slope_c, curvature_c = _legendre_coefficients(per_panel)
-    edges = np.concatenate([np.zeros_like(breaks[:, :1]), breaks,
-                            np.ones_like(breaks[:, :1])], axis=1)
-    lo, h = edges[:, None, :-1], np.diff(edges, axis=1)[:, None, :]  # (B, 1, 3)
-    x = xi[:, :, None]  # (B, Q, 1)
-    t = 2.0 * (x - lo) / h - 1.0  # (B, Q, 3): points by panel, the output's layout
-    tc = np.clip(t, -1.0, 1.0)
-    beyond = np.maximum(x - (lo + h), 0.0)[..., None]  # (B, Q, 3, 1)
-    root = np.sqrt(h[..., None])  # (B, 1, 3, 1)
-
-    # the Legendre polynomials P_0..P_{K+2} at every point once (three-term recurrence),
-    # then each family as one matrix product with its coefficients, written in place
-    # (B, Q, 3, k) and scaled there: curvature P̂_k/√h inside the panel, slope and value
-    # the integrals (h/2)·∫ and (h/2)²·∫∫ of it, plus the slope times the distance beyond
-    terms = value_c.shape[0]
-    vander = np.polynomial.legendre.legvander(tc, terms - 1).reshape(xi.shape[0], -1, terms)
-    shape = (*t.shape, per_panel)
-
-    # one (Q·3, K) @ (K, k) product per blade, stacked: a single (B·Q·3, K) product gives
-    # a row bits that depend on how many rows share the call (OpenBLAS's edge kernels),
-    # and a blade's functions must not depend on the other blades of its batch
-    def family(c: FloatArray) -> FloatArray:
-        padded = np.zeros((terms, per_panel))
-        padded[:c.shape[0]] = c
-        return np.asarray(vander @ padded, dtype=np.float64).reshape(shape)
-
-    slope, value, curvature = (family(c) for c in (slope_c, value_c, curvature_c))
-    started = (t > -1.0)[..., None]  # before its panel a function is exactly zero
-    slope *= 0.5 * root * started  # (h/2)/√h
-    value *= 0.25 * h[..., None] * root * started
-    value += slope * beyond
-    curvature *= ((t >= -1.0) & (t <= 1.0))[..., None] / root
-    w, dw, ddw = (np.asarray(v, dtype=np.float64).reshape(*xi.shape, 3 * per_panel)
-                  for v in (value, slope, curvature))
+    shape = (*xi.shape, 3 * per_panel)
+    w, dw, ddw = np.empty(shape), np.empty(shape), np.empty(shape)
+    _panel_values(np.ascontiguousarray(xi, dtype=np.float64),
+                  np.ascontiguousarray(breaks, dtype=np.float64), per_panel, w, dw, ddw)
     return w, dw, ddw
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _panel_values(xi: FloatArray, breaks: FloatArray, per_panel: int, w: FloatArray,
+                  dw: FloatArray, ddw: FloatArray) -> None:
+    """:func:`panel_polynomials` into columns 0 .. 3·per_panel − 1 of w, dw, ddw (B, Q, ≥).
+
+    With P_k the Legendre polynomials and I_k(t) = ∫₋₁ᵗ P_k = (P_{k+1} − P_{k−1})/(2k+1)
+    (I_0 = t + 1), the double integral is J_k = (I_{k+1} − I_{k−1})/(2k+1) (J_0 = ½(t+1)²);
+    in ξ the slope and value are (h/2)·√(2k+1)/√h · I_k and (h/2)²·√(2k+1)/√h · J_k at the
+    point's t clipped to the panel, plus the slope times the distance beyond it. At t = 1,
+    I_k and J_k vanish exactly for k ≥ 1 and k ≥ 2.
+    """
+    b_count, q_count = xi.shape
+    p = np.empty(per_panel + 2)
+    integral = np.empty(per_panel + 1)
+    for b in range(b_count):
+        for e in range(3):
+            lo = 0.0 if e == 0 else breaks[b, e - 1]
+            hi = 1.0 if e == 2 else breaks[b, e]
+            h = hi - lo
+            root = math.sqrt(h)
+            col = e * per_panel
+            for q in range(q_count):
+                x = xi[b, q]
+                t = 2.0 * (x - lo) / h - 1.0
+                if not t > -1.0:  # before the panel; at its start, only the curvature
+                    sign = 1.0
+                    for k in range(per_panel):
+                        w[b, q, col + k] = 0.0
+                        dw[b, q, col + k] = 0.0
+                        ddw[b, q, col + k] = sign * math.sqrt(2.0 * k + 1.0) / root \
+                            if t == -1.0 else 0.0
+                        sign = -sign
+                    continue
+                inside = t <= 1.0
+                tc = t if inside else 1.0
+                beyond = 0.0 if inside else x - hi
+                p[0] = 1.0
+                p[1] = tc
+                for k in range(1, per_panel + 1):
+                    p[k + 1] = ((2 * k + 1) * tc * p[k] - k * p[k - 1]) / (k + 1)
+                integral[0] = tc + 1.0
+                for k in range(1, per_panel + 1):
+                    integral[k] = (p[k + 1] - p[k - 1]) / (2 * k + 1)
+                for k in range(per_panel):
+                    norm = math.sqrt(2.0 * k + 1.0) / root
+                    double = 0.5 * integral[0] * integral[0] if k == 0 else \
+                        (integral[k + 1] - integral[k - 1]) / (2 * k + 1)
+                    slope = 0.5 * h * norm * integral[k]
+                    dw[b, q, col + k] = slope
+                    w[b, q, col + k] = 0.25 * h * h * norm * double + slope * beyond
+                    ddw[b, q, col + k] = norm * p[k] if inside else 0.0
 
 
 POOL_MIN_PANEL = 1e-6
@@ -296,7 +304,9 @@ def attachment_modes(
 
     w'' = (c − ξ)₊ / [(1−αξ)³(1−βξ)], w(0) = w'(0) = 0, so
     w'(x) = ∫₀^{min(x,c)} w''(s) ds and w(x) = ∫₀^{min(x,c)} (x − s) w''(s) ds,
-    integrated by Gauss-Legendre on [0, min(x, c)] where w'' is smooth.
+    integrated by Gauss-Legendre on [0, min(x, c)] where w'' is smooth, each blade with
+    the rule of its own tapers (:func:`attachment_gauss_order`), so that a blade's
+    functions do not depend on the other blades of its batch.
 
     Parameters
     ----------
@@ -309,28 +319,62 @@ def attachment_modes(
     -------
     w, dw, ddw : arrays, shape (B, Q, A)
     """
-    # each blade its own rule (sized by its own tapers), so that a blade's functions do
-    # not depend on the other blades of its batch
-    orders = attachment_gauss_order(np.maximum(alpha, beta))
-    w = np.empty((*xi.shape, load_at.shape[1]))
-    dw = np.empty_like(w)
-    for order in np.unique(orders):
-        rows = np.flatnonzero(orders == order)
-        g, gw = gauss_legendre(int(order))
-        x = xi[rows, :, None]  # (b, Q, 1)
-        c = load_at[rows, None, :]  # (b, 1, A)
-        a = alpha[rows, None, None, None]
-        b = beta[rows, None, None, None]
-        top = np.minimum(x, c)  # (b, Q, A)
-        s = top[..., None] * g  # (b, Q, A, G)
-        curvature_at_s = (c[..., None] - s) / flexural_rigidity(s, a, b)
-        ws = top[..., None] * gw
-        dw[rows] = np.sum(ws * curvature_at_s, axis=-1)
-        w[rows] = np.sum(ws * (x[..., None] - s) * curvature_at_s, axis=-1)
-    x = xi[:, :, None]
-    c = load_at[:, None, :]
-    ddw = np.maximum(c - x, 0.0) / flexural_rigidity(x, alpha[:, None, None], beta[:, None, None])
+    shape = (*xi.shape, load_at.shape[1])
+    w, dw, ddw = np.empty(shape), np.empty(shape), np.empty(shape)
+    _attachment_values(xi, load_at, alpha, beta, w, dw, ddw, 0)
     return w, dw, ddw
+
+
+def _attachment_values(xi: FloatArray, load_at: FloatArray, alpha: FloatArray,
+                       beta: FloatArray, w: FloatArray, dw: FloatArray, ddw: FloatArray,
+                       first: int) -> None:
+    """:func:`attachment_modes` into columns ``first`` .. ``first`` + A − 1 of w, dw, ddw."""
+    nodes, weights = _gauss_table()
+    _attachment_kernel(
+        np.ascontiguousarray(xi, dtype=np.float64),
+        np.ascontiguousarray(load_at, dtype=np.float64),
+        np.ascontiguousarray(alpha, dtype=np.float64),
+        np.ascontiguousarray(beta, dtype=np.float64),
+        attachment_gauss_order(np.maximum(alpha, beta)), nodes, weights, w, dw, ddw, first)
+
+
+@lru_cache(maxsize=1)
+def _gauss_table() -> tuple[FloatArray, FloatArray]:
+    """Gauss-Legendre nodes and weights on [0, 1] of every order G ≤ 96, row G (97, 96)."""
+    nodes, weights = np.zeros((97, 96)), np.zeros((97, 96))
+    for order in range(1, 97):
+        nodes[order, :order], weights[order, :order] = gauss_legendre(order)
+    nodes.setflags(write=False)
+    weights.setflags(write=False)
+    return nodes, weights
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _attachment_kernel(xi: FloatArray, load_at: FloatArray, alpha: FloatArray,
+                       beta: FloatArray, orders: npt.NDArray[np.int64], nodes: FloatArray,
+                       weights: FloatArray, w: FloatArray, dw: FloatArray, ddw: FloatArray,
+                       first: int) -> None:
+    """The integrals of :func:`attachment_modes`, blade b with the rule of ``orders[b]``."""
+    for b in range(xi.shape[0]):
+        a, be, order = alpha[b], beta[b], orders[b]
+        for q in range(xi.shape[1]):
+            x = xi[b, q]
+            for load in range(load_at.shape[1]):
+                c = load_at[b, load]
+                top = min(x, c)
+                slope = 0.0
+                value = 0.0
+                for i in range(order):
+                    s = top * nodes[order, i]
+                    thin = 1.0 - a * s
+                    curvature = (c - s) / (thin * thin * thin * (1.0 - be * s))
+                    ws = top * weights[order, i]
+                    slope += ws * curvature
+                    value += ws * (x - s) * curvature
+                thin = 1.0 - a * x
+                dw[b, q, first + load] = slope
+                w[b, q, first + load] = value
+                ddw[b, q, first + load] = max(c - x, 0.0) / (thin * thin * thin * (1.0 - be * x))
 
 
 @dataclass(frozen=True)
@@ -434,12 +478,14 @@ def enriched_basis(
     breaks = pool_breaks(np.sort(u_springs, axis=1))
     u_points, u_weights = panel_quadrature(breaks, order)
     u_at = np.concatenate([u_points, u_springs, np.ones((uniq.shape[0], 1))], axis=1)
-    # pool and attachment modes side by side, (U, Q', P + A) per derivative; the pool's
-    # own arrays are views of them
-    pool = panel_polynomials(u_at, breaks, per_panel)
-    u_attached = attachment_modes(u_at, u_springs, uniq[:, 0], uniq[:, 1])
-    u_all = [np.concatenate([p, w], axis=2) for p, w in zip(pool, u_attached, strict=True)]
-    del pool
+    # pool and attachment modes side by side, (U, Q', P + A) per derivative
+    shape = (*u_at.shape, 3 * per_panel + u_springs.shape[1])
+    u_all = [np.empty(shape), np.empty(shape), np.empty(shape)]
+    _panel_values(u_at, breaks, per_panel, *u_all)
+    _attachment_values(u_at, u_springs, uniq[:, 0], uniq[:, 1], u_all[0], u_all[1], u_all[2],
+                       3 * per_panel)
+    u_attached = (u_all[0][..., 3 * per_panel:], u_all[1][..., 3 * per_panel:],
+                  u_all[2][..., 3 * per_panel:])
     u_pool = (u_all[0][..., :3 * per_panel], u_all[1][..., :3 * per_panel],
               u_all[2][..., :3 * per_panel])
     grams = _pool_grams(u_pool, u_attached, u_points, u_weights, uniq[:, 0], uniq[:, 1])

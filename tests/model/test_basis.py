@@ -157,6 +157,44 @@ def test_panel_polynomials_are_clamped_c1_and_orthonormal() -> None:
         clamped_free_roots(5) ** 2, theta.shape), rtol=1e-9)
 
 
+def test_panel_polynomials_are_their_definition() -> None:
+    """exactness (an independent evaluation): the compiled pool against its definition
+    built from numpy's Legendre series, curvature √((2k+1)/h) P_k(t) on the panel, slope
+    and value its first and second integrals from the panel start (``legint``) scaled by
+    h/2 and (h/2)², extended linearly beyond the panel and zero before it; at random
+    points, at the panel ends and at the root and tip, to 1e-13 of the largest value."""
+    from numpy.polynomial import legendre
+
+    rng = np.random.default_rng(8)
+    breaks = np.array([[0.1, 0.7], [0.3, 0.55], [0.05, 0.95]])
+    x = np.concatenate([rng.uniform(0, 1, (3, 50)), breaks, np.zeros((3, 1)), np.ones((3, 1))],
+                       axis=1)
+    per_panel = 12
+    w, dw, ddw = panel_polynomials(x, breaks, per_panel)
+    edges = np.concatenate([np.zeros((3, 1)), breaks, np.ones((3, 1))], axis=1)
+    for b in range(3):
+        for e in range(3):
+            lo, hi = edges[b, e], edges[b, e + 1]
+            h = hi - lo
+            t = 2.0 * (x[b] - lo) / h - 1.0
+            tc = np.clip(t, -1.0, 1.0)
+            for k in range(per_panel):
+                series = np.zeros(k + 1)
+                series[k] = np.sqrt((2 * k + 1) / h)
+                slope = 0.5 * h * legendre.legval(tc, legendre.legint(series, lbnd=-1))
+                value = 0.25 * h * h * legendre.legval(tc, legendre.legint(series, 2, lbnd=-1))
+                value = value + slope * np.maximum(x[b] - hi, 0.0)
+                curvature = np.where(np.abs(t) <= 1.0, legendre.legval(tc, series), 0.0)
+                before = t <= -1.0
+                col = e * per_panel + k
+                np.testing.assert_allclose(dw[b, :, col], np.where(before, 0.0, slope),
+                                           rtol=0, atol=1e-13)
+                np.testing.assert_allclose(w[b, :, col], np.where(before, 0.0, value),
+                                           rtol=0, atol=1e-13)
+                np.testing.assert_allclose(ddw[b, :, col], curvature, rtol=0,
+                                           atol=1e-13 * np.sqrt((2 * k + 1) / h))
+
+
 def test_pool_breaks_are_distinct_and_interior() -> None:
     """unit: springs at the tip, repeated or within rounding of each other still give two
     distinct interior panel ends (a zero-length panel would make the pool singular)."""
