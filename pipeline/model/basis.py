@@ -484,11 +484,8 @@ def enriched_basis(
     _panel_values(u_at, breaks, per_panel, *u_all)
     _attachment_values(u_at, u_springs, uniq[:, 0], uniq[:, 1], u_all[0], u_all[1], u_all[2],
                        3 * per_panel)
-    u_attached = (u_all[0][..., 3 * per_panel:], u_all[1][..., 3 * per_panel:],
-                  u_all[2][..., 3 * per_panel:])
-    u_pool = (u_all[0][..., :3 * per_panel], u_all[1][..., :3 * per_panel],
-              u_all[2][..., :3 * per_panel])
-    grams = _pool_grams(u_pool, u_attached, u_points, u_weights, uniq[:, 0], uniq[:, 1])
+    grams = _pool_grams((u_all[0], u_all[1], u_all[2]), 3 * per_panel, u_points, u_weights,
+                        uniq[:, 0], uniq[:, 1])
     points, weights = u_points[inverse], u_weights[inverse]
     q = points.shape[1]
 
@@ -496,7 +493,7 @@ def enriched_basis(
     # attachment D, attachment S, blade mode μ-1 (the stand-in for a dependent S)
     zero = np.zeros_like(alpha)
     modes, loads = rotating_pool_modes(  # (B, P, μ-1), (B, P, 2)
-        grams, u_pool[0][:, -1, :], inverse, zero if speed is None else speed,
+        grams, u_all[0][:, -1, :3 * per_panel], inverse, zero if speed is None else speed,
         zero if hub_radius is None else hub_radius, n_cant + 1)
     n_att = loads.shape[2]
     pool_coef = np.concatenate([modes[..., :n_cant], loads, modes[..., n_cant:]], axis=2)
@@ -573,31 +570,54 @@ class _PoolGrams:
 
 
 def _pool_grams(
-    pool: tuple[FloatArray, FloatArray, FloatArray],
-    attached: tuple[FloatArray, FloatArray, FloatArray],
+    values: tuple[FloatArray, FloatArray, FloatArray], size: int,
     x: FloatArray, weights: FloatArray, alpha: FloatArray, beta: FloatArray,
 ) -> _PoolGrams:
-    """Geometry-only matrices of ``pool`` (p, p', p'' at (U, Q', P)) and the attachment
-    modes (w, w', w'' at (U, Q', A)); the first Q points are ``x`` with ``weights`` (U, Q)."""
-    q = x.shape[1]
-    phi, dphi, ddphi = (v[:, :q] for v in pool)
-    w, dw = attached[0][:, :q], attached[1][:, :q]
-    a, b = alpha[:, None], beta[:, None]
-    wm = weights * mass_density(x, a, b)
-    wh = weights * tension_hub(x, a, b)
-    wt = weights * tension_tip(x, a, b)
+    """Geometry-only matrices of the pool and the attachment modes.
 
-    def gram(weight: FloatArray, f: FloatArray, g: FloatArray) -> FloatArray:
-        return np.matmul(np.swapaxes(f, 1, 2), weight[:, :, None] * g)
+    ``values``: w, w', w'' at (U, Q', P + A), the ``size`` = P pool functions
+    (:func:`panel_polynomials`, panel-major) then the A attachment modes; the first Q
+    points are ``x`` with ``weights`` (U, Q), the three panels' rules one after the other.
+
+    On panel e, pool function (e', k) is zero for e' > e; for e' < e its curvature is zero,
+    its slope too unless k = 0 and its value too unless k ≤ 1 (exactly: the closed forms of
+    :func:`_panel_values`). Each panel's integrals are products of the functions alive on
+    it only (14-18 columns of 38): a sixth of the work of the full products.
+    """
+    q = x.shape[1]
+    order, per_panel = q // 3, size // 3
+    n_geometries, full = x.shape[0], values[0].shape[2]
+    a, b = alpha[:, None], beta[:, None]
+    section = {"mass": mass_density, "hub": tension_hub, "tip": tension_tip,
+               "bending": flexural_rigidity}
+    weighted = {k: weights * f(x, a, b) for k, f in section.items()}
+    out = {k: np.zeros((n_geometries, size, full)) for k in section}
+    attached = np.arange(size, full)
+    for e in range(3):
+        rows = slice(e * order, (e + 1) * order)
+        own = np.arange(e * per_panel, (e + 1) * per_panel)
+        values_alive = np.r_[[e2 * per_panel + k for e2 in range(e) for k in (0, 1)], own,
+                             attached].astype(np.intp)
+        slopes_alive = np.r_[[e2 * per_panel for e2 in range(e)], own, attached].astype(np.intp)
+        for derivative, cols, names in ((0, values_alive, ("mass",)),
+                                        (1, slopes_alive, ("hub", "tip")),
+                                        (2, own, ("bending",))):
+            f = values[derivative][:, rows][:, :, cols]  # (U, order, c): alive on panel e
+            n_pool = int(np.count_nonzero(cols < size))
+            left = np.swapaxes(f[..., :n_pool], 1, 2)
+            for name in names:
+                out[name][:, cols[:n_pool, None], cols] += np.matmul(
+                    left, weighted[name][:, rows, None] * f)
 
     def sym(m: FloatArray) -> FloatArray:
-        return 0.5 * (m + np.swapaxes(m, 1, 2))
+        pool = m[..., :size]
+        return 0.5 * (pool + np.swapaxes(pool, 1, 2))
 
     return _PoolGrams(
-        mass=sym(gram(wm, phi, phi)),
-        bending=sym(gram(weights * flexural_rigidity(x, a, b), ddphi, ddphi)),
-        tension_hub=sym(gram(wh, dphi, dphi)), tension_tip=sym(gram(wt, dphi, dphi)),
-        load_mass=gram(wm, phi, w), load_hub=gram(wh, dphi, dw), load_tip=gram(wt, dphi, dw),
+        mass=sym(out["mass"]), bending=sym(out["bending"]),
+        tension_hub=sym(out["hub"]), tension_tip=sym(out["tip"]),
+        load_mass=out["mass"][..., size:], load_hub=out["hub"][..., size:],
+        load_tip=out["tip"][..., size:],
     )
 
 

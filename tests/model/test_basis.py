@@ -162,7 +162,9 @@ def test_panel_polynomials_are_their_definition() -> None:
     built from numpy's Legendre series, curvature √((2k+1)/h) P_k(t) on the panel, slope
     and value its first and second integrals from the panel start (``legint``) scaled by
     h/2 and (h/2)², extended linearly beyond the panel and zero before it; at random
-    points, at the panel ends and at the root and tip, to 1e-13 of the largest value."""
+    points, at the panel ends and at the root and tip, to 1e-13 of the largest value.
+    Past its panel a function's curvature, its slope (k ≥ 1) and its value (k ≥ 2) are
+    exactly zero, which the pool's matrices rely on."""
     from numpy.polynomial import legendre
 
     rng = np.random.default_rng(8)
@@ -193,6 +195,13 @@ def test_panel_polynomials_are_their_definition() -> None:
                                            rtol=0, atol=1e-13)
                 np.testing.assert_allclose(ddw[b, :, col], curvature, rtol=0,
                                            atol=1e-13 * np.sqrt((2 * k + 1) / h))
+                # what the pool's matrices leave out (_pool_grams) is exactly zero: past
+                # its panel a function has no curvature, no slope unless k = 0 and no
+                # value unless k <= 1
+                past = t > 1.0
+                assert np.all(ddw[b, past, col] == 0.0)
+                assert k == 0 or np.all(dw[b, past, col] == 0.0)
+                assert k <= 1 or np.all(w[b, past, col] == 0.0)
 
 
 def test_pool_breaks_are_distinct_and_interior() -> None:
@@ -221,7 +230,8 @@ def _pool(alpha: np.ndarray, beta: np.ndarray, xd: np.ndarray, xs: np.ndarray):
     at = np.concatenate([points, springs, np.ones((xd.shape[0], 1))], axis=1)
     pool = panel_polynomials(at, breaks, POOL_PER_PANEL)
     attached = attachment_modes(at, springs, alpha, beta)
-    return pool, _pool_grams(pool, attached, points, weights, alpha, beta)
+    both = tuple(np.concatenate([p, w], axis=2) for p, w in zip(pool, attached, strict=True))
+    return pool, _pool_grams(both, pool[0].shape[2], points, weights, alpha, beta)
 
 
 def test_rotating_pool_modes_solve_their_definitions() -> None:
