@@ -26,13 +26,15 @@ def mass_density(xi: FloatArray, alpha: ArrayOrFloat, beta: ArrayOrFloat) -> Flo
 
 def tension_hub(xi: FloatArray, alpha: ArrayOrFloat, beta: ArrayOrFloat) -> FloatArray:
     """Coefficient of δ in g(ξ): (1−ξ) − ½(α+β)(1−ξ²) + ⅓αβ(1−ξ³)."""
-    return (1 - xi) - 0.5 * (alpha + beta) * (1 - xi**2) + alpha * beta * (1 - xi**3) / 3.0
+    x2 = xi * xi  # products: numpy's ξ**3 is a pow() call per element
+    return (1 - xi) - 0.5 * (alpha + beta) * (1 - x2) + alpha * beta * (1 - x2 * xi) / 3.0
 
 
 def tension_tip(xi: FloatArray, alpha: ArrayOrFloat, beta: ArrayOrFloat) -> FloatArray:
     """δ-free part of g(ξ): ½(1−ξ²) − ⅓(α+β)(1−ξ³) + ¼αβ(1−ξ⁴)."""
-    return (0.5 * (1 - xi**2) - (alpha + beta) * (1 - xi**3) / 3.0
-            + 0.25 * alpha * beta * (1 - xi**4))
+    x2 = xi * xi
+    return (0.5 * (1 - x2) - (alpha + beta) * (1 - x2 * xi) / 3.0
+            + 0.25 * alpha * beta * (1 - x2 * x2))
 
 
 def centrifugal_tension(
