@@ -416,6 +416,15 @@ class FileLock:
         os.close(self._fd)
         self._fd = None
 
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        """Wait for the lock and hold it for the block (``with lock.held(): ...``)."""
+        self.acquire(wait=True)
+        try:
+            yield
+        finally:
+            self.release()
+
     def __enter__(self) -> FileLock:
         self.acquire()
         return self

@@ -34,7 +34,14 @@ from pipeline import objstore
 from pipeline.errors import SearchError, StorageError
 from pipeline.search.evaluate import evaluate_trials, failed_trials
 from pipeline.search.sampler import build_sampler, default_batch_size
-from pipeline.search.shared import Claims, connection_errors, open_claims, unreachable
+from pipeline.search.shared import (
+    Claims,
+    bind_results,
+    check_results_binding,
+    connection_errors,
+    open_claims,
+    unreachable,
+)
 from pipeline.search.storage import (
     DRIVER_HEARTBEAT,
     MANIFEST,
@@ -121,8 +128,10 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     out = sys.stdout if out is None else out
     directory = results_location(search, results_root)
     remote = is_remote(directory)
+    given = storage
     if not remote:
         check_storage(storage, search, directory)
+        check_results_binding(storage, search, directory)
         ensure_directory(Path(directory))
     if storage is None:  # a re-run without --storage uses the storage of the first run
         manifest = objstore.read_json(f"{directory}/{MANIFEST}") if remote \
@@ -134,6 +143,8 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     if remote:  # refused before anything is written (the lease comes later)
         check_object_store(storage, search, str(directory))
         check_storage(storage, search, directory)
+    if remote or storage != given:
+        check_results_binding(storage, search, directory)
     label = storage_label(storage, directory)
     verbosity = optuna.logging.get_verbosity()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -224,6 +235,7 @@ def _open_study(search: SearchStudy, storage: str | None, directory: Location, l
                                         directions=search.directions,  # type: ignore[arg-type]
                                         load_if_exists=True)
         check_study(search, study)
+        bind_results(storage, search, study, directory)
         existing = study.get_trials(deepcopy=False)
         if not existing and not study.user_attrs.get("enqueued"):
             for params in search.enqueue:

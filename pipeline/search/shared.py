@@ -52,9 +52,17 @@ import pyarrow as pa
 from pipeline import objstore
 from pipeline.errors import RunError, StorageError
 from pipeline.search.evaluate import result_schema
-from pipeline.search.storage import Driver, Location, live_drivers, locked, storage_label
+from pipeline.search.storage import (
+    Driver,
+    Location,
+    is_search_results,
+    live_drivers,
+    locked,
+    open_storage,
+    storage_label,
+)
 from pipeline.search.study import SearchStudy
-from pipeline.storage import is_remote, to_table
+from pipeline.storage import FileLock, is_remote, to_table
 
 OWNER = "pipeline_driver"
 """Trial system attribute: the id of the driver that asked or recovered the trial."""
@@ -77,6 +85,112 @@ def is_postgres(url: str | None) -> bool:
     """True for a PostgreSQL storage URL (``postgresql://``, ``postgresql+psycopg2://``)."""
     return url is not None and url.split(":", 1)[0].split("+", 1)[0] in ("postgresql",
                                                                          "postgres")
+
+
+RESULTS_ATTR = "pipeline_results"
+"""Study user attribute: the results location of a search kept in a storage whose drivers
+coordinate through their results directory (see :func:`check_results_binding`)."""
+
+
+def binds_results(url: str | None) -> bool:
+    """True for a ``--storage`` whose drivers coordinate through their results directory
+    (its lock, its registry of running trials: :class:`LocalClaims`, :class:`LeaseClaims`):
+    SQLite, a journal file, any database but PostgreSQL. Not for the default journal (it
+    lives inside its results), ``:memory:`` (one process) or PostgreSQL (shared by design)."""
+    return url is not None and url != ":memory:" and not is_postgres(url)
+
+
+def check_results_binding(url: str | None, search: SearchStudy, directory: Location) -> None:
+    """Refuse, before anything is written, a run whose storage already keeps this search
+    for results elsewhere that still hold it.
+
+    Two results directories on one such storage would each count the budget under their
+    own lock and take the other's running trials for a dead driver's: trials asked over
+    the budget, trials recovered under a live driver, which then fails telling them. The
+    first run records its location in the study (:func:`bind_results`); a moved or deleted
+    results directory is rebound.
+
+    Raises
+    ------
+    StorageError
+        The recorded location is another one and holds this search (exit status 2).
+    """
+    if not binds_results(url):
+        return
+    assert url is not None
+    try:
+        recorded = _recorded_results(url, search, directory)
+    except connection_errors():
+        return  # the run reports the unreachable storage when it opens it
+    _refuse_elsewhere(url, search, directory, recorded)
+
+
+def bind_results(url: str | None, search: SearchStudy, study: Any, directory: Location
+                 ) -> None:
+    """Record ``directory`` as the results of ``study``, or refuse as
+    :func:`check_results_binding` does. For a storage file (SQLite, journal) the check
+    and the record are one step under a lock beside it, so of two first starts with
+    different results directories one is refused."""
+    if not binds_results(url):
+        return
+    assert url is not None
+    with storage_file_lock(url):
+        recorded = study.user_attrs.get(RESULTS_ATTR)
+        _refuse_elsewhere(url, search, directory, recorded if isinstance(recorded, str) else None)
+        if recorded != str(directory):
+            study.set_user_attr(RESULTS_ATTR, str(directory))
+
+
+def _refuse_elsewhere(url: str, search: SearchStudy, directory: Location,
+                      recorded: str | None) -> None:
+    here = str(directory)
+    if recorded is None or recorded == here or not is_search_results(recorded):
+        return
+    root = recorded.rsplit("/", 1)[0] if is_remote(recorded) else str(Path(recorded).parent)
+    raise StorageError(
+        f"the optuna storage {storage_label(url, directory)} keeps search {search.name!r} "
+        f"for the results in {recorded}; the drivers of a search on this storage "
+        f"coordinate through one results directory, so run it with --results {root}, or "
+        "give these results their own --storage (a PostgreSQL storage shares one search "
+        "between results directories)")
+
+
+def storage_file_lock(url: str | None) -> contextlib.AbstractContextManager[None]:
+    """A lock beside an SQLite or journal storage file, held while its schema is created
+    and while a search's results are bound to it, so that drivers starting together with
+    different results directories do it one at a time (no lock for other storages)."""
+    file = None if url is None or url == ":memory:" else _storage_file(url)
+    if file is None:
+        return contextlib.nullcontext()
+    return FileLock(file.with_name(file.name + ".pipeline.lock"),
+                    "start of a search on this storage").held()
+
+
+def _storage_file(url: str) -> Path | None:
+    """The file of an SQLite or journal storage URL (absolute), else None."""
+    if url.startswith("journal:") or url.endswith((".journal", ".log")):
+        return Path(url.removeprefix("journal:")).absolute()
+    if url.startswith("sqlite:"):
+        import sqlalchemy
+
+        database = sqlalchemy.engine.make_url(url).database
+        return Path(database).absolute() if database else None
+    return None
+
+
+def _recorded_results(url: str, search: SearchStudy, directory: Location) -> str | None:
+    """The results location the storage records for ``search``; None when the storage or
+    the study does not exist yet (a missing SQLite or journal file is not created)."""
+    file = _storage_file(url)
+    if file is not None and not file.exists():
+        return None
+    store = open_storage(url, directory)
+    try:
+        study_id = store.get_study_id_from_name(search.name)
+    except KeyError:
+        return None
+    value = store.get_study_user_attrs(study_id).get(RESULTS_ATTR)
+    return value if isinstance(value, str) else None
 
 
 def connection_errors() -> tuple[type[BaseException], ...]:
@@ -131,9 +245,10 @@ class LocalClaims:
 
     shared = False
 
-    def __init__(self, directory: Path, driver: Driver):
+    def __init__(self, directory: Path, driver: Driver, url: str | None = None):
         self.directory = directory
         self.driver = driver
+        self.url = url
 
     def lock(self) -> contextlib.AbstractContextManager[None]:
         return locked(self.directory)
@@ -142,7 +257,7 @@ class LocalClaims:
         return locked(self.directory)
 
     def schema(self) -> contextlib.AbstractContextManager[None]:
-        return contextlib.nullcontext()
+        return storage_file_lock(self.url)
 
     def check(self) -> None:
         pass
@@ -173,8 +288,9 @@ class LeaseClaims:
 
     shared = False
 
-    def __init__(self, url: str, driver: Driver):
+    def __init__(self, url: str, driver: Driver, storage: str | None = None):
         self.driver = driver
+        self.storage = storage
         self.lease = objstore.Lease(url, "driver of this search")
         self.lease.acquire()
 
@@ -185,7 +301,7 @@ class LeaseClaims:
         return contextlib.nullcontext()
 
     def schema(self) -> contextlib.AbstractContextManager[None]:
-        return contextlib.nullcontext()
+        return storage_file_lock(self.storage)
 
     def check(self) -> None:
         if self.lease.lost:
@@ -364,8 +480,8 @@ def open_claims(url: str | None, search: SearchStudy, directory: Location,
     """
     if not is_postgres(url):
         if is_remote(directory):
-            return LeaseClaims(str(directory), driver)
-        return LocalClaims(Path(directory), driver)
+            return LeaseClaims(str(directory), driver, url)
+        return LocalClaims(Path(directory), driver, url)
     assert url is not None
     try:
         return PostgresClaims(url, search, directory)

@@ -43,7 +43,7 @@ import secrets
 import socket
 import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -146,15 +146,9 @@ def stored_trials(directory: Location, columns: Sequence[str] | None = None, *,
 # ------------------------------------------------------------ manifest and storage
 
 
-@contextlib.contextmanager
-def locked(directory: Path) -> Iterator[None]:
+def locked(directory: Path) -> contextlib.AbstractContextManager[None]:
     """Wait for, then hold, the search's ``_search.lock`` (a :class:`FileLock`)."""
-    lock = FileLock(directory / LOCK, "driver of this search")
-    lock.acquire(wait=True)
-    try:
-        yield
-    finally:
-        lock.release()
+    return FileLock(directory / LOCK, "driver of this search").held()
 
 
 def storage_label(url: str | None, directory: Location) -> str:

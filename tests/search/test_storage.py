@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -96,3 +98,68 @@ def test_generated_storage_urls(url: str, tmp_path: Path,
         assert not results.exists()
     except RunError:
         assert not results.exists()
+
+
+@pytest.mark.parametrize("kind", ["sqlite", "journal"])
+def test_one_results_directory_per_local_storage(kind: str, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """contract: the drivers of a search on an SQLite or journal ``--storage`` coordinate
+    through their results directory (lock, running trials), so a second results directory
+    for the same stored search is refused (exit 2, naming ``--results`` and the first one,
+    nothing written); the first one again is fine, and once it is moved away the storage
+    serves the new one, which gets every row."""
+    from pipeline.storage import load
+
+    path = tiny(tmp_path, trials=4, batch=2)
+    url = f"sqlite:///{tmp_path}/s.db" if kind == "sqlite" else f"journal:{tmp_path}/s.journal"
+    args = ["search", str(path), "--storage", url, "--workers", "1", "--no-progress"]
+    assert main([*args, "--results", str(tmp_path / "a")]) == 0
+    capsys.readouterr()
+    before = files_under(tmp_path)
+    assert main([*args, "--results", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert f"--results {tmp_path / 'a'}" in err and str(tmp_path / "a" / "tiny") in err
+    assert "Traceback" not in err
+    assert files_under(tmp_path) == before
+    assert main([*args, "--results", str(tmp_path / "a")]) == 0
+    (tmp_path / "a").rename(tmp_path / "moved")
+    assert main([*args, "--results", str(tmp_path / "b")]) == 0
+    assert sorted(load(tmp_path / "b" / "tiny")["design_id"]) == [0, 1, 2, 3]
+
+
+def test_default_journals_bind_nothing(tmp_path: Path) -> None:
+    """contract: without ``--storage`` each results directory has its own journal, so the
+    same search runs in two of them independently."""
+    path = tiny(tmp_path, trials=2, batch=2)
+    for root in ("a", "b"):
+        assert main(["search", str(path), "--results", str(tmp_path / root), "--workers", "1",
+                     "--no-progress"]) == 0
+
+
+def test_first_starts_with_two_results_directories(tmp_path: Path) -> None:
+    """property: two drivers started together on one new SQLite storage with different
+    results directories: one runs the whole budget, the other is refused (exit 2, no
+    traceback), whichever check it meets (before anything is written, or when it binds
+    the study); the storage creation itself is not raced either (it was: optuna's schema
+    stamp failed with a UNIQUE constraint)."""
+    path = tiny(tmp_path, trials=30, batch=2)
+    url = f"sqlite:///{tmp_path}/s.db"
+    procs = [subprocess.Popen([sys.executable, "-m", "pipeline", "search", str(path),
+                               "--storage", url, "--results", str(tmp_path / root),
+                               "--workers", "1", "--no-progress"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for root in ("a", "b")]
+    outs = [p.communicate(timeout=180) for p in procs]
+    codes = sorted(p.returncode for p in procs)
+    assert codes == [0, 2], outs
+    winner = "ab"[[p.returncode for p in procs].index(0)]
+    loser_err = outs["ab".index(winner) ^ 1][1]
+    assert "Traceback" not in loser_err and f"--results {tmp_path / winner}" in loser_err
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    trials = optuna.load_study(study_name="tiny", storage=url).trials
+    assert len(trials) == 30 and all(t.state.is_finished() for t in trials)
+    from pipeline.storage import load
+
+    assert sorted(load(tmp_path / winner / "tiny")["design_id"]) == list(range(30))
