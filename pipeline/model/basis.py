@@ -511,19 +511,21 @@ def enriched_basis(
     scale = np.sqrt(np.einsum("bq,bq->b", ei, curvature[..., n_modes - 1] ** 2))
     dependent = np.flatnonzero(pivot[:, -1] < DEPENDENT_TOL * scale)
     chosen = coef[:, :, :n_modes]
+    bent = curvature[..., :n_modes]
     if dependent.size:  # the next blade mode in place of attachment S
-        chosen = chosen.copy()
+        chosen, bent = chosen.copy(), bent.copy()
         chosen[dependent, :, -1] = coef[dependent, :, n_modes]
-        bent = curvature[dependent, :, :n_modes].copy()
-        bent[:, :, -1] = curvature[dependent, :, n_modes]
-        r[dependent] = _qr_r(root_weight[dependent, :, None] * bent)
+        bent[dependent, :, -1] = curvature[dependent, :, n_modes]
+        r[dependent] = _qr_r(root_weight[dependent, :, None] * bent[dependent])
 
-    # F R^{-1} on the coefficients (R is μ × μ): the functions are formed once
-    coef = chosen @ np.linalg.inv(r)
-    phi, dphi, ddphi = (_apply(u_all[k], inverse, coef) for k in range(3))
+    # F R^{-1}: R^{-1} on the coefficients for the values and slopes (formed once, the
+    # values with the spring and tip points), on the curvatures already formed for the QR
+    inv_r = np.linalg.inv(r)
+    coef = chosen @ inv_r
+    phi = _apply(u_all[0], inverse, coef)
+    dphi = _apply(u_all[1][:, :q], inverse, coef)
     return BasisValues(
-        points=points, weights=weights,
-        phi=phi[:, :q], dphi=dphi[:, :q], ddphi=ddphi[:, :q],
+        points=points, weights=weights, phi=phi[:, :q], dphi=dphi, ddphi=bent @ inv_r,
         at_disc=phi[:, q], at_shroud=phi[:, q + 1], at_tip=phi[:, q + 2],
     )
 
