@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__
+from pipeline.cluster import remembered_interrupts
 from pipeline.errors import (
     DesignError,
     ExpressionError,
@@ -507,6 +508,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    # a Ctrl-C that some library swallows still ends the run (cluster.check_interrupt)
+    with remembered_interrupts():
+        return _main(parser, args)
+
+
+def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     try:
         if args.command == "solve":
             return _solve_many(args) if args.designs is not None else _solve_one(args)

@@ -74,6 +74,44 @@ def check_address(address: str, source: str) -> None:
                          "tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786)")
 
 
+_REMEMBERING = threading.Event()
+"""Set inside :func:`remembered_interrupts` (the command line): Ctrl-C is remembered."""
+_PRESSED = threading.Event()
+"""Set when Ctrl-C is pressed while remembering."""
+
+
+@contextlib.contextmanager
+def remembered_interrupts() -> Iterator[None]:
+    """Inside the block Ctrl-C raises KeyboardInterrupt, as Python's default handler does,
+    and is also remembered, so that code which swallows the exception (a library's bare
+    ``except``, a wait inside distributed) cannot lose it: :func:`check_interrupt` raises
+    it again. For the command line; the previous handler is back afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def pressed(sig: int, frame: object) -> None:
+        _PRESSED.set()
+        raise KeyboardInterrupt
+
+    _PRESSED.clear()
+    _REMEMBERING.set()
+    previous = signal.signal(signal.SIGINT, pressed)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
+        _REMEMBERING.clear()
+        _PRESSED.clear()
+
+
+def check_interrupt() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C was pressed inside :func:`remembered_interrupts`
+    (the run and search loops call it between chunks and batches)."""
+    if _PRESSED.is_set():
+        raise KeyboardInterrupt
+
+
 @contextlib.contextmanager
 def _sigint_deferred() -> Iterator[list[int]]:
     """Hold back Ctrl-C while the local cluster and its client start.
@@ -93,6 +131,8 @@ def _sigint_deferred() -> Iterator[list[int]]:
 
     def record(sig: int, frame: object) -> None:
         received.append(sig)
+        if _REMEMBERING.is_set():
+            _PRESSED.set()
         if len(received) > 1:  # pressed again: the start-up may hang, give up waiting
             raise KeyboardInterrupt
 

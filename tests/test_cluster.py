@@ -87,3 +87,70 @@ def test_ctrl_c_while_the_local_cluster_starts_closes_it(monkeypatch: pytest.Mon
         raise AssertionError("the body must not run after a Ctrl-C at start-up")
     assert len(made) == 1 and made[0].status.name == "closed"
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_swallowed_ctrl_c_is_raised_again() -> None:
+    """fault: inside remembered_interrupts (the command line) Ctrl-C still raises
+    KeyboardInterrupt, and when some code swallows it, check_interrupt raises it again;
+    outside, check_interrupt raises nothing and the handler is the one from before."""
+    import signal
+
+    from pipeline.cluster import check_interrupt, remembered_interrupts
+
+    before = signal.getsignal(signal.SIGINT)
+    with remembered_interrupts():
+        check_interrupt()  # nothing pressed yet
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        try:  # a library that swallows it
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        except BaseException:
+            pass
+        with pytest.raises(KeyboardInterrupt):
+            check_interrupt()
+    assert signal.getsignal(signal.SIGINT) is before
+    check_interrupt()  # forgotten outside the block
+
+
+def test_a_run_whose_ctrl_c_was_swallowed_stops(tmp_path: Path) -> None:
+    """fault: a Ctrl-C swallowed during a run's start-up (here by a wrapper around the
+    schema probe that catches everything) still ends the command with status 130 and the
+    interrupted message, before the study is done (it ran to the end before); the same
+    command then resumes and completes it."""
+    from tests.grid.test_run import MEDIUM
+
+    study = tmp_path / "swallowed.toml"
+    study.write_text(MEDIUM.format(name="swallowed", n_speed=400).replace("\n    ", "\n"))
+    root = tmp_path / "r"
+    code = f"""
+import os, signal, sys, time
+import pipeline.grid.run as run
+real = run.probe_schema
+def swallowing(study):
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)
+    except BaseException:
+        pass
+    return real(study)
+run.probe_schema = swallowing
+from pipeline.cli import main
+sys.exit(main(["run", {str(study)!r}, "--results", {str(root)!r}, "--workers", "1",
+               "--no-progress"]))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 130, proc.stderr[-2000:]
+    assert "interrupted: rerun the same command" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    done = len(list((root / "swallowed").glob("*.parquet")))
+    assert done < 4  # 1,600 designs in 4 chunks of 400: stopped at the first one back
+    again = subprocess.run([sys.executable, "-m", "pipeline", "run", str(study), "--results",
+                            str(root), "--workers", "1", "--no-progress"],
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    from pipeline.storage import load
+
+    assert sorted(load(root / "swallowed")["design_id"]) == list(range(1600))

@@ -38,7 +38,7 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline import objstore, storage
-from pipeline.cluster import connect, warm_up
+from pipeline.cluster import check_interrupt, connect, warm_up
 from pipeline.errors import RunError, StorageError, StudyError
 from pipeline.grid.study import Study
 
@@ -352,6 +352,7 @@ def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | No
     try:
         top_up()
         for fut in queue:
+            check_interrupt()
             index = owner.pop(fut.key)
             if fut.status == "finished":
                 result: ChunkStats = fut.result()
@@ -386,6 +387,8 @@ def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | No
 def _exception(fut: Any) -> BaseException:
     try:
         exc = fut.exception(timeout=30)
+    except (KeyboardInterrupt, SystemExit):  # Ctrl-C while waiting: not the chunk's error
+        raise
     except BaseException as err:  # cancelled futures raise here
         return err
     return exc if exc is not None else RunError(f"task ended with status {fut.status}")

@@ -31,6 +31,7 @@ from typing import IO, Any, Protocol
 import pandas as pd
 
 from pipeline import objstore
+from pipeline.cluster import check_interrupt
 from pipeline.errors import SearchError, StorageError
 from pipeline.search.evaluate import evaluate_trials, failed_trials
 from pipeline.search.sampler import build_sampler, default_batch_size
@@ -321,6 +322,7 @@ def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory
     exhausted = False
     try:
         while True:
+            check_interrupt()
             while len(in_flight) < executor.slots and (pending or not exhausted):
                 if pending:
                     items = pending.pop(0)

@@ -249,3 +249,25 @@ def test_early_ctrl_c_prints_no_traceback(delay: float, tmp_path: Path) -> None:
     out = proc.communicate(timeout=120)[0]
     assert proc.returncode in (130, -signal.SIGINT)
     assert "Traceback" not in out and "interrupted: rerun the same command" in out
+
+
+def test_ctrl_c_while_a_lost_chunk_is_looked_at_is_not_its_error() -> None:
+    """fault: a Ctrl-C while the run waits for a failed chunk's exception is raised, not
+    taken for that chunk's error (which would resubmit the chunk and carry on)."""
+    from concurrent.futures import CancelledError
+
+    from pipeline.grid.run import _exception
+
+    class Waiting:
+        status = "error"
+
+        def __init__(self, raised: BaseException) -> None:
+            self.raised = raised
+
+        def exception(self, timeout: float) -> BaseException:
+            raise self.raised
+
+    with pytest.raises(KeyboardInterrupt):
+        _exception(Waiting(KeyboardInterrupt()))
+    cancelled = CancelledError()
+    assert _exception(Waiting(cancelled)) is cancelled
