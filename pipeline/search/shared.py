@@ -56,6 +56,7 @@ from pipeline.search.storage import (
     Driver,
     Location,
     is_search_results,
+    journal_path,
     live_drivers,
     locked,
     open_storage,
@@ -168,8 +169,9 @@ def storage_file_lock(url: str | None) -> contextlib.AbstractContextManager[None
 
 def _storage_file(url: str) -> Path | None:
     """The file of an SQLite or journal storage URL (absolute), else None."""
-    if url.startswith("journal:") or url.endswith((".journal", ".log")):
-        return Path(url.removeprefix("journal:")).absolute()
+    journal = journal_path(url)
+    if journal is not None:
+        return Path(journal).absolute()
     if url.startswith("sqlite:"):
         import sqlalchemy
 

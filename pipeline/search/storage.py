@@ -176,8 +176,9 @@ def check_storage(url: str | None, search: SearchStudy, directory: Location) -> 
     if not url.strip():
         raise bad("give an optuna storage URL (sqlite:///PATH, postgresql://..., "
                   "journal:PATH) or leave it out for the journal file in the results")
-    if url.startswith("journal:") or url.endswith((".journal", ".log")):
-        _check_file_target(Path(url.removeprefix("journal:")).absolute(), bad)
+    journal = journal_path(url)
+    if journal is not None:
+        _check_file_target(Path(journal).absolute(), bad)
         return
     import sqlalchemy
     import sqlalchemy.exc
@@ -235,6 +236,14 @@ def _check_file_target(path: Path, bad: Any) -> None:
         raise bad(f"cannot write {path} (read-only or no permission)")
 
 
+def journal_path(url: str | None) -> str | None:
+    """The file of a journal storage URL (``journal:PATH`` or a path ending in ``.journal``
+    or ``.log``) as written, else None."""
+    if url is not None and (url.startswith("journal:") or url.endswith((".journal", ".log"))):
+        return url.removeprefix("journal:")
+    return None
+
+
 def open_storage(url: str | None, directory: Location) -> Any:
     """The optuna storage: the journal file under ``directory`` by default.
 
@@ -250,9 +259,9 @@ def open_storage(url: str | None, directory: Location) -> Any:
         return JournalStorage(JournalFileBackend(str(Path(directory) / JOURNAL)))
     if url == ":memory:":
         return optuna.storages.InMemoryStorage()
-    if url.startswith("journal:") or url.endswith((".journal", ".log")):
-        path = url.removeprefix("journal:")
-        return JournalStorage(JournalFileBackend(str(Path(path).absolute())))
+    journal = journal_path(url)
+    if journal is not None:
+        return JournalStorage(JournalFileBackend(str(Path(journal).absolute())))
     return optuna.storages.RDBStorage(url)
 
 
@@ -339,10 +348,8 @@ def check_object_store(url: str | None, search: SearchStudy, location: str) -> N
     SearchError
         Naming ``--storage``, its value and what to give instead (exit status 2).
     """
-    journal = url is not None and (url.startswith("journal:")
-                                   or url.endswith((".journal", ".log")))
-    if url is None or url == ":memory:" or (journal and is_remote(
-            url.removeprefix("journal:"))):
+    journal = journal_path(url)
+    if url is None or url == ":memory:" or (journal is not None and is_remote(journal)):
         value = "(not given)" if url is None else url
         raise SearchError(
             search.source, "--storage", value,
