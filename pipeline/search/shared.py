@@ -56,10 +56,10 @@ from pipeline.search.storage import (
     Driver,
     Location,
     is_search_results,
-    journal_path,
     live_drivers,
     locked,
     open_storage,
+    storage_file,
     storage_label,
 )
 from pipeline.search.study import SearchStudy
@@ -160,30 +160,17 @@ def storage_file_lock(url: str | None) -> contextlib.AbstractContextManager[None
     """A lock beside an SQLite or journal storage file, held while its schema is created
     and while a search's results are bound to it, so that drivers starting together with
     different results directories do it one at a time (no lock for other storages)."""
-    file = None if url is None or url == ":memory:" else _storage_file(url)
+    file = storage_file(url)
     if file is None:
         return contextlib.nullcontext()
     return FileLock(file.with_name(file.name + ".pipeline.lock"),
                     "start of a search on this storage").held()
 
 
-def _storage_file(url: str) -> Path | None:
-    """The file of an SQLite or journal storage URL (absolute), else None."""
-    journal = journal_path(url)
-    if journal is not None:
-        return Path(journal).absolute()
-    if url.startswith("sqlite:"):
-        import sqlalchemy
-
-        database = sqlalchemy.engine.make_url(url).database
-        return Path(database).absolute() if database else None
-    return None
-
-
 def _recorded_results(url: str, search: SearchStudy, directory: Location) -> str | None:
     """The results location the storage records for ``search``; None when the storage or
     the study does not exist yet (a missing SQLite or journal file is not created)."""
-    file = _storage_file(url)
+    file = storage_file(url)
     if file is not None and not file.exists():
         return None
     store = open_storage(url, directory)

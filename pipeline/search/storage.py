@@ -197,9 +197,10 @@ def check_storage(url: str | None, search: SearchStudy, directory: Location) -> 
                "postgresql+psycopg2://USER@HOST/DB"
         raise bad(f"no database driver for {parsed.drivername!r} ({exc}); {hint}") from None
     if parsed.get_backend_name() == "sqlite":
-        if parsed.database in (None, "", ":memory:"):
+        file = storage_file(url)
+        if file is None:
             raise bad("an in-memory SQLite database cannot hold a search (use :memory:)")
-        _check_file_target(Path(parsed.database).absolute(), bad)
+        _check_file_target(file, bad)
         return
     from pipeline.errors import RunError
 
@@ -242,6 +243,26 @@ def journal_path(url: str | None) -> str | None:
     if url is not None and (url.startswith("journal:") or url.endswith((".journal", ".log"))):
         return url.removeprefix("journal:")
     return None
+
+
+def storage_file(url: str | None) -> Path | None:
+    """The local file of an SQLite or journal storage URL (absolute), else None (no URL,
+    ``:memory:``, a server, an in-memory SQLite database, an unparsable URL)."""
+    journal = journal_path(url)
+    if journal is not None:
+        return Path(journal).absolute()
+    if url is None or url == ":memory:":
+        return None
+    import sqlalchemy
+    import sqlalchemy.exc
+
+    try:
+        parsed = sqlalchemy.engine.make_url(url)
+    except (sqlalchemy.exc.ArgumentError, ValueError, TypeError):
+        return None
+    if parsed.get_backend_name() != "sqlite" or parsed.database in (None, "", ":memory:"):
+        return None
+    return Path(parsed.database).absolute()
 
 
 def open_storage(url: str | None, directory: Location) -> Any:
