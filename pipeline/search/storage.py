@@ -67,6 +67,7 @@ from pipeline.storage import (
     process_alive,
     process_start,
     read_json,
+    remove_chunk,
     utc_now,
     write_chunk,
     write_json_atomic,
@@ -141,6 +142,41 @@ def stored_trials(directory: Location, columns: Sequence[str] | None = None, *,
     dataset = ds.dataset([str(f) for f in files], format="parquet", filesystem=fs)
     cols = None if columns is None else [c for c in columns if c in dataset.schema.names]
     return dataset.to_table(columns=cols).to_pandas()
+
+
+def remove_settled_damage(directory: Location, finished: set[int]) -> list[Path | str]:
+    """Delete the damaged chunks (no checksum, or a wrong one) all of whose trials are
+    finished; their rows are then rewritten like any missing row. Returns what went.
+
+    Call it under the directory's results lock (:meth:`Claims.results_lock`). A writer
+    stores a chunk only for trials still RUNNING (they are told after their rows are
+    stored), and rows of finished trials are written only under that lock
+    (:func:`pipeline.search.trials.repair_missing_rows`), so such a chunk is no write in
+    progress: its writer died between the chunk and its checksum, or its bytes went bad.
+    A chunk whose trial numbers cannot be read, or that holds a trial not finished, is
+    left to the start of a later run (:func:`pipeline.objstore.damaged_chunks`).
+    """
+    import pyarrow.parquet as pq
+
+    fs: Any = None
+    if is_remote(directory):
+        fs, _ = objstore.filesystem(str(directory))
+        damaged: list[Any] = objstore.damaged_chunks(str(directory))
+    else:
+        damaged = damaged_chunks(Path(directory))
+    gone: list[Path | str] = []
+    for path in damaged:
+        try:
+            ids = pq.read_table(str(path), columns=["design_id"], filesystem=fs)
+        except (OSError, ValueError, KeyError):  # unreadable: nothing to judge it by
+            continue
+        if ids.num_rows and set(ids.column(0).to_pylist()) <= finished:
+            if fs is None:
+                remove_chunk(Path(path))
+            else:
+                objstore.remove_chunk(fs, str(path))
+            gone.append(path)
+    return gone
 
 
 # ------------------------------------------------------------ manifest and storage

@@ -24,7 +24,14 @@ from pipeline.errors import StorageError
 from pipeline.search.evaluate import evaluate_trials, failed_trials
 from pipeline.search.sampler import HAS_SET_CONSTRAINT
 from pipeline.search.shared import Claims
-from pipeline.search.storage import Driver, Location, locked, stored_trials, write_trials
+from pipeline.search.storage import (
+    Driver,
+    Location,
+    locked,
+    remove_settled_damage,
+    stored_trials,
+    write_trials,
+)
 from pipeline.search.study import SearchStudy
 
 
@@ -191,10 +198,15 @@ def repair_missing_rows(search: SearchStudy, study: Any, directory: Location,
     its row is on disk (and, shared, in the database), so every trial finished at the
     first moment has its row visible at the second, and a batch that another driver tells
     in between is not mistaken for a missing one (and written twice). Drivers of one
-    directory do this under its lock (:meth:`Claims.results_lock`).
+    directory do this under its lock (:meth:`Claims.results_lock`), and under it they
+    first delete the damaged chunks whose trials are all finished
+    (:func:`pipeline.search.storage.remove_settled_damage`): a driver killed between a
+    chunk and its checksum leaves one that no later start may delete while drivers
+    elsewhere run, since it cannot be told from a write in progress.
     """
     with claims.results_lock() if claims is not None else locked(Path(directory)):
         finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
+        remove_settled_damage(directory, {t.number for t in finished})
         stored = stored_trials(directory, ["design_id"])
         have = set(stored["design_id"].astype(int)) if not stored.empty else set()
         missing = sorted((t for t in finished if t.number not in have),

@@ -265,3 +265,31 @@ def test_machines_share_one_object_store_prefix(tmp_path: Path, url: str, s3: st
     assert proc.returncode == 0 and f"({budget} rows), 0 damaged" in proc.stdout, proc.stdout
     fs().invalidate_cache()
     assert not fs().exists("bucket/shared/tiny/_run.lock")
+
+
+@pytest.mark.slow
+def test_chunk_left_without_checksum_on_a_shared_prefix(tmp_path: Path, url: str,
+                                                        s3: str) -> None:
+    """property: a driver killed between a chunk's PUT and its checksum's leaves a chunk
+    that a new run cannot tell from a write in progress on another machine; the re-run
+    right after settles it at its end (every trial in it finished), and `verify` then
+    finds every object sound, with each trial stored once."""
+    pytest.importorskip("s3fs")
+    from tests.s3server import fs
+
+    budget = 12
+    path = tiny(tmp_path, trials=budget, batch=4)
+    root = "s3://bucket/unsealed"
+    first = _rerun(path, root, url)  # type: ignore[arg-type]
+    assert first.returncode == 0, first.stderr
+    fs().invalidate_cache()
+    sums = sorted(fs().ls("bucket/unsealed/tiny/_checksums", detail=False))
+    assert len(sums) == 3
+    fs().rm_file(sums[1])  # as if its writer had been killed before this PUT
+    again = _rerun(path, root, url)  # type: ignore[arg-type]
+    assert again.returncode == 0, again.stderr
+    assert _ran(again.stdout) == 0  # the rows come back from the database
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "verify", f"{root}/tiny"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and f"({budget} rows), 0 damaged" in proc.stdout, proc.stdout
+    assert list(load(f"{root}/tiny")["design_id"]) == list(range(budget))

@@ -163,3 +163,24 @@ def test_first_starts_with_two_results_directories(tmp_path: Path) -> None:
     from pipeline.storage import load
 
     assert sorted(load(tmp_path / winner / "tiny")["design_id"]) == list(range(30))
+
+
+def test_remove_settled_damage(tmp_path: Path) -> None:
+    """property: a chunk left without its checksum (its writer killed between the two
+    files) goes once all its trials are finished, and only then; a sound chunk never."""
+    from pipeline.search.storage import remove_settled_damage
+    from pipeline.storage import checksum_path, chunk_files, verify_results
+    from tests.search.helpers import quiet_run
+
+    quiet_run(tiny(tmp_path, trials=12, batch=4), tmp_path / "r")
+    directory = tmp_path / "r" / "tiny"
+    files = chunk_files(directory)
+    assert len(files) == 3
+    checksum_path(files[1]).unlink()
+    everything = set(range(12))
+    assert remove_settled_damage(directory, everything - {5}) == []  # a trial running
+    assert files[1].exists()
+    assert remove_settled_damage(directory, everything) == [files[1]]
+    assert chunk_files(directory) == [files[0], files[2]]
+    assert remove_settled_damage(directory, everything) == []
+    assert not verify_results(directory).damaged
