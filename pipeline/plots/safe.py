@@ -132,11 +132,18 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
     shown = orders[orders * gamma <= top]
     ax.scatter(hk[np.isin(orders, shown)], shown * gamma, marker="x", s=40, color="tab:red",
                label=f"engine order {order_label} at h(k)")
-    for k, hh in zip(orders, hk, strict=True):
-        if k * gamma <= top:
-            # right of the cross and clear of an "excited" ring around it (radius ~7 pt)
-            ax.annotate(f"{k}E", (hh, k * gamma), textcoords="offset points", xytext=(9, 0),
-                        va="center", fontsize=7, color="tab:red", bbox=LABEL_BOX)
+    ax.set_xlim(-0.5, n_p // 2 + 0.5)
+    ax.set_ylim(0, top)
+    fig.tight_layout()  # the axes' final size: label heights in data units from it
+    here = orders * gamma <= top
+    points_per_unit = ax.get_window_extent().height * 72.0 / fig.dpi / top
+    sides = label_sides(hk[here], orders[here] * gamma * points_per_unit, LABEL_HEIGHT)
+    for k, hh, (side, shift) in zip(orders[here], hk[here], sides, strict=True):
+        # beside the cross and clear of an "excited" ring around it (radius ~7 pt); of two
+        # orders at one harmonic closer than a label's height, the second goes left
+        ax.annotate(f"{k}E", (hh, k * gamma), textcoords="offset points",
+                    xytext=(9 * side, shift), ha="left" if side > 0 else "right",
+                    va="center", fontsize=7, color="tab:red", bbox=LABEL_BOX)
     # excited near-coincidences: same harmonic, F_k ≥ threshold, |f − kγ|/f ≤ band
     first = True
     for j, k in enumerate(orders):
@@ -156,8 +163,6 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
                         xytext=(0, 12), ha=edge, fontsize=7, color="tab:orange",
                         bbox=LABEL_BOX)
     ax.set_xticks(np.arange(n_p // 2 + 1))
-    ax.set_xlim(-0.5, n_p // 2 + 0.5)
-    ax.set_ylim(0, top)
     ax.set_xlabel("packet harmonic h (packet-level nodal diameter)")
     ax.set_ylabel(y_label)
     margin = row.get("safe_margin", np.nan)
@@ -181,6 +186,46 @@ def _in_band(group: pd.DataFrame, operating: Mapping[str, Any] | None) -> pd.Dat
     speed = group[str(operating["name"])]
     inside = group[(speed >= low) & (speed <= high)]
     return inside if len(inside) else group
+
+
+LABEL_HEIGHT = 11.0
+"""Height of an order label (fontsize 7 in its box), points."""
+
+
+def label_sides(column: npt.ArrayLike, height: npt.ArrayLike, size: float
+                ) -> list[tuple[int, float]]:
+    """Where the labels of markers go so that none overlaps another: right of its marker
+    (side +1) unless a label of the same ``column`` is already there closer than ``size``,
+    then left (side −1), and if both sides are taken, on the side with more room, moved
+    up to clear the last label there (shift, points).
+
+    Parameters
+    ----------
+    column : (L,) the markers' columns (labels of different columns never meet)
+    height : (L,) the markers' heights, points
+    size : a label's height, points
+
+    Returns
+    -------
+    (side, shift) of each label, in the input order
+    """
+    col = np.asarray(column)
+    y = np.asarray(height, dtype=float)
+    out: list[tuple[int, float]] = [(1, 0.0)] * y.size
+    last: dict[tuple[object, int], float] = {}  # top of the last label per column, side
+    for i in np.argsort(y, kind="stable"):
+        free = {side: y[i] - last.get((col[i].item(), side), -np.inf)
+                for side in (1, -1)}
+        if free[1] >= size:
+            side = 1
+        elif free[-1] >= size:
+            side = -1
+        else:
+            side = 1 if free[1] >= free[-1] else -1
+        shift = max(0.0, size - free[side])
+        last[(col[i].item(), side)] = y[i] + shift
+        out[int(i)] = (side, shift)
+    return out
 
 
 def zigzag(orders: npt.NDArray[np.int64], n_blades: int) -> npt.NDArray[np.int64]:
