@@ -69,6 +69,27 @@ def test_group_force_matches_the_projection() -> None:
             assert abs(got - expected) <= 1e-14, (count, trial, got, expected)
 
 
+def test_group_force_of_nearly_parallel_pairs() -> None:
+    """Two loads at a small angle ε (rank 2, ill-conditioned) against the exact answer:
+    b = i(a + εd) is exact in floating point (small integers, ε a power of 2), so
+    span{a, b} = span{a, d}, whose projection is well-conditioned. The error grows as
+    rounding / ε (measured 1e-16 / ε to 2e-16 / ε), and the rank-2 span is kept down to
+    the smallest ε here (no drop to rank 1, which would be wrong by far more)."""
+    rng = np.random.default_rng(11)
+    m, n = 6, 48
+    for power in (8, 14, 20, 24):
+        eps = 2.0 ** -power
+        worst = 0.0
+        for _ in range(30):
+            a = rng.integers(-8, 9, m) + 1j * rng.integers(-8, 9, m)
+            d = rng.integers(-8, 9, m) + 1j * rng.integers(-8, 9, m)
+            loads = np.array([a, 1j * (a + eps * d)])
+            k = int(rng.integers(1, 60))
+            exact = _projection_oracle(np.array([a, d]), n, k)
+            worst = max(worst, abs(group_force(loads, n, k) - exact))
+        assert worst <= 1e-15 / eps, (eps, worst)
+
+
 def test_force_factors_of_packet_loads_match_the_projection() -> None:
     """force_factors (packet loads, the kernel route) on rows with several groups of mixed
     classes, NaN rows (no loads) and zero rows, against the oracle per group and order."""
