@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from collections.abc import Hashable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,8 +31,8 @@ from pipeline.model.section import (
 )
 
 __all__ = ["BLADE_CACHE", "ENRICHED_BLOCK", "BladeCache", "BladeMatrices", "blade_matrices",
-           "blade_matrices_from_basis", "cached_blade_matrices", "centrifugal_tension",
-           "enriched_blocks"]
+           "blade_matrices_from_basis", "cached_blade_matrices", "cached_rows",
+           "centrifugal_tension", "enriched_blocks", "flatten", "unflatten"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -182,7 +182,7 @@ class BladeCache:
     (tests/model/test_basis.py), so a hit gives exactly the bits a fresh computation
     would: a grid that repeats blades across its chunks (``grid-million``: 5,000 distinct
     blades, 1,000 of them in each chunk of 2,000 designs) builds each basis once per
-    worker instead of once per chunk. Entries are flat float64 rows (:func:`_flatten`);
+    worker instead of once per chunk. Entries are flat float64 rows (:func:`flatten`);
     safe to share between threads.
     """
 
@@ -236,21 +236,23 @@ class BladeCache:
 
 BLADE_CACHE = BladeCache(64 * 2**20)
 """The process's blade cache (64 MiB: ~20,000 blades at μ = 9), used by
-:func:`cached_blade_matrices`."""
+:func:`cached_blade_matrices` and
+:func:`pipeline.model.coupled.cached_coupled_blade_matrices` (through
+:func:`cached_rows`)."""
 
 _MATRIX_FIELDS = ("mass", "bending", "geometric_hub", "geometric_tip")
 _VECTOR_FIELDS = ("at_disc", "at_shroud", "at_tip", "load")
 
 
-def _flatten(mats: BladeMatrices) -> FloatArray:
+def flatten(mats: BladeMatrices) -> FloatArray:
     """(B, 4μ² + 4μ) rows: the matrices, then the vectors, in field order."""
     b = mats.mass.shape[0]
     return np.concatenate([getattr(mats, k).reshape(b, -1)
                            for k in (*_MATRIX_FIELDS, *_VECTOR_FIELDS)], axis=1)
 
 
-def _unflatten(rows: FloatArray, mu: int) -> BladeMatrices:
-    """Inverse of :func:`_flatten`."""
+def unflatten(rows: FloatArray, mu: int) -> BladeMatrices:
+    """Inverse of :func:`flatten`."""
     out: dict[str, FloatArray] = {}
     at = 0
     for k in _MATRIX_FIELDS:
@@ -260,6 +262,40 @@ def _unflatten(rows: FloatArray, mu: int) -> BladeMatrices:
         out[k] = np.ascontiguousarray(rows[:, at:at + mu])
         at += mu
     return BladeMatrices(**out)
+
+
+def cached_rows(
+    key: tuple[Hashable, ...], blades: FloatArray, build: Callable[[FloatArray], FloatArray],
+    width: int, cache: BladeCache | None = None,
+) -> FloatArray:
+    """Flat rows of distinct blades through a :class:`BladeCache`: those stored under
+    ``key + tuple(blade)`` as they are, the others from ``build`` (then stored).
+
+    Parameters
+    ----------
+    key : what the rows depend on besides the blade (model, basis, μ, quadrature)
+    blades : (B, D) the blades' parameters
+    build : missing blades (B', D) -> their rows (B', width); each row must depend on its
+        blade alone, so that a stored row is the one a fresh build gives
+    width : row length (for B = 0)
+    cache : default :data:`BLADE_CACHE`
+
+    Returns
+    -------
+    (B, width) rows in the order of ``blades``
+    """
+    cache = BLADE_CACHE if cache is None else cache
+    keys = [key + tuple(row) for row in blades.tolist()]
+    found = cache.get(keys)
+    missing = np.array([i for i, row in enumerate(found) if row is None], dtype=np.intp)
+    if missing.size:
+        fresh = build(blades[missing])
+        cache.put([keys[i] for i in missing], fresh)
+        for j, i in enumerate(missing):
+            found[i] = fresh[j]
+    if not keys:
+        return np.empty((0, width))
+    return np.stack([row for row in found if row is not None])
 
 
 def cached_blade_matrices(
@@ -278,21 +314,13 @@ def cached_blade_matrices(
     -------
     BladeMatrices with leading dimension B, bit for bit those of :func:`blade_matrices`
     """
-    cache = BLADE_CACHE if cache is None else cache
-    prefix = (basis, n_modes, quadrature_order or 0)
-    keys = [prefix + tuple(row) for row in blades.tolist()]
-    found = cache.get(keys)
-    missing = np.array([i for i, row in enumerate(found) if row is None], dtype=np.intp)
-    if missing.size:
-        sub = blades[missing]
-        rotating = blades.shape[1] == 6
-        fresh = _flatten(blade_matrices(
+    def build(sub: FloatArray) -> FloatArray:
+        rotating = sub.shape[1] == 6
+        return flatten(blade_matrices(
             basis, n_modes, sub[:, 0], sub[:, 1], sub[:, 2], sub[:, 3],
             speed=sub[:, 4] if rotating else None, hub_radius=sub[:, 5] if rotating else None,
             quadrature_order=quadrature_order))
-        cache.put([keys[i] for i in missing], fresh)
-        for j, i in enumerate(missing):
-            found[i] = fresh[j]
-    rows = np.stack([row for row in found if row is not None]) if keys else \
-        np.empty((0, 4 * n_modes * (n_modes + 1)))
-    return _unflatten(rows, n_modes)
+
+    rows = cached_rows((basis, n_modes, quadrature_order or 0), blades, build,
+                       4 * n_modes * (n_modes + 1), cache)
+    return unflatten(rows, n_modes)

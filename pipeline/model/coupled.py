@@ -94,9 +94,13 @@ from pipeline.model.basis import (
 )
 from pipeline.model.blade import (
     ENRICHED_BLOCK,
+    BladeCache,
     BladeMatrices,
     blade_matrices_from_basis,
+    cached_rows,
     enriched_blocks,
+    flatten,
+    unflatten,
 )
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.section import mass_density
@@ -266,6 +270,50 @@ def coupled_blade_matrices(
     else:
         raise ValueError(f"unknown basis {basis!r}")
     return coupled_matrices_from_basis(values, n_axial, alpha, beta)
+
+
+def cached_coupled_blade_matrices(
+    basis: str, n_modes: int, n_axial: int, blades: FloatArray,
+    quadrature_order: int | None = None, cache: BladeCache | None = None,
+) -> CoupledBladeMatrices:
+    """:func:`coupled_blade_matrices` of distinct blades through the process's blade cache
+    (:func:`pipeline.model.blade.cached_rows`), as the bending model's blades are: a
+    coupled grid that repeats blades across its chunks builds each once per worker.
+
+    Parameters
+    ----------
+    basis, n_modes, n_axial, quadrature_order : as :func:`coupled_blade_matrices`
+    blades : (B, 4) rows (α, β, ξ_D, ξ_S), or (B, 6) with (γ, δ) for ``enriched``
+    cache : default :data:`pipeline.model.blade.BLADE_CACHE`
+
+    Returns
+    -------
+    CoupledBladeMatrices with leading dimension B, bit for bit those of
+    :func:`coupled_blade_matrices`
+    """
+    mu, mu1 = n_modes, n_axial
+    bending = 4 * mu * (mu + 1)
+
+    def build(sub: FloatArray) -> FloatArray:
+        rotating = sub.shape[1] == 6
+        mats = coupled_blade_matrices(
+            basis, mu, mu1, sub[:, 0], sub[:, 1], sub[:, 2], sub[:, 3],
+            speed=sub[:, 4] if rotating else None, hub_radius=sub[:, 5] if rotating else None,
+            quadrature_order=quadrature_order)
+        b = sub.shape[0]
+        return np.concatenate([flatten(mats.bending), mats.axial_mass.reshape(b, -1),
+                               mats.axial_stiffness.reshape(b, -1),
+                               mats.coupling.reshape(b, -1)], axis=1)
+
+    rows = cached_rows(("coupled", basis, mu, mu1, quadrature_order or 0), blades, build,
+                       bending + 2 * mu1 * mu1 + mu1 * mu, cache)
+    cuts = np.cumsum([bending, mu1 * mu1, mu1 * mu1])
+    head, axial_mass, axial_stiffness, coupling = np.split(rows, cuts, axis=1)
+    b = rows.shape[0]
+    return CoupledBladeMatrices(
+        unflatten(head, mu), np.ascontiguousarray(axial_mass).reshape(b, mu1, mu1),
+        np.ascontiguousarray(axial_stiffness).reshape(b, mu1, mu1),
+        np.ascontiguousarray(coupling).reshape(b, mu1, mu))
 
 
 def blade_operators(
@@ -684,11 +732,8 @@ def solve_coupled(
         for mu in np.unique(designs.n_modes[designs.basis == basis]):
             index = np.flatnonzero((designs.basis == basis) & (designs.n_modes == mu))
             uniq, inverse = np.unique(keys[index, :width], axis=0, return_inverse=True)
-            rotating = width == 6
-            mats = coupled_blade_matrices(
-                str(basis), int(mu), n_axial, uniq[:, 0], uniq[:, 1], uniq[:, 2], uniq[:, 3],
-                speed=uniq[:, 4] if rotating else None,
-                hub_radius=uniq[:, 5] if rotating else None, quadrature_order=quadrature_order)
+            mats = cached_coupled_blade_matrices(str(basis), int(mu), n_axial, uniq,
+                                                 quadrature_order)
             blade = mats.take(inverse.reshape(-1))
             sub = designs.take(index)
             if method == "dense":

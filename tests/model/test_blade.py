@@ -108,17 +108,19 @@ def test_least_recently_used_blades_leave_first() -> None:
     assert len(cache) == 0 and cache.nbytes == 0
 
 
+@pytest.mark.parametrize("coupling", ["none", "stretch"])
 @pytest.mark.parametrize("basis", ["enriched", "cantilever"])
-def test_a_warm_cache_changes_no_bit_of_a_solve(basis: str, monkeypatch: pytest.MonkeyPatch
-                                                 ) -> None:
+def test_a_warm_cache_changes_no_bit_of_a_solve(basis: str, coupling: str,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     """exactness: the same designs solved with a cold cache, then with every blade cached
-    by a different batch (other designs around them), give the same bits."""
+    by a different batch (other designs around them), give the same bits, bending-only
+    and stretch-coupled."""
     monkeypatch.setattr(blade, "BLADE_CACHE", BladeCache(2**24))
     rng = np.random.default_rng(3)
     n = 40
     kwargs = dict(n_blades=12, n_packets=3, basis=basis, speed=rng.uniform(0, 20, n),
                   thickness_taper=rng.choice([0.0, 0.3, 0.7], n), hub_radius=rng.uniform(0, 5, n),
-                  shroud_position=rng.choice([0.6, 1.0], n))
+                  shroud_position=rng.choice([0.6, 1.0], n), coupling=coupling)
     designs = make_designs(**kwargs)
     cold = solve(designs.take(np.arange(0, n, 2)))
     blade.BLADE_CACHE.clear()  # the blades of `cold` must not be what `warm` reads
@@ -127,3 +129,38 @@ def test_a_warm_cache_changes_no_bit_of_a_solve(basis: str, monkeypatch: pytest.
     warm = solve(designs.take(np.arange(0, n, 2)))
     np.testing.assert_array_equal(cold.eigenvalue, warm.eigenvalue)
     np.testing.assert_array_equal(cold.harmonic, warm.harmonic)
+
+
+def test_cached_coupled_blades_are_the_fresh_bits() -> None:
+    """exactness: the stretch-coupled blades through the cache (misses, then hits in
+    another order, then a mix) are coupled_blade_matrices' own bits; μ₁ is part of the
+    key, and a coupled blade never reads a bending-only row."""
+    import pipeline.model.coupled as coupled
+
+    cache = BladeCache(2**24)
+    rows = _blades(12)
+    fresh = coupled.coupled_blade_matrices("enriched", 9, 4, *rows[:, :4].T, speed=rows[:, 4],
+                                           hub_radius=rows[:, 5])
+    cached_blade_matrices("enriched", 9, rows, cache=cache)  # bending-only rows, same blades
+    first = coupled.cached_coupled_blade_matrices("enriched", 9, 4, rows, cache=cache)
+    assert len(cache) == 24
+    again = coupled.cached_coupled_blade_matrices("enriched", 9, 4, rows[::-1], cache=cache)
+    assert len(cache) == 24
+    coupled.cached_coupled_blade_matrices("enriched", 9, 3, rows, cache=cache)
+    assert len(cache) == 36
+    mixed = coupled.cached_coupled_blade_matrices(
+        "enriched", 9, 4, np.concatenate([rows[:3], _blades(2, seed=5)]), cache=cache)
+    for field in fresh.bending.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(first.bending, field),
+                                      getattr(fresh.bending, field))
+        np.testing.assert_array_equal(getattr(again.bending, field),
+                                      getattr(fresh.bending, field)[::-1])
+    for field in ("axial_mass", "axial_stiffness", "coupling"):
+        np.testing.assert_array_equal(getattr(first, field), getattr(fresh, field))
+        np.testing.assert_array_equal(getattr(again, field), getattr(fresh, field)[::-1])
+        np.testing.assert_array_equal(getattr(mixed, field)[:3], getattr(fresh, field)[:3])
+    cantilever = coupled.coupled_blade_matrices("cantilever", 5, 2, *rows[:, :4].T)
+    through = coupled.cached_coupled_blade_matrices("cantilever", 5, 2, rows[:, :4],
+                                                    cache=cache)
+    np.testing.assert_array_equal(through.coupling, cantilever.coupling)
+    np.testing.assert_array_equal(through.bending.mass, cantilever.bending.mass)
