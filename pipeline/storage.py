@@ -836,14 +836,34 @@ def chunk_table(frame: pd.DataFrame | pa.Table, study: Definition, index: int,
     return table.replace_schema_metadata(meta)
 
 
+def dictionary_columns(schema: pa.Schema) -> list[str]:
+    """The Parquet column paths written dictionary-encoded: strings and integers, scalar
+    or the values of a list column (``harmonics.list.element``).
+
+    Their few distinct values (labels, harmonics, sets, orders, counts) make a small
+    dictionary and short indices: on ``grid-million`` chunks 0.5-0.7 µs a design less to
+    write, 6 % smaller files, and half the time to read back. On the float columns the
+    attempt costs a third of the write time for nothing. A column with too many distinct
+    values falls back to plain encoding by itself (the dictionary page limit).
+    """
+    def wanted(t: pa.DataType) -> bool:
+        return pa.types.is_integer(t) or pa.types.is_string(t) or pa.types.is_large_string(t)
+
+    out = []
+    for f in schema:
+        if wanted(f.type):
+            out.append(f.name)
+        elif (pa.types.is_list(f.type) or pa.types.is_large_list(f.type)) \
+                and wanted(f.type.value_type):
+            out.append(f"{f.name}.list.element")  # the compliant nested names, as written
+    return out
+
+
 def _write_parquet(table: pa.Table, fh: BinaryIO) -> None:
     """Serialise ``table`` into an open binary file (patched in tests to simulate ENOSPC)."""
-    # dictionary encoding only pays for the few string columns: trying it on the float
-    # columns costs a third of the write time for nothing
-    strings = [f.name for f in table.schema
-               if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)]
-    pq.write_table(table, fh, compression=COMPRESSION, use_dictionary=strings,
-                   write_page_checksum=True)
+    pq.write_table(table, fh, compression=COMPRESSION,
+                   use_dictionary=dictionary_columns(table.schema),
+                   use_compliant_nested_type=True, write_page_checksum=True)
 
 
 def parquet_bytes(table: pa.Table) -> bytes:

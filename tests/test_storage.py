@@ -148,6 +148,30 @@ def test_load_clean_dtypes_and_other_readers(tmp_path: Path) -> None:
     assert count == [(study.n_designs,)]
 
 
+def test_integer_and_string_columns_are_dictionary_encoded(tmp_path: Path) -> None:
+    """unit: every integer and string column, list values included (harmonics, sets), is
+    written dictionary-encoded (the column paths named to the writer are the file's own:
+    a wrong path would silently write them plain), the float columns plainly; the values
+    read back as written (ints stay int64)."""
+    study = make_study(tmp_path)
+    directory = run(study, tmp_path / "results").directory  # type: ignore[attr-defined]
+    meta = pq.ParquetFile(chunk_paths(directory)[0]).metadata
+    group = meta.row_group(0)
+    encoded = {group.column(i).path_in_schema: group.column(i).encodings
+               for i in range(group.num_columns)}
+    for path in ("harmonics.list.element", "sets.list.element", "n_packets", "basis",
+                 "resonance_order", "set1_clusters"):
+        assert "RLE_DICTIONARY" in encoded[path], (path, encoded[path])
+    for path in ("frequencies.list.element", "speed", "resonance_margin"):
+        assert "RLE_DICTIONARY" not in encoded[path], (path, encoded[path])
+    frame = storage.load(directory)
+    assert frame["harmonics"].iloc[0].dtype == np.int64
+    fresh = evaluate_chunk(study, 0)
+    for column in ("harmonics", "sets"):
+        for got, want in zip(frame[column].iloc[:len(fresh)], fresh[column], strict=True):
+            np.testing.assert_array_equal(got, want)
+
+
 # --------------------------------------------------------------------------- resuming
 
 
