@@ -844,13 +844,16 @@ def dictionary_columns(schema: pa.Schema) -> list[str]:
     dictionary and short indices: on ``grid-million`` chunks 0.5-0.7 µs a design less to
     write, 6 % smaller files, and half the time to read back. On the float columns the
     attempt costs a third of the write time for nothing. A column with too many distinct
-    values falls back to plain encoding by itself (the dictionary page limit).
+    values falls back to plain encoding by itself (the dictionary page limit); the
+    design ids, unique in a chunk, are written plainly from the start.
     """
     def wanted(t: pa.DataType) -> bool:
         return pa.types.is_integer(t) or pa.types.is_string(t) or pa.types.is_large_string(t)
 
     out = []
     for f in schema:
+        if f.name == "design_id":  # unique in a chunk: a dictionary as large as the data
+            continue
         if wanted(f.type):
             out.append(f.name)
         elif (pa.types.is_list(f.type) or pa.types.is_large_list(f.type)) \

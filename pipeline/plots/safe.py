@@ -28,12 +28,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+from matplotlib.figure import Figure
 
 from pipeline.evaluate import evaluate_frame
 from pipeline.metrics import MetricOptions
 from pipeline.model.excitation import excited_harmonic
 from pipeline.model.parameters import PARAMETER_NAMES
 from pipeline.model.units import hertz
+from pipeline.plots.labels import LabelPlacer, above, beside
 
 SYMBOLS = {
     "n_blades": "n", "n_packets": "n_p", "speed": "γ", "hub_radius": "δ",
@@ -114,7 +116,15 @@ def _units(row: pd.Series) -> tuple[float, str, str]:
 
 def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) -> Path:
     """SAFE diagram of one evaluated design row (with ``mode_forces``), in Hz for
-    physical designs."""
+    physical designs, saved to ``path`` (:func:`safe_diagram`)."""
+    fig = safe_diagram(row, options, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
+    """The figure of :func:`safe_figure`, laid out and not saved."""
     scale, y_label, order_label = _units(row)
     f = np.asarray(row["frequencies"], dtype=float) * scale
     h = np.asarray(row["harmonics"], dtype=int)
@@ -129,23 +139,12 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
     ax.scatter(h, f, s=6 + 80 * best, facecolor="tab:blue", edgecolor="none", alpha=0.55,
                label="modes (area ∝ largest F_k)")
     top = float(np.nanmax(f)) * 1.08
-    shown = orders[orders * gamma <= top]
-    ax.scatter(hk[np.isin(orders, shown)], shown * gamma, marker="x", s=40, color="tab:red",
-               label=f"engine order {order_label} at h(k)")
-    ax.set_xlim(-0.5, n_p // 2 + 0.5)
-    ax.set_ylim(0, top)
-    fig.tight_layout()  # the axes' final size: label heights in data units from it
     here = orders * gamma <= top
-    points_per_unit = ax.get_window_extent().height * 72.0 / fig.dpi / top
-    sides = label_sides(hk[here], orders[here] * gamma * points_per_unit, LABEL_HEIGHT)
-    for k, hh, (side, shift) in zip(orders[here], hk[here], sides, strict=True):
-        # beside the cross and clear of an "excited" ring around it (radius ~7 pt); of two
-        # orders at one harmonic closer than a label's height, the second goes left
-        ax.annotate(f"{k}E", (hh, k * gamma), textcoords="offset points",
-                    xytext=(9 * side, shift), ha="left" if side > 0 else "right",
-                    va="center", fontsize=7, color="tab:red", bbox=LABEL_BOX)
+    ax.scatter(hk[here], orders[here] * gamma, marker="x", s=40, color="tab:red",
+               label=f"engine order {order_label} at h(k)")
     # excited near-coincidences: same harmonic, F_k ≥ threshold, |f − kγ|/f ≤ band
     first = True
+    excited: list[tuple[float, int, float, float, float]] = []
     for j, k in enumerate(orders):
         if gamma <= 0:
             break
@@ -156,13 +155,10 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
                        lw=1.6, label="excited within ±5 %" if first else None)
             first = False
             i = sel[np.argmin(np.abs(f[sel] - k * gamma))]  # the closest, labelled
-            # above the ring, leaning inwards at the edges so it never leaves the axes
-            edge = "left" if h[i] == 0 else "right" if h[i] == n_p // 2 else "center"
-            ax.annotate(f"{k}E: {100 * abs(f[i] - k * gamma) / f[i]:.2f} %, F = "
-                        f"{forces[i, j]:.2f}", (h[i], f[i]), textcoords="offset points",
-                        xytext=(0, 12), ha=edge, fontsize=7, color="tab:orange",
-                        bbox=LABEL_BOX)
+            excited.append((abs(f[i] - k * gamma) / f[i], int(k), h[i], f[i], forces[i, j]))
     ax.set_xticks(np.arange(n_p // 2 + 1))
+    ax.set_xlim(-0.5, n_p // 2 + 0.5)
+    ax.set_ylim(0, top)
     ax.set_xlabel("packet harmonic h (packet-level nodal diameter)")
     ax.set_ylabel(y_label)
     margin = row.get("safe_margin", np.nan)
@@ -172,9 +168,18 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
               frameon=False)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    # the labels last, on the final axes, none over another (pipeline.plots.labels): the
+    # excited pairs first, nearest the line first, above their rings; then the orders,
+    # beside their crosses and clear of a ring (radius ~7 pt)
+    placer = LabelPlacer(ax)
+    for rel, k, hh, ff, force in sorted(excited):
+        placer.place(f"{k}E: {100 * rel:.2f} %, F = {force:.2f}", (hh, ff),
+                     above(14.0, 6, 11.0), natural=3, fontsize=7, color="tab:orange",
+                     bbox=LABEL_BOX)
+    for k, hh in zip(orders[here], hk[here], strict=True):
+        placer.place(f"{k}E", (hh, k * gamma), beside(9.0, 4, 11.0), natural=2, fontsize=7,
+                     color="tab:red", bbox=LABEL_BOX)
+    return fig
 
 
 def _in_band(group: pd.DataFrame, operating: Mapping[str, Any] | None) -> pd.DataFrame:
@@ -186,46 +191,6 @@ def _in_band(group: pd.DataFrame, operating: Mapping[str, Any] | None) -> pd.Dat
     speed = group[str(operating["name"])]
     inside = group[(speed >= low) & (speed <= high)]
     return inside if len(inside) else group
-
-
-LABEL_HEIGHT = 11.0
-"""Height of an order label (fontsize 7 in its box), points."""
-
-
-def label_sides(column: npt.ArrayLike, height: npt.ArrayLike, size: float
-                ) -> list[tuple[int, float]]:
-    """Where the labels of markers go so that none overlaps another: right of its marker
-    (side +1) unless a label of the same ``column`` is already there closer than ``size``,
-    then left (side −1), and if both sides are taken, on the side with more room, moved
-    up to clear the last label there (shift, points).
-
-    Parameters
-    ----------
-    column : (L,) the markers' columns (labels of different columns never meet)
-    height : (L,) the markers' heights, points
-    size : a label's height, points
-
-    Returns
-    -------
-    (side, shift) of each label, in the input order
-    """
-    col = np.asarray(column)
-    y = np.asarray(height, dtype=float)
-    out: list[tuple[int, float]] = [(1, 0.0)] * y.size
-    last: dict[tuple[object, int], float] = {}  # top of the last label per column, side
-    for i in np.argsort(y, kind="stable"):
-        free = {side: y[i] - last.get((col[i].item(), side), -np.inf)
-                for side in (1, -1)}
-        if free[1] >= size:
-            side = 1
-        elif free[-1] >= size:
-            side = -1
-        else:
-            side = 1 if free[1] >= free[-1] else -1
-        shift = max(0.0, size - free[side])
-        last[(col[i].item(), side)] = y[i] + shift
-        out[int(i)] = (side, shift)
-    return out
 
 
 def zigzag(orders: npt.NDArray[np.int64], n_blades: int) -> npt.NDArray[np.int64]:

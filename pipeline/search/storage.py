@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 import pyarrow.dataset as ds
 
 import pipeline
@@ -168,7 +169,7 @@ def remove_settled_damage(directory: Location, finished: set[int]) -> list[Path 
     for path in damaged:
         try:
             ids = pq.read_table(str(path), columns=["design_id"], filesystem=fs)
-        except (OSError, ValueError, KeyError):  # unreadable: nothing to judge it by
+        except (OSError, ValueError, KeyError, pa.ArrowException):  # nothing to judge by
             continue
         if ids.num_rows and set(ids.column(0).to_pylist()) <= finished:
             if fs is None:

@@ -125,7 +125,8 @@ def test_a_warm_cache_changes_no_bit_of_a_solve(basis: str, coupling: str,
     cold = solve(designs.take(np.arange(0, n, 2)))
     blade.BLADE_CACHE.clear()  # the blades of `cold` must not be what `warm` reads
     solve(designs)  # caches every blade, computed in another batch
-    assert len(blade.BLADE_CACHE) > 0
+    keys = list(blade.BLADE_CACHE._rows)
+    assert keys and all((k[0] == "coupled") == (coupling == "stretch") for k in keys)
     warm = solve(designs.take(np.arange(0, n, 2)))
     np.testing.assert_array_equal(cold.eigenvalue, warm.eigenvalue)
     np.testing.assert_array_equal(cold.harmonic, warm.harmonic)
@@ -148,9 +149,16 @@ def test_cached_coupled_blades_are_the_fresh_bits() -> None:
     assert len(cache) == 24
     coupled.cached_coupled_blade_matrices("enriched", 9, 3, rows, cache=cache)
     assert len(cache) == 36
+    extra = _blades(2, seed=5)
     mixed = coupled.cached_coupled_blade_matrices(
-        "enriched", 9, 4, np.concatenate([rows[:3], _blades(2, seed=5)]), cache=cache)
+        "enriched", 9, 4, np.concatenate([rows[:3], extra]), cache=cache)
+    new = coupled.coupled_blade_matrices("enriched", 9, 4, *extra[:, :4].T, speed=extra[:, 4],
+                                         hub_radius=extra[:, 5])
     for field in fresh.bending.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(mixed.bending, field)[:3],
+                                      getattr(fresh.bending, field)[:3])
+        np.testing.assert_array_equal(getattr(mixed.bending, field)[3:],
+                                      getattr(new.bending, field))
         np.testing.assert_array_equal(getattr(first.bending, field),
                                       getattr(fresh.bending, field))
         np.testing.assert_array_equal(getattr(again.bending, field),
@@ -159,6 +167,7 @@ def test_cached_coupled_blades_are_the_fresh_bits() -> None:
         np.testing.assert_array_equal(getattr(first, field), getattr(fresh, field))
         np.testing.assert_array_equal(getattr(again, field), getattr(fresh, field)[::-1])
         np.testing.assert_array_equal(getattr(mixed, field)[:3], getattr(fresh, field)[:3])
+        np.testing.assert_array_equal(getattr(mixed, field)[3:], getattr(new, field))
     cantilever = coupled.coupled_blade_matrices("cantilever", 5, 2, *rows[:, :4].T)
     through = coupled.cached_coupled_blade_matrices("cantilever", 5, 2, rows[:, :4],
                                                     cache=cache)

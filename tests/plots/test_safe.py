@@ -11,7 +11,7 @@ from pipeline.evaluate import evaluate_frame
 from pipeline.metrics import MetricOptions
 from pipeline.model.excitation import excited_harmonic
 from pipeline.plots.grid import study_figures
-from pipeline.plots.safe import label_sides, zigzag
+from pipeline.plots.safe import zigzag
 
 
 def test_zigzag_folds_orders_onto_nodal_diameters() -> None:
@@ -24,25 +24,67 @@ def test_zigzag_folds_orders_onto_nodal_diameters() -> None:
     np.testing.assert_array_equal(excited_harmonic(np.arange(1, 9), 4), [1, 2, 1, 0, 1, 2, 1, 0])
 
 
-def test_order_labels_never_overlap() -> None:
-    """property: labels of one column closer than a label's height take the other side,
-    and when both sides are taken move up until clear; other columns never interfere.
-    (The SAFE diagram of the quick start had "5E" over "3E" at h = 3, 2 units apart.)"""
-    assert label_sides([3, 3, 1], [20.0, 12.0, 12.0], 11.0) == [(-1, 0.0), (1, 0.0),
-                                                                  (1, 0.0)]
-    assert label_sides([3, 3], [12.0, 40.0], 11.0) == [(1, 0.0), (1, 0.0)]
-    # three within one height: right, left, then right again moved up clear of the first
-    assert label_sides([0, 0, 0], [0.0, 2.0, 4.0], 11.0) == [(1, 0.0), (-1, 0.0), (1, 7.0)]
-    rng = np.random.default_rng(0)
-    for _ in range(200):
-        col = rng.integers(0, 3, 12)
-        y = rng.uniform(0, 60, 12)
-        placed = label_sides(col, y, 11.0)
-        for c in range(3):
-            for side in (1, -1):
-                tops = sorted(y[i] + shift for i, (s, shift) in enumerate(placed)
-                              if col[i] == c and s == side)
-                assert np.all(np.diff(tops) >= 11.0 - 1e-9)
+def _label_boxes(fig: object) -> list[object]:
+    """The drawn white boxes of the axes' labels (orders and excited pairs)."""
+    fig.canvas.draw()  # type: ignore[attr-defined]
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    return [(t.get_text(), t.get_bbox_patch().get_window_extent(renderer))
+            for t in fig.axes[0].texts]  # type: ignore[attr-defined]
+
+
+def test_label_placer_moves_labels_clear_of_each_other_and_the_edges() -> None:
+    """property: ten labels at one point, and one at the axes' right edge, all land on
+    free offsets: no two boxes overlap and every box is inside the axes."""
+    import matplotlib.pyplot as plt
+    from matplotlib.text import Text
+
+    from pipeline.plots.labels import LabelPlacer, above, beside
+
+    fig, ax = plt.subplots(figsize=(4, 3))
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    fig.tight_layout()
+    placer = LabelPlacer(ax)
+    for k in range(10):
+        placer.place(f"{k}E", (0.5, 0.5), beside(9.0, 6, 11.0), fontsize=7)
+    placer.place("a long label at the edge", (1.0, 0.2), above(14.0, 3, 11.0), fontsize=7,
+                 bbox={"boxstyle": "round,pad=0.15", "fc": "white"})
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    boxes = [Text.get_window_extent(t, renderer) for t in ax.texts]  # text, not leader
+    bounds = ax.get_window_extent(renderer)
+    for a, box in enumerate(boxes):
+        assert bounds.contains(box.x0, box.y0) and bounds.contains(box.x1, box.y1)
+        for other in boxes[a + 1:]:
+            assert not box.overlaps(other)
+    plt.close(fig)
+
+
+def test_safe_diagram_labels_do_not_overlap() -> None:
+    """property: in the drawn SAFE diagrams of the quick start's design (γ = 1: orders 3
+    and 5 both at h = 3, 2 units apart on an axis to 80; "5E" sat on "3E" before), of a
+    12-packet row and of a 24-packet row with 30 orders (13 columns, many excited pairs
+    side by side), no two labels overlap (orders and excited pairs) and each lies inside
+    the figure."""
+    import matplotlib.pyplot as plt
+
+    from pipeline.plots.safe import safe_diagram, with_mode_forces
+
+    options = MetricOptions(resonance_orders=30)  # 23E, 24E, 25E at h = 1, 0, 1 (n_p = 24)
+    designs = pd.DataFrame({"n_blades": 48, "n_packets": [8, 12, 24], "speed": 1.0,
+                            "hub_radius": 4.0, "shroud_stiffness": 10.0})
+    rows = with_mode_forces(evaluate_frame(designs, options), options)
+    for _, row in rows.iterrows():
+        fig = safe_diagram(row, options, "test")
+        labels = _label_boxes(fig)
+        assert sum(text.endswith("E") for text, _ in labels) >= 5
+        assert any("%" in text for text, _ in labels)  # an excited pair is labelled
+        whole = fig.bbox
+        for a, (text, box) in enumerate(labels):
+            assert whole.contains(box.x0, box.y0) and whole.contains(box.x1, box.y1)
+            for other_text, other in labels[a + 1:]:
+                assert not box.overlaps(other), (text, other_text)
+        plt.close(fig)
 
 
 def test_small_study_gets_a_safe_and_interference_diagram_per_design(tmp_path: Path) -> None:

@@ -268,13 +268,15 @@ def test_machines_share_one_object_store_prefix(tmp_path: Path, url: str, s3: st
 
 
 @pytest.mark.slow
-def test_chunk_left_without_checksum_on_a_shared_prefix(tmp_path: Path, url: str,
-                                                        s3: str) -> None:
+def test_chunk_left_without_checksum_on_a_shared_prefix(
+        tmp_path: Path, url: str, s3: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """property: a driver killed between a chunk's PUT and its checksum's leaves a chunk
-    that a new run cannot tell from a write in progress on another machine; the re-run
+    that a new run cannot tell from a write in progress on another machine (its start
+    leaves it alone: a lease of an hour here, so only the end can settle it); the re-run
     right after settles it at its end (every trial in it finished), and `verify` then
     finds every object sound, with each trial stored once."""
     pytest.importorskip("s3fs")
+    monkeypatch.setenv("PIPELINE_LEASE_SECONDS", "3600")  # inherited by the drivers
     from tests.s3server import fs
 
     budget = 12
