@@ -371,7 +371,37 @@ class PostgresClaims:
         return locked(Path(self.directory))
 
     def check(self) -> None:
-        pass
+        """Stop a driver that is no longer alive to the others: its session's advisory
+        lock on its id is what tells them (:meth:`stale`), and a session that was lost
+        (the server restarted, the network broke for longer than the keepalive) took it
+        along, so another driver may be finishing this one's trials already. Called
+        before each write of rows; the rows' own writes open connections of their own,
+        so without this a driver that lost its session would go on writing.
+
+        Raises
+        ------
+        StorageError
+            The session is gone or no longer holds the lock.
+        """
+        import sqlalchemy.exc
+
+        lost: tuple[type[BaseException], ...] = (*connection_errors(),
+                                                 sqlalchemy.exc.PendingRollbackError)
+        try:
+            held = self._sql(
+                "SELECT EXISTS (SELECT 1 FROM pg_locks WHERE locktype = 'advisory' AND "
+                "granted AND pid = pg_backend_pid() AND objsubid = 2 AND "
+                "classid::bigint = :a AND objid::bigint = :b)",
+                a=_NS_DRIVER & 0xFFFFFFFF, b=self.id & 0xFFFFFFFF)
+            problem = None if held else "no longer holds"
+        except lost as exc:
+            problem = f"lost its session ({type(exc).__name__}) and with it"
+        if problem is not None:
+            where = storage_label(self.url, self.directory or "")
+            raise StorageError(
+                f"this driver {problem} the lock on {where} that tells the other drivers "
+                "it is alive (they may be finishing its trials already); it stopped "
+                "before its next write: run the search again to resume")
 
     @contextlib.contextmanager
     def schema(self) -> Iterator[None]:

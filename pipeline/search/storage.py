@@ -150,12 +150,17 @@ def remove_settled_damage(directory: Location, finished: set[int]) -> list[Path 
     finished; their rows are then rewritten like any missing row. Returns what went.
 
     Call it under the directory's results lock (:meth:`Claims.results_lock`). A writer
-    stores a chunk only for trials still RUNNING (they are told after their rows are
+    stores a chunk only for trials it still runs (they are told after their rows are
     stored), and rows of finished trials are written only under that lock
-    (:func:`pipeline.search.trials.repair_missing_rows`), so such a chunk is no write in
-    progress: its writer died between the chunk and its checksum, or its bytes went bad.
-    A chunk whose trial numbers cannot be read, or that holds a trial not finished, is
-    left to the start of a later run (:func:`pipeline.objstore.damaged_chunks`).
+    (:func:`pipeline.search.trials.repair_missing_rows`). Another driver finishes a
+    writer's trials only once the writer is dead to the others, and a writer that lost
+    that standing while alive (lease taken over, database session lost) stops before its
+    next write (:meth:`Claims.check`). So such a chunk is no write in progress: its
+    writer died between the chunk and its checksum, or its bytes went bad. (What is left
+    is a writer losing its standing between its check and its write, milliseconds, while
+    another driver both finishes its trials and reaches the end of its run.) A chunk
+    whose trial numbers cannot be read, or that holds a trial not finished, is left to
+    the start of a later run (:func:`pipeline.objstore.damaged_chunks`).
     """
     import pyarrow.parquet as pq
 

@@ -86,6 +86,40 @@ def test_is_postgres() -> None:
     assert not is_postgres("journal:/tmp/x.journal") and not is_postgres(":memory:")
 
 
+def test_a_driver_that_lost_its_session_stops(tmp_path: Path, url: str) -> None:
+    """unit: the claims check passes while the driver's session holds its liveness lock,
+    and raises StorageError once the lock is gone (released, or the session terminated by
+    the server): other drivers then take its trials, so it must not write again."""
+    import sqlalchemy
+
+    from pipeline.errors import StorageError
+    from pipeline.search.file import load_search
+    from pipeline.search.shared import _NS_DRIVER, PostgresClaims
+
+    search = load_search(tiny(tmp_path))
+    claims = PostgresClaims(url, search, tmp_path / "r")
+    try:
+        claims.check()
+        claims._sql("SELECT pg_advisory_unlock(:a, :b)", a=_NS_DRIVER, b=claims.id)
+        with pytest.raises(StorageError, match="no longer holds the lock"):
+            claims.check()
+    finally:
+        claims.close()
+    claims = PostgresClaims(url, search, tmp_path / "r")
+    try:
+        claims.check()
+        pid = claims._sql("SELECT pg_backend_pid()")
+        engine = sqlalchemy.create_engine(url, isolation_level="AUTOCOMMIT")
+        with engine.connect() as conn:
+            conn.execute(sqlalchemy.text("SELECT pg_terminate_backend(:p)"), {"p": pid})
+        engine.dispose()
+        for _ in range(2):  # the first use finds it gone, later ones too
+            with pytest.raises(StorageError, match="lost its session"):
+                claims.check()
+    finally:
+        claims.close()
+
+
 def _kill_third_once(procs: list[subprocess.Popen[str]], ready: Callable[[], bool]) -> None:
     """SIGKILL the third driver once ``ready()`` holds (within 120 s, while it runs), then
     wait for the other two, which must succeed."""
