@@ -298,6 +298,25 @@ def evaluate_trials(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str
     return result[list(schema.names)]
 
 
+LOST_TASK = "evaluation task failed"
+"""Start of the ``fail_reason`` of trials whose evaluation task was lost (their rows are
+:func:`failed_trials`, never evaluated)."""
+
+UNSAMPLED = "interrupted before all its parameters were sampled"
+"""``fail_reason`` of a trial whose driver died while sampling it (no design to evaluate)."""
+
+
+def rebuilt_failure(search: SearchStudy, trial: Any) -> pd.DataFrame | None:
+    """The row of a finished trial that was never evaluated (:data:`LOST_TASK`,
+    :data:`UNSAMPLED`), rebuilt from what optuna recorded of it, or ``None`` for a trial
+    whose row comes from evaluating its design (evaluating again gives that row)."""
+    reason = trial.user_attrs.get("fail_reason")
+    if not isinstance(reason, str) or not (reason.startswith(LOST_TASK) or reason == UNSAMPLED):
+        return None
+    return failed_trials(search, [(trial.number, dict(trial.params))], reason,
+                         penalise=bool(trial.user_attrs.get("penalised", False)))
+
+
 def failed_trials(search: SearchStudy, trials: Sequence[tuple[int, Mapping[str, Any]]],
                   reason: str, penalise: bool | None = None) -> pd.DataFrame:
     """Rows for trials whose evaluation could not run at all (a lost Dask task).

@@ -33,7 +33,7 @@ import pandas as pd
 from pipeline import objstore
 from pipeline.cluster import check_interrupt
 from pipeline.errors import SearchError, StorageError
-from pipeline.search.evaluate import evaluate_trials, failed_trials
+from pipeline.search.evaluate import LOST_TASK, evaluate_trials, failed_trials
 from pipeline.search.sampler import build_sampler, default_batch_size
 from pipeline.search.shared import (
     Claims,
@@ -357,7 +357,7 @@ def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory
                 try:
                     rows = executor.result(fut)
                 except Exception as exc:  # a lost task: its trials fail, the search goes on
-                    rows = failed_trials(search, items, f"evaluation task failed: "
+                    rows = failed_trials(search, items, f"{LOST_TASK}: "
                                          f"{type(exc).__name__}: {exc}")
                 claims.check()  # a driver whose lease was taken over writes nothing more
                 write_trials(search, rows, directory)

@@ -21,7 +21,12 @@ import pandas as pd
 
 import pipeline
 from pipeline.errors import StorageError
-from pipeline.search.evaluate import evaluate_trials, failed_trials
+from pipeline.search.evaluate import (
+    UNSAMPLED,
+    evaluate_trials,
+    failed_trials,
+    rebuilt_failure,
+)
 from pipeline.search.sampler import HAS_SET_CONSTRAINT
 from pipeline.search.shared import Claims
 from pipeline.search.storage import (
@@ -103,7 +108,7 @@ def recover_trials(search: SearchStudy, study: Any, directory: Location, stale: 
             continue
         params = trial_params(frozen, names)
         if params is None:
-            reason = "interrupted before all its parameters were sampled"
+            reason = UNSAMPLED
             rows = failed_trials(search, [(frozen.number, dict(frozen.params))], reason,
                                  penalise=False)
             write_trials(search, rows, directory)
@@ -191,7 +196,9 @@ def ask(search: SearchStudy, study: Any, store: Any, claims: Claims, driver: Dri
 def repair_missing_rows(search: SearchStudy, study: Any, directory: Location,
                         names: Sequence[str], claims: Claims | None = None) -> None:
     """Write rows for finished trials that have none here: copied from the database for
-    a shared storage (trials other machines evaluated), else evaluated again (e.g. deleted
+    a shared storage (trials other machines evaluated), else rebuilt from optuna's record
+    for trials never evaluated (a lost task, a driver dead while sampling:
+    :func:`pipeline.search.evaluate.rebuilt_failure`), else evaluated again (e.g. deleted
     chunk files).
 
     The finished trials are listed *before* the rows are read: a trial is told only after
@@ -217,6 +224,13 @@ def repair_missing_rows(search: SearchStudy, study: Any, directory: Location,
                 write_trials(search, copied.iloc[i:i + 256], directory)
             got = set(copied["design_id"].astype(int)) if not copied.empty else set()
             missing = [t for t in missing if t.number not in got]
-        items = [(t.number, p) for t in missing if (p := trial_params(t, names)) is not None]
+        # trials never evaluated (a lost task, a driver dead while sampling) get their
+        # failure row again, as recorded; the others are evaluated again
+        rebuilt = [row for t in missing if (row := rebuilt_failure(search, t)) is not None]
+        for i in range(0, len(rebuilt), 256):
+            write_trials(search, pd.concat(rebuilt[i:i + 256], ignore_index=True), directory)
+        again = {int(r["design_id"].iloc[0]) for r in rebuilt}
+        items = [(t.number, p) for t in missing
+                 if t.number not in again and (p := trial_params(t, names)) is not None]
         for i in range(0, len(items), 256):
             write_trials(search, evaluate_trials(search, items[i:i + 256]), directory)

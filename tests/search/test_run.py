@@ -168,6 +168,76 @@ def test_missing_rows_are_rewritten(tmp_path: Path) -> None:
                                    before["objective_resonance_margin"])
 
 
+@pytest.mark.parametrize("on_failure", ["fail", "penalise"])
+def test_rows_of_lost_tasks_are_rebuilt_not_evaluated(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, on_failure: str) -> None:
+    """unit: a batch whose evaluation task was lost failed its trials (or penalised
+    them); when their chunk is lost too, the rerun writes that recorded failure again
+    instead of evaluating the designs, which would store a row optuna never saw."""
+    import pipeline.search.run as run_module
+
+    real = run_module.evaluate_trials
+
+    def lost(search: object, items: list[tuple[int, dict[str, object]]]) -> pd.DataFrame:
+        if any(number == 5 for number, _ in items):
+            raise RuntimeError("worker lost")
+        return real(search, items)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(run_module, "evaluate_trials", lost)
+    text = tiny(tmp_path, trials=10, batch=5).read_text()
+    if on_failure == "penalise":
+        text = text.replace("[search]\n", '[search]\non_failure = "penalise"\npenalty = -10.0\n')
+    path = tmp_path / "lost.toml"
+    path.write_text(text.replace('name = "tiny"', 'name = "lost"'))
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    monkeypatch.setattr(run_module, "evaluate_trials", real)
+    before = load(root / "lost")
+    assert before.loc[5, "fail_reason"].startswith("evaluation task failed: RuntimeError")
+    sorted((root / "lost").glob("chunk-*.parquet"))[1].unlink()  # trials 5..9
+    assert quiet_run(path, root).ran == 0  # type: ignore[attr-defined]
+    after = load(root / "lost")
+    assert list(after["design_id"]) == list(range(10))
+    trials = journal_trials(root / "lost", "lost")
+    for number in range(5, 10):
+        assert after.loc[number, "fail_reason"] == before.loc[number, "fail_reason"]
+        assert after.loc[number, "trial_state"] == trials[number].state.name
+    assert bool(after.loc[5, "penalised"]) == (on_failure == "penalise")
+
+
+def test_rebuilt_failures(tmp_path: Path) -> None:
+    """unit: which finished trials get their row rebuilt from optuna's record (a lost
+    task, a driver dead while sampling: no design was evaluated) and which are evaluated
+    again (every other trial, failed designs included: evaluating gives their row)."""
+    from optuna.distributions import IntDistribution
+    from optuna.trial import TrialState, create_trial
+
+    from pipeline.search.evaluate import LOST_TASK, UNSAMPLED, rebuilt_failure
+
+    search = load_search(tiny(tmp_path))
+
+    def trial(reason: str | None, **attrs: object) -> optuna.trial.FrozenTrial:
+        t = create_trial(state=TrialState.FAIL, params={"n_packets": 4},
+                         distributions={"n_packets": IntDistribution(2, 12)},
+                         user_attrs={**({"fail_reason": reason} if reason else {}), **attrs})
+        t.number = 7
+        return t
+
+    row = rebuilt_failure(search, trial(UNSAMPLED))
+    assert row is not None and row.loc[0, "design_id"] == 7
+    assert row.loc[0, "trial_state"] == "FAIL" and row.loc[0, "fail_reason"] == UNSAMPLED
+    penalising = tmp_path / "pen.toml"
+    penalising.write_text(tiny(tmp_path).read_text().replace(
+        "[search]\n", '[search]\non_failure = "penalise"\npenalty = -10.0\n'))
+    pen = rebuilt_failure(load_search(penalising),
+                          trial(f"{LOST_TASK}: KilledWorker", penalised=True))
+    assert pen is not None and bool(pen.loc[0, "penalised"])
+    assert pen.loc[0, "trial_state"] == "COMPLETE"
+    assert pen.loc[0, "objective_resonance_margin"] == -10.0
+    assert rebuilt_failure(search, trial("LinAlgError: singular")) is None
+    assert rebuilt_failure(search, trial(None)) is None
+
+
 def test_damaged_trial_chunks_are_repaired(tmp_path: Path) -> None:
     """fault: a truncated and a bit-flipped trial chunk make neither the rerun nor
     ``plot`` crash: plot leaves them out with a warning, the rerun removes them and
