@@ -167,7 +167,8 @@ def test_first_starts_with_two_results_directories(tmp_path: Path) -> None:
 
 def test_remove_settled_damage(tmp_path: Path) -> None:
     """property: a chunk left without its checksum (its writer killed between the two
-    files) goes once all its trials are finished, and only then; a sound chunk never."""
+    files), or with a wrong one, goes once all its trials are finished, and only then; a
+    sound chunk never."""
     from pipeline.search.storage import remove_settled_damage
     from pipeline.storage import checksum_path, chunk_files, verify_results
     from tests.search.helpers import quiet_run
@@ -184,3 +185,6 @@ def test_remove_settled_damage(tmp_path: Path) -> None:
     assert chunk_files(directory) == [files[0], files[2]]
     assert remove_settled_damage(directory, everything) == []
     assert not verify_results(directory).damaged
+    checksum_path(files[2]).write_text("0" * 64 + "\n")  # a wrong checksum: damaged too
+    assert remove_settled_damage(directory, everything) == [files[2]]
+    assert chunk_files(directory) == [files[0]]
