@@ -2,8 +2,9 @@
 box stays inside the axes and meets no label placed before it.
 
 The boxes are measured with the figure's renderer, so the figure must be laid out
-(``fig.tight_layout()``) before the first label is placed; the labels are then left out
-of any later layout, which must not move them. Labels placed first get the best
+(``fig.tight_layout()``) before the first label is placed, and saved at the dpi it was
+created with (text widths do not scale with the dpi); the labels are then left out of any
+later layout, which must not move them. Labels placed first get the best
 positions, so place the most important ones first.
 """
 
@@ -61,7 +62,8 @@ class LabelPlacer:
     def place(self, text: str, xy: tuple[float, float], offsets: Sequence[Offset],
               natural: int = 1, **style: Any) -> Annotation:
         """Annotate ``xy`` (data units) with ``text`` at the first free offset; if none
-        is free, at the one whose box overlaps the placed ones least.
+        is free, at the one whose box overlaps the placed ones and leaves the axes least
+        (by area). Leader lines and markers are not counted as occupied.
 
         A label at one of the ``offsets`` past the first ``natural`` ones (moved away to
         make room) gets a thin leader line to its point. ``style``: further keyword

@@ -79,6 +79,9 @@ def with_mode_forces(rows: pd.DataFrame, options: MetricOptions,
     return out
 
 
+FIGURE_DPI = 120
+"""Resolution of the SAFE diagram, drawn and saved."""
+
 HIGHLIGHT_BAND = 0.05
 """Relative distance |f − kγ|/f below which an excited pair is highlighted."""
 
@@ -118,13 +121,13 @@ def safe_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) 
     """SAFE diagram of one evaluated design row (with ``mode_forces``), in Hz for
     physical designs, saved to ``path`` (:func:`safe_diagram`)."""
     fig = safe_diagram(row, options, title)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path)  # at the figure's own dpi, at which its labels were measured
     plt.close(fig)
     return path
 
 
 def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
-    """The figure of :func:`safe_figure`, laid out and not saved."""
+    """The figure of :func:`safe_figure`, laid out at :data:`FIGURE_DPI` and not saved."""
     scale, y_label, order_label = _units(row)
     f = np.asarray(row["frequencies"], dtype=float) * scale
     h = np.asarray(row["harmonics"], dtype=int)
@@ -134,7 +137,9 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     gamma = float(row["speed"]) * scale  # the order-1 line in the figure's units
     thr = options.excitation_threshold
     hk = excited_harmonic(orders, n_p)
-    fig, ax = plt.subplots(figsize=(7.0, 5.6))
+    # drawn at the dpi it is saved at: text widths do not scale with the dpi (glyphs are
+    # hinted to whole pixels), and the labels are placed by their measured boxes
+    fig, ax = plt.subplots(figsize=(7.0, 5.6), dpi=FIGURE_DPI)
     best = np.nan_to_num(np.nanmax(np.where(forces >= 0, forces, 0.0), axis=1), nan=0.0)
     ax.scatter(h, f, s=6 + 80 * best, facecolor="tab:blue", edgecolor="none", alpha=0.55,
                label="modes (area ∝ largest F_k)")

@@ -84,6 +84,8 @@ def recover_trials(search: SearchStudy, study: Any, directory: Location, stale: 
     (in batches) for evaluation."""
     if not stale:
         return []
+    if claims is not None:
+        claims.check()  # rows are written below: only by a driver still alive to others
     stored = stored_trials(directory)
     if claims is not None and claims.shared:
         local = set(stored["design_id"].astype(int)) if "design_id" in stored else set()
@@ -212,6 +214,8 @@ def repair_missing_rows(search: SearchStudy, study: Any, directory: Location,
     elsewhere run, since it cannot be told from a write in progress.
     """
     with claims.results_lock() if claims is not None else locked(Path(directory)):
+        if claims is not None:
+            claims.check()  # as before every write of rows
         finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
         remove_settled_damage(directory, {t.number for t in finished})
         stored = stored_trials(directory, ["design_id"])

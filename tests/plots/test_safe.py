@@ -25,7 +25,8 @@ def test_zigzag_folds_orders_onto_nodal_diameters() -> None:
 
 
 def _label_boxes(fig: object) -> list[object]:
-    """The drawn white boxes of the axes' labels (orders and excited pairs)."""
+    """The drawn white boxes of the axes' labels (orders and excited pairs), at the dpi
+    the figure is saved at (safe_figure saves it at its own)."""
     fig.canvas.draw()  # type: ignore[attr-defined]
     renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
     return [(t.get_text(), t.get_bbox_patch().get_window_extent(renderer))
@@ -65,10 +66,10 @@ def test_safe_diagram_labels_do_not_overlap() -> None:
     and 5 both at h = 3, 2 units apart on an axis to 80; "5E" sat on "3E" before), of a
     12-packet row and of a 24-packet row with 30 orders (13 columns, many excited pairs
     side by side), no two labels overlap (orders and excited pairs) and each lies inside
-    the figure."""
+    the axes, measured at the dpi the figure is saved at."""
     import matplotlib.pyplot as plt
 
-    from pipeline.plots.safe import safe_diagram, with_mode_forces
+    from pipeline.plots.safe import FIGURE_DPI, safe_diagram, with_mode_forces
 
     options = MetricOptions(resonance_orders=30)  # 23E, 24E, 25E at h = 1, 0, 1 (n_p = 24)
     designs = pd.DataFrame({"n_blades": 48, "n_packets": [8, 12, 24], "speed": 1.0,
@@ -76,12 +77,13 @@ def test_safe_diagram_labels_do_not_overlap() -> None:
     rows = with_mode_forces(evaluate_frame(designs, options), options)
     for _, row in rows.iterrows():
         fig = safe_diagram(row, options, "test")
+        assert fig.dpi == FIGURE_DPI
         labels = _label_boxes(fig)
         assert sum(text.endswith("E") for text, _ in labels) >= 5
         assert any("%" in text for text, _ in labels)  # an excited pair is labelled
-        whole = fig.bbox
+        inside = fig.axes[0].get_window_extent()
         for a, (text, box) in enumerate(labels):
-            assert whole.contains(box.x0, box.y0) and whole.contains(box.x1, box.y1)
+            assert inside.contains(box.x0, box.y0) and inside.contains(box.x1, box.y1), text
             for other_text, other in labels[a + 1:]:
                 assert not box.overlaps(other), (text, other_text)
         plt.close(fig)

@@ -100,6 +100,11 @@ def test_a_driver_that_lost_its_session_stops(tmp_path: Path, url: str) -> None:
     claims = PostgresClaims(url, search, tmp_path / "r")
     try:
         claims.check()
+        for key in (-5, 7):  # a negative id too: pg_locks shows keys as unsigned oids
+            claims._sql("SELECT pg_advisory_unlock(:a, :b)", a=_NS_DRIVER, b=claims.id)
+            assert claims._sql("SELECT pg_try_advisory_lock(:a, :b)", a=_NS_DRIVER, b=key)
+            claims.id = key
+            claims.check()
         claims._sql("SELECT pg_advisory_unlock(:a, :b)", a=_NS_DRIVER, b=claims.id)
         with pytest.raises(StorageError, match="no longer holds the lock"):
             claims.check()
