@@ -841,8 +841,9 @@ def dictionary_columns(schema: pa.Schema) -> list[str]:
     or the values of a list column (``harmonics.list.element``).
 
     Their few distinct values (labels, harmonics, sets, orders, counts) make a small
-    dictionary and short indices: on ``grid-million`` chunks 0.5-0.7 µs a design less to
-    write, 6 % smaller files, and half the time to read back. On the float columns the
+    dictionary and short indices: on ``grid-million`` chunks 0.5-2 µs a design less to
+    write, 6-10 % smaller files, and half the time to read back (on random designs,
+    ``solve --designs``, no difference beyond the noise, 3 % smaller). On the float columns the
     attempt costs a third of the write time for nothing. A column with too many distinct
     values falls back to plain encoding by itself (the dictionary page limit); the
     design ids, unique in a chunk, are written plainly from the start.
