@@ -35,6 +35,17 @@ def beside(offset: float, rows: int, step: float) -> list[Offset]:
     return out
 
 
+def corners(offset: float, rows: int, step: float) -> list[Offset]:
+    """Above-left of the point (``offset`` points each way), above-right, below-right,
+    below-left, then the same farther out by ``step`` points at a time."""
+    out: list[Offset] = []
+    for j in range(rows + 1):
+        d = offset + j * step
+        out += [(-offset, d, "right"), (offset, d, "left"), (offset, -d, "left"),
+                (-offset, -d, "right")]
+    return out
+
+
 def above(offset: float, rows: int, step: float) -> list[Offset]:
     """Centred ``offset`` points above the point (or leaning left or right, at the edges
     of the axes), then higher by ``step`` points at a time, then below."""

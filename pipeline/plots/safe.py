@@ -35,7 +35,7 @@ from pipeline.metrics import MetricOptions
 from pipeline.model.excitation import excited_harmonic
 from pipeline.model.parameters import PARAMETER_NAMES
 from pipeline.model.units import hertz
-from pipeline.plots.labels import LabelPlacer, above, beside
+from pipeline.plots.labels import LabelPlacer, above, beside, corners
 
 SYMBOLS = {
     "n_blades": "n", "n_packets": "n_p", "speed": "γ", "hub_radius": "δ",
@@ -206,7 +206,15 @@ def zigzag(orders: npt.NDArray[np.int64], n_blades: int) -> npt.NDArray[np.int64
 
 def zzenf_figure(row: pd.Series, options: MetricOptions, title: str, path: Path) -> Path:
     """Interference (ZZENF) diagram of one evaluated design row (with mode shapes), in Hz
-    for physical designs."""
+    for physical designs, saved to ``path`` (:func:`zzenf_diagram`)."""
+    fig = zzenf_diagram(row, options, title)
+    fig.savefig(path)  # at the figure's own dpi, at which its labels were measured
+    plt.close(fig)
+    return path
+
+
+def zzenf_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
+    """The figure of :func:`zzenf_figure`, laid out at :data:`FIGURE_DPI` and not saved."""
     scale, y_label, order_label = _units(row)
     f = np.asarray(row["frequencies"], dtype=float) * scale
     nd = np.asarray(row["mode_nodal_diameter"], dtype=int)
@@ -217,21 +225,16 @@ def zzenf_figure(row: pd.Series, options: MetricOptions, title: str, path: Path)
     top = float(np.nanmax(f)) * 1.08
     k_max = int(np.ceil(top / gamma)) if gamma > 0 else 0
     k_all = np.arange(0, k_max + 1)
-    fig, ax = plt.subplots(figsize=(7.0, 5.6))
+    fig, ax = plt.subplots(figsize=(7.0, 5.6), dpi=FIGURE_DPI)
     best = np.nan_to_num(np.nanmax(forces, axis=1), nan=0.0)
     ax.scatter(nd, f, s=6 + 80 * best, facecolor="tab:blue", edgecolor="none", alpha=0.55,
                label="modes at dominant nodal diameter (area ∝ largest F_k)")
+    stored = options.orders[options.orders <= k_max]
     if k_max:
         ax.plot(zigzag(k_all, n), k_all * gamma, "-", color="tab:red", lw=1.0,
                 label=f"engine orders {order_label} (zig-zag)")
-        stored = options.orders[options.orders <= k_max]
         ax.plot(zigzag(stored, n), stored * gamma, "o", ms=4, color="tab:red",
                 label="stored orders")
-        for k in stored:
-            # above-left of the point, away from the rising line and clear of a ring
-            ax.annotate(f"{k}E", (zigzag(np.array([k]), n)[0], k * gamma),
-                        textcoords="offset points", xytext=(-7, 7), ha="right", va="bottom",
-                        fontsize=7, color="tab:red", bbox=LABEL_BOX)
         first = True
         for j, k in enumerate(options.orders):
             sel = np.flatnonzero((forces[:, j] >= thr)
@@ -249,9 +252,14 @@ def zzenf_figure(row: pd.Series, options: MetricOptions, title: str, path: Path)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
               frameon=False)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    # the order labels on the final axes, none over another (pipeline.plots.labels):
+    # above-left of the point first, away from the rising line and clear of a ring
+    placer = LabelPlacer(ax)
+    for k in stored:
+        placer.place(f"{k}E", (zigzag(np.array([k]), n)[0], k * gamma),
+                     corners(7.0, 4, 11.0), natural=4, fontsize=7, color="tab:red",
+                     bbox=LABEL_BOX)
+    return fig
 
 
 def excitation_figures(frame: pd.DataFrame, options: MetricOptions, name: str,

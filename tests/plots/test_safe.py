@@ -66,27 +66,30 @@ def test_safe_diagram_labels_do_not_overlap() -> None:
     and 5 both at h = 3, 2 units apart on an axis to 80; "5E" sat on "3E" before), of a
     12-packet row and of a 24-packet row with 30 orders (13 columns, many excited pairs
     side by side), no two labels overlap (orders and excited pairs) and each lies inside
-    the axes, measured at the dpi the figure is saved at."""
+    the axes, measured at the dpi the figure is saved at; the interference (ZZENF)
+    diagrams of the same designs likewise."""
     import matplotlib.pyplot as plt
 
-    from pipeline.plots.safe import FIGURE_DPI, safe_diagram, with_mode_forces
+    from pipeline.plots.safe import FIGURE_DPI, safe_diagram, with_mode_forces, zzenf_diagram
 
     options = MetricOptions(resonance_orders=30)  # 23E, 24E, 25E at h = 1, 0, 1 (n_p = 24)
     designs = pd.DataFrame({"n_blades": 48, "n_packets": [8, 12, 24], "speed": 1.0,
                             "hub_radius": 4.0, "shroud_stiffness": 10.0})
-    rows = with_mode_forces(evaluate_frame(designs, options), options)
+    rows = with_mode_forces(evaluate_frame(designs, options), options, mode_shapes=True)
     for _, row in rows.iterrows():
-        fig = safe_diagram(row, options, "test")
-        assert fig.dpi == FIGURE_DPI
-        labels = _label_boxes(fig)
-        assert sum(text.endswith("E") for text, _ in labels) >= 5
-        assert any("%" in text for text, _ in labels)  # an excited pair is labelled
-        inside = fig.axes[0].get_window_extent()
-        for a, (text, box) in enumerate(labels):
-            assert inside.contains(box.x0, box.y0) and inside.contains(box.x1, box.y1), text
-            for other_text, other in labels[a + 1:]:
-                assert not box.overlaps(other), (text, other_text)
-        plt.close(fig)
+        for draw in (safe_diagram, zzenf_diagram):
+            fig = draw(row, options, "test")
+            assert fig.dpi == FIGURE_DPI
+            labels = _label_boxes(fig)
+            assert sum(text.endswith("E") for text, _ in labels) >= 5
+            if draw is safe_diagram:
+                assert any("%" in text for text, _ in labels)  # an excited pair's label
+            inside = fig.axes[0].get_window_extent()
+            for a, (text, box) in enumerate(labels):
+                assert inside.contains(box.x0, box.y0) and inside.contains(box.x1, box.y1)
+                for other_text, other in labels[a + 1:]:
+                    assert not box.overlaps(other), (draw.__name__, text, other_text)
+            plt.close(fig)
 
 
 def test_small_study_gets_a_safe_and_interference_diagram_per_design(tmp_path: Path) -> None:
