@@ -186,8 +186,11 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
                 if not marked[hit]:
                     label = "excited crossing" if hit else "crossing, not excited"
                     marked[hit] = True
+                # excited crossings over the others: a faint one drawn at the same point
+                # must not hide that the mode is excited there
                 ax.plot([sx], [sf], "o", label=label, ms=5 if hit else 3,
-                        color="tab:red" if hit else "0.6", alpha=1.0 if hit else 0.5)
+                        color="tab:red" if hit else "0.6", alpha=1.0 if hit else 0.5,
+                        zorder=4 if hit else 3)
     ax.set_xlim(speed[0], speed[-1])
     ax.set_ylim(0, top)
     ax.set_xlabel(axes.x_label if axes.physical else "γ = ΩT (dimensionless speed)")
