@@ -280,7 +280,7 @@ def _parse_scalar(name: str, text: str) -> Any:
     try:
         number = float(text)
     except ValueError:
-        allowed = field.allowed
+        allowed = f"a number, {field.allowed}"
         physical = [p for p, d in COUNTERPARTS.items() if d == name]
         if physical:  # "--speed 3000rpm": say where values with units go
             allowed += (f" (dimensionless; a value with units goes to "
@@ -504,10 +504,32 @@ def write_table_atomic(rows: pd.DataFrame | pa.Table, path: Path, metadata: dict
         raise UsageError(f"--output: cannot write {path}: {exc}") from None
 
 
+def _refuse_unknown(parser: argparse.ArgumentParser, command: str,
+                    unknown: Sequence[str]) -> None:
+    """Exit 2 on arguments the sub-command does not know, with its usage line and, for a
+    misspelt flag, the flag that was probably meant (``--n-pakets``: ``--n-packets``)."""
+    import difflib
+
+    sub = next(a for a in parser._actions
+               if isinstance(a, argparse._SubParsersAction)).choices[command]
+    flags = [o for a in sub._actions for o in a.option_strings if o.startswith("--")]
+    hints = []
+    for token in unknown:
+        if token.startswith("--"):
+            name = token.split("=", 1)[0]
+            close = difflib.get_close_matches(name, flags, n=1, cutoff=0.75)
+            if close:
+                hints.append(f"{name}: did you mean {close[0]}?")
+    sub.error(f"unrecognized arguments: {' '.join(unknown)}"
+              + (f" ({'; '.join(hints)})" if hints else ""))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        _refuse_unknown(parser, args.command, unknown)
     # a Ctrl-C that some library swallows still ends the run (cluster.check_interrupt)
     with remembered_interrupts():
         return _main(parser, args)

@@ -48,7 +48,9 @@ def show(value: object, limit: int = 80) -> str:
 
 
 class DesignError(ValueError):
-    """Bad design input: names the field, the offending value and what is allowed."""
+    """Bad design input: names the field, the offending value and what is allowed
+    (``value`` :data:`NO_VALUE`: the field is missing, and ``allowed`` says why it is
+    needed)."""
 
     def __init__(self, field: str, value: object, allowed: str, row: int | None = None):
         self.field = field
@@ -56,7 +58,10 @@ class DesignError(ValueError):
         self.allowed = allowed
         self.row = row
         where = "" if row is None else f" (design row {row})"
-        super().__init__(f"invalid {field}={value!r}{where}: must be {allowed}")
+        if value is NO_VALUE:  # a field that is not there at all
+            super().__init__(f"missing {field}{where}: {allowed}")
+        else:
+            super().__init__(f"invalid {field}={value!r}{where}: must be {allowed}")
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.field, self.value, self.allowed, self.row))

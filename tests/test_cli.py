@@ -166,6 +166,30 @@ def test_abbreviated_flags_are_refused(flag: str, tmp_path: Path) -> None:
     assert proc.stdout == "" and not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize(("args", "meant"), [
+    (("solve", "--n-pakets", "8"), "--n-packets"),
+    (("solve", "--shroud-stifness=5"), "--shroud-stiffness"),
+    (("run", "studies/fig04-speed.toml", "--worker", "2"), "--workers"),
+])
+def test_misspelt_flags_name_the_flag_meant(args: tuple[str, ...], meant: str,
+                                            tmp_path: Path) -> None:
+    """unit: a misspelt flag is refused (exit 2, the sub-command's usage, nothing
+    written, no traceback) with the flag that was probably meant."""
+    proc = subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert f"usage: python -m pipeline {args[0]}" in proc.stderr
+    assert f"did you mean {meant}?" in proc.stderr
+    assert "Traceback" not in proc.stderr and not any(tmp_path.iterdir())
+
+
+def test_misspelt_flags_far_from_any_get_no_guess() -> None:
+    """unit: an unknown argument with no flag close to it is refused without a guess."""
+    proc = run_cli("solve", "--frobnicate", "3")
+    assert proc.returncode == 2 and "unrecognized arguments: --frobnicate 3" in proc.stderr
+    assert "did you mean" not in proc.stderr
+
+
 def test_per_mode_lists_named_as_in_parquet(tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     """unit: ``solve --json`` names its per-mode lists as the Parquet columns do

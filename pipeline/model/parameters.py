@@ -86,7 +86,7 @@ FIELDS: tuple[Field, ...] = (
           "0.001 <= ξ_D <= 1"),
     Field("shroud_position", "ξ_S = a_S/l", "shroud spring position", 1.0, "float",
           "0.001 <= ξ_S <= 1"),
-    Field("n_modes", "μ", "assumed functions per blade (default depends on basis)", None,
+    Field("n_modes", "μ", "assumed functions per blade", None,
           "int", f"integer, 1 <= μ <= {MAX_N_MODES} (>= 3 for enriched)"),
     Field("basis", "", "assumed-mode basis", DEFAULT_BASIS, "str", " | ".join(BASES)),
     Field("coupling", "", "blade model: bending only or stretch-bending (eq. 8)", "none",

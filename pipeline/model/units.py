@@ -41,7 +41,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from pipeline.errors import DesignError
+from pipeline.errors import NO_VALUE, DesignError
 from pipeline.model.parameters import FIELD_BY_NAME, DesignBatch, make_designs
 
 FloatArray = npt.NDArray[np.float64]
@@ -349,8 +349,8 @@ def to_model(columns: Mapping[str, Any]) -> tuple[dict[str, Any], PhysicalColumn
         if missing.any():
             i = int(np.flatnonzero(missing)[0])
             first = next(p for p in physical if not np.isnan(phys[p][i]))
-            raise DesignError(n, None, f"given with {first}: a physical design gives the whole "
-                              f"blade ({', '.join(BLADE)})", i)
+            raise DesignError(n, NO_VALUE, f"needed with {first}: a physical design gives "
+                              f"the whole blade ({', '.join(BLADE)})", i)
 
     out: dict[str, Any] = {k: v for k, v in columns.items() if k not in PHYSICAL_NAMES}
     length, chord, thick = blade["blade_length"], blade["chord"], blade["thickness"]

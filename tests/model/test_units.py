@@ -192,6 +192,7 @@ def test_incomplete_blade_and_spring_beyond_tip_refused() -> None:
     with pytest.raises(DesignError, match="density") as err:
         physical_designs(**{k: v for k, v in EXAMPLE.items() if k != "density"})
     assert err.value.field == "density"
+    assert str(err.value).startswith("missing density (design row 0): needed with ")
     with pytest.raises(DesignError, match="shroud_spring_distance") as err:
         physical_designs(**EXAMPLE, shroud_spring_distance="0.6 m")
     assert "blade_length (0.5 m)" in str(err.value)
