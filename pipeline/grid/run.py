@@ -165,12 +165,19 @@ def _declared_types(schema: pa.Schema, n_sets: int) -> pa.Schema:
 # ----------------------------------------------------------------------------- summary
 
 
+COMPILING_SECONDS = 5.0
+"""Checks longer than this were mostly the solver's compilation (a first run), and the
+summary says so."""
+
+
 @dataclass(frozen=True)
 class RunSummary:
     """The outcome of :func:`run_study`.
 
     ``designs_per_second`` counts the designs computed in this run over the compute phase
-    (first submission to last result); ``seconds`` is the whole call.
+    (first submission to last result); ``seconds`` is the whole call; ``checks_seconds``
+    the checks before the cluster starts (a probe solve of a few designs, which on a
+    machine's first run compiles the solver's kernels).
     """
 
     study: str
@@ -187,6 +194,7 @@ class RunSummary:
     seconds: float
     startup_seconds: float
     compute_seconds: float
+    checks_seconds: float
     scheduler: str
     workers: int
     resubmitted: int
@@ -207,7 +215,10 @@ class RunSummary:
             f"{self.chunks_reused} chunks already on disk"
             + (f", {self.chunks_repaired} damaged chunks redone" if self.chunks_repaired
                else ""),
-            f"time {self.seconds:.1f} s (cluster start {self.startup_seconds:.1f} s, compute "
+            f"time {self.seconds:.1f} s (checks {self.checks_seconds:.1f} s"
+            + (", most of it compiling the solver, once per machine"
+               if self.checks_seconds > COMPILING_SECONDS else "")
+            + f"; cluster start {self.startup_seconds:.1f} s; compute "
             f"{self.compute_seconds:.1f} s): {self.designs_per_second:,.0f} designs/s",
             f"rows written {self.rows_written} ({self.bytes_written / 2**20:.1f} MiB); "
             f"{self.rows_total} of {self.n_designs} rows in {self.directory}"
@@ -271,6 +282,7 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     # probe solves a few designs of the study, the connection reaches the cluster
     reference = probe_schema(study)
     t_connect = time.perf_counter()
+    checks = t_connect - t_start
     with connect(scheduler, workers, processes, connect_timeout) as (client, where):
         startup = time.perf_counter() - t_connect
         if remote is not None:
@@ -284,8 +296,8 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
             first = next(missing, None)
             if first is None:
                 complete(directory, state.rows)
-                return _summary(study, state, _Totals(), t_start, startup, 0.0,
-                                "none (nothing to do)", 0)
+                return _summary(study, state, _Totals(), t_start, checks, startup, 0.0,
+                                f"{where} (nothing to do)", 0)
             t_warm = time.perf_counter()
             warm_up(client)
             threads = max(1, sum(client.nthreads().values()))
@@ -300,8 +312,8 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
             elif lock.lost:
                 raise StorageError(f"the lease {lock.url} was taken over by another driver "
                                    "during this run; re-run to check the results")
-            summary = _summary(study, state, totals, t_start, startup, compute, where,
-                               threads)
+            summary = _summary(study, state, totals, t_start, checks, startup, compute,
+                               where, threads)
             if summary.complete:
                 complete(directory, summary.rows_total)
     return summary
@@ -395,7 +407,8 @@ def _exception(fut: Any) -> BaseException:
 
 
 def _summary(study: Study, state: storage.ResultState, totals: _Totals, t_start: float,
-             startup: float, compute: float, where: str, threads: int) -> RunSummary:
+             checks: float, startup: float, compute: float, where: str,
+             threads: int) -> RunSummary:
     return RunSummary(
         study=study.name, directory=state.directory, n_designs=study.n_designs,
         n_chunks=study.n_chunks, chunks_computed=totals.chunks,
@@ -403,6 +416,6 @@ def _summary(study: Study, state: storage.ResultState, totals: _Totals, t_start:
         designs_computed=totals.rows, rows_written=totals.rows,
         rows_total=state.rows + totals.rows, bytes_written=totals.bytes,
         seconds=time.perf_counter() - t_start, startup_seconds=startup,
-        compute_seconds=compute, scheduler=where, workers=threads,
+        compute_seconds=compute, checks_seconds=checks, scheduler=where, workers=threads,
         resubmitted=totals.resubmitted, worker_compute_seconds=totals.worker_seconds,
     )

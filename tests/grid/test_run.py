@@ -271,3 +271,24 @@ def test_ctrl_c_while_a_lost_chunk_is_looked_at_is_not_its_error() -> None:
         _exception(Waiting(KeyboardInterrupt()))
     cancelled = CancelledError()
     assert _exception(Waiting(cancelled)) is cancelled
+
+
+def test_summary_accounts_for_the_whole_time() -> None:
+    """unit: the summary splits the time into checks, cluster start and compute, and says
+    when the checks were mostly the solver's first compilation (a newcomer's first run
+    spent 37 of its 42 s there, unexplained)."""
+    from dataclasses import replace
+
+    from pipeline.grid.run import COMPILING_SECONDS, RunSummary
+
+    base = RunSummary(
+        study="s", directory=Path("results/s"), n_designs=10, n_chunks=1, chunks_computed=1,
+        chunks_reused=0, chunks_repaired=0, designs_computed=10, rows_written=10,
+        rows_total=10, bytes_written=1000, seconds=40.2, startup_seconds=1.8,
+        compute_seconds=1.3, checks_seconds=37.1, scheduler="LocalCluster tcp://x",
+        workers=2, resubmitted=0, worker_compute_seconds=2.0)
+    text = str(base)
+    assert "checks 37.1 s, most of it compiling the solver" in text
+    assert "cluster start 1.8 s; compute 1.3 s" in text
+    quick = str(replace(base, checks_seconds=COMPILING_SECONDS - 0.1))
+    assert "compiling" not in quick and f"checks {COMPILING_SECONDS - 0.1:.1f} s;" in quick
