@@ -301,6 +301,9 @@ def _print_human(out: dict[str, Any]) -> None:
         sel = sets == s
         body = " ".join(f"{f:.4f}(h{h})" for f, h in zip(freq[sel], harm[sel], strict=True))
         print(f"set {s}: {body}")
+    print(f"(a basis of μ = {p['n_modes']} functions per blade is most accurate in its lowest "
+          "sets and far from converged in its top ones; the default, enriched μ = 9, is "
+          "within 1e-4 of the converged model in sets 1-3: docs/model.md, section 5.4)")
     if "physical" in out:
         ph = out["physical"]
         print("physical: " + ", ".join(f"{k}={v:.6g}" for k, v in ph.items()))
