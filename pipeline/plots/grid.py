@@ -22,7 +22,14 @@ from pipeline.grid import load_study
 from pipeline.metrics import MetricOptions, cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
 from pipeline.plots.axes import SpeedAxes, shade_operating, speed_axes
-from pipeline.plots.safe import SYMBOLS, excitation_figures, panel_tag, plt, with_mode_forces
+from pipeline.plots.safe import (
+    SYMBOLS,
+    TITLE_KEYS,
+    excitation_figures,
+    panel_tag,
+    plt,
+    with_mode_forces,
+)
 from pipeline.storage import is_remote, load, read_json, results_location
 
 __all__ = ["SYMBOLS", "campbell_figure", "loci_figure", "plot_study", "plt", "study_figures"]
@@ -222,6 +229,14 @@ def spectrum_figure(frame: pd.DataFrame, title: str, path: Path, count: int = 16
     return path
 
 
+def _constant_label(frame: pd.DataFrame, skip: set[str]) -> str:
+    """The title parameters (:data:`pipeline.plots.safe.TITLE_KEYS`) that are one value in
+    ``frame``, readably: ``n = 48, n_p = 8, δ = 4``."""
+    keys = [k for k in TITLE_KEYS
+            if k in frame.columns and k not in skip and frame[k].nunique() == 1]
+    return ", ".join(f"{SYMBOLS.get(k, k)} = {frame[k].iloc[0]:g}" for k in keys)
+
+
 def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
                   operating: dict[str, object] | None = None,
                   options: MetricOptions | None = None) -> list[Path]:
@@ -242,7 +257,10 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
             if group["speed"].nunique() < 2:  # one speed: no loci to draw
                 continue
             vals = values if isinstance(values, tuple) else (values,)
-            label = _label(keys, vals) if keys else ""
+            # the panel's own values, then the parameters the whole diagram shares
+            label = ", ".join(part for part in (
+                _label(keys, vals) if keys else "",
+                _constant_label(group, {"speed", "rpm", *keys})) if part)
             suffix = "-" + panel_tag(keys, vals) if keys else ""
             written.append(campbell_figure(group, f"{name} Campbell diagram\n{label}",
                                            out_dir / f"{name}-campbell{suffix}.png",

@@ -98,11 +98,14 @@ def design_tag(row: pd.Series, keys: list[str]) -> str:
     return panel_tag(names, [row[k] for k in names])
 
 
+TITLE_KEYS = ("n_blades", "n_packets", "speed", "shroud_stiffness", "shroud_position",
+              "thickness_taper", "width_taper", "hub_radius")
+"""The parameters that titles name, in order."""
+
+
 def design_label(row: pd.Series) -> str:
     """Readable parameters of a design for titles."""
-    keys = ["n_blades", "n_packets", "speed", "shroud_stiffness", "shroud_position",
-            "thickness_taper", "width_taper", "hub_radius"]
-    text = ", ".join(f"{SYMBOLS.get(k, k)} = {row[k]:g}" for k in keys if k in row)
+    text = ", ".join(f"{SYMBOLS.get(k, k)} = {row[k]:g}" for k in TITLE_KEYS if k in row)
     if _units(row)[0] != 1.0 and "rpm" in row:  # physical: the rotor speed too
         text += f", {row['rpm']:g} rpm"
     return text
