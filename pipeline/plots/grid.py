@@ -100,7 +100,7 @@ def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path,
         ax.set_visible(False)
     for ax, (values, group) in zip(axes.ravel(), groups, strict=False):
         vals = values if isinstance(values, tuple) else (values,)
-        draw_loci(ax, group, s, axes=units if units.physical else None)
+        draw_loci(ax, group, s, axes=units)
         if shade_operating(ax, operating, units) and ax is axes[0][0]:
             ax.legend(fontsize=6, loc="upper left")
         if keys:
