@@ -234,7 +234,7 @@ def _constant_label(frame: pd.DataFrame, skip: set[str]) -> str:
     ``frame``, readably: ``n = 48, n_p = 8, δ = 4``."""
     keys = [k for k in TITLE_KEYS
             if k in frame.columns and k not in skip and frame[k].nunique() == 1]
-    return ", ".join(f"{SYMBOLS.get(k, k)} = {frame[k].iloc[0]:g}" for k in keys)
+    return _label(keys, [frame[k].iloc[0] for k in keys])
 
 
 def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,

@@ -230,11 +230,12 @@ def repair_missing_rows(search: SearchStudy, study: Any, directory: Location,
             missing = [t for t in missing if t.number not in got]
         # trials never evaluated (a lost task, a driver dead while sampling) get their
         # failure row again, as recorded; the others are evaluated again
-        rebuilt = [row for t in missing if (row := rebuilt_failure(search, t)) is not None]
-        for i in range(0, len(rebuilt), 256):
-            write_trials(search, pd.concat(rebuilt[i:i + 256], ignore_index=True), directory)
-        again = {int(r["design_id"].iloc[0]) for r in rebuilt}
+        rebuilt = {t.number: row for t in missing
+                   if (row := rebuilt_failure(search, t)) is not None}
+        rows = list(rebuilt.values())
+        for i in range(0, len(rows), 256):
+            write_trials(search, pd.concat(rows[i:i + 256], ignore_index=True), directory)
         items = [(t.number, p) for t in missing
-                 if t.number not in again and (p := trial_params(t, names)) is not None]
+                 if t.number not in rebuilt and (p := trial_params(t, names)) is not None]
         for i in range(0, len(items), 256):
             write_trials(search, evaluate_trials(search, items[i:i + 256]), directory)
