@@ -25,6 +25,7 @@ import logging
 import os
 import re
 import signal
+import sys
 import threading
 import warnings
 from collections.abc import Iterator, Mapping
@@ -94,12 +95,25 @@ def remembered_interrupts() -> Iterator[None]:
         _PRESSED.set()
         raise KeyboardInterrupt
 
+    hook = sys.unraisablehook
+
+    def unraisable(info: Any) -> None:
+        # a Ctrl-C that lands in a callback from C (llvmlite writing numba's cache while
+        # the solver compiles) cannot propagate, and Python would print its traceback as
+        # "Exception ignored in ...": remembered instead, it ends the run at the next check
+        if info.exc_type is not None and issubclass(info.exc_type, KeyboardInterrupt):
+            _PRESSED.set()
+            return
+        hook(info)
+
     _PRESSED.clear()
     _REMEMBERING.set()
     previous = signal.signal(signal.SIGINT, pressed)
+    sys.unraisablehook = unraisable
     try:
         yield
     finally:
+        sys.unraisablehook = hook
         signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
         _REMEMBERING.clear()
         _PRESSED.clear()

@@ -114,6 +114,42 @@ def test_a_swallowed_ctrl_c_is_raised_again() -> None:
     check_interrupt()  # forgotten outside the block
 
 
+def test_a_ctrl_c_in_a_callback_prints_no_traceback(monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: a KeyboardInterrupt that cannot propagate (raised in a callback from C, as
+    when Ctrl-C lands while llvmlite writes numba's cache: a CI run printed
+    "Exception ignored in ... Traceback") is remembered, not reported; other unraisable
+    exceptions still reach the hook from before, which is back afterwards."""
+    import gc
+    import sys
+
+    from pipeline.cluster import check_interrupt, remembered_interrupts
+
+    reported: list[type[BaseException] | None] = []
+
+    def recorder(info: object) -> None:
+        reported.append(info.exc_type)  # type: ignore[attr-defined]
+
+    monkeypatch.setattr(sys, "unraisablehook", recorder)
+
+    class Interrupted:
+        def __init__(self, exc: type[BaseException]):
+            self.exc = exc
+
+        def __del__(self) -> None:  # exceptions in __del__ are unraisable, as in callbacks
+            raise self.exc("from a callback")
+
+    with remembered_interrupts():
+        Interrupted(KeyboardInterrupt)
+        gc.collect()
+        assert reported == []
+        with pytest.raises(KeyboardInterrupt):
+            check_interrupt()
+        Interrupted(ValueError)
+        gc.collect()
+        assert reported == [ValueError]
+    assert sys.unraisablehook is recorder
+
+
 def test_a_run_whose_ctrl_c_was_swallowed_stops(tmp_path: Path) -> None:
     """fault: a Ctrl-C swallowed during a run's start-up (here by a wrapper around the
     schema probe that catches everything) still ends the command with status 130 and the
