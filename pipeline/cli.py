@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__
-from pipeline.cluster import remembered_interrupts
+from pipeline.cluster import remembered_interrupts, was_interrupted
 from pipeline.errors import (
     DesignError,
     ExpressionError,
@@ -507,6 +507,11 @@ def write_table_atomic(rows: pd.DataFrame | pa.Table, path: Path, metadata: dict
         raise UsageError(f"--output: cannot write {path}: {exc}") from None
 
 
+def _interrupted() -> int:
+    print("interrupted: rerun the same command to resume", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
 def _refuse_unknown(parser: argparse.ArgumentParser, command: str,
                     unknown: Sequence[str]) -> None:
     """Exit 2 on arguments the sub-command does not know, with its usage line and, for a
@@ -550,18 +555,22 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             return _verify(args)
         if args.command == "plot":
             return _plot(args)
-    except (DesignError, UsageError, StudyError, StorageError, ExpressionError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except RunError as exc:  # the cluster, not the input: no traceback, status 1
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except BrokenPipeError:  # `... | head`: the reader left; say nothing more
-        with contextlib.suppress(OSError):
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 141
     except KeyboardInterrupt:
-        print("interrupted: rerun the same command to resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted()
+    except Exception as exc:
+        if was_interrupted():  # a Ctrl-C that a library turned into an error of its own
+            return _interrupted()
+        if isinstance(exc, (DesignError, UsageError, StudyError, StorageError,
+                            ExpressionError)):
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        if isinstance(exc, RunError):  # the cluster, not the input: no traceback, status 1
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        if isinstance(exc, BrokenPipeError):  # `... | head`: the reader left; say no more
+            with contextlib.suppress(OSError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 141
+        raise
     parser.error(f"unknown command {args.command}")
     return EXIT_BAD_INPUT

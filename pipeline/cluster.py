@@ -122,8 +122,16 @@ def remembered_interrupts() -> Iterator[None]:
 def check_interrupt() -> None:
     """Raise KeyboardInterrupt if Ctrl-C was pressed inside :func:`remembered_interrupts`
     (the run and search loops call it between chunks and batches)."""
-    if _PRESSED.is_set():
+    if was_interrupted():
         raise KeyboardInterrupt
+
+
+def was_interrupted() -> bool:
+    """Whether Ctrl-C was pressed inside :func:`remembered_interrupts`. A press can surface
+    as another library's error: one landing in llvmlite's cache callback while numba
+    compiles is swallowed there, and numba then fails with ``RuntimeError: no compiled
+    object yet``; the command line reports such an error as the interruption it is."""
+    return _PRESSED.is_set()
 
 
 @contextlib.contextmanager

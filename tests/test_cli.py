@@ -301,3 +301,39 @@ def test_solve_safe_columns_and_order_lists(capsys: pytest.CaptureFixture[str],
     assert row["safe_margin"] == pytest.approx(one["safe_margin"], rel=1e-12)
     assert int(row["safe_order"]) == one["safe_order"]
     assert int(row["safe_mode"]) == one["safe_mode"]
+
+
+@pytest.mark.parametrize("error", [RuntimeError("no compiled object yet for <Library>"),
+                                   "RunError"])
+def test_an_error_after_ctrl_c_is_the_interruption(error: object, monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """fault: a Ctrl-C that a library swallows and turns into an error of its own (numba,
+    when the press lands in llvmlite's cache callback: 'no compiled object yet') ends the
+    command as an interruption, status 130 and one line, not as a traceback or status 1;
+    the same error without a press is still reported as itself."""
+    import signal
+
+    import pipeline.cli as cli
+    from pipeline.errors import RunError
+
+    raised = RunError("chunk 0 failed") if error == "RunError" else error
+    pressed = [True]
+
+    def command(args: object) -> int:
+        if pressed[0]:
+            try:
+                signal.raise_signal(signal.SIGINT)
+            except KeyboardInterrupt:  # what the callback from C does with it
+                pass
+        raise raised  # type: ignore[misc]
+
+    monkeypatch.setattr(cli, "_solve_one", command)
+    assert main(["solve"]) == 130
+    assert capsys.readouterr().err == "interrupted: rerun the same command to resume\n"
+    pressed[0] = False
+    if isinstance(raised, RunError):
+        assert main(["solve"]) == 1
+        assert "error: chunk 0 failed" in capsys.readouterr().err
+    else:
+        with pytest.raises(RuntimeError, match="no compiled object"):
+            main(["solve"])

@@ -247,7 +247,7 @@ def test_early_ctrl_c_prints_no_traceback(delay: float, tmp_path: Path) -> None:
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     out = proc.communicate(timeout=120)[0]
-    assert proc.returncode in (130, -signal.SIGINT)
+    assert proc.returncode in (130, -signal.SIGINT), out
     assert "Traceback" not in out and "interrupted: rerun the same command" in out
 
 
