@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, cast
 
+import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.text import Annotation, Text
@@ -70,11 +71,20 @@ class LabelPlacer:
         self.bounds = ax.get_window_extent(self.renderer)
         self.boxes: list[Bbox] = []
 
+    def avoid(self, points: Sequence[tuple[float, float]], radius: float) -> None:
+        """Keep labels off the markers at ``points`` (data units), squares of ``radius``
+        points around each: a label's box is opaque and would hide them. Call before
+        placing the labels."""
+        size = radius * self.figure.dpi / 72.0
+        for x, y in self.ax.transData.transform(np.asarray(points, dtype=float).reshape(-1, 2)):
+            self.boxes.append(Bbox([[x - size, y - size], [x + size, y + size]]))
+
     def place(self, text: str, xy: tuple[float, float], offsets: Sequence[Offset],
               natural: int = 1, **style: Any) -> Annotation:
         """Annotate ``xy`` (data units) with ``text`` at the first free offset; if none
         is free, at the one whose box overlaps the placed ones and leaves the axes least
-        (by area). Leader lines and markers are not counted as occupied.
+        (by area). Leader lines are not counted as occupied, markers only those passed to
+        :meth:`avoid`.
 
         A label at one of the ``offsets`` past the first ``natural`` ones (moved away to
         make room) gets a thin leader line to its point. ``style``: further keyword

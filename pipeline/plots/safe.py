@@ -80,6 +80,9 @@ def with_mode_forces(rows: pd.DataFrame, options: MetricOptions,
 
 
 FIGURE_DPI = 120
+CROSS_RADIUS, RING_RADIUS, DOT_RADIUS = 3.5, 6.5, 2.5
+"""Half-widths (points) of the engine-order crosses (``s=40``), the rings of excited
+pairs (``s=160``) and the stored orders' dots (``ms=4``), which labels keep off."""
 """Resolution of the SAFE diagram, drawn and saved."""
 
 HIGHLIGHT_BAND = 0.05
@@ -153,6 +156,7 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     # excited near-coincidences: same harmonic, F_k ≥ threshold, |f − kγ|/f ≤ band
     first = True
     excited: list[tuple[float, int, float, float, float]] = []
+    rings: list[tuple[float, float]] = []
     for j, k in enumerate(orders):
         if gamma <= 0:
             break
@@ -162,6 +166,7 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
             ax.scatter(h[sel], f[sel], s=160, facecolor="none", edgecolor="tab:orange",
                        lw=1.6, label="excited within ±5 %" if first else None)
             first = False
+            rings += zip(h[sel], f[sel], strict=True)
             i = sel[np.argmin(np.abs(f[sel] - k * gamma))]  # the closest, labelled
             excited.append((abs(f[i] - k * gamma) / f[i], int(k), h[i], f[i], forces[i, j]))
     ax.set_xticks(np.arange(n_p // 2 + 1))
@@ -180,9 +185,13 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     # excited pairs first, nearest the line first, above their rings; then the orders,
     # beside their crosses and clear of a ring (radius ~7 pt)
     placer = LabelPlacer(ax)
+    placer.avoid([(hh, k * gamma) for k, hh in zip(orders[here], hk[here], strict=True)],
+                 CROSS_RADIUS)
+    placer.avoid(rings, RING_RADIUS)
     for rel, k, hh, ff, force in sorted(excited):
         placer.place(f"{k}E: {100 * rel:.2f} %, F = {force:.2f}", (hh, ff),
-                     above(14.0, 6, 11.0), natural=3, fontsize=7, color="tab:orange",
+                     above(14.0, 6, 11.0) + beside(14.0, 6, 11.0) + beside(40.0, 6, 11.0),
+                     natural=3, fontsize=7, color="tab:orange",
                      bbox=LABEL_BOX)
     for k, hh in zip(orders[here], hk[here], strict=True):
         placer.place(f"{k}E", (hh, k * gamma), beside(9.0, 4, 11.0), natural=2, fontsize=7,
@@ -233,6 +242,7 @@ def zzenf_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     ax.scatter(nd, f, s=6 + 80 * best, facecolor="tab:blue", edgecolor="none", alpha=0.55,
                label="modes at dominant nodal diameter (area ∝ largest F_k)")
     stored = options.orders[options.orders <= k_max]
+    rings: list[tuple[float, float]] = []
     if k_max:
         ax.plot(zigzag(k_all, n), k_all * gamma, "-", color="tab:red", lw=1.0,
                 label=f"engine orders {order_label} (zig-zag)")
@@ -246,6 +256,7 @@ def zzenf_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
                 ax.scatter([nd[i]], [f[i]], s=160, facecolor="none", edgecolor="tab:orange",
                            lw=1.6, label="excited within ±5 %" if first else None)
                 first = False
+                rings.append((nd[i], f[i]))
     ax.set_xlim(-0.5, n // 2 + 0.5)
     ax.set_ylim(0, top)
     ax.set_xlabel("blade-level nodal diameter")
@@ -258,6 +269,8 @@ def zzenf_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     # the order labels on the final axes, none over another (pipeline.plots.labels):
     # above-left of the point first, away from the rising line and clear of a ring
     placer = LabelPlacer(ax)
+    placer.avoid([(zigzag(np.array([k]), n)[0], k * gamma) for k in stored], DOT_RADIUS)
+    placer.avoid(rings, RING_RADIUS)
     for k in stored:
         placer.place(f"{k}E", (zigzag(np.array([k]), n)[0], k * gamma),
                      corners(7.0, 4, 11.0), natural=4, fontsize=7, color="tab:red",

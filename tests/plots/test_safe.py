@@ -33,6 +33,30 @@ def _label_boxes(fig: object) -> list[object]:
             for t in fig.axes[0].texts]  # type: ignore[attr-defined]
 
 
+def _markers(fig: object) -> list[tuple[float, float, float]]:
+    """(x, y, half-width) in pixels of the markers the labels must not hide, read from
+    the drawn axes: the red engine-order crosses and dots, the orange rings."""
+    from matplotlib.colors import to_rgba
+
+    ax = fig.axes[0]  # type: ignore[attr-defined]
+    px = fig.dpi / 72.0  # type: ignore[attr-defined]
+    red = to_rgba("tab:red")
+    out = []
+    for c in ax.collections:
+        faces = c.get_facecolor()
+        if len(faces) == 0:  # facecolor "none": the rings
+            half = 6.3
+        elif np.allclose(faces[0], red):  # the crosses
+            half = 3.2
+        else:  # the modes: labels may cover them
+            continue
+        out += [(x, y, half * px) for x, y in ax.transData.transform(c.get_offsets())]
+    for line in ax.lines:
+        if line.get_marker() == "o":  # the stored orders on the zig-zag
+            out += [(x, y, 2.0 * px) for x, y in ax.transData.transform(line.get_xydata())]
+    return out
+
+
 def test_label_placer_moves_labels_clear_of_each_other_and_the_edges() -> None:
     """property: ten labels at one point, and one at the axes' right edge, all land on
     free offsets: no two boxes overlap and every box is inside the axes."""
@@ -66,8 +90,9 @@ def test_safe_diagram_labels_do_not_overlap() -> None:
     and 5 both at h = 3, 2 units apart on an axis to 80; "5E" sat on "3E" before), of a
     12-packet row and of a 24-packet row with 30 orders (13 columns, many excited pairs
     side by side), no two labels overlap (orders and excited pairs) and each lies inside
-    the axes, measured at the dpi the figure is saved at; the interference (ZZENF)
-    diagrams of the same designs likewise."""
+    the axes, measured at the dpi the figure is saved at, and none hides an engine-order
+    cross or dot or an excited pair's ring; the interference (ZZENF) diagrams of the same
+    designs likewise."""
     import matplotlib.pyplot as plt
 
     from pipeline.plots.safe import FIGURE_DPI, safe_diagram, with_mode_forces, zzenf_diagram
@@ -89,6 +114,12 @@ def test_safe_diagram_labels_do_not_overlap() -> None:
                 assert inside.contains(box.x0, box.y0) and inside.contains(box.x1, box.y1)
                 for other_text, other in labels[a + 1:]:
                     assert not box.overlaps(other), (draw.__name__, text, other_text)
+            markers = _markers(fig)
+            assert len(markers) >= 5
+            for text, box in labels:
+                for x, y, half in markers:
+                    assert (box.x1 <= x - half or box.x0 >= x + half or box.y1 <= y - half
+                            or box.y0 >= y + half), (draw.__name__, text, x, y)
             plt.close(fig)
 
 
