@@ -208,9 +208,12 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
     try:
         with _sigint_deferred() as interrupted:
             with _pinned_blas():
+                # no dashboard; the scheduler's HTTP routes (health, metrics) on a free
+                # port, not distributed's 8787, which another run or a notebook may hold
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
-                                       dashboard_address=None, silence_logs=logging.CRITICAL,
-                                       **kwargs)
+                                       dashboard_address=None,
+                                       scheduler_kwargs={"dashboard_address": ":0"},
+                                       silence_logs=logging.CRITICAL, **kwargs)
             local = Client(cluster, set_as_default=False)
         if interrupted:
             raise KeyboardInterrupt

@@ -190,3 +190,19 @@ sys.exit(main(["run", {str(study)!r}, "--results", {str(root)!r}, "--workers", "
     from pipeline.storage import load
 
     assert sorted(load(root / "swallowed")["design_id"]) == list(range(1600))
+
+
+def test_two_local_clusters_at_once_warn_of_no_port() -> None:
+    """fault: two runs on one machine (or a run beside a notebook's cluster) each start a
+    local scheduler; the second used to warn "Port 8787 is already in use" (the HTTP
+    routes distributed binds even without a dashboard). Now each takes a free port."""
+    import warnings
+
+    from pipeline.cluster import connect
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a UserWarning fails the test
+        with connect(None, 1, processes=False) as (first, _):
+            with connect(None, 1, processes=False) as (second, _):
+                assert first.submit(abs, -2).result() == 2
+                assert second.submit(abs, -3).result() == 3
