@@ -176,8 +176,8 @@ def test_grid_million_chunks_are_lazy() -> None:
     assert last["design_id"].iloc[-1] == 999_999
     assert len(last) == study.chunk_size
     assert set(last["n_blades"] % last["n_packets"]) == {0}
-    mid = study.chunk(250)
-    assert mid["design_id"].is_monotonic_increasing and len(mid) == 2000
+    mid = study.chunk(study.n_chunks // 2)
+    assert mid["design_id"].is_monotonic_increasing and len(mid) == study.chunk_size
 
 
 # ------------------------------------------------------------------------ bad files
