@@ -80,10 +80,11 @@ def with_mode_forces(rows: pd.DataFrame, options: MetricOptions,
 
 
 FIGURE_DPI = 120
+"""Resolution of the SAFE diagram, drawn and saved."""
+
 CROSS_RADIUS, RING_RADIUS, DOT_RADIUS = 3.5, 6.5, 2.5
 """Half-widths (points) of the engine-order crosses (``s=40``), the rings of excited
 pairs (``s=160``) and the stored orders' dots (``ms=4``), which labels keep off."""
-"""Resolution of the SAFE diagram, drawn and saved."""
 
 HIGHLIGHT_BAND = 0.05
 """Relative distance |f − kγ|/f below which an excited pair is highlighted."""
@@ -182,8 +183,8 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
               frameon=False)
     fig.tight_layout()
     # the labels last, on the final axes, none over another (pipeline.plots.labels): the
-    # excited pairs first, nearest the line first, above their rings; then the orders,
-    # beside their crosses and clear of a ring (radius ~7 pt)
+    # excited pairs first, nearest the line first, above their rings (or beside them);
+    # then the orders, beside their crosses; none over a cross or a ring
     placer = LabelPlacer(ax)
     placer.avoid([(hh, k * gamma) for k, hh in zip(orders[here], hk[here], strict=True)],
                  CROSS_RADIUS)
