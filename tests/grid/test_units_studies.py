@@ -51,7 +51,8 @@ def study_text(params: str, extra: str = "", blade: str = BLADE) -> str:
 def test_shipped_hashes_unchanged() -> None:
     """golden: the definition hashes of the shipped dimensionless studies and searches
     are those measured with the commit before units (dc02100), pinned in
-    tests/golden/study_hashes.txt (every shipped file but the two physical ones)."""
+    tests/golden/study_hashes.txt (every shipped file but the two physical ones);
+    grid-million's moved on purpose when its chunk size became 5,000 (a2ee884)."""
     pinned = dict(line.split() for line in
                   (Path(__file__).resolve().parents[1] / "golden" / "study_hashes.txt")
                   .read_text().splitlines() if line.strip())
