@@ -4,7 +4,9 @@ The module only calls downward (model, evaluation, storage, grid, search, plots)
 imports the heavy parts inside the sub-command that needs them, so ``--help`` is fast.
 Bad input (an invalid design field, an unreadable design file, a bad study or search
 file) exits with status 2, prints one message naming the field and value, and writes
-nothing; a cluster that cannot run exits with status 1. Flags are never abbreviated
+nothing; a cluster that cannot run exits with status 1. Ctrl-C exits with status 130 and
+one line, and so does any error that follows a Ctrl-C (a press that a library swallowed
+and turned into an error of its own), naming that error. Flags are never abbreviated
 (``--thickness`` is not ``--thickness-taper``).
 """
 
@@ -507,8 +509,11 @@ def write_table_atomic(rows: pd.DataFrame | pa.Table, path: Path, metadata: dict
         raise UsageError(f"--output: cannot write {path}: {exc}") from None
 
 
-def _interrupted() -> int:
-    print("interrupted: rerun the same command to resume", file=sys.stderr)
+def _interrupted(cause: BaseException | None = None) -> int:
+    """Say that the command was interrupted (and, after a Ctrl-C that some library turned
+    into an error of its own, that error, on the same line); the exit status."""
+    said = f" (the interrupt surfaced as {type(cause).__name__}: {cause})" if cause else ""
+    print(f"interrupted: rerun the same command to resume{said}", file=sys.stderr)
     return EXIT_INTERRUPTED
 
 
@@ -559,7 +564,7 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         return _interrupted()
     except Exception as exc:
         if was_interrupted():  # a Ctrl-C that a library turned into an error of its own
-            return _interrupted()
+            return _interrupted(exc)
         if isinstance(exc, (DesignError, UsageError, StudyError, StorageError,
                             ExpressionError)):
             print(f"error: {exc}", file=sys.stderr)

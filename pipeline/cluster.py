@@ -14,7 +14,7 @@ dask's ``MALLOC_TRIM_THRESHOLD_=65536``. Dask's value returns freed memory to th
 at once, and setting it turns off glibc's adaptive mmap threshold, so every array above
 128 KiB is mapped afresh and page-faulted in, chunk after chunk: a third of the run's
 page faults and about a tenth of a 5-mode chunk's time. Arrays up to 32 MiB (a
-2,000-design chunk's largest is ~4 MiB) are reused from the heap instead, and up to
+5,000-design chunk's largest is ~10 MiB) are reused from the heap instead, and up to
 128 MiB of free heap is kept per worker.
 """
 
@@ -208,11 +208,13 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
     try:
         with _sigint_deferred() as interrupted:
             with _pinned_blas():
-                # no dashboard; the scheduler's HTTP routes (health, metrics) on a free
-                # port, not distributed's 8787, which another run or a notebook may hold
+                # no dashboard; the scheduler's HTTP server (its /health, /info, /json,
+                # /metrics routes) on a free port of the loopback interface, not on
+                # distributed's 8787, which another run or a notebook may hold (":0"
+                # alone would listen on every interface)
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
                                        dashboard_address=None,
-                                       scheduler_kwargs={"dashboard_address": ":0"},
+                                       scheduler_kwargs={"dashboard_address": HTTP_ADDRESS},
                                        silence_logs=logging.CRITICAL, **kwargs)
             local = Client(cluster, set_as_default=False)
         if interrupted:
@@ -230,6 +232,10 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
         if cluster is not None:
             with _pinned_blas():
                 cluster.close()
+
+
+HTTP_ADDRESS = "127.0.0.1:0"
+"""Where a local cluster's scheduler serves its HTTP routes: loopback, a free port."""
 
 
 def _import_engine() -> str:

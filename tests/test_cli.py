@@ -329,7 +329,10 @@ def test_an_error_after_ctrl_c_is_the_interruption(error: object, monkeypatch: p
 
     monkeypatch.setattr(cli, "_solve_one", command)
     assert main(["solve"]) == 130
-    assert capsys.readouterr().err == "interrupted: rerun the same command to resume\n"
+    err = capsys.readouterr().err
+    assert err.startswith("interrupted: rerun the same command to resume (the interrupt "
+                          f"surfaced as {type(raised).__name__}: ")
+    assert str(raised) in err and err.count("\n") == 1
     pressed[0] = False
     if isinstance(raised, RunError):
         assert main(["solve"]) == 1

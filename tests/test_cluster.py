@@ -192,17 +192,23 @@ sys.exit(main(["run", {str(study)!r}, "--results", {str(root)!r}, "--workers", "
     assert sorted(load(root / "swallowed")["design_id"]) == list(range(1600))
 
 
-def test_two_local_clusters_at_once_warn_of_no_port() -> None:
+def test_local_schedulers_serve_http_on_a_free_loopback_port() -> None:
     """fault: two runs on one machine (or a run beside a notebook's cluster) each start a
-    local scheduler; the second used to warn "Port 8787 is already in use" (the HTTP
-    routes distributed binds even without a dashboard). Now each takes a free port."""
+    local scheduler, whose HTTP server (health, info, metrics routes) distributed binds
+    even without a dashboard; the second used to warn "Port 8787 is already in use". Now
+    each takes a free port, on the loopback interface only (":0" alone would listen on
+    every interface)."""
     import warnings
 
     from pipeline.cluster import connect
 
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # a UserWarning fails the test
-        with connect(None, 1, processes=False) as (first, _):
-            with connect(None, 1, processes=False) as (second, _):
-                assert first.submit(abs, -2).result() == 2
-                assert second.submit(abs, -3).result() == 3
+        warnings.filterwarnings("error", message=".*already in use")
+        with connect(None, 1) as (first, _), connect(None, 1) as (second, _):
+            assert first.submit(abs, -2).result() == 2
+            assert second.submit(abs, -3).result() == 3
+            for client in (first, second):
+                server = client.cluster.scheduler.http_server
+                bound = [s.getsockname()[:2] for s in server._sockets.values()]  # tornado's
+                assert bound and all(host == "127.0.0.1" and port != 8787
+                                     for host, port in bound), bound

@@ -181,7 +181,7 @@ class BladeCache:
     A blade's matrices do not depend on the other blades of its batch, bit for bit
     (tests/model/test_basis.py), so a hit gives exactly the bits a fresh computation
     would: a grid that repeats blades across its chunks (``grid-million``: 5,000 distinct
-    blades, 1,000 of them in each chunk of 2,000 designs) builds each basis once per
+    blades, 1,000-2,000 of them in each chunk of 5,000 designs) builds each basis once per
     worker instead of once per chunk. Entries are flat float64 rows (:func:`flatten`);
     safe to share between threads.
     """

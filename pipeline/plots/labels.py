@@ -1,5 +1,6 @@
 """Labels that never overlap: each goes to the first of its candidate offsets where its
-box stays inside the axes and meets no label placed before it.
+box stays inside the axes and meets no label placed before it and no marker it was told
+to keep clear of.
 
 The boxes are measured with the figure's renderer, so the figure must be laid out
 (``fig.tight_layout()``) before the first label is placed, and saved at the dpi it was
@@ -69,7 +70,8 @@ class LabelPlacer:
         canvas = cast(FigureCanvasAgg, self.figure.canvas)  # the package draws with Agg
         self.renderer = canvas.get_renderer()
         self.bounds = ax.get_window_extent(self.renderer)
-        self.boxes: list[Bbox] = []
+        self.boxes: list[Bbox] = []  # the placed labels
+        self.markers: list[Bbox] = []  # the markers to keep clear of (avoid)
 
     def avoid(self, points: Sequence[tuple[float, float]], radius: float) -> None:
         """Keep labels off the markers at ``points`` (data units), squares of ``radius``
@@ -77,25 +79,26 @@ class LabelPlacer:
         placing the labels."""
         size = radius * self.figure.dpi / 72.0
         for x, y in self.ax.transData.transform(np.asarray(points, dtype=float).reshape(-1, 2)):
-            self.boxes.append(Bbox([[x - size, y - size], [x + size, y + size]]))
+            self.markers.append(Bbox([[x - size, y - size], [x + size, y + size]]))
 
     def place(self, text: str, xy: tuple[float, float], offsets: Sequence[Offset],
               natural: int = 1, **style: Any) -> Annotation:
         """Annotate ``xy`` (data units) with ``text`` at the first free offset; if none
-        is free, at the one whose box overlaps the placed ones and leaves the axes least
-        (by area). Leader lines are not counted as occupied, markers only those passed to
-        :meth:`avoid`.
+        is free, at the one whose box overlaps the placed labels and leaves the axes least
+        (by area), and among those overlaps the avoided markers least: a label goes over a
+        marker rather than over another label. Leader lines are not counted as occupied,
+        markers only those passed to :meth:`avoid`.
 
         A label at one of the ``offsets`` past the first ``natural`` ones (moved away to
         make room) gets a thin leader line to its point. ``style``: further keyword
         arguments of :meth:`matplotlib.axes.Axes.annotate` (``color`` is the line's too).
         """
         pad = PAD * self.figure.dpi / 72.0
-        best: tuple[float, int] | None = None
+        best: tuple[tuple[float, float], int] | None = None
         for at, offset in enumerate(offsets):
             label, box = self._try(text, xy, offset, pad, at >= natural, style)
             clash = self._clash(box)
-            if clash == 0.0:
+            if clash == (0.0, 0.0):
                 self.boxes.append(box)
                 return label
             label.remove()
@@ -118,12 +121,19 @@ class LabelPlacer:
         # the text's own box (an Annotation's extent would include its leader line)
         return label, Text.get_window_extent(label, self.renderer).padded(pad)
 
-    def _clash(self, box: Bbox) -> float:
-        """Area of ``box`` outside the axes or over placed boxes (0: free)."""
+    def _clash(self, box: Bbox) -> tuple[float, float]:
+        """Areas of ``box`` outside the axes or over placed labels, and over the avoided
+        markers ((0, 0): free)."""
         inside = Bbox.intersection(box, self.bounds)
         out = box.width * box.height - (inside.width * inside.height if inside else 0.0)
-        for other in self.boxes:
-            common = Bbox.intersection(box, other)
-            if common is not None:
-                out += common.width * common.height
-        return out
+        return out + _overlap(box, self.boxes), _overlap(box, self.markers)
+
+
+def _overlap(box: Bbox, others: Sequence[Bbox]) -> float:
+    """Total area of ``box`` over the ``others``."""
+    area = 0.0
+    for other in others:
+        common = Bbox.intersection(box, other)
+        if common is not None:
+            area += common.width * common.height
+    return area

@@ -82,9 +82,10 @@ def with_mode_forces(rows: pd.DataFrame, options: MetricOptions,
 FIGURE_DPI = 120
 """Resolution of the SAFE diagram, drawn and saved."""
 
-CROSS_RADIUS, RING_RADIUS, DOT_RADIUS = 3.5, 6.5, 2.5
-"""Half-widths (points) of the engine-order crosses (``s=40``), the rings of excited
-pairs (``s=160``) and the stored orders' dots (``ms=4``), which labels keep off."""
+CROSS_RADIUS, RING_RADIUS, DOT_RADIUS = 4.0, 7.2, 2.5
+"""Half-widths (points) of the engine-order crosses (``s=40``: √40/2 and half the line),
+the rings of excited pairs (``s=160``, ``lw=1.6``) and the stored orders' dots (``ms=4``),
+which labels keep off."""
 
 HIGHLIGHT_BAND = 0.05
 """Relative distance |f − kγ|/f below which an excited pair is highlighted."""

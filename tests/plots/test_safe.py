@@ -35,7 +35,8 @@ def _label_boxes(fig: object) -> list[object]:
 
 def _markers(fig: object) -> list[tuple[float, float, float]]:
     """(x, y, half-width) in pixels of the markers the labels must not hide, read from
-    the drawn axes: the red engine-order crosses and dots, the orange rings."""
+    the drawn axes: the red engine-order crosses and dots, the orange rings; the
+    half-width is half the marker's size and of its line, from the artist itself."""
     from matplotlib.colors import to_rgba
 
     ax = fig.axes[0]  # type: ignore[attr-defined]
@@ -44,16 +45,14 @@ def _markers(fig: object) -> list[tuple[float, float, float]]:
     out = []
     for c in ax.collections:
         faces = c.get_facecolor()
-        if len(faces) == 0:  # facecolor "none": the rings
-            half = 6.3
-        elif np.allclose(faces[0], red):  # the crosses
-            half = 3.2
-        else:  # the modes: labels may cover them
-            continue
+        if not (len(faces) == 0 or np.allclose(faces[0], red)):  # the rings, the crosses
+            continue  # the modes: labels may cover them
+        half = (np.sqrt(c.get_sizes()[0]) + c.get_linewidths()[0]) / 2
         out += [(x, y, half * px) for x, y in ax.transData.transform(c.get_offsets())]
     for line in ax.lines:
         if line.get_marker() == "o":  # the stored orders on the zig-zag
-            out += [(x, y, 2.0 * px) for x, y in ax.transData.transform(line.get_xydata())]
+            half = (line.get_markersize() + line.get_markeredgewidth()) / 2
+            out += [(x, y, half * px) for x, y in ax.transData.transform(line.get_xydata())]
     return out
 
 
