@@ -186,17 +186,17 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     # the labels last, on the final axes, none over another (pipeline.plots.labels): the
     # excited pairs first, nearest the line first, above their rings (or beside them);
     # then the orders, beside their crosses; none over a cross or a ring
+    crosses = list(zip(hk[here], orders[here] * gamma, strict=True))
     placer = LabelPlacer(ax)
-    placer.avoid([(hh, k * gamma) for k, hh in zip(orders[here], hk[here], strict=True)],
-                 CROSS_RADIUS)
+    placer.avoid(crosses, CROSS_RADIUS)
     placer.avoid(rings, RING_RADIUS)
     for rel, k, hh, ff, force in sorted(excited):
         placer.place(f"{k}E: {100 * rel:.2f} %, F = {force:.2f}", (hh, ff),
                      above(14.0, 6, 11.0) + beside(14.0, 6, 11.0) + beside(40.0, 6, 11.0),
                      natural=3, fontsize=7, color="tab:orange",
                      bbox=LABEL_BOX)
-    for k, hh in zip(orders[here], hk[here], strict=True):
-        placer.place(f"{k}E", (hh, k * gamma), beside(9.0, 4, 11.0), natural=2, fontsize=7,
+    for k, cross in zip(orders[here], crosses, strict=True):
+        placer.place(f"{k}E", cross, beside(9.0, 4, 11.0), natural=2, fontsize=7,
                      color="tab:red", bbox=LABEL_BOX)
     return fig
 
@@ -270,13 +270,13 @@ def zzenf_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     fig.tight_layout()
     # the order labels on the final axes, none over another (pipeline.plots.labels):
     # above-left of the point first, away from the rising line and clear of a ring
+    dots = list(zip(zigzag(stored, n), stored * gamma, strict=True))
     placer = LabelPlacer(ax)
-    placer.avoid([(zigzag(np.array([k]), n)[0], k * gamma) for k in stored], DOT_RADIUS)
+    placer.avoid(dots, DOT_RADIUS)
     placer.avoid(rings, RING_RADIUS)
-    for k in stored:
-        placer.place(f"{k}E", (zigzag(np.array([k]), n)[0], k * gamma),
-                     corners(7.0, 4, 11.0), natural=4, fontsize=7, color="tab:red",
-                     bbox=LABEL_BOX)
+    for k, dot in zip(stored, dots, strict=True):
+        placer.place(f"{k}E", dot, corners(7.0, 4, 11.0), natural=4, fontsize=7,
+                     color="tab:red", bbox=LABEL_BOX)
     return fig
 
 
