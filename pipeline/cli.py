@@ -6,7 +6,9 @@ Bad input (an invalid design field, an unreadable design file, a bad study or se
 file) exits with status 2, prints one message naming the field and value, and writes
 nothing; a cluster that cannot run exits with status 1. Ctrl-C exits with status 130 and
 one line, and so does any error that follows a Ctrl-C (a press that a library swallowed
-and turned into an error of its own), naming that error. Flags are never abbreviated
+and turned into an error of its own), naming that error; a press that a library swallowed
+without an error still ends the command with 130 (``solve`` then writes and prints
+nothing). Flags are never abbreviated
 (``--thickness`` is not ``--thickness-taper``).
 """
 
@@ -27,7 +29,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__
-from pipeline.cluster import remembered_interrupts, was_interrupted
+from pipeline.cluster import check_interrupt, remembered_interrupts, was_interrupted
 from pipeline.errors import (
     DesignError,
     ExpressionError,
@@ -264,6 +266,7 @@ def _solve_one(args: argparse.Namespace) -> int:
     out["sets_overlap"] = bool(spectra.sets_overlap[0])
     out["method"] = args.method
     out["version"] = __version__
+    check_interrupt()  # a swallowed Ctrl-C: nothing printed
     if args.json:
         print(json.dumps(_jsonable(out)))
     else:
@@ -409,6 +412,7 @@ def _solve_many(args: argparse.Namespace) -> int:
     frame = read_designs(args.designs)
     options = _metric_options(args)
     result = evaluate_table(frame.reset_index(drop=True), options, method=args.method)
+    check_interrupt()  # a swallowed Ctrl-C: nothing written
     write_table_atomic(result, args.output, metadata={"command": "solve", "version": __version__})
     print(f"wrote {result.num_rows} designs to {args.output}", file=sys.stderr)
     return 0
@@ -549,17 +553,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    commands = {"run": _run, "search": _search, "verify": _verify, "plot": _plot,
+                "solve": _solve_many if getattr(args, "designs", None) is not None
+                else _solve_one}
+    if args.command not in commands:
+        parser.error(f"unknown command {args.command}")
     try:
-        if args.command == "solve":
-            return _solve_many(args) if args.designs is not None else _solve_one(args)
-        if args.command == "run":
-            return _run(args)
-        if args.command == "search":
-            return _search(args)
-        if args.command == "verify":
-            return _verify(args)
-        if args.command == "plot":
-            return _plot(args)
+        status = commands[args.command](args)
+        # a Ctrl-C that a library swallowed without an error of its own (llvmlite's cache
+        # callback while numba compiles) still ends the command as interrupted
+        check_interrupt()
+        return status
     except KeyboardInterrupt:
         return _interrupted()
     except Exception as exc:
@@ -577,5 +581,3 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
                 os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return 141
         raise
-    parser.error(f"unknown command {args.command}")
-    return EXIT_BAD_INPUT

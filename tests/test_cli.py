@@ -340,3 +340,44 @@ def test_an_error_after_ctrl_c_is_the_interruption(error: object, monkeypatch: p
     else:
         with pytest.raises(RuntimeError, match="no compiled object"):
             main(["solve"])
+
+
+@pytest.mark.parametrize("designs", [False, True])
+def test_a_swallowed_ctrl_c_still_ends_the_command(designs: bool, tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """fault: a Ctrl-C that a library swallows without an error of its own (llvmlite's
+    cache callback while numba compiles) ends ``solve`` with status 130 and one line, and
+    nothing is printed or written, as for a Ctrl-C that propagates; without a press the
+    same command succeeds."""
+    import signal
+
+    import pipeline.evaluate
+    import pipeline.model.solver
+
+    module = pipeline.evaluate if designs else pipeline.model.solver
+    name = "evaluate_table" if designs else "solve"
+    real = getattr(module, name)
+    pressed = [True]
+
+    def swallowing(*args: object, **kwargs: object) -> object:
+        if pressed[0]:
+            try:
+                signal.raise_signal(signal.SIGINT)
+            except KeyboardInterrupt:  # what the callback from C does with it
+                pass
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, swallowing)
+    out = tmp_path / "out.parquet"
+    table = tmp_path / "designs.csv"
+    table.write_text("n_blades,n_packets\n12,4\n")
+    argv = (["solve", "--designs", str(table), "--output", str(out)] if designs
+            else ["solve", "--n-blades", "12", "--n-packets", "4", "--json"])
+    assert main(argv) == 130
+    captured = capsys.readouterr()
+    assert captured.out == "" and not out.exists()
+    assert captured.err == "interrupted: rerun the same command to resume\n"
+    pressed[0] = False
+    assert main(argv) == 0
+    assert out.exists() if designs else json.loads(capsys.readouterr().out)["stable"]
