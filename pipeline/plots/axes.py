@@ -58,7 +58,8 @@ class SpeedAxes:
         return f"{x:g} rpm" if self.physical else f"γ = {x:g}"
 
 
-DIMENSIONLESS = SpeedAxes("speed", "frequencies", "γ = ΩT", "ωT", 1.0)
+DIMENSIONLESS = SpeedAxes("speed", "frequencies", "γ = ΩT (dimensionless speed)",
+                          "ωT (dimensionless frequency)", 1.0)
 PHYSICAL = SpeedAxes("rpm", "frequencies_hz", "rotor speed (rpm)", "frequency (Hz)",
                      1.0 / 60.0)
 

@@ -200,8 +200,8 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
                         zorder=4 if hit else 3)
     ax.set_xlim(speed[0], speed[-1])
     ax.set_ylim(0, top)
-    ax.set_xlabel(axes.x_label if axes.physical else "γ = ΩT (dimensionless speed)")
-    ax.set_ylabel(axes.y_label if axes.physical else "ωT (dimensionless frequency)")
+    ax.set_xlabel(axes.x_label)
+    ax.set_ylabel(axes.y_label)
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3,
               frameon=False)
@@ -220,7 +220,7 @@ def spectrum_figure(frame: pd.DataFrame, title: str, path: Path, count: int = 16
         ax.plot(np.arange(1, f.shape[0] + 1), f, "o-", ms=3,
                 label=_label(keys, [row[k] for k in keys]))
     ax.set_xlabel("mode")
-    ax.set_ylabel("ωT")
+    ax.set_ylabel("ωT (dimensionless frequency)")
     ax.legend(fontsize=7)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()

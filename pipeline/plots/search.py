@@ -325,7 +325,8 @@ def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: 
         if top > 0:
             ax.set_ylim(0, 1.15 * top)
     ax.legend(fontsize=7)
-    ax.set_xlabel("rotor speed (rpm)" if search.speed_name == "rpm" else "γ = ΩT")
+    ax.set_xlabel("rotor speed (rpm)" if search.speed_name == "rpm"
+                  else "γ = ΩT (dimensionless speed)")
     ax.set_ylabel(f"margin |f − kΩ| / f (orders {orders_label(search.options.resonance_orders)})")
     ax.set_title(f"{search.name} best (trial {trial})\n{label}", fontsize=9)
     fig.tight_layout()
