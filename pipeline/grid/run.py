@@ -219,11 +219,14 @@ class RunSummary:
             + (", most of it compiling the solver, once per machine"
                if self.checks_seconds > COMPILING_SECONDS else "")
             + f"; cluster start {self.startup_seconds:.1f} s; compute "
-            f"{self.compute_seconds:.1f} s): {self.designs_per_second:,.0f} designs/s",
+            f"{self.compute_seconds:.1f} s): "
+            + (f"{self.designs_per_second:,.0f} designs/s" if self.designs_computed
+               else "nothing left to compute"),
             f"rows written {self.rows_written} ({self.bytes_written / 2**20:.1f} MiB); "
             f"{self.rows_total} of {self.n_designs} rows in {self.directory}"
             + ("" if self.complete else " (incomplete)"),
-            f"scheduler {self.scheduler}, {self.workers} worker threads"
+            f"scheduler {self.scheduler}"
+            + (f", {self.workers} worker threads" if self.workers else "")
             + (f", {self.resubmitted} tasks resubmitted" if self.resubmitted else ""),
         ]
         return "\n".join(lines)

@@ -79,6 +79,13 @@ def test_local_cluster_end_to_end(tmp_path: Path) -> None:
     frame = check_complete(study, summary.directory)
     assert set(frame["n_packets"]) == {4, 6, 8, 12}
     assert (frame["set1_clusters"] >= 1).all()
+    # the same command again: nothing to compute, and the summary says so (no "0
+    # designs/s", no "0 worker threads")
+    again = run_study(study, workers=2, progress=False, results_root=tmp_path / "results")
+    text = str(again)
+    assert again.complete and again.chunks_computed == 0 and again.chunks_reused == 3
+    assert "nothing left to compute" in text and "designs/s" not in text
+    assert "worker threads" not in text and "(nothing to do)" in text
 
 
 def test_workers_pin_blas_threads(tmp_path: Path) -> None:
