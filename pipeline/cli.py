@@ -129,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="address of an existing Dask scheduler (or DASK_SCHEDULER_ADDRESS)")
     run.add_argument("--workers", type=_positive_int, default=None,
                      help="worker processes of the local cluster (default: all cores)")
-    run.add_argument("--results", type=str, default=None,
+    run.add_argument("--results", type=_results_root, default=None,
                      help="results root: directory or fsspec URL such as s3://bucket/prefix "
                           "(default ./results)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     search.add_argument("--scheduler", default=None, help="address of a Dask scheduler")
     search.add_argument("--workers", type=_positive_int, default=None,
                         help="parallel batch workers")
-    search.add_argument("--results", type=str, default=None,
+    search.add_argument("--results", type=_results_root, default=None,
                         help="results root: directory or fsspec URL such as "
                              "s3://bucket/prefix (then --storage is required: a database "
                              "URL or journal:LOCAL_PATH)")
@@ -153,14 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
                             help="check every result chunk against its checksum")
     verify.add_argument("target", type=str,
                         help="STUDY.toml, results directory or s3://.../<study> prefix")
-    verify.add_argument("--results", type=str, default=None,
+    verify.add_argument("--results", type=_results_root, default=None,
                         help="results root: directory or fsspec URL")
 
     plot = sub.add_parser("plot", **no_abbrev,
                           help="draw the figures of a study or results directory")
     plot.add_argument("target", type=str,
                       help="STUDY.toml, results directory or s3://.../<study> prefix")
-    plot.add_argument("--results", type=str, default=None,
+    plot.add_argument("--results", type=_results_root, default=None,
                       help="results root: directory or fsspec URL")
     return parser
 
@@ -168,6 +168,16 @@ def build_parser() -> argparse.ArgumentParser:
 def _design_columns(args: argparse.Namespace) -> dict[str, Any]:
     names = [*(f.name for f in FIELDS), *PHYSICAL_NAMES]
     return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+
+
+def _results_root(value: str) -> str:
+    """``--results``: :func:`pipeline.storage.check_results_root` as an argparse type."""
+    from pipeline.storage import check_results_root
+
+    try:
+        return check_results_root(value)
+    except StorageError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _metric_options(args: argparse.Namespace) -> Any:
@@ -231,14 +241,19 @@ def _jsonable(value: Any) -> Any:
 
 
 def _solve_one(args: argparse.Namespace) -> int:
+    from pipeline.evaluate import check_sets
     from pipeline.metrics import design_metrics
     from pipeline.model.solver import solve
     from pipeline.model.units import physical_designs
 
+    if args.output is not None:
+        raise UsageError(f"--output {args.output} goes with --designs TABLE (one design "
+                         "prints its result: use --json and redirect it)")
     raw = _design_columns(args)
     columns = {k: v if k in PHYSICAL_NAMES else _parse_scalar(k, v) for k, v in raw.items()}
     designs, physical = physical_designs(**columns)
     options = _metric_options(args)
+    check_sets(options, designs)
     spectra = solve(designs, method=args.method, mode_shapes=args.mode_shapes,
                     load_sets=options.n_sets + 1)
     row = design_metrics(spectra, designs, options).iloc[0].to_dict()
@@ -344,7 +359,8 @@ def read_designs(path: Path) -> pd.DataFrame:
         cells than the header (naming the line), an over-long field.
     """
     if not path.is_file():
-        raise UsageError(f"--designs: no such file: {path}")
+        what = "a directory, not a table file" if path.is_dir() else "no such file"
+        raise UsageError(f"--designs: {what}: {path}")
     suffix = path.suffix.lower()
     if suffix not in (".csv", ".parquet", ".pq"):
         raise UsageError(f"--designs: unknown file type {suffix!r} of {path} (use .csv or "
@@ -482,6 +498,8 @@ def _verify(args: argparse.Namespace) -> int:
         study = None if search else owner
     else:
         location = target if storage.is_remote(target) else Path(target)
+        if isinstance(location, Path):
+            _check_results_target(location)
     if storage.is_remote(location):
         report = objstore.verify_results(str(location), study)
     else:
@@ -495,6 +513,24 @@ def _verify(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+def _check_results_target(path: Path) -> None:
+    """What ``verify`` reads locally: a results directory (of a study or a search) or one
+    Parquet file; anything else (a plain directory, a CSV file) is refused, not reported
+    as damaged."""
+    from pipeline import storage
+    from pipeline.search import is_search_results
+
+    if path.is_dir():
+        if not ((path / storage.MANIFEST).is_file() or is_search_results(path)):
+            raise StorageError(f"{path}: not a results directory (no {storage.MANIFEST} of "
+                               "a study or _search.json of a search)")
+    elif path.is_file():
+        if path.suffix != ".parquet":
+            raise StorageError(f"{path}: not a results directory or a Parquet chunk file")
+    else:
+        raise StorageError(f"{path}: no such results directory or file")
 
 
 def write_table_atomic(rows: pd.DataFrame | pa.Table, path: Path, metadata: dict[str, str]

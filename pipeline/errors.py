@@ -61,7 +61,10 @@ class DesignError(ValueError):
         if value is NO_VALUE:  # a field that is not there at all
             super().__init__(f"missing {field}{where}: {allowed}")
         else:
-            super().__init__(f"invalid {field}={value!r}{where}: must be {allowed}")
+            # a NumPy scalar as the number it is (48.5, not np.float64(48.5))
+            shown = value.item() if hasattr(value, "item") and hasattr(value, "dtype") \
+                and getattr(value, "ndim", 1) == 0 else value
+            super().__init__(f"invalid {field}={shown!r}{where}: must be {allowed}")
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.field, self.value, self.allowed, self.row))

@@ -161,6 +161,7 @@ def _evaluate(frame: pd.DataFrame, options: MetricOptions | None, method: str,
     check_input_columns(frame, options)
     model_frame, physical = frame_designs(frame)
     designs = designs_from_frame(model_frame)
+    check_sets(options, designs)
     # loads of one set more than stored: a group reaching above the last stored set; the
     # metrics read no set beyond it (set n_sets overlapping the next), so the solver
     # leaves the others out
@@ -265,6 +266,22 @@ RESULT_ONLY = ("frequencies", "harmonics", "sets", "axial_frequencies", "mode_no
 """Result columns that are not metrics of :func:`pipeline.metrics.metric_columns`."""
 
 
+def check_sets(options: MetricOptions, designs: DesignBatch) -> None:
+    """Refuse storing more sets than any design has (a design has n_modes sets; in a
+    table of mixed n_modes the sets a design lacks are empty, as a study file of one
+    n_modes refuses them outright).
+
+    Raises
+    ------
+    DesignError
+        Naming ``n_sets`` and its value.
+    """
+    most = int(designs.n_modes.max()) if len(designs) else 0
+    if len(designs) and options.n_sets > most:
+        raise DesignError("n_sets", options.n_sets, f"at most n_modes ({most}): a design "
+                          "has only n_modes frequency sets")
+
+
 def check_input_columns(frame: pd.DataFrame, options: MetricOptions) -> None:
     """Refuse input columns that would be mistaken: a result's name (``stable``,
     ``frequencies``, ``set1_min``: the output would hold two columns of that name) or a
@@ -285,6 +302,17 @@ def check_input_columns(frame: pd.DataFrame, options: MetricOptions) -> None:
         if name in outputs or (name.startswith("set") and name[3:4].isdigit()):
             raise DesignError(name, "<column>", "an input column, not a result column "
                               "(rename or drop it)")
+        for sep in (";", "\t", "|"):
+            if sep in name and any(part.strip() in known for part in name.split(sep)):
+                raise DesignError(name, "<column>", f"one column per parameter: this header "
+                                  f"is several names joined by {sep!r}, so the table is not "
+                                  "comma-separated (write it with commas)")
+        lower = {k.lower(): k for k in known}
+        if name.lower() in lower:
+            raise DesignError(name, "<column>", f"a known parameter column (did you mean "
+                              f"{lower[name.lower()]!r}? names are lower case); other "
+                              "columns are passed through, so it would silently take its "
+                              "default")
         close = difflib.get_close_matches(name, known, n=1, cutoff=0.8)
         if close:
             raise DesignError(name, "<column>", f"a known parameter column (did you mean "

@@ -92,8 +92,11 @@ def _check_positive_int(value: object, name: str) -> int:
 DEFAULT_EXCITATION_THRESHOLD = 0.1
 """F_k at or above which a mode group counts as excited by engine order k (SAFE margin)."""
 
-ORDERS_ALLOWED = ("an integer K >= 1 (orders 1..K) or a non-empty list of distinct "
-                  "integers >= 1")
+MAX_ORDER = 1000
+"""The highest engine order a margin looks at (K or a listed order): far above any
+nozzle-passing order, and the per-design work and memory grow with the orders."""
+ORDERS_ALLOWED = (f"an integer K from 1 to {MAX_ORDER} (orders 1..K) or a non-empty list "
+                  f"of distinct integers from 1 to {MAX_ORDER}")
 
 
 def check_orders(value: object, name: str = "resonance_orders") -> int | tuple[int, ...]:
@@ -107,14 +110,16 @@ def check_orders(value: object, name: str = "resonance_orders") -> int | tuple[i
     if isinstance(value, (list, tuple, np.ndarray)):
         items = list(value)
         if not items or any(isinstance(v, (bool, np.bool_))
-                            or not isinstance(v, numbers.Integral) or int(v) < 1
+                            or not isinstance(v, numbers.Integral)
+                            or not 1 <= int(v) <= MAX_ORDER
                             for v in items):
             raise DesignError(name, value, ORDERS_ALLOWED)
         orders = tuple(int(v) for v in items)
         if len(set(orders)) != len(orders):
             raise DesignError(name, value, ORDERS_ALLOWED + " (an order is repeated)")
         return tuple(sorted(orders))
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < 1:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) \
+            or not 1 <= int(value) <= MAX_ORDER:
         raise DesignError(name, value, ORDERS_ALLOWED)
     return int(value)
 

@@ -124,6 +124,35 @@ class Chunked(Definition, Protocol):
 # ------------------------------------------------------------------------------ naming
 
 
+_URL_LIKE = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]+):(/*)(.*)$")
+
+
+def check_results_root(value: str) -> str:
+    """A results root as given (``--results``): a local directory, or a URL with ``://``
+    and something after it. Refused: the empty string (it would mean the working
+    directory), ``s3:/bucket`` (one slash: a local directory named ``s3:``, surely not
+    meant) and ``s3://`` with no bucket or path.
+
+    Raises
+    ------
+    StorageError
+        Naming the value.
+    """
+    if not value.strip():
+        raise StorageError(f"results root {value!r}: empty; give a directory or a URL such "
+                           "as s3://bucket/prefix")
+    url = _URL_LIKE.match(value)
+    if url is not None:
+        scheme, slashes, rest = url.groups()
+        if len(slashes) < 2:
+            raise StorageError(f"results root {value!r}: {scheme}: must be followed by two "
+                               f"slashes ({scheme}://...)")
+        if scheme != "file" and not rest.strip("/"):
+            raise StorageError(f"results root {value!r}: names no bucket or path after "
+                               f"{scheme}://")
+    return value
+
+
 def results_root(root: str | Path | None = None) -> Path:
     """Where local results directories live: ``root``, else ``$PIPELINE_RESULTS``, else
     ``results``.

@@ -165,3 +165,55 @@ def test_valid_extremes_give_a_result(values: dict[str, float],
     assert code == 0, out.err
     assert '"frequencies"' in out.out and "NaN" not in out.out
 
+
+
+PHYSICAL_BLADE = ["--blade-length", "0.5 m", "--chord", "0.05 m", "--thickness", "10 mm",
+                  "--youngs-modulus", "210 GPa", "--density", "7800 kg/m^3"]
+TABLE2 = Path(__file__).resolve().parents[1] / "studies" / "table2.toml"
+
+# (files to create, argv, names one of which the message must show): the inputs a
+# bad-input audit found getting through (a traceback, status 0 or 1, or a write)
+AUDITED = {
+    "unit-parser-assertion": ({}, ["solve", *PHYSICAL_BLADE, "--rpm", "3000 rpm +", "--json"],
+                              ["rpm", "3000 rpm +"]),
+    "unit-cell": ({"d.csv": "blade_length,chord,thickness,youngs_modulus,density,rpm\n"
+                            "0.5 m,0.05 m,10 mm,210 GPa,7800 kg/m^3,3000 rpm +\n"},
+                  ["solve", "--designs", "d.csv", "--output", "out.parquet"], ["rpm"]),
+    "orders-flag": ({}, ["solve", "--resonance-orders", "1000000000000", "--json"],
+                    ["resonance_orders"]),
+    "orders-study": ({"s.toml": TABLE2.read_text().replace(
+        "[store]", "[store]\nresonance_orders = 1000000000000", 1)},
+        ["run", "s.toml", "--results", "res", "--workers", "1"], ["resonance_orders"]),
+    "semicolon-table": ({"d.csv": "n_blades;n_packets;speed\n24;4;3\n"},
+                        ["solve", "--designs", "d.csv", "--output", "out.parquet"],
+                        ["n_blades;n_packets;speed"]),
+    "header-case": ({"d.csv": "N_Blades,speed\n24,3\n"},
+                    ["solve", "--designs", "d.csv", "--output", "out.parquet"], ["N_Blades"]),
+    "more-sets-than-modes": ({}, ["solve", "--n-sets", "99", "--json"], ["n_sets"]),
+    "output-without-designs": ({}, ["solve", "--output", "out.parquet"], ["--output"]),
+    "results-one-slash": ({}, ["run", str(TABLE2), "--results", "s3:/bucket"], ["s3:/bucket"]),
+    "results-no-bucket": ({}, ["run", str(TABLE2), "--results", "s3://"], ["s3://"]),
+    "results-empty": ({}, ["run", str(TABLE2), "--results", ""], ["--results"]),
+    "verify-plain-directory": ({"plain/c.parquet": "x"}, ["verify", "plain"], ["plain"]),
+    "verify-csv": ({"d.csv": "a,b\n1,2\n"}, ["verify", "d.csv"], ["d.csv"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(AUDITED))
+def test_audited_bad_inputs(case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: each input a bad-input audit found getting through is refused at the front
+    door: status 2, the field or value named, no traceback, nothing written."""
+    files, argv, names = AUDITED[case]
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    monkeypatch.chdir(tmp_path)
+    before = snapshot(tmp_path)
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse refusing a flag's value
+        code = int(exc.code or 0)
+    out = capsys.readouterr()
+    assert out.out == ""
+    assert_refused(code, out.err, names, before, tmp_path)

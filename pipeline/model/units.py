@@ -34,7 +34,6 @@ import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from tokenize import TokenError
 from typing import Any
 
 import numpy as np
@@ -199,14 +198,12 @@ def quantity(name: str, value: Any) -> float:
 
 
 def _parse(name: str, text: str) -> float:
-    import pint
-
     q = QUANTITY_BY_NAME[name]
     ureg = registry()
     try:
         parsed = ureg.Quantity(text.strip())
-    except (pint.errors.PintError, ValueError, TypeError, SyntaxError, AttributeError,
-            KeyError, TokenError):
+    except Exception:  # pint's parser fails in many ways (an AssertionError for
+        # '3000 rpm +'): every one is text that is not a quantity
         raise DesignError(name, text, allowed(name) + "; unknown unit or not a quantity") \
             from None
     if not isinstance(parsed, ureg.Quantity):  # some bare numbers parse to a float

@@ -330,10 +330,19 @@ class _Sampling(_Goals):
                 if k not in allowed:
                     close = difflib.get_close_matches(k, allowed, n=1)
                     hint = f" (did you mean {close[0]!r}?)" if close else ""
+                    takes = (f"options: {', '.join(allowed)}" if allowed
+                             else f"{cls.__name__} takes none")
+                    seeded = "; the seed is search.seed" if k == "seed" else ""
                     raise self.fail(f"{key}.{k}", v, f"not an option of {cls.__name__}"
-                                    f"{hint}; options: {', '.join(allowed)}")
+                                    f"{hint}; {takes}{seeded}")
             params = inspect.signature(cls).parameters
             for k, v in options.items():
+                if "Callable" in str(params[k].annotation):
+                    raise self.fail(f"{key}.{k}", v, f"is a function in {cls.__name__}: a "
+                                    "search file cannot set it")
+                bound = _option_bound(k, v)
+                if bound:
+                    raise self.fail(f"{key}.{k}", v, f"must be {bound}")
                 default = params[k].default
                 if default is None or default is inspect.Parameter.empty:
                     # no default to compare with: the annotation, when it is a plain kind
@@ -534,6 +543,24 @@ class _Parser(_Sampling):
 
     def store(self, table: Mapping[str, Any]) -> MetricOptions:
         return self.store_table(table, max_sets=None, mode_shapes=False)[0]
+
+
+def _option_bound(name: str, value: object) -> str:
+    """The range a numeric sampler option must lie in, by what its name says, when
+    ``value`` lies outside it (else ""): optuna checks some of these only when the sampler
+    first uses them, mid-search. Counts (``n_startup_trials`` >= 0; other ``n_*``,
+    ``*_size``, ``popsize`` >= 1), probabilities in [0, 1], weights and ``sigma0`` > 0."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return ""
+    if name == "n_startup_trials":
+        return "" if value >= 0 else "a count >= 0"
+    if name.startswith("n_") or name.endswith("_size") or name == "popsize":
+        return "" if value >= 1 else "a count >= 1"
+    if name.endswith("_prob"):
+        return "" if 0.0 <= value <= 1.0 else "a probability in [0, 1]"
+    if name.endswith("weight") or name == "sigma0":
+        return "" if value > 0.0 else "> 0"
+    return ""
 
 
 def _same_kind(value: object, default: object) -> bool:

@@ -47,6 +47,35 @@ BAD_FILES = [
      "shroud_position = { low = 0.3, high = 1.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
      "search.sampler.n_startup", "n_startup_trials"),
+    ("[search]\nsampler = { name = 'tpe', n_startup_trials = -5 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler.n_startup_trials", "-5"),
+    ("[search]\nsampler = { name = 'tpe', n_ei_candidates = 0 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler.n_ei_candidates", "0"),
+    ("[search]\nsampler = { name = 'tpe', prior_weight = -1.0 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler.prior_weight", "-1.0"),
+    ("[search]\nsampler = { name = 'tpe', gamma = 0.5 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler.gamma", "0.5"),
+    ("[search]\nsampler = { name = 'tpe', weights = 3 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler.weights", "3"),
+    ("[search]\nsampler = { name = 'random', seed = 3 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.sampler.seed", "RandomSampler takes none; the seed is search.seed"),
+    ("[search]\nsampler = { name = 'nsga2', crossover_prob = 1.5 }\n[search.space]\n"
+     "shroud_position = { low = 0.3, high = 1.0 }\nshroud_stiffness = { low = 1.0, high = 9.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
+     "[[search.objectives]]\nmetric = 'set1_width'\ndirection = 'minimize'\n",
+     "search.sampler.crossover_prob", "1.5"),
     ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
      "[[search.enqueue]]\nshroud_position = 0.1\n", "search.enqueue[0].shroud_position", "0.1"),
@@ -121,3 +150,19 @@ def test_search_file_can_fix_the_coupled_model(tmp_path: Path) -> None:
     bad = text.replace('coupling = "stretch"', "coupling = 3")
     with pytest.raises(SearchError, match="coupling"):
         parse_search(bad, path=tmp_path / "bad.toml")
+
+
+def test_engine_orders_beyond_the_cap_exit_2(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: resonance_orders = 10^12 (a typo, where each design would allocate TiB of
+    orders mid-search) is refused up front: exit 2, the key and the value named, nothing
+    written."""
+    path = tmp_path / "bad.toml"
+    body = TINY.format(name="bad", trials=2, seed=0, batch=2)
+    assert "resonance_orders = 4" in body
+    path.write_text(body.replace("resonance_orders = 4", "resonance_orders = 1000000000000"))
+    root = tmp_path / "results"
+    assert main(["search", str(path), "--workers", "1", "--results", str(root)]) == 2
+    err = capsys.readouterr().err
+    assert "resonance_orders" in err and "1000000000000" in err and "1000" in err, err
+    assert not root.exists()
