@@ -144,10 +144,10 @@ def check_results_root(value: str) -> str:
     url = _URL_LIKE.match(value)
     if url is not None:
         scheme, slashes, rest = url.groups()
-        if len(slashes) < 2:
+        if len(slashes) == 1:  # none ('run:3') may well be a directory's name
             raise StorageError(f"results root {value!r}: {scheme}: must be followed by two "
                                f"slashes ({scheme}://...)")
-        if scheme != "file" and not rest.strip("/"):
+        if len(slashes) >= 2 and scheme != "file" and not rest.strip("/"):
             raise StorageError(f"results root {value!r}: names no bucket or path after "
                                f"{scheme}://")
     return value
