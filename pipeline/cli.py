@@ -497,7 +497,8 @@ def _verify(args: argparse.Namespace) -> int:
         location = storage.results_location(owner, args.results)
         study = None if search else owner
     else:
-        location = target if storage.is_remote(target) else Path(target)
+        location = target if storage.is_remote(target) \
+            else Path(target.removeprefix("file://"))
         if isinstance(location, Path):
             _check_results_target(location)
     if storage.is_remote(location):

@@ -154,14 +154,17 @@ class _Solved:
 
 
 def _evaluate(frame: pd.DataFrame, options: MetricOptions | None, method: str,
-              quadrature_order: int | None, mode_shapes: bool) -> _Solved | pd.DataFrame:
+              quadrature_order: int | None, mode_shapes: bool, whole: bool = True
+              ) -> _Solved | pd.DataFrame:
     """Validate, solve and measure ``frame``; a batch whose solve failed comes back as its
-    finished DataFrame (halved until the culprits are alone)."""
+    finished DataFrame (halved until the culprits are alone; the halves, ``whole`` False,
+    are not checked against the sets of the whole batch again)."""
     options = options or MetricOptions()
     check_input_columns(frame, options)
     model_frame, physical = frame_designs(frame)
     designs = designs_from_frame(model_frame)
-    check_sets(options, designs)
+    if whole:
+        check_sets(options, designs)
     # loads of one set more than stored: a group reaching above the last stored set; the
     # metrics read no set beyond it (set n_sets overlapping the next), so the solver
     # leaves the others out
@@ -177,10 +180,9 @@ def _evaluate(frame: pd.DataFrame, options: MetricOptions | None, method: str,
             return failed_rows(frame, designs, options, f"{type(exc).__name__}: {exc}",
                                mode_shapes, physical)
         half = len(frame) // 2
-        return pd.concat([evaluate_frame(part, options, method=method,
-                                         quadrature_order=quadrature_order,
-                                         mode_shapes=mode_shapes)
-                          for part in (frame.iloc[:half], frame.iloc[half:])])
+        parts = [_evaluate(part, options, method, quadrature_order, mode_shapes, False)
+                 for part in (frame.iloc[:half], frame.iloc[half:])]
+        return pd.concat([p if isinstance(p, pd.DataFrame) else p.frame() for p in parts])
     params = designs.to_frame()
     params.index = frame.index
     extra = frame[[c for c in frame.columns
@@ -302,12 +304,13 @@ def check_input_columns(frame: pd.DataFrame, options: MetricOptions) -> None:
         if name in outputs or (name.startswith("set") and name[3:4].isdigit()):
             raise DesignError(name, "<column>", "an input column, not a result column "
                               "(rename or drop it)")
+        lower = {k.lower(): k for k in known}
         for sep in (";", "\t", "|"):
-            if sep in name and any(part.strip() in known for part in name.split(sep)):
+            if sep in name and any(part.strip().lower() in lower
+                                   for part in name.split(sep)):
                 raise DesignError(name, "<column>", f"one column per parameter: this header "
                                   f"is several names joined by {sep!r}, so the table is not "
                                   "comma-separated (write it with commas)")
-        lower = {k.lower(): k for k in known}
         if name.lower() in lower:
             raise DesignError(name, "<column>", f"a known parameter column (did you mean "
                               f"{lower[name.lower()]!r}? names are lower case); other "

@@ -72,6 +72,7 @@ from pipeline.storage import (
     Verification,
     check_chunk_bytes,
     check_manifest,
+    check_results_root,
     chunk_filename,
     chunk_objects,
     chunk_table,
@@ -96,6 +97,8 @@ def remote_root(root: str | os.PathLike[str] | None) -> str | None:
     """The object-store URL of the results root (``root``, else ``$PIPELINE_RESULTS``), or
     ``None`` when results are local."""
     value = os.environ.get("PIPELINE_RESULTS") if root is None else root
+    if value is not None:
+        check_results_root(str(value))
     return str(value).rstrip("/") if is_remote(value) else None
 
 

@@ -146,8 +146,10 @@ def check_results_root(value: str) -> str:
         scheme, slashes, rest = url.groups()
         if len(slashes) == 1:  # none ('run:3') may well be a directory's name
             raise StorageError(f"results root {value!r}: {scheme}: must be followed by two "
-                               f"slashes ({scheme}://...)")
-        if len(slashes) >= 2 and scheme != "file" and not rest.strip("/"):
+                               f"slashes ({scheme}://...); a local directory of that name "
+                               f"is ./{value}")
+        if len(slashes) >= 2 and not rest.strip("/") and not (scheme == "file"
+                                                              and len(slashes) > 2):
             raise StorageError(f"results root {value!r}: names no bucket or path after "
                                f"{scheme}://")
     return value
@@ -161,7 +163,8 @@ def results_root(root: str | Path | None = None) -> Path:
     results are addressed by :func:`results_location` (:mod:`pipeline.objstore`): a
     :class:`StorageError` here, for callers that need a directory.
     """
-    value = str(root) if root is not None else os.environ.get(RESULTS_ENV, "results")
+    value = check_results_root(str(root) if root is not None
+                               else os.environ.get(RESULTS_ENV, "results"))
     if value.startswith("file://"):
         return Path(value.removeprefix("file://"))
     if "://" in value:

@@ -8,7 +8,9 @@ import pyarrow as pa
 import pytest
 
 import pipeline.evaluate as evaluate
+from pipeline.errors import DesignError
 from pipeline.evaluate import evaluate_frame
+from pipeline.metrics import MetricOptions
 from pipeline.model.solver import solve as real_solve
 
 
@@ -142,3 +144,25 @@ def test_bending_rows_of_a_mixed_batch_are_those_of_their_own_batch() -> None:
                 assert got == want or (got != got and want != want), column
     assert np.isinf(mixed["safe_margin"][~bend]).all()
     assert (mixed["safe_order"][~bend] == 0).all()
+
+
+def test_a_failing_design_in_a_table_of_mixed_n_modes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: n_sets between the smallest and the largest n_modes of a table is taken
+    (the sets a design lacks are empty), also when one design's solve fails and the
+    batch is halved until it is alone: the halves holding only the smaller n_modes are
+    not refused, and the failing row is flagged."""
+    frame = pd.DataFrame({"n_blades": 12, "n_packets": 3, "speed": [0.0, 1.0, 2.0, 3.0],
+                          "basis": "cantilever", "n_modes": [6, 3, 3, 3]})
+
+    def flaky(designs, **kwargs):  # type: ignore[no-untyped-def]
+        if np.any(designs.speed == 3.0):
+            raise np.linalg.LinAlgError("Matrix is not positive definite")
+        return real_solve(designs, **kwargs)
+
+    monkeypatch.setattr(evaluate, "solve", flaky)
+    out = evaluate_frame(frame, MetricOptions(n_sets=5))
+    assert list(out.index) == list(frame.index)
+    assert out.loc[3, "solve_error"].startswith("LinAlgError")
+    assert (out.loc[:2, "solve_error"] == "").all()
+    with pytest.raises(DesignError, match="n_sets"):
+        evaluate_frame(frame, MetricOptions(n_sets=7))

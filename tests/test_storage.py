@@ -462,9 +462,31 @@ def test_every_kind_of_damage_is_found_and_recomputed(tmp_path: Path,
     assert summary.chunks_repaired == 5 and summary.chunks_computed == 5  # type: ignore[attr-defined]
     pd.testing.assert_frame_equal(storage.load(directory), reference)
     assert main(["verify", str(directory)]) == 0
+    assert main(["verify", f"file://{directory}"]) == 0  # a file:// URL is its path
     # a chunk whose writer died before recording its checksum is not trusted either
     storage.checksum_path(files[2]).unlink()
     assert storage.damaged_chunks(directory) == [files[2]]
     summary = run(study, root)
     assert summary.chunks_computed == 1  # type: ignore[attr-defined]
     pd.testing.assert_frame_equal(storage.load(directory), reference)
+
+
+@pytest.mark.parametrize("value", ["results", "run:3", "./run:/x", "/tmp/r", "file:///tmp/r",
+                                   "s3://bucket/prefix", "simplecache::s3://bucket/p",
+                                   "C:\\results"])
+def test_results_roots_that_are_taken(value: str) -> None:
+    """unit: what --results and $PIPELINE_RESULTS take as given: local names (a colon
+    with no slash after it included), file:// and object-store URLs, chained fsspec URLs."""
+    assert storage.check_results_root(value) == value
+
+
+@pytest.mark.parametrize("value", ["", "  ", "s3:/bucket", "run:/x", "s3://", "file://"])
+def test_results_roots_that_are_refused(value: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """unit: an empty root (the working directory), one slash after a scheme and a URL
+    with nothing after ``://`` are refused naming the value, from the flag and from
+    $PIPELINE_RESULTS alike."""
+    with pytest.raises(StorageError, match="results root"):
+        storage.check_results_root(value)
+    monkeypatch.setenv(storage.RESULTS_ENV, value)
+    with pytest.raises(StorageError, match="results root"):
+        storage.results_root()

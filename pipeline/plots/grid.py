@@ -21,7 +21,7 @@ from pipeline import objstore
 from pipeline.grid import load_study
 from pipeline.metrics import MetricOptions, cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
-from pipeline.plots.axes import SpeedAxes, shade_operating, speed_axes
+from pipeline.plots.axes import DIMENSIONLESS, SpeedAxes, shade_operating, speed_axes
 from pipeline.plots.safe import (
     SYMBOLS,
     TITLE_KEYS,
@@ -78,7 +78,7 @@ def draw_loci(ax: plt.Axes, frame: pd.DataFrame, s: int, x: str = "speed",
     for i in range(f.shape[1]):
         ax.plot(xs, f[:, i], color=cmap(int(labels[i]) % 10), lw=0.8)
     ax.set_xlabel(SYMBOLS.get(x, x) if axes is None else axes.x_label)
-    ax.set_ylabel(f"ωT, set {s}" if axes is None else f"{axes.y_label}, set {s}")
+    ax.set_ylabel(f"{(axes or DIMENSIONLESS).y_label}, set {s}")
     at = f"{SYMBOLS.get(x, x)} = {xs[mid]:g}" if axes is None else axes.value(xs[mid])
     ax.axvline(xs[mid], color="0.6", lw=0.8, ls=":")
     ax.set_title(f"colour = frequency cluster at {at} (dotted): {int(labels.max()) + 1} "

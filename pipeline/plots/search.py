@@ -32,6 +32,7 @@ import pandas as pd
 from pipeline import objstore
 from pipeline.errors import StorageError
 from pipeline.metrics import orders_label
+from pipeline.plots.axes import DIMENSIONLESS, PHYSICAL
 from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt, publish
 from pipeline.search import SearchStudy, stored_trials
 from pipeline.search.file import load_search
@@ -325,8 +326,7 @@ def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: 
         if top > 0:
             ax.set_ylim(0, 1.15 * top)
     ax.legend(fontsize=7)
-    ax.set_xlabel("rotor speed (rpm)" if search.speed_name == "rpm"
-                  else "γ = ΩT (dimensionless speed)")
+    ax.set_xlabel((PHYSICAL if search.speed_name == "rpm" else DIMENSIONLESS).x_label)
     ax.set_ylabel(f"margin |f − kΩ| / f (orders {orders_label(search.options.resonance_orders)})")
     ax.set_title(f"{search.name} best (trial {trial})\n{label}", fontsize=9)
     fig.tight_layout()

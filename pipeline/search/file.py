@@ -29,7 +29,12 @@ from pipeline.metrics import MetricOptions
 from pipeline.model.units import physical_designs
 from pipeline.options import DERIVED, canonical_store, parse_toml, read_text
 from pipeline.search.objectives import Expression, expression_names, parse_expression
-from pipeline.search.sampler import SAMPLERS, build_sampler, sampler_class
+from pipeline.search.sampler import (
+    OPTION_LOWER_BOUNDS,
+    SAMPLERS,
+    build_sampler,
+    sampler_class,
+)
 from pipeline.search.space import ParamSpec, SpaceParser, design_row
 from pipeline.search.study import OPERATING_MARGIN, Constraint, Objective, SearchStudy
 from pipeline.storage import canonical_json, plain_value
@@ -340,9 +345,11 @@ class _Sampling(_Goals):
                 if "Callable" in str(params[k].annotation):
                     raise self.fail(f"{key}.{k}", v, f"is a function in {cls.__name__}: a "
                                     "search file cannot set it")
-                bound = _option_bound(k, v)
-                if bound:
-                    raise self.fail(f"{key}.{k}", v, f"must be {bound}")
+                low = OPTION_LOWER_BOUNDS.get((name, k))
+                if low is not None and isinstance(v, (int, float)) \
+                        and not isinstance(v, bool) and v < low:
+                    raise self.fail(f"{key}.{k}", v, f"must be >= {low} ({cls.__name__} "
+                                    "would fail on it only mid-search, or ignore it)")
                 default = params[k].default
                 if default is None or default is inspect.Parameter.empty:
                     # no default to compare with: the annotation, when it is a plain kind
@@ -543,24 +550,6 @@ class _Parser(_Sampling):
 
     def store(self, table: Mapping[str, Any]) -> MetricOptions:
         return self.store_table(table, max_sets=None, mode_shapes=False)[0]
-
-
-def _option_bound(name: str, value: object) -> str:
-    """The range a numeric sampler option must lie in, by what its name says, when
-    ``value`` lies outside it (else ""): optuna checks some of these only when the sampler
-    first uses them, mid-search. Counts (``n_startup_trials`` >= 0; other ``n_*``,
-    ``*_size``, ``popsize`` >= 1), probabilities in [0, 1], weights and ``sigma0`` > 0."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return ""
-    if name == "n_startup_trials":
-        return "" if value >= 0 else "a count >= 0"
-    if name.startswith("n_") or name.endswith("_size") or name == "popsize":
-        return "" if value >= 1 else "a count >= 1"
-    if name.endswith("_prob"):
-        return "" if 0.0 <= value <= 1.0 else "a probability in [0, 1]"
-    if name.endswith("weight") or name == "sigma0":
-        return "" if value > 0.0 else "> 0"
-    return ""
 
 
 def _same_kind(value: object, default: object) -> bool:

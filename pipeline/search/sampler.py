@@ -17,6 +17,16 @@ if TYPE_CHECKING:
     from pipeline.search.study import SearchStudy
 
 SAMPLERS: tuple[str, ...] = ("auto", "tpe", "random", "qmc", "nsga2", "nsga3", "cmaes")
+OPTION_LOWER_BOUNDS: dict[tuple[str, str], float] = {
+    ("tpe", "n_startup_trials"): 0,  # below: silently none
+    ("tpe", "n_ei_candidates"): 1,  # 0: ValueError at the first model-based trial
+    ("tpe", "prior_weight"): 0.0,  # below: ValueError at the first model-based trial
+    ("nsga3", "dividing_parameter"): 1,  # 0: IndexError at the first generation
+}
+"""Sampler options that optuna accepts when the sampler is built but fails on (or
+ignores) later in the search, with their least valid values: a search file is refused
+up front instead. (NSGA-II/III check their population size and probabilities
+themselves when built.)"""
 SMALL_BUDGET = 1000
 """``sampler = "auto"`` uses TPE up to this many trials (its cost per trial grows with the
 history: about 6 ms at 1k and 34 ms at 3k trials here), CMA-ES / QMC / NSGA-II above."""

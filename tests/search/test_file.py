@@ -71,11 +71,11 @@ BAD_FILES = [
      "shroud_position = { low = 0.3, high = 1.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
      "search.sampler.seed", "RandomSampler takes none; the seed is search.seed"),
-    ("[search]\nsampler = { name = 'nsga2', crossover_prob = 1.5 }\n[search.space]\n"
+    ("[search]\nsampler = { name = 'nsga3', dividing_parameter = 0 }\n[search.space]\n"
      "shroud_position = { low = 0.3, high = 1.0 }\nshroud_stiffness = { low = 1.0, high = 9.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
      "[[search.objectives]]\nmetric = 'set1_width'\ndirection = 'minimize'\n",
-     "search.sampler.crossover_prob", "1.5"),
+     "search.sampler.dividing_parameter", ">= 1"),
     ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
      "[[search.enqueue]]\nshroud_position = 0.1\n", "search.enqueue[0].shroud_position", "0.1"),
@@ -166,3 +166,18 @@ def test_engine_orders_beyond_the_cap_exit_2(tmp_path: Path,
     err = capsys.readouterr().err
     assert "resonance_orders" in err and "1000000000000" in err and "1000" in err, err
     assert not root.exists()
+
+
+@pytest.mark.parametrize("sampler", [
+    "{ name = 'tpe', n_startup_trials = 0, n_ei_candidates = 1, prior_weight = 0.0 }",
+    "{ name = 'nsga3', dividing_parameter = 1, population_size = 4 }",
+])
+def test_sampler_options_at_their_bounds_are_taken(sampler: str, tmp_path: Path) -> None:
+    """unit: the least valid value of each bounded sampler option is accepted (the bounds
+    refuse only what optuna fails on, or ignores, mid-search)."""
+    body = TINY.format(name="ok", trials=2, seed=0, batch=2).replace(
+        "[search]\n", f"[search]\nsampler = {sampler}\n", 1)
+    if "nsga3" in sampler:
+        body += ("[[search.objectives]]\nmetric = 'set1_width'\ndirection = 'minimize'\n")
+    search = parse_search(body, path=tmp_path / "ok.toml")
+    assert search.sampler in ("tpe", "nsga3")
