@@ -23,12 +23,12 @@ import numpy as np
 
 from pipeline.errors import NO_VALUE, DesignError, StudyError
 from pipeline.metrics import DEFAULT_EXCITATION_THRESHOLD, MetricOptions
-from pipeline.model.bending import METHODS
 from pipeline.model.parameters import (
     DEFAULT_N_MODES,
     FIELD_BY_NAME,
     FIELDS,
     MAX_N_BLADES,
+    METHODS,
     PARAMETER_NAMES,
     make_designs,
 )

@@ -55,7 +55,6 @@ FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
 IntArray = npt.NDArray[np.int64]
 
-METHODS: tuple[str, ...] = ("cyclic", "dense")
 
 
 def solve_bending(

@@ -102,7 +102,7 @@ from pipeline.model.blade import (
     flatten,
     unflatten,
 )
-from pipeline.model.parameters import DesignBatch
+from pipeline.model.parameters import METHODS, DesignBatch
 from pipeline.model.section import mass_density
 from pipeline.model.spectra import Spectra
 
@@ -111,7 +111,6 @@ ComplexArray = npt.NDArray[np.complex128]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
-METHODS: tuple[str, ...] = ("cyclic", "dense")
 
 DEFAULT_N_AXIAL = 6
 """Axial modes per blade (docs/coupled.md). Single blade at γ = 50, S = 70 (Table 1's

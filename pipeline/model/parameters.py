@@ -26,6 +26,9 @@ COUPLINGS: tuple[str, ...] = ("none", "stretch")
 """Blade models: bending only (the paper's eq. 12) or stretch-bending with Coriolis terms
 (eq. 8, :mod:`pipeline.model.coupled`)."""
 
+METHODS: tuple[str, ...] = ("cyclic", "dense")
+"""Solver paths: the cyclic-symmetry reduction, or the dense assembled system."""
+
 DEFAULT_BASIS = "enriched"
 
 DEFAULT_N_MODES: Mapping[str, int] = {"cantilever": 5, "enriched": 9}

@@ -10,9 +10,9 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.errors import DesignError
-from pipeline.model.bending import METHODS, solve_bending
+from pipeline.model.bending import solve_bending
 from pipeline.model.coupled import solve_coupled
-from pipeline.model.parameters import DesignBatch
+from pipeline.model.parameters import METHODS, DesignBatch
 from pipeline.model.spectra import FloatArray, IntArray, ModeLoads, Spectra, signed_sqrt
 
 
