@@ -68,6 +68,11 @@ def evaluate_frame(
         On the first invalid field, before any work is done.
     """
     solved = _evaluate(frame, options, method, quadrature_order, mode_shapes)
+    return _as_frame(solved)
+
+
+def _as_frame(solved: _Solved | pd.DataFrame) -> pd.DataFrame:
+    """The finished DataFrame of :func:`_evaluate`'s result."""
     return solved if isinstance(solved, pd.DataFrame) else solved.frame()
 
 
@@ -182,7 +187,7 @@ def _evaluate(frame: pd.DataFrame, options: MetricOptions | None, method: str,
         half = len(frame) // 2
         parts = [_evaluate(part, options, method, quadrature_order, mode_shapes, False)
                  for part in (frame.iloc[:half], frame.iloc[half:])]
-        return pd.concat([p if isinstance(p, pd.DataFrame) else p.frame() for p in parts])
+        return pd.concat([_as_frame(p) for p in parts])
     params = designs.to_frame()
     params.index = frame.index
     extra = frame[[c for c in frame.columns
@@ -278,8 +283,7 @@ def check_sets(options: MetricOptions, designs: DesignBatch) -> None:
     DesignError
         Naming ``n_sets`` and its value.
     """
-    most = int(designs.n_modes.max()) if len(designs) else 0
-    if len(designs) and options.n_sets > most:
+    if len(designs) and options.n_sets > (most := int(designs.n_modes.max())):
         raise DesignError("n_sets", options.n_sets, f"at most n_modes ({most}): a design "
                           "has only n_modes frequency sets")
 
@@ -297,6 +301,7 @@ def check_input_columns(frame: pd.DataFrame, options: MetricOptions) -> None:
     """
     outputs = set(metric_columns(max(options.n_sets, 1))) | set(RESULT_ONLY)
     known = [*PARAMETER_NAMES, "blades_per_packet", *PHYSICAL_NAMES]
+    lower = {k.lower(): k for k in known}
     for column in frame.columns:
         name = str(column)
         if name in known:
@@ -304,7 +309,6 @@ def check_input_columns(frame: pd.DataFrame, options: MetricOptions) -> None:
         if name in outputs or (name.startswith("set") and name[3:4].isdigit()):
             raise DesignError(name, "<column>", "an input column, not a result column "
                               "(rename or drop it)")
-        lower = {k.lower(): k for k in known}
         for sep in (";", "\t", "|"):
             if sep in name and any(part.strip().lower() in lower
                                    for part in name.split(sep)):
