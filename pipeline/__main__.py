@@ -4,9 +4,15 @@ import os
 import sys
 
 try:
-    from pipeline.cli import main
+    from pipeline.cluster import check_interrupt, remembered_interrupts
 
-    status = main()
+    # from before the heavy imports: a Ctrl-C that lands in an import's callback (importlib's
+    # module-lock callback) is swallowed there and would let the command run on
+    with remembered_interrupts():
+        from pipeline.cli import main
+
+        check_interrupt()
+        status = main()
 except KeyboardInterrupt:  # Ctrl-C while the command line itself is still importing
     print("interrupted: rerun the same command to resume", file=sys.stderr)
     status = 130

@@ -86,8 +86,10 @@ def remembered_interrupts() -> Iterator[None]:
     """Inside the block Ctrl-C raises KeyboardInterrupt, as Python's default handler does,
     and is also remembered, so that code which swallows the exception (a library's bare
     ``except``, a wait inside distributed) cannot lose it: :func:`check_interrupt` raises
-    it again. For the command line; the previous handler is back afterwards."""
-    if threading.current_thread() is not threading.main_thread():
+    it again. For the command line; the previous handler is back afterwards. Re-entrant:
+    inside an enclosing block (``python -m pipeline`` opens one before its imports) it
+    changes nothing, so a press made before stays remembered."""
+    if threading.current_thread() is not threading.main_thread() or _REMEMBERING.is_set():
         yield
         return
 

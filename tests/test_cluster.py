@@ -114,6 +114,35 @@ def test_a_swallowed_ctrl_c_is_raised_again() -> None:
     check_interrupt()  # forgotten outside the block
 
 
+def test_a_press_before_a_nested_block_stays_remembered() -> None:
+    """fault: ``python -m pipeline`` opens remembered_interrupts before its imports and
+    the command line opens it again: a press swallowed in between (a CI run: Ctrl-C in
+    importlib's module-lock callback while importing, after which the run went on to the
+    end with status 0) is still raised by check_interrupt inside the inner block, which
+    changes nothing (the handler of the outer block stays until it ends)."""
+    import signal
+
+    from pipeline.cluster import check_interrupt, remembered_interrupts
+
+    before = signal.getsignal(signal.SIGINT)
+    with remembered_interrupts():
+        outer = signal.getsignal(signal.SIGINT)
+        try:  # swallowed, as in a callback
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        except KeyboardInterrupt:
+            pass
+        with remembered_interrupts():
+            assert signal.getsignal(signal.SIGINT) is outer
+            with pytest.raises(KeyboardInterrupt):
+                check_interrupt()
+        assert signal.getsignal(signal.SIGINT) is outer
+        with pytest.raises(KeyboardInterrupt):
+            check_interrupt()
+    assert signal.getsignal(signal.SIGINT) is before
+    check_interrupt()
+
+
 def test_a_ctrl_c_in_a_callback_prints_no_traceback(monkeypatch: pytest.MonkeyPatch) -> None:
     """fault: a KeyboardInterrupt that cannot propagate (raised in a callback from C, as
     when Ctrl-C lands while llvmlite writes numba's cache: a CI run printed
