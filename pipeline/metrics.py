@@ -42,15 +42,12 @@ import numpy.typing as npt
 import pandas as pd
 import pyarrow as pa
 
+from pipeline._arrays import BoolArray, FloatArray, IntArray
 from pipeline.errors import DesignError
 from pipeline.model.excitation import FORCE_TOLERANCE, GROUP_TOLERANCE, force_factors
 from pipeline.model.kernels import cluster_rows, excited_scan, nearest_orders
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.spectra import Spectra
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 DEFAULT_CLUSTER_TOLERANCE = 0.01
 """Relative gap (fraction of the set's mean frequency) that separates clusters.

@@ -22,7 +22,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "pipeline"
 
 LAYERS: list[tuple[str, ...]] = [
-    ("pipeline", "pipeline.errors"),
+    ("pipeline", "pipeline.errors", "pipeline._arrays"),
     ("pipeline.model",),
     ("pipeline.metrics", "pipeline.evaluate", "pipeline.options"),
     ("pipeline.storage", "pipeline.objstore", "pipeline.cluster"),

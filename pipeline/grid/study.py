@@ -26,6 +26,7 @@ import numpy.typing as npt
 import pandas as pd
 from scipy.stats import qmc
 
+from pipeline._arrays import IntArray
 from pipeline.metrics import MetricOptions
 from pipeline.options import (
     DERIVED,
@@ -55,8 +56,6 @@ sweep) and an optional ``band = [low, high]`` shaded on the figures (not hashed)
 SAMPLE_KEYS = ("method", "n", "seed", "ranges")
 RANGE_FORMS = ("values", "linspace", "logspace", "from")
 RANDOM_PAGE = 4096
-
-IntArray = npt.NDArray[np.int64]
 
 
 # ---------------------------------------------------------------------------- blocks

@@ -29,10 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from pipeline._arrays import FloatArray
 from pipeline.model.blade import BladeMatrices
 from pipeline.model.symmetric import eigh_projections
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def spring_block(stiffness: FloatArray, at: FloatArray) -> FloatArray:

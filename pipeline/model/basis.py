@@ -26,6 +26,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from pipeline._arrays import FloatArray
 from pipeline.model.section import flexural_rigidity, mass_density, tension_hub, tension_tip
 from pipeline.model.symmetric import (
     inverse_start,
@@ -36,7 +37,6 @@ from pipeline.model.symmetric import (
     tridiagonal_solve,
 )
 
-FloatArray = npt.NDArray[np.float64]
 
 def attachment_gauss_order(max_taper: npt.ArrayLike) -> npt.NDArray[np.int64]:
     """Gauss points for the inner integrals of the attachment modes of blades whose larger

@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.linalg
 
+from pipeline._arrays import ComplexArray, FloatArray, IntArray
 from pipeline.model.assembly import (
     BladeSystem,
     assemble_full,
@@ -50,11 +51,6 @@ from pipeline.model.kernels import (
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.secular import rank_one_eigenvalues
 from pipeline.model.spectra import LoadPart, ModeLoads, Spectra, StoredLoads, signed_sqrt
-
-FloatArray = npt.NDArray[np.float64]
-ComplexArray = npt.NDArray[np.complex128]
-IntArray = npt.NDArray[np.int64]
-
 
 
 def solve_bending(

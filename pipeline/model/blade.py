@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from pipeline._arrays import FloatArray
 from pipeline.model.basis import BasisValues, cantilever_basis, enriched_basis
 from pipeline.model.section import (
     centrifugal_tension,
@@ -33,8 +34,6 @@ from pipeline.model.section import (
 __all__ = ["BLADE_CACHE", "ENRICHED_BLOCK", "BladeCache", "BladeMatrices", "blade_matrices",
            "blade_matrices_from_basis", "cached_blade_matrices", "cached_rows",
            "centrifugal_tension", "enriched_blocks", "flatten", "unflatten"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -78,6 +78,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from pipeline._arrays import BoolArray, ComplexArray, FloatArray, IntArray
 from pipeline.errors import DesignError
 from pipeline.model.assembly import (
     BladeSystem,
@@ -105,12 +106,6 @@ from pipeline.model.blade import (
 from pipeline.model.parameters import METHODS, DesignBatch
 from pipeline.model.section import mass_density
 from pipeline.model.spectra import Spectra
-
-FloatArray = npt.NDArray[np.float64]
-ComplexArray = npt.NDArray[np.complex128]
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
-
 
 DEFAULT_N_AXIAL = 6
 """Axial modes per blade (docs/coupled.md). Single blade at γ = 50, S = 70 (Table 1's

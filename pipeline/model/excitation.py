@@ -30,11 +30,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from pipeline._arrays import ComplexArray, FloatArray, IntArray
 from pipeline.model.kernels import group_rows, packet_factors
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-ComplexArray = npt.NDArray[np.complex128]
 
 GROUP_TOLERANCE = 1e-8
 """Modes whose frequencies differ by at most this fraction of |f| form one group."""
@@ -43,7 +40,6 @@ FORCE_TOLERANCE = 1e-9
 """F_k is computed to about this accuracy (closed-form eigenvectors, against LAPACK's on
 springs up to 1e10); a factor this close below the excitation threshold reaches it, so
 that e.g. threshold 1 keeps the modes whose F_k is 1 in exact arithmetic."""
-
 
 
 def excited_harmonic(orders: npt.ArrayLike, n_packets: int) -> IntArray:

@@ -22,11 +22,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
-ComplexArray = npt.NDArray[np.complex128]
-
+from pipeline._arrays import BoolArray, ComplexArray, FloatArray, IntArray
 
 
 def _compiled(fn: Callable[..., Any]) -> Any:

@@ -6,10 +6,8 @@ the in-plane bending stiffness with b h³. Every function broadcasts over its ar
 
 from __future__ import annotations
 
-import numpy as np
-import numpy.typing as npt
+from pipeline._arrays import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 ArrayOrFloat = FloatArray | float
 
 

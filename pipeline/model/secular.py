@@ -44,12 +44,9 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-import numpy.typing as npt
 
+from pipeline._arrays import FloatArray
 from pipeline.model.kernels import DEFLATION_FACTOR, stable_argsort
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.intp]
 
 _EPS = float(np.finfo(np.float64).eps)
 #: Iteration cap per root (quadratic convergence needs a handful; bisection guards it).

@@ -9,11 +9,12 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from pipeline._arrays import FloatArray, IntArray
 from pipeline.errors import DesignError
 from pipeline.model.bending import solve_bending
 from pipeline.model.coupled import solve_coupled
 from pipeline.model.parameters import METHODS, DesignBatch
-from pipeline.model.spectra import FloatArray, IntArray, ModeLoads, Spectra, signed_sqrt
+from pipeline.model.spectra import ModeLoads, Spectra, signed_sqrt
 
 
 def solve(

@@ -15,11 +15,8 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from pipeline._arrays import ComplexArray, FloatArray, IntArray
 from pipeline.model.kernels import ScanSource
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-ComplexArray = npt.NDArray[np.complex128]
 
 
 class LoadPart(Protocol):

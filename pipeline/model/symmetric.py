@@ -25,9 +25,8 @@ import math
 
 import numba
 import numpy as np
-import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from pipeline._arrays import FloatArray
 
 #: QL iterations allowed per eigenvalue (about two are needed; NaN input stops at once).
 MAX_QL_ITERATIONS = 60

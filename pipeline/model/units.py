@@ -40,10 +40,9 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from pipeline._arrays import FloatArray
 from pipeline.errors import NO_VALUE, DesignError
 from pipeline.model.parameters import FIELD_BY_NAME, DesignBatch, make_designs
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

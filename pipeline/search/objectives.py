@@ -28,11 +28,10 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from pipeline._arrays import FloatArray
 from pipeline.errors import ExpressionError
 from pipeline.metrics import LIST_SET_METRICS, metric_columns
 from pipeline.model.parameters import PARAMETER_NAMES
-
-FloatArray = npt.NDArray[np.float64]
 
 MAX_LENGTH = 1000
 """Longest accepted expression text (characters)."""
