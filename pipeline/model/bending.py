@@ -41,7 +41,7 @@ from pipeline.model.assembly import (
     unmirror,
     whiten,
 )
-from pipeline.model.blade import BladeMatrices, cached_blade_matrices
+from pipeline.model.blade import BladeMatrices, cached_blade_matrices, distinct_blades
 from pipeline.model.kernels import (
     CyclicArrays,
     ScanSource,
@@ -89,17 +89,9 @@ def design_blade_matrices(
     dict mapping (basis, μ) to (design positions (b,), matrices with leading dim b)
     """
     out: dict[tuple[str, int], tuple[IntArray, BladeMatrices]] = {}
-    keys = np.stack([designs.thickness_taper, designs.width_taper, designs.disc_position,
-                     designs.shroud_position, designs.speed, designs.hub_radius], axis=1)
-    for basis in np.unique(designs.basis):
-        # the enriched functions depend on the rotation too (the blade's own modes)
-        width = 6 if basis == "enriched" else 4
-        for mu in np.unique(designs.n_modes[designs.basis == basis]):
-            index = np.flatnonzero((designs.basis == basis) & (designs.n_modes == mu))
-            uniq, inverse = np.unique(keys[index, :width], axis=0, return_inverse=True)
-            mats = cached_blade_matrices(str(basis), int(mu), uniq, quadrature_order)
-            inverse = inverse.reshape(-1)
-            out[(str(basis), int(mu))] = (index, mats.take(inverse))
+    for basis, mu, index, blades, inverse in distinct_blades(designs):
+        mats = cached_blade_matrices(basis, mu, blades, quadrature_order)
+        out[(basis, mu)] = (index, mats.take(inverse))
     return out
 
 

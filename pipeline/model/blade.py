@@ -15,14 +15,15 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Callable, Hashable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from pipeline._arrays import FloatArray
+from pipeline._arrays import FloatArray, IntArray
 from pipeline.model.basis import BasisValues, cantilever_basis, enriched_basis
+from pipeline.model.parameters import DesignBatch
 from pipeline.model.section import (
     centrifugal_tension,
     flexural_rigidity,
@@ -33,7 +34,7 @@ from pipeline.model.section import (
 
 __all__ = ["BLADE_CACHE", "ENRICHED_BLOCK", "BladeCache", "BladeMatrices", "blade_matrices",
            "blade_matrices_from_basis", "cached_blade_matrices", "cached_rows",
-           "centrifugal_tension", "enriched_blocks", "flatten", "unflatten"]
+           "centrifugal_tension", "distinct_blades", "enriched_blocks", "flatten", "unflatten"]
 
 
 @dataclass(frozen=True)
@@ -295,6 +296,28 @@ def cached_rows(
     if not keys:
         return np.empty((0, width))
     return np.stack([row for row in found if row is not None])
+
+
+def distinct_blades(designs: DesignBatch
+                    ) -> Iterator[tuple[str, int, IntArray, FloatArray, IntArray]]:
+    """The designs of each (basis, μ) and the distinct blades among them.
+
+    A blade is its row (α, β, ξ_D, ξ_S), with (γ, δ) for ``enriched``, whose functions
+    depend on the rotation too (the blade's own modes).
+
+    Yields
+    ------
+    basis, μ, index (b,) the designs' positions in the batch, blades (u, 4) or (u, 6) the
+    distinct rows (:func:`cached_blade_matrices`), inverse (b,) each design's row
+    """
+    keys = np.stack([designs.thickness_taper, designs.width_taper, designs.disc_position,
+                     designs.shroud_position, designs.speed, designs.hub_radius], axis=1)
+    for basis in np.unique(designs.basis):
+        width = 6 if basis == "enriched" else 4
+        for mu in np.unique(designs.n_modes[designs.basis == basis]):
+            index = np.flatnonzero((designs.basis == basis) & (designs.n_modes == mu))
+            uniq, inverse = np.unique(keys[index, :width], axis=0, return_inverse=True)
+            yield str(basis), int(mu), index, uniq, inverse.reshape(-1)
 
 
 def cached_blade_matrices(

@@ -99,6 +99,7 @@ from pipeline.model.blade import (
     BladeMatrices,
     blade_matrices_from_basis,
     cached_rows,
+    distinct_blades,
     enriched_blocks,
     flatten,
     unflatten,
@@ -718,26 +719,18 @@ def solve_coupled(
     n_axial = int(n_axial)
     slender = validate_slenderness(slenderness, len(designs))
     parts: list[_Part] = []
-    keys = np.stack([designs.thickness_taper, designs.width_taper, designs.disc_position,
-                     designs.shroud_position, designs.speed, designs.hub_radius], axis=1)
-    for basis in np.unique(designs.basis):
-        # the enriched functions depend on the rotation too (as in eigensolver)
-        width = 6 if basis == "enriched" else 4
-        for mu in np.unique(designs.n_modes[designs.basis == basis]):
-            index = np.flatnonzero((designs.basis == basis) & (designs.n_modes == mu))
-            uniq, inverse = np.unique(keys[index, :width], axis=0, return_inverse=True)
-            mats = cached_coupled_blade_matrices(str(basis), int(mu), n_axial, uniq,
-                                                 quadrature_order)
-            blade = mats.take(inverse.reshape(-1))
-            sub = designs.take(index)
-            if method == "dense":
-                parts.append(_solve_dense(sub, blade, slender[index], index))
-                continue
-            m_all = sub.blades_per_packet
-            for m in np.unique(m_all):
-                sel = np.flatnonzero(m_all == m)
-                parts.append(_solve_cyclic(sub.take(sel), blade.take(sel),
-                                           slender[index[sel]], int(m), index[sel]))
+    for basis, mu, index, blades, inverse in distinct_blades(designs):
+        mats = cached_coupled_blade_matrices(basis, mu, n_axial, blades, quadrature_order)
+        blade = mats.take(inverse)
+        sub = designs.take(index)
+        if method == "dense":
+            parts.append(_solve_dense(sub, blade, slender[index], index))
+            continue
+        m_all = sub.blades_per_packet
+        for m in np.unique(m_all):
+            sel = np.flatnonzero(m_all == m)
+            parts.append(_solve_cyclic(sub.take(sel), blade.take(sel),
+                                       slender[index[sel]], int(m), index[sel]))
     return _merge(parts, len(designs), slender, n_axial)
 
 
