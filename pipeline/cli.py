@@ -468,6 +468,10 @@ def _plot(args: argparse.Namespace) -> int:
     target: str = args.target
     root = args.results
     local = not is_remote(target)
+    if local and Path(target).is_file() and Path(target).suffix != ".toml":
+        raise UsageError(f"plot: {target} is a file, not a study or search file (.toml) "
+                         "or a results directory (a table written by solve --designs has "
+                         "no figures of its own)")
     if (local and is_search_file(target)) or is_search_results(target):
         from pipeline.plots import plot_search
 

@@ -172,7 +172,8 @@ PHYSICAL_BLADE = ["--blade-length", "0.5 m", "--chord", "0.05 m", "--thickness",
 TABLE2 = Path(__file__).resolve().parents[1] / "studies" / "table2.toml"
 
 # (files to create, argv, names one of which the message must show): the inputs a
-# bad-input audit found getting through (a traceback, status 0 or 1, or a write)
+# bad-input audit found getting through (a traceback, status 0 or 1, or a write), and a
+# designer's trial (plot of a solve --designs table: a confusing ENOTDIR)
 AUDITED = {
     "unit-parser-assertion": ({}, ["solve", *PHYSICAL_BLADE, "--rpm", "3000 rpm +", "--json"],
                               ["rpm", "3000 rpm +"]),
@@ -196,6 +197,8 @@ AUDITED = {
     "results-empty": ({}, ["run", str(TABLE2), "--results", ""], ["--results"]),
     "verify-plain-directory": ({"plain/c.parquet": "x"}, ["verify", "plain"], ["plain"]),
     "verify-csv": ({"d.csv": "a,b\n1,2\n"}, ["verify", "d.csv"], ["d.csv"]),
+    "plot-a-table": ({"out.parquet": "PAR1"}, ["plot", "out.parquet"],
+                     ["out.parquet is a file, not a study"]),
 }
 
 

@@ -73,7 +73,7 @@ QUANTITIES: tuple[Quantity, ...] = (
     Quantity("rpm", "rpm", "an angular speed", "rotor speed (γ = ΩT)", "speed", False,
              "3000 rpm"),
     Quantity("disc_spring_rate", "N/m", "a spring rate", "disc spring rate k_D "
-             "(β_D = k_D l³/EI₀)", "disc_stiffness", False, "1.4e5 N/m"),
+             "(β_D = k_D l³/EI₀)", "disc_stiffness", False, "4e10 N/m"),
     Quantity("shroud_spring_rate", "N/m", "a spring rate", "shroud spring rate k_S "
              "(β_S = k_S l³/EI₀)", "shroud_stiffness", False, "1.4e5 N/m"),
     Quantity("disc_spring_distance", "m", "a length", "disc spring distance from the root "

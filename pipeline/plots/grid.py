@@ -18,17 +18,21 @@ import numpy.typing as npt
 import pandas as pd
 
 from pipeline import objstore
-from pipeline.grid import load_study
+from pipeline.errors import StudyError
+from pipeline.grid import Study, load_study
 from pipeline.metrics import MetricOptions, cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
+from pipeline.model.units import COUNTERPARTS, PHYSICAL_NAMES
 from pipeline.plots.axes import DIMENSIONLESS, SpeedAxes, shade_operating, speed_axes
 from pipeline.plots.safe import (
     SYMBOLS,
-    TITLE_KEYS,
     excitation_figures,
     panel_tag,
+    parameter_text,
     plt,
+    title_keys,
     with_mode_forces,
+    wrap_parameters,
 )
 from pipeline.storage import is_remote, load, read_json, results_location
 
@@ -37,16 +41,25 @@ __all__ = ["SYMBOLS", "campbell_figure", "loci_figure", "plot_study", "plt", "st
 PLOTS_DIR = "_plots"
 """Figures go to results/<study>/_plots/ (ignored by Parquet readers)."""
 
+DERIVED = frozenset({*COUNTERPARTS.values(), "slenderness"})
+"""The dimensionless groups a physical design derives from its inputs (γ from rpm, β_S
+from k_S and the section, ...)."""
+
+
 def panel_keys(frame: pd.DataFrame, x: str = "speed") -> list[str]:
-    """Parameters other than ``x`` that vary across the stored designs."""
-    return [p for p in PARAMETER_NAMES
-            if p != x and not (x == "rpm" and p == "speed")  # γ follows rpm
-            and p in frame.columns and frame[p].nunique() > 1]
+    """Parameters other than ``x`` that vary across the stored designs; for physical
+    designs (``x`` = rpm) the physical inputs that vary instead of the groups they make
+    vary (a thickness, not the β_S and slenderness it changes)."""
+    if x == "rpm":
+        model = [p for p in PARAMETER_NAMES if p not in DERIVED]
+        names = [*model, *(q for q in PHYSICAL_NAMES if q != "rpm")]
+    else:
+        names = [p for p in PARAMETER_NAMES if p != x]
+    return [p for p in names if p in frame.columns and frame[p].nunique() > 1]
 
 
 def _label(keys: Sequence[str], values: Sequence[object]) -> str:
-    return ", ".join(f"{SYMBOLS.get(k, k)} = {v:g}" if isinstance(v, (int, float, np.number))
-                     else f"{SYMBOLS.get(k, k)} = {v}" for k, v in zip(keys, values, strict=True))
+    return ", ".join(parameter_text(k, v) for k, v in zip(keys, values, strict=True))
 
 
 def set_frequencies(frame: pd.DataFrame, s: int, column: str = "frequencies"
@@ -232,7 +245,7 @@ def spectrum_figure(frame: pd.DataFrame, title: str, path: Path, count: int = 16
 def _constant_label(frame: pd.DataFrame, skip: set[str]) -> str:
     """The title parameters (:data:`pipeline.plots.safe.TITLE_KEYS`) that are one value in
     ``frame``, readably: ``n = 48, n_p = 8, δ = 4``."""
-    keys = [k for k in TITLE_KEYS
+    keys = [k for k in title_keys(speed_axes(frame).physical)
             if k in frame.columns and k not in skip and frame[k].nunique() == 1]
     return _label(keys, [frame[k].iloc[0] for k in keys])
 
@@ -258,9 +271,9 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
                 continue
             vals = values if isinstance(values, tuple) else (values,)
             # the panel's own values, then the parameters the whole diagram shares
-            label = ", ".join(part for part in (
+            label = wrap_parameters(", ".join(part for part in (
                 _label(keys, vals) if keys else "",
-                _constant_label(group, {"speed", "rpm", *keys})) if part)
+                _constant_label(group, {"speed", "rpm", *keys})) if part))
             suffix = "-" + panel_tag(keys, vals) if keys else ""
             written.append(campbell_figure(group, f"{name} Campbell diagram\n{label}",
                                            out_dir / f"{name}-campbell{suffix}.png",
@@ -276,21 +289,51 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
 def publish(results: Path | str, draw: Callable[[Path], list[Path]]) -> list[Path | str]:
     """Run ``draw(folder)`` for the figures of ``results`` and return what it wrote.
 
-    Local results: ``folder`` is ``<results>/_plots``. Object-store results
-    (``s3://...``): the figures are drawn into a temporary directory and each is stored as
+    Local results: ``folder`` is ``<results>/_plots``, and the figures an earlier plot drew
+    there and this one did not (those of a governing design that has since changed, say)
+    are removed, so that it holds one consistent set. Object-store results (``s3://...``):
+    the figures are drawn into a temporary directory and each is stored as
     ``<results>/_plots/<file>`` with one PUT (:func:`pipeline.objstore.upload`); their URLs
     are returned.
     """
     if not is_remote(results):
-        return list(draw(Path(results) / PLOTS_DIR))
+        folder = Path(results) / PLOTS_DIR
+        files = list(draw(folder))
+        drawn = {f.resolve() for f in files}
+        for old in folder.glob("*.png"):
+            if old.resolve() not in drawn:
+                old.unlink(missing_ok=True)
+        return list(files)
     with tempfile.TemporaryDirectory(prefix="pipeline-plots-") as tmp:
         files = draw(Path(tmp))
         return [objstore.upload(f, f"{results}/{PLOTS_DIR}/{f.name}") for f in files]
 
 
+def recorded_study(manifest: dict[str, object]) -> Study | None:
+    """The study file that results were run from (``study_file`` of their manifest), when it
+    is still there and still defines them (the same ``definition_hash``); else None.
+
+    Its ``[operating]`` table is not part of the results (not hashed: it only draws the
+    figures), so plotting a results directory reads it from there.
+    """
+    path = manifest.get("study_file")
+    if not isinstance(path, str) or not path.endswith(".toml") or not Path(path).is_file():
+        return None
+    try:
+        study = load_study(Path(path))
+    except (StudyError, OSError):
+        return None
+    return study if study.definition_hash == manifest.get("definition_hash") else None
+
+
 def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path | str]:
     """Figures of a grid study (its file, a results directory or an object-store results
     prefix ``s3://.../<study>``) into ``_plots/`` (:func:`publish`).
+
+    From a results directory, the operating band (``[operating]``) and the metric options
+    come from the study file its manifest records (:func:`recorded_study`); when that file
+    is gone or now defines other results, the figures have no band and the options are
+    the manifest's.
 
     A sub-directory starting with ``_`` is skipped by Parquet dataset readers, so
     ``pd.read_parquet(results)`` keeps working with the figures next to the data.
@@ -313,8 +356,13 @@ def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path 
             results = Path(target)
             name = results.name
             manifest = read_json(results / "_study.json") or {}
-        store = manifest.get("definition", {}).get("store", {})
-        keys = ("n_sets", "cluster_tolerance", "resonance_orders", "excitation_threshold")
-        options = MetricOptions(**{k: store[k] for k in keys if k in store})
+        recorded = recorded_study(manifest)
+        if recorded is not None:
+            operating = None if recorded.operating is None else dict(recorded.operating)
+            options = recorded.options
+        else:
+            store = manifest.get("definition", {}).get("store", {})
+            keys = ("n_sets", "cluster_tolerance", "resonance_orders", "excitation_threshold")
+            options = MetricOptions(**{k: store[k] for k in keys if k in store})
     frame = load(results)
     return publish(results, lambda out: study_figures(frame, name, out, operating, options))

@@ -34,7 +34,7 @@ from pipeline.evaluate import evaluate_frame
 from pipeline.metrics import MetricOptions
 from pipeline.model.excitation import excited_harmonic
 from pipeline.model.parameters import PARAMETER_NAMES
-from pipeline.model.units import hertz
+from pipeline.model.units import QUANTITY_BY_NAME, hertz, registry
 from pipeline.plots.labels import LabelPlacer, above, beside, corners
 
 SYMBOLS = {
@@ -52,13 +52,67 @@ SHORT = {"n_blades": "n", "n_packets": "np", "speed": "g", "hub_radius": "d",
 """Short parameter names for file names (``n90-np15-g6``)."""
 
 
+PHYSICAL_SYMBOLS = {
+    "blade_length": "l", "chord": "b₀", "thickness": "h₀", "youngs_modulus": "E",
+    "density": "ρ", "disc_radius": "r", "rpm": "rpm", "disc_spring_rate": "k_D",
+    "shroud_spring_rate": "k_S", "disc_spring_distance": "a_D", "shroud_spring_distance": "a_S",
+}
+"""Symbols of the physical inputs (:data:`pipeline.model.units.QUANTITIES`), for labels."""
+
+PHYSICAL_SHORT = {
+    "blade_length": "l", "chord": "b0", "thickness": "h0", "youngs_modulus": "E",
+    "density": "rho", "disc_radius": "r", "rpm": "rpm", "disc_spring_rate": "kD",
+    "shroud_spring_rate": "kS", "disc_spring_distance": "aD", "shroud_spring_distance": "aS",
+}
+"""Short names of the physical inputs for file names (``kS229.4kNpm-aS200mm``)."""
+
 LABEL_BOX = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}
 """Background of the order labels: readable over markers and grid lines."""
 
+
+def value_text(name: str, value: object) -> str:
+    """A parameter's value as labels show it: physical inputs with their unit, scaled to a
+    readable prefix (``229.4 kN/m``, ``200 mm``, ``210 GPa``; rpm and densities as they
+    are), dimensionless numbers ``:g``."""
+    if not isinstance(value, (int, float, np.number)):
+        return str(value)
+    quantity = QUANTITY_BY_NAME.get(name)
+    if quantity is None or not np.isfinite(value):
+        return f"{value:g}"
+    if quantity.unit in ("rpm", "kg/m^3"):
+        return f"{value:g} {quantity.unit.replace('^3', '³')}"
+    return f"{registry().Quantity(float(value), quantity.unit).to_compact():~.4gP}"
+
+
+def parameter_text(name: str, value: object) -> str:
+    """``k_S = 229.4 kN/m``, ``ξ_S = 0.8``: a parameter and its value, for titles."""
+    symbol = PHYSICAL_SYMBOLS.get(name) or SYMBOLS.get(name, name)
+    return f"{value:g} rpm" if name == "rpm" and isinstance(value, (int, float, np.number)) \
+        else f"{symbol} = {value_text(name, value)}"
+
+
+def wrap_parameters(text: str, width: int = 88) -> str:
+    """``a = 1, b = 2, ...`` on lines of at most ``width`` characters, broken between
+    parameters only (a title that fits the figure)."""
+    lines: list[str] = []
+    for part in text.split(", "):
+        if lines and len(lines[-1]) + 2 + len(part) <= width:
+            lines[-1] += ", " + part
+        else:
+            lines.append(part)
+    return ",\n".join(lines)
+
+
 def panel_tag(keys: Sequence[str], values: Sequence[object]) -> str:
-    """A file-name fragment of parameter values: ``np12-kS20``."""
-    return "-".join(f"{SHORT.get(k, k)}{v:g}" if isinstance(v, (int, float, np.number))
-                    else f"{SHORT.get(k, k)}{v}" for k, v in zip(keys, values, strict=True))
+    """A file-name fragment of parameter values: ``np12-kS20``; physical inputs with their
+    unit (``kS229.4kNpm-aS200mm``)."""
+    def tag(k: str, v: object) -> str:
+        short = PHYSICAL_SHORT.get(k) or SHORT.get(k, k)
+        if k in PHYSICAL_SHORT and k != "rpm":
+            return short + value_text(k, v).replace(" ", "").replace("/", "p").replace("³", "3")
+        return f"{short}{v:g}" if isinstance(v, (int, float, np.number)) else f"{short}{v}"
+
+    return "-".join(tag(k, v) for k, v in zip(keys, values, strict=True))
 
 
 def with_mode_forces(rows: pd.DataFrame, options: MetricOptions,
@@ -107,13 +161,23 @@ TITLE_KEYS = ("n_blades", "n_packets", "speed", "shroud_stiffness", "shroud_posi
               "thickness_taper", "width_taper", "hub_radius")
 """The parameters that titles name, in order."""
 
+PHYSICAL_TITLE_KEYS = ("n_blades", "n_packets", "rpm", "shroud_spring_rate",
+                       "shroud_spring_distance", "thickness_taper", "width_taper", "disc_radius")
+"""The same for physical designs: the inputs in their units instead of the dimensionless
+groups derived from them."""
 
-def design_label(row: pd.Series) -> str:
-    """Readable parameters of a design for titles."""
-    text = ", ".join(f"{SYMBOLS.get(k, k)} = {row[k]:g}" for k in TITLE_KEYS if k in row)
-    if _units(row)[0] != 1.0 and "rpm" in row:  # physical: the rotor speed too
-        text += f", {row['rpm']:g} rpm"
-    return text
+
+def title_keys(physical: bool) -> tuple[str, ...]:
+    """:data:`PHYSICAL_TITLE_KEYS` or :data:`TITLE_KEYS`."""
+    return PHYSICAL_TITLE_KEYS if physical else TITLE_KEYS
+
+
+def design_label(row: pd.Series, keys: Sequence[str] = ()) -> str:
+    """Readable parameters of a design for titles: the title keys, then ``keys`` (the
+    parameters that vary in its study) not among them."""
+    names = [*title_keys(_units(row)[0] != 1.0), *keys]
+    names = [k for i, k in enumerate(names) if k in row and k not in names[:i]]
+    return wrap_parameters(", ".join(parameter_text(k, row[k]) for k in names))
 
 
 def _units(row: pd.Series) -> tuple[float, str, str]:
@@ -171,12 +235,18 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
             rings += zip(h[sel], f[sel], strict=True)
             i = sel[np.argmin(np.abs(f[sel] - k * gamma))]  # the closest, labelled
             excited.append((abs(f[i] - k * gamma) / f[i], int(k), h[i], f[i], forces[i, j]))
+    margin = row.get("safe_margin", np.nan)
+    governing = _governing(row, f.size)
+    if governing is not None:  # the pair behind the SAFE margin, however far it is
+        mode, k = governing
+        ax.scatter(h[mode], f[mode], marker="D", s=90, facecolor="none", edgecolor="black",
+                   lw=1.3, label=f"governing pair: {k}E, SAFE margin {100 * margin:.2f} %")
+        rings.append((h[mode], f[mode]))
     ax.set_xticks(np.arange(n_p // 2 + 1))
     ax.set_xlim(-0.5, n_p // 2 + 0.5)
     ax.set_ylim(0, top)
     ax.set_xlabel("packet harmonic h (packet-level nodal diameter)")
     ax.set_ylabel(y_label)
-    margin = row.get("safe_margin", np.nan)
     ax.set_title(title + f"\nSAFE margin {100 * margin:.2f} % (threshold F ≥ {thr:g})",
                  fontsize=9)
     ax.grid(alpha=0.3)
@@ -199,6 +269,18 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
         placer.place(f"{k}E", cross, beside(9.0, 4, 11.0), natural=2, fontsize=7,
                      color="tab:red", bbox=LABEL_BOX)
     return fig
+
+
+def _governing(row: pd.Series, n_stored: int) -> tuple[int, int] | None:
+    """(stored mode, engine order) of the row's SAFE margin (``safe_mode``,
+    ``safe_order``), or None when no pair is excited (or the row has no SAFE columns)."""
+    mode, order = row.get("safe_mode", -1), row.get("safe_order", 0)
+    if mode is None or order is None or pd.isna(mode) or pd.isna(order):
+        return None
+    if not (0 <= int(mode) < n_stored and int(order) > 0
+            and np.isfinite(row.get("safe_margin", np.nan))):
+        return None
+    return int(mode), int(order)
 
 
 def _in_band(group: pd.DataFrame, operating: Mapping[str, Any] | None) -> pd.DataFrame:
@@ -299,7 +381,7 @@ def excitation_figures(frame: pd.DataFrame, options: MetricOptions, name: str,
     written = []
     for _, row in evaluated.iterrows():
         tag = design_tag(row, keys)
-        label = design_label(row)
+        label = design_label(row, keys)
         written.append(safe_figure(row, options, f"{name} SAFE diagram\n{label}",
                                    out_dir / f"{name}-safe-{tag}.png"))
         written.append(zzenf_figure(row, options, f"{name} interference diagram\n{label}",

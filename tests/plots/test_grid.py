@@ -60,3 +60,45 @@ def test_plot_honours_pipeline_results(tmp_path: Path, monkeypatch: pytest.Monke
     assert main(["plot", str(study)]) == 0
     out = capsys.readouterr().out
     assert str(tmp_path / "elsewhere" / "p" / "_plots") in out
+
+
+def test_plot_of_a_results_directory_draws_the_operating_band(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: ``plot RESULTS_DIR`` reads ``[operating]`` from the study file the manifest
+    records (it is not part of the results), so it draws what ``plot STUDY.toml`` draws,
+    file for file; figures of an earlier plot that are not drawn again are removed; a
+    study file that now defines other results is not used (no band)."""
+    import pipeline.plots.grid as grid_module
+
+    study = tmp_path / "p.toml"
+    text = ('name = "p"\n[model]\nbasis = "cantilever"\nn_modes = 3\n[parameters]\n'
+            "n_blades = 12\nn_packets = 3\nshroud_stiffness = [10.0, 20.0]\n"
+            "speed = { linspace = [0.0, 8.0, 9] }\n[operating]\nspeed = 4.0\nband = [3.0, 5.0]\n")
+    study.write_text(text)
+    root = tmp_path / "results"
+    assert main(["run", str(study), "--workers", "1", "--no-progress", "--results",
+                 str(root)]) == 0
+    seen: list[object] = []
+    real = grid_module.shade_operating
+
+    def spy(ax: object, operating: object, axes: object) -> bool:
+        seen.append(operating)
+        return real(ax, operating, axes)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(grid_module, "shade_operating", spy)
+    plots = root / "p" / PLOTS_DIR
+    assert main(["plot", str(study), "--results", str(root)]) == 0
+    from_file = sorted(p.name for p in plots.glob("*.png"))
+    (plots / "p-safe-stale.png").write_bytes(b"not a figure of this plot")
+    seen.clear()
+    assert main(["plot", str(root / "p")]) == 0
+    assert seen and all(op == {"name": "speed", "point": 4.0, "band": (3.0, 5.0)}
+                        for op in seen)
+    assert sorted(p.name for p in plots.glob("*.png")) == from_file
+
+    study.write_text(text.replace("[10.0, 20.0]", "[10.0, 30.0]"))  # other results now
+    seen.clear()
+    assert main(["plot", str(root / "p")]) == 0
+    assert seen and all(op is None for op in seen)
+    capsys.readouterr()

@@ -134,3 +134,35 @@ def test_small_study_gets_a_safe_and_interference_diagram_per_design(tmp_path: P
         for tag in ("n40-np8-g3", "n40-np8-g4", "n40-np10-g4"):
             assert any(n.startswith(f"bs-{kind}-{tag}") for n in names), (kind, tag, names)
     assert all(p.stat().st_size > 10_000 for p in written)
+
+
+def test_physical_designs_are_named_by_their_inputs_in_their_units() -> None:
+    """unit: titles and file names of physical designs name the inputs the designer gave,
+    in readable units (k_S in kN/m, a_S in mm), not the dimensionless groups derived from
+    them; the panels of a physical study are the inputs that vary (a thickness, not the
+    β_S and slenderness it changes); titles are wrapped between parameters."""
+    from pipeline.plots.grid import panel_keys
+    from pipeline.plots.safe import panel_tag, parameter_text, value_text, wrap_parameters
+
+    assert value_text("shroud_spring_rate", 229376.0) == "229.4 kN/m"
+    assert value_text("shroud_spring_distance", 0.2) == "200 mm"
+    assert value_text("youngs_modulus", 210e9) == "210 GPa"
+    assert value_text("rpm", 6000.0) == "6000 rpm"
+    assert value_text("density", 7850.0) == "7850 kg/m³"
+    assert value_text("shroud_stiffness", 10.0) == "10"
+    assert parameter_text("shroud_spring_distance", 0.2) == "a_S = 200 mm"
+    assert parameter_text("rpm", 6000.0) == "6000 rpm"
+    assert parameter_text("shroud_position", 0.8) == "ξ_S = 0.8"
+    assert panel_tag(["n_packets", "shroud_spring_rate", "shroud_spring_distance"],
+                     [8, 229376.0, 0.2]) == "np8-kS229.4kNpm-aS200mm"
+    assert panel_tag(["n_packets", "shroud_stiffness"], [12, 20.0]) == "np12-kS20"
+    frame = pd.DataFrame({"n_packets": [8, 8, 8, 8], "speed": [1.0, 2.0, 1.1, 2.2],
+                          "rpm": [3000.0, 6000.0, 3000.0, 6000.0],
+                          "thickness": [0.006, 0.006, 0.008, 0.008],
+                          "shroud_stiffness": [20.7, 20.7, 8.7, 8.7],
+                          "slenderness": [144.3, 144.3, 108.3, 108.3]})
+    assert panel_keys(frame, "rpm") == ["thickness"]
+    assert panel_keys(frame, "speed") == ["shroud_stiffness", "slenderness"]
+    text = wrap_parameters(", ".join(f"p{i} = {i}" for i in range(30)), width=40)
+    assert all(len(line) <= 41 for line in text.split("\n"))
+    assert text.replace(",\n", ", ") == ", ".join(f"p{i} = {i}" for i in range(30))
