@@ -279,6 +279,19 @@ class Lease:
         driver may soon judge this one dead and take the lease, so stop writing."""
         return time.monotonic() - self.renewed > LEASE_SECONDS * 2.0 / 3.0
 
+    def check(self, again: str = "run it again to resume") -> None:
+        """Raise :class:`StorageError` when this driver must stop writing: another driver
+        took the lease over (:attr:`lost`), or no renewal has reached the store for a while
+        (:attr:`expired`: another driver may take it over). ``again``: what to do then."""
+        if self.lost:
+            raise StorageError(f"the lease {self.url} was taken over by another driver; "
+                               f"this driver stopped before its next write: {again}")
+        if self.expired:
+            raise StorageError(f"the lease {self.url} could not be renewed for "
+                               f"{time.monotonic() - self.renewed:.0f} s (the store is out "
+                               "of reach); this driver stopped before its next write, so "
+                               f"another driver may take over: {again}")
+
     def _renew(self) -> None:
         while not self._stop.wait(LEASE_SECONDS / 3):
             with contextlib.suppress(Exception):

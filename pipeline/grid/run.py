@@ -29,7 +29,7 @@ import os
 import secrets
 import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -307,14 +307,17 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
             startup += time.perf_counter() - t_warm
             limit = max_in_flight or 2 * threads
             t_compute = time.perf_counter()
+            # on an object store, the lease must stay ours: checked before every submission
+            # and after every result (the chunks in flight may still land, at most `limit`)
+            guard = None if remote is None else lambda: lock.check(
+                "re-run to check the results and resume")
             totals = _drive(client, study, directory, reference, _chain(first, missing),
-                            limit, max_attempts, progress, state.rows)
+                            limit, max_attempts, progress, state.rows, guard)
             compute = time.perf_counter() - t_compute
             if remote is None:
                 storage.remove_temporaries(directory)  # left by a worker killed mid-write
-            elif lock.lost:
-                raise StorageError(f"the lease {lock.url} was taken over by another driver "
-                                   "during this run; re-run to check the results")
+            else:
+                lock.check("re-run to check the results and resume")
             summary = _summary(study, state, totals, t_start, checks, startup, compute,
                                where, threads)
             if summary.complete:
@@ -336,8 +339,11 @@ def _missing_chunks(study: Study, done: Mapping[int, int]) -> Iterator[int]:
 
 def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | None,
            todo: Iterator[int], limit: int, max_attempts: int, progress: bool,
-           initial: int) -> _Totals:
-    """Submit chunks with at most ``limit`` in flight; resubmit lost ones; stop on fatal."""
+           initial: int, guard: Callable[[], None] | None = None) -> _Totals:
+    """Submit chunks with at most ``limit`` in flight; resubmit lost ones; stop on fatal.
+
+    ``guard`` is called before every submission and after every result; what it raises
+    stops the run (the futures in flight are cancelled)."""
     from distributed import as_completed
     from tqdm.auto import tqdm
 
@@ -359,6 +365,8 @@ def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | No
 
     def top_up() -> None:
         while queue.count() < limit:
+            if guard is not None:
+                guard()
             index = next(todo, None)
             if index is None:
                 return
@@ -368,6 +376,8 @@ def _drive(client: Any, study: Study, directory: Path, reference: pa.Schema | No
         top_up()
         for fut in queue:
             check_interrupt()
+            if guard is not None:
+                guard()
             index = owner.pop(fut.key)
             if fut.status == "finished":
                 result: ChunkStats = fut.result()

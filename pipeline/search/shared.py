@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import contextlib
 import secrets
-import time
 import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -293,16 +292,7 @@ class LeaseClaims:
         return storage_file_lock(self.storage)
 
     def check(self) -> None:
-        if self.lease.lost:
-            raise StorageError(f"the lease {self.lease.url} was taken over by another "
-                               "driver during this search; this driver stopped before its "
-                               "next write: run the search again to resume")
-        if self.lease.expired:
-            raise StorageError(f"the lease {self.lease.url} could not be renewed for "
-                               f"{time.monotonic() - self.lease.renewed:.0f} s (the store "
-                               "is out of reach); this driver stopped before its next "
-                               "write, so another driver may take over: run the search "
-                               "again to resume")
+        self.lease.check("run the search again to resume")
 
     def claim(self, store: Any, trials: Sequence[Any]) -> None:
         """Nothing to record beyond ``driver.running``."""

@@ -270,3 +270,36 @@ def test_lease_without_conditional_writes(monkeypatch: pytest.MonkeyPatch) -> No
     with pytest.raises(StorageError, match=r"took the lease .* at the same moment"):
         loser.acquire()
     fs.rm_file(key)
+
+
+def test_a_run_whose_lease_is_taken_over_stops_submitting(
+        tmp_path: Path, s3: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: a grid run on an object store whose lease another driver takes over mid-run
+    stops at once (StorageError naming the lease) instead of writing every remaining chunk
+    into a prefix it no longer holds and only then saying so; found by a review (the
+    driver checked the lease after its last chunk only)."""
+    import pipeline.grid.run as grid_run
+
+    monkeypatch.setattr(objstore, "LEASE_SECONDS", 3.0)  # renewed every second
+    path = tmp_path / "taken.toml"
+    path.write_text(textwrap.dedent(MEDIUM.format(name="taken", n_speed=300)).replace(
+        "chunk_size = 400", "chunk_size = 100"))
+    study = load_study(path)  # 1200 designs in 12 chunks
+    real = grid_run.compute_chunk
+    fs = _fs()
+    key = "bucket/taken/taken/_run.lock"
+
+    def slow(study: Study, index: int, directory: str, reference: object = None
+             ) -> grid_run.ChunkStats:
+        if index == 1:  # another driver takes the lease (a live holder elsewhere)
+            fs.pipe_file(key, _lease_body("elsewhere.example", 0.0))
+        time.sleep(0.4)
+        return real(study, index, directory, reference)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(grid_run, "compute_chunk", slow)
+    with pytest.raises(StorageError, match="taken over by another driver"):
+        run_study(study, workers=1, processes=False, progress=False,
+                  results_root="s3://bucket/taken", max_in_flight=1)
+    assert len(_chunks("bucket/taken/taken")) <= 6  # takeover seen within ~1 s, not 12
+    assert json.loads(fs.cat_file(key))["token"] == "other"  # the new holder's lease kept
+    fs.rm(key)
