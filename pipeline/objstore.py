@@ -44,6 +44,7 @@ differently:
 from __future__ import annotations
 
 import contextlib
+import datetime as _dt
 import hashlib
 import json
 import os
@@ -397,13 +398,35 @@ def damaged_chunks(url: str, older_than: float | None = None) -> list[str]:
     out = []
     for path in paths:
         if older_than is not None:
-            modified = fs.info(path).get("LastModified")
-            if modified is not None and hasattr(modified, "timestamp") \
-                    and time.time() - modified.timestamp() < older_than:
-                continue
+            modified = modified_seconds(fs.info(path))
+            if modified is None or time.time() - modified < older_than:
+                continue  # young, or of unknown age: perhaps a write in progress
         if check_object(fs, path) is None:
             out.append(path)
     return out
+
+
+MODIFIED_KEYS = ("LastModified", "mtime", "last_modified", "updated", "modified", "created")
+"""Where fsspec drivers put an object's modification time in ``info()`` (s3fs, the local
+and memory filesystems, gcsfs, adlfs, ...), first match wins."""
+
+
+def modified_seconds(info: Mapping[str, Any]) -> float | None:
+    """The POSIX time an object was last written, from its fsspec ``info()``: a datetime,
+    a number of seconds or an ISO 8601 string under one of :data:`MODIFIED_KEYS`; None
+    when the driver gives none."""
+    for key in MODIFIED_KEYS:
+        value = info.get(key)
+        if value is None:
+            continue
+        if hasattr(value, "timestamp"):
+            return float(value.timestamp())
+        if isinstance(value, (int, float)):
+            return float(value)
+        if isinstance(value, str):
+            with contextlib.suppress(ValueError):
+                return _dt.datetime.fromisoformat(value.replace("Z", "+00:00")).timestamp()
+    return None
 
 
 def remove_orphan_checksums(url: str) -> None:

@@ -303,3 +303,28 @@ def test_a_run_whose_lease_is_taken_over_stops_submitting(
     assert len(_chunks("bucket/taken/taken")) <= 6  # takeover seen within ~1 s, not 12
     assert json.loads(fs.cat_file(key))["token"] == "other"  # the new holder's lease kept
     fs.rm(key)
+
+
+def test_a_young_chunk_is_left_alone_on_any_fsspec_store() -> None:
+    """fault: ``damaged_chunks(older_than=...)`` (a shared prefix: another driver may be
+    writing) leaves a chunk object without its checksum alone while it is young on every
+    fsspec store, not only on S3 (the age was read from s3fs's LastModified only: on the
+    memory and local filesystems a write in progress was reported damaged, and deleted);
+    the modification time is read from each driver's own info key."""
+    import datetime as dt
+
+    import fsspec
+
+    fs = fsspec.filesystem("memory")
+    url = "memory://young-chunk/search"
+    fs.pipe_file("/young-chunk/search/chunk-000000-0123456789abcdef0123.parquet", b"PAR1 ...")
+    assert objstore.damaged_chunks(url, older_than=60.0) == []
+    assert len(objstore.damaged_chunks(url)) == 1  # without the guard: damaged
+    assert len(objstore.damaged_chunks(url, older_than=0.0)) == 1
+    fs.rm("/young-chunk", recursive=True)
+    now = time.time()
+    stamp = dt.datetime.fromtimestamp(now, dt.UTC)
+    for info in ({"LastModified": stamp}, {"mtime": now}, {"created": stamp},
+                 {"updated": stamp.isoformat().replace("+00:00", "Z")}):
+        assert objstore.modified_seconds(info) == pytest.approx(now, abs=1e-3)
+    assert objstore.modified_seconds({"size": 3}) is None
