@@ -47,6 +47,7 @@ import contextlib
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 import secrets
 import socket
@@ -88,10 +89,36 @@ from pipeline.storage import (
     utc_now,
 )
 
-__all__ = ["LEASE_SECONDS", "OPTIONS_ENV", "Lease", "chunk_objects", "filesystem",
-           "is_remote", "open_results", "storage_options", "verify_results", "write_chunk"]
-LEASE_SECONDS = float(os.environ.get("PIPELINE_LEASE_SECONDS", "60"))
-"""A lease whose heartbeat is older than this (driver on another host) is presumed dead."""
+__all__ = ["LEASE_SECONDS", "OPTIONS_ENV", "Lease", "chunk_objects", "filesystem", "is_remote",
+           "lease_seconds", "open_results", "storage_options", "verify_results", "write_chunk"]
+LEASE_SECONDS = 60.0
+"""A lease whose heartbeat is older than this (driver on another host) is presumed dead;
+``$PIPELINE_LEASE_SECONDS`` overrides it (:func:`lease_seconds`)."""
+LEASE_ENV = "PIPELINE_LEASE_SECONDS"
+MIN_LEASE_SECONDS = 1.0
+
+
+def lease_seconds() -> float:
+    """The lease time in force: ``$PIPELINE_LEASE_SECONDS`` when set, else
+    :data:`LEASE_SECONDS`.
+
+    Raises
+    ------
+    StorageError
+        The variable is not a number of seconds >= :data:`MIN_LEASE_SECONDS` (a lease of
+        0 s would renew in a busy loop and let every other driver take it over).
+    """
+    text = os.environ.get(LEASE_ENV)
+    if text is None:
+        return LEASE_SECONDS
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= MIN_LEASE_SECONDS):
+        raise StorageError(f"${LEASE_ENV}={text!r}: must be a number of seconds >= "
+                           f"{MIN_LEASE_SECONDS:g}")
+    return value
 
 
 def remote_root(root: str | os.PathLike[str] | None) -> str | None:
@@ -142,6 +169,8 @@ class Lease:
     """
 
     def __init__(self, url: str, what: str = "run of this study"):
+        self.seconds = lease_seconds()
+        """The lease time of this driver (:func:`lease_seconds`, read once)."""
         self.url = f"{url}/{LOCK}"
         self.what = what
         self.fs, self.path = filesystem(self.url)
@@ -230,7 +259,7 @@ class Lease:
                 if holder and holder.get("token") == self.token:
                     self.etag = etag  # our own PUT, retried after it had succeeded
                     break
-                if holder and process_alive(holder, LEASE_SECONDS):
+                if holder and process_alive(holder, self.seconds):
                     raise StorageError(
                         f"another {self.what} is active (pid {holder.get('pid')} on "
                         f"{holder.get('host')}, since {holder.get('started')}; lease "
@@ -278,7 +307,7 @@ class Lease:
     def expired(self) -> bool:
         """No renewal has reached the store for 2/3 of :data:`LEASE_SECONDS`: another
         driver may soon judge this one dead and take the lease, so stop writing."""
-        return time.monotonic() - self.renewed > LEASE_SECONDS * 2.0 / 3.0
+        return time.monotonic() - self.renewed > self.seconds * 2.0 / 3.0
 
     def check(self, again: str = "run it again to resume") -> None:
         """Raise :class:`StorageError` when this driver must stop writing: another driver
@@ -294,7 +323,7 @@ class Lease:
                                f"another driver may take over: {again}")
 
     def _renew(self) -> None:
-        while not self._stop.wait(LEASE_SECONDS / 3):
+        while not self._stop.wait(self.seconds / 3):
             with contextlib.suppress(Exception):
                 if not self.renew():
                     return

@@ -276,6 +276,7 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     opener: Any
     complete: Any
     if remote is not None:  # an object store: lease object instead of flock
+        objstore.lease_seconds()  # a bad $PIPELINE_LEASE_SECONDS is refused before any work
         directory = f"{remote}/{study.name}"
         opener, complete = objstore.open_results, objstore.mark_complete
     else:

@@ -32,7 +32,7 @@ import pandas as pd
 
 from pipeline import objstore
 from pipeline.cluster import check_interrupt
-from pipeline.errors import SearchError, StorageError
+from pipeline.errors import SearchError
 from pipeline.search.evaluate import LOST_TASK, evaluate_trials, failed_trials
 from pipeline.search.sampler import build_sampler, default_batch_size
 from pipeline.search.shared import (
@@ -46,6 +46,7 @@ from pipeline.search.shared import (
 from pipeline.search.storage import (
     DRIVER_HEARTBEAT,
     MANIFEST,
+    MASK,
     Driver,
     Location,
     check_object_store,
@@ -139,7 +140,7 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
             else read_json(Path(directory) / MANIFEST)
         recorded = (manifest or {}).get("storage")
         if isinstance(recorded, str) and recorded != storage_label(None, directory) \
-                and "***" not in recorded and recorded != ":memory:":
+                and MASK not in recorded and recorded != ":memory:":
             storage = recorded
     if remote:  # refused before anything is written (the lease comes later)
         check_object_store(storage, search, str(directory))
@@ -153,6 +154,8 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     executor: _Executor | None = None
     claims: Claims | None = None
     try:
+        # the cluster first: a scheduler out of reach stops the search before it writes
+        executor = _executor(search, scheduler, workers)
         claims = open_claims(storage, search, directory, driver)
         study, store, manifest, stale = _open_study(search, storage, directory, label,
                                                     budget, driver, claims)
@@ -164,7 +167,6 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
         names = [p.name for p in search.space]
         pending = recover_trials(search, study, directory, stale, names, driver, batch,
                                  claims)
-        executor = _executor(search, scheduler, workers)
         ran = _loop(search, study, store, claims, directory, driver, executor, budget,
                     batch, pending, progress)
         repair_missing_rows(search, study, directory, names, claims)
@@ -218,7 +220,7 @@ def _open_study(search: SearchStudy, storage: str | None, directory: Location, l
             url = str(directory)
             fs, _ = objstore.filesystem(url)
             for bad in objstore.damaged_chunks(
-                    url, objstore.LEASE_SECONDS if claims.shared else None):
+                    url, objstore.lease_seconds() if claims.shared else None):
                 objstore.remove_chunk(fs, bad)
             objstore.remove_orphan_checksums(url)
         elif not live:
@@ -428,7 +430,6 @@ class _Dask:
 
     def __init__(self, search: SearchStudy, scheduler: str | None, workers: int | None):
         from pipeline.cluster import connect, warm_up
-        from pipeline.errors import RunError
 
         self.stack = contextlib.ExitStack()
         try:
@@ -436,9 +437,9 @@ class _Dask:
                 warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
                 self.client, self.where = self.stack.enter_context(connect(scheduler, workers))
             warm_up(self.client)
-        except RunError as exc:
+        except BaseException:  # scheduler unreachable (RunError: status 1), Ctrl-C
             self.stack.close()
-            raise StorageError(str(exc)) from None
+            raise
         threads = self.client.nthreads()
         self.slots = max(1, sum(threads.values()))
         self.search_future = self.client.scatter(search, broadcast=True)

@@ -370,8 +370,10 @@ class PostgresClaims:
 
         Raises
         ------
+        RunError
+            The session is gone (the server went away: :func:`unreachable`).
         StorageError
-            The session is gone or no longer holds the lock.
+            The session no longer holds the lock.
         """
         import sqlalchemy.exc
 
@@ -383,13 +385,12 @@ class PostgresClaims:
                 "granted AND pid = pg_backend_pid() AND objsubid = 2 AND "
                 "classid::bigint = :a AND objid::bigint = :b)",
                 a=_NS_DRIVER & 0xFFFFFFFF, b=self.id & 0xFFFFFFFF)
-            problem = None if held else "no longer holds"
-        except lost as exc:
-            problem = f"lost its session ({type(exc).__name__}) and with it"
-        if problem is not None:
+        except lost as exc:  # the server went away: status 1, as for any lost storage
+            raise unreachable(self.url, self.directory or "", exc) from None
+        if not held:
             where = storage_label(self.url, self.directory or "")
             raise StorageError(
-                f"this driver {problem} the lock on {where} that tells the other drivers "
+                f"this driver no longer holds the lock on {where} that tells the other drivers "
                 "it is alive (they may be finishing its trials already); it stopped "
                 "before its next write: run the search again to resume")
 

@@ -194,10 +194,33 @@ def locked(directory: Path) -> contextlib.AbstractContextManager[None]:
 
 
 def storage_label(url: str | None, directory: Location) -> str:
-    """How the storage is recorded and shown: ``journal:PATH`` or the URL, password masked."""
+    """How the storage is recorded and shown: ``journal:PATH`` or the URL, its password
+    masked (:func:`masked_url`)."""
     if url is None:
         return f"journal:{directory}/{JOURNAL}"
-    return re.sub(r"://([^:/@]+):[^@/]*@", r"://\1:***@", url)
+    return masked_url(url)
+
+
+MASK = "***"
+
+
+def masked_url(url: str) -> str:
+    """``url`` with its password shown as ``***``, whether given as ``user:PASSWORD@`` or
+    as a ``password=`` query parameter (any letter case), as SQLAlchemy parses the URL;
+    unchanged when it has none. A URL SQLAlchemy cannot parse is masked by pattern."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        parsed = make_url(url)
+    except Exception:  # not a database URL (SQLAlchemy's parser raises several kinds)
+        masked = re.sub(r"://([^:/@]+):[^@]*@", rf"://\1:{MASK}@", url)
+        return re.sub(r"([?&]password=)[^&]*", rf"\1{MASK}", masked, flags=re.IGNORECASE)
+    secret = [k for k in parsed.query if k.lower() == "password"]
+    if parsed.password is None and not secret:
+        return url
+    query = {k: (MASK if k in secret else v) for k, v in parsed.query.items()}
+    text = parsed.set(query=query).render_as_string(hide_password=True)
+    return text.replace("%2A%2A%2A", MASK)
 
 
 def check_storage(url: str | None, search: SearchStudy, directory: Location) -> None:

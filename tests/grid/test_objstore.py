@@ -328,3 +328,21 @@ def test_a_young_chunk_is_left_alone_on_any_fsspec_store() -> None:
                  {"updated": stamp.isoformat().replace("+00:00", "Z")}):
         assert objstore.modified_seconds(info) == pytest.approx(now, abs=1e-3)
     assert objstore.modified_seconds({"size": 3}) is None
+
+
+@pytest.mark.parametrize("text", ["abc", "0", "-1", "nan", "inf", ""])
+def test_a_bad_lease_time_is_refused_naming_it(text: str,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: $PIPELINE_LEASE_SECONDS that is not a number of seconds >= 1 is refused with
+    a StorageError naming the variable and the value, when a lease is needed (it was a
+    ValueError traceback at import for every command, or with 0 and below a renewal in a
+    busy loop and a lease every other driver judged dead; found by a review)."""
+    monkeypatch.setenv(objstore.LEASE_ENV, text)
+    with pytest.raises(StorageError, match=f"PIPELINE_LEASE_SECONDS={text!r}"):
+        objstore.lease_seconds()
+    with pytest.raises(StorageError, match="PIPELINE_LEASE_SECONDS"):
+        objstore.Lease("memory://lease-time")
+    monkeypatch.setenv(objstore.LEASE_ENV, "5")
+    assert objstore.lease_seconds() == 5.0 == objstore.Lease("memory://lease-time").seconds
+    monkeypatch.delenv(objstore.LEASE_ENV)
+    assert objstore.lease_seconds() == objstore.LEASE_SECONDS

@@ -397,3 +397,23 @@ def test_dask_local_cluster(tmp_path: Path) -> None:
     frame = load(tmp_path / "r" / "tiny")
     assert list(frame["design_id"]) == list(range(24))
     assert len(journal_trials(tmp_path / "r" / "tiny", "tiny")) == 24
+
+
+def test_an_unreachable_scheduler_stops_the_search_before_it_writes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: a search whose --scheduler is out of reach ends with RunError (status 1, as
+    `run`) before it writes anything into its results directory; found by a review (it
+    ended with StorageError, status 2, after writing _search.json, the journal and its
+    _drivers entry)."""
+    import functools
+
+    import pipeline.cluster
+    from pipeline.errors import RunError
+
+    monkeypatch.setattr(pipeline.cluster, "connect",
+                        functools.partial(pipeline.cluster.connect, timeout=1.0))
+    root = tmp_path / "r"
+    with pytest.raises(RunError, match="cannot connect to the Dask scheduler"):
+        run_search(load_search(tiny(tmp_path)), results_root=root,
+                   scheduler="tcp://127.0.0.1:1", progress=False, out=io.StringIO())
+    assert [p for p in root.rglob("*") if p.is_file()] == []

@@ -89,10 +89,11 @@ def test_is_postgres() -> None:
 def test_a_driver_that_lost_its_session_stops(tmp_path: Path, url: str) -> None:
     """unit: the claims check passes while the driver's session holds its liveness lock,
     and raises StorageError once the lock is gone (released, or the session terminated by
-    the server): other drivers then take its trials, so it must not write again."""
+    the server; RunError then, the storage lost): other drivers then take its trials, so
+    it must not write again."""
     import sqlalchemy
 
-    from pipeline.errors import StorageError
+    from pipeline.errors import RunError, StorageError
     from pipeline.search.file import load_search
     from pipeline.search.shared import _NS_DRIVER, PostgresClaims
 
@@ -118,8 +119,9 @@ def test_a_driver_that_lost_its_session_stops(tmp_path: Path, url: str) -> None:
         with engine.connect() as conn:
             conn.execute(sqlalchemy.text("SELECT pg_terminate_backend(:p)"), {"p": pid})
         engine.dispose()
-        for _ in range(2):  # the first use finds it gone, later ones too
-            with pytest.raises(StorageError, match="lost its session"):
+        for _ in range(2):  # the first use finds it gone, later ones too: status 1, as
+            # when the server goes away (it was a StorageError, status 2, found by a review)
+            with pytest.raises(RunError, match="lost the optuna storage"):
                 claims.check()
     finally:
         claims.close()

@@ -188,3 +188,24 @@ def test_remove_settled_damage(tmp_path: Path) -> None:
     checksum_path(files[2]).write_text("0" * 64 + "\n")  # a wrong checksum: damaged too
     assert remove_settled_damage(directory, everything) == [files[2]]
     assert chunk_files(directory) == [files[0]]
+
+
+@pytest.mark.parametrize("url, shown", [
+    ("postgresql+psycopg2://u:secret@h/db", "postgresql+psycopg2://u:***@h/db"),
+    ("postgresql+psycopg2://u@h/db?password=secret&sslmode=require",
+     "postgresql+psycopg2://u@h/db?password=***&sslmode=require"),
+    ("mysql+pymysql://u@h/db?PASSWORD=secret", "mysql+pymysql://u@h/db?PASSWORD=***"),
+    ("postgresql+psycopg2://u:pa/ss@h/db", "postgresql+psycopg2://u:***@h/db"),
+    ("postgresql+psycopg2://u:p%40ss@h/db", "postgresql+psycopg2://u:***@h/db"),
+    ("sqlite:///tmp/x.db", "sqlite:///tmp/x.db"),
+    ("postgresql+psycopg2://u@h:5432/db", "postgresql+psycopg2://u@h:5432/db"),
+])
+def test_storage_passwords_are_masked_in_every_form(url: str, shown: str) -> None:
+    """unit: the storage recorded in _search.json and shown in messages never holds a
+    password: neither user:PASSWORD@ (a '/' in it included) nor a ?password= parameter
+    (found by a review: the query form was stored and printed in clear); URLs without
+    one are shown unchanged."""
+    from pipeline.search.storage import storage_label
+
+    assert storage_label(url, "r") == shown
+    assert "secret" not in storage_label(url, "r")
