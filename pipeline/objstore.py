@@ -138,21 +138,38 @@ def _error(what: str, exc: BaseException) -> StorageError:
 # ------------------------------------------------------------------------------ lease
 
 
+def _error_chain(exc: BaseException) -> list[BaseException]:
+    """``exc`` and its causes and contexts (s3fs raises FileNotFoundError from botocore's
+    error, which carries the S3 error code)."""
+    chain: list[BaseException] = []
+    seen: BaseException | None = exc
+    while seen is not None and seen not in chain:
+        chain.append(seen)
+        seen = seen.__cause__ or seen.__context__
+    return chain
+
+
+def _s3_code(exc: BaseException) -> str:
+    response = getattr(exc, "response", None)
+    return str(response.get("Error", {}).get("Code", "")) if isinstance(response, dict) else ""
+
+
 def _precondition_failed(exc: BaseException) -> bool:
     """Did a conditional request fail because the object changed (``412``, or ``409
-    ConditionalRequestConflict``: a concurrent conditional write) or vanished (``404``)?"""
-    seen: BaseException | None = exc
-    while seen is not None:
+    ConditionalRequestConflict``: a concurrent conditional write) or vanished (``404``)?
+    A missing bucket (also a 404) is not that: it is a wrong URL."""
+    chain = _error_chain(exc)
+    if any(_s3_code(e) == "NoSuchBucket" for e in chain):
+        return False
+    for seen in chain:
         if isinstance(seen, FileNotFoundError):
             return True
         response = getattr(seen, "response", None)
-        if isinstance(response, dict):
-            code = str(response.get("Error", {}).get("Code", ""))
-            status = response.get("ResponseMetadata", {}).get("HTTPStatusCode")
-            if code in ("PreconditionFailed", "ConditionalRequestConflict", "NoSuchKey") \
-                    or status in (404, 409, 412):
-                return True
-        seen = seen.__cause__ or seen.__context__
+        status = response.get("ResponseMetadata", {}).get("HTTPStatusCode") \
+            if isinstance(response, dict) else None
+        if _s3_code(seen) in ("PreconditionFailed", "ConditionalRequestConflict", "NoSuchKey") \
+                or status in (404, 409, 412):
+            return True
     return False
 
 

@@ -346,3 +346,18 @@ def test_a_bad_lease_time_is_refused_naming_it(text: str,
     assert objstore.lease_seconds() == 5.0 == objstore.Lease("memory://lease-time").seconds
     monkeypatch.delenv(objstore.LEASE_ENV)
     assert objstore.lease_seconds() == objstore.LEASE_SECONDS
+
+
+def test_a_missing_bucket_is_named_not_taken_for_contention(
+        tmp_path: Path, s3: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """fault: --results s3://<no such bucket>/... ends with status 2 and a message that
+    says the bucket does not exist, before any work; a review found it reported as
+    contention for the lease ("other drivers keep taking it") after five retries (the
+    bucket's 404 was read as an object that vanished)."""
+    from pipeline.cli import main
+
+    study = _study(tmp_path, "nobucket", 10)
+    assert main(["run", str(study.path), "--results", "s3://no-such-bucket/p", "--workers",
+                 "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "bucket does not exist" in err and "keep taking" not in err
