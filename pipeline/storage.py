@@ -131,7 +131,8 @@ def check_results_root(value: str) -> str:
     """A results root as given (``--results``): a local directory, or a URL with ``://``
     and something after it. Refused: the empty string (it would mean the working
     directory), ``s3:/bucket`` (one slash: a local directory named ``s3:``, surely not
-    meant) and ``s3://`` with no bucket or path.
+    meant), ``s3://`` with no bucket or path, and ``memory://`` (fsspec's memory of one
+    process: the workers would write their chunks where no other process sees them).
 
     Raises
     ------
@@ -152,6 +153,10 @@ def check_results_root(value: str) -> str:
                                                               and len(slashes) > 2):
             raise StorageError(f"results root {value!r}: names no bucket or path after "
                                f"{scheme}://")
+        if scheme.lower() == "memory":
+            raise StorageError(f"results root {value!r}: memory:// is the memory of one "
+                               "process, where the workers' chunks would be lost; give a "
+                               "directory or an object store URL such as s3://bucket/prefix")
     return value
 
 

@@ -195,6 +195,8 @@ AUDITED = {
     "results-one-slash": ({}, ["run", str(TABLE2), "--results", "s3:/bucket"], ["s3:/bucket"]),
     "results-no-bucket": ({}, ["run", str(TABLE2), "--results", "s3://"], ["s3://"]),
     "results-empty": ({}, ["run", str(TABLE2), "--results", ""], ["--results"]),
+    "results-in-memory": ({}, ["run", str(TABLE2), "--results", "memory://b/x"],
+                          ["memory://b/x"]),
     "verify-plain-directory": ({"plain/c.parquet": "x"}, ["verify", "plain"], ["plain"]),
     "verify-csv": ({"d.csv": "a,b\n1,2\n"}, ["verify", "d.csv"], ["d.csv"]),
     "plot-a-table": ({"out.parquet": "PAR1"}, ["plot", "out.parquet"],
