@@ -510,11 +510,11 @@ def _verify(args: argparse.Namespace) -> int:
     else:
         report = storage.verify_results(Path(location), study)
     print(report)
-    if report.damaged:
+    if report.damaged or report.missing:
         from pipeline.search import is_search_results
 
         again = "search" if is_search_results(location) else "run"
-        print(f"rerun `python -m pipeline {again} ...` to recompute the damaged chunks",
+        print(f"rerun `python -m pipeline {again} ...` to recompute the damaged or missing chunks",
               file=sys.stderr)
         return 1
     return 0

@@ -78,6 +78,7 @@ from pipeline.storage import (
     chunk_filename,
     chunk_objects,
     chunk_table,
+    complete_rows,
     filesystem,
     is_remote,
     json_object,
@@ -428,9 +429,10 @@ def verify_results(url: str, study: Chunked | None = None) -> Verification:
             else:
                 sound.append(f"{url}/{name}")
                 rows += n
+        expected = complete_rows(read_json(f"{url}/{MANIFEST}"))
     except Exception as exc:
         raise _error(f"cannot read results at {url}", exc) from None
-    return Verification(url, tuple(sound), rows, tuple(damaged))
+    return Verification(url, tuple(sound), rows, tuple(damaged), expected)
 
 
 def damaged_chunks(url: str, older_than: float | None = None) -> list[str]:

@@ -698,18 +698,37 @@ def remove_orphan_checksums(directory: Path) -> None:
 
 @dataclass(frozen=True)
 class Verification:
-    """What :func:`verify_results` found: sound chunk files (and their rows), damaged ones."""
+    """What :func:`verify_results` found: sound chunk files (and their rows), damaged ones,
+    and the rows the manifest records for complete results (``expected``; None when it
+    records none), of which ``missing`` are in no sound chunk."""
 
     directory: Path | str
     sound: tuple[Path | str, ...]
     rows: int
     damaged: tuple[Path | str, ...]
+    expected: int | None = None
+
+    @property
+    def missing(self) -> int:
+        return max(0, self.expected - self.rows) if self.expected is not None else 0
 
     def __str__(self) -> str:
         head = (f"{self.directory}: {len(self.sound)} chunk files sound ({self.rows} rows), "
                 f"{len(self.damaged)} damaged")
-        return "\n".join([head, *(f"  damaged: {str(p).rsplit('/', 1)[-1]}"
-                                   for p in self.damaged)])
+        lines = [head, *(f"  damaged: {str(p).rsplit('/', 1)[-1]}" for p in self.damaged)]
+        if self.missing:
+            lines.append(f"  missing: {self.missing} of the {self.expected} rows the manifest "
+                         "records as complete (a chunk deleted, or written where this "
+                         "machine does not see it)")
+        return "\n".join(lines)
+
+
+def complete_rows(manifest: Mapping[str, Any] | None) -> int | None:
+    """The rows a study manifest records when it marked its results complete, else None."""
+    if not manifest or manifest.get("complete") is not True:
+        return None
+    rows = manifest.get("rows")
+    return rows if isinstance(rows, int) and not isinstance(rows, bool) else None
 
 
 def check_chunk_bytes(data: bytes, recorded: str | None, study: Chunked | None = None,
@@ -746,7 +765,8 @@ def verify_results(directory: Path, study: Chunked | None = None) -> Verificatio
         else:
             sound.append(path)
             rows += n
-    return Verification(directory, tuple(sound), rows, tuple(damaged))
+    expected = complete_rows(read_manifest(directory)) if directory.is_dir() else None
+    return Verification(directory, tuple(sound), rows, tuple(damaged), expected)
 
 
 def damaged_chunks(directory: Path) -> list[Path]:

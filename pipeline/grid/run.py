@@ -322,8 +322,30 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
             summary = _summary(study, state, totals, t_start, checks, startup, compute,
                                where, threads)
             if summary.complete:
+                _check_visible(directory, remote is not None, len(state.done) + totals.chunks)
                 complete(directory, summary.rows_total)
     return summary
+
+
+def _check_visible(directory: Any, remote: bool, expected: int) -> None:
+    """Refuse to mark results complete unless the driver sees every chunk the workers
+    reported written: a worker on another machine writes a local results directory on
+    its own disk.
+
+    Raises
+    ------
+    StorageError
+        Fewer chunk files (objects) than ``expected`` where the driver looks.
+    """
+    seen = len(objstore.chunk_objects(directory)[1]) if remote \
+        else len(storage.chunk_files(directory))
+    if seen < expected:
+        raise StorageError(
+            f"the workers reported {expected} chunks written to {directory}, but this "
+            f"machine sees {seen}: they write where the driver does not look (a worker on "
+            "another machine writes its own disk). Give every machine the same results "
+            "directory (a shared file system) or an object store (--results s3://...), "
+            "then re-run")
 
 
 def _chain(first: int, rest: Iterator[int]) -> Iterator[int]:

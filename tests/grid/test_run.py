@@ -299,3 +299,40 @@ def test_summary_accounts_for_the_whole_time() -> None:
     assert "cluster start 1.8 s; compute 1.3 s" in text
     quick = str(replace(base, checks_seconds=COMPILING_SECONDS - 0.1))
     assert "compiling" not in quick and f"checks {COMPILING_SECONDS - 0.1:.1f} s;" in quick
+
+
+def test_chunks_the_driver_cannot_see_are_not_called_complete(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """fault: workers that write a local results directory the driver does not see (their
+    own disk, on another machine) leave the run unfinished with a StorageError saying so,
+    not marked complete; and `verify` of complete results from which a chunk is gone
+    ends with status 1 and counts the rows missing (both found by a review: the manifest
+    said complete with no chunk on the driver's disk, and verify exited 0)."""
+    import pipeline.grid.run as grid_run
+    from pipeline.cli import main
+    from pipeline.errors import StorageError
+
+    study = make_study(tmp_path, "unseen", 250)  # 1000 designs in 3 chunks
+    elsewhere = tmp_path / "other-machine"
+    elsewhere.mkdir()
+    real = grid_run.compute_chunk
+
+    def other_disk(study: Study, index: int, directory: str, reference: object = None
+                   ) -> grid_run.ChunkStats:
+        return real(study, index, str(elsewhere), reference)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(grid_run, "compute_chunk", other_disk)
+    with pytest.raises(StorageError, match="this machine sees 0"):
+        run_study(study, workers=1, processes=False, progress=False, results_root=tmp_path)
+    assert storage.read_manifest(tmp_path / "unseen")["complete"] is False
+    monkeypatch.setattr(grid_run, "compute_chunk", real)
+    summary = run_study(study, workers=1, processes=False, progress=False,
+                        results_root=tmp_path)
+    assert summary.complete
+    capsys.readouterr()
+    assert main(["verify", str(summary.directory)]) == 0
+    storage.chunk_files(summary.directory)[1].unlink()
+    assert main(["verify", str(summary.directory)]) == 1
+    out = capsys.readouterr()
+    assert "missing: 400 of the 1000 rows" in out.out and "missing chunks" in out.err
