@@ -50,7 +50,6 @@ import json
 import math
 import os
 import secrets
-import socket
 import threading
 import time
 from collections.abc import Mapping
@@ -85,7 +84,7 @@ from pipeline.storage import (
     manifest_for,
     parquet_bytes,
     process_alive,
-    process_start,
+    process_identity,
     storage_options,
     utc_now,
 )
@@ -203,8 +202,7 @@ class Lease:
         """True when the store takes ``If-Match`` writes (s3fs): takeover without window."""
 
     def _body(self) -> bytes:
-        return json.dumps({"token": self.token, "host": socket.gethostname(),
-                           "pid": os.getpid(), "start": process_start(os.getpid()),
+        return json.dumps({"token": self.token, **process_identity(),
                            "updated": time.time(), "started": utc_now()}).encode()
 
     def _read(self) -> tuple[dict[str, Any] | None, str | None]:

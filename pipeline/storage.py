@@ -493,14 +493,38 @@ def process_start(pid: int) -> float | None:
         return None
 
 
-def process_alive(info: Mapping[str, Any], stale_seconds: float) -> bool:
-    """Is the process described by ``info`` (``host``, ``pid``, ``start``: its creation
-    time, ``updated``: its last heartbeat) still running?
+def pid_namespace() -> str | None:
+    """Where this process's pid means something: the boot id and the pid namespace
+    (Linux; None elsewhere). Containers that share a host name (host networking) have
+    each their own."""
+    try:
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text(encoding="ascii").strip()
+        return f"{boot}/{os.readlink('/proc/self/ns/pid')}"
+    except (OSError, UnicodeDecodeError):
+        return None
 
-    On this host by pid and creation time (a reused pid has a later one); on another host
-    the heartbeat must be younger than ``stale_seconds``.
+
+def process_identity() -> dict[str, Any]:
+    """Who this process is, as lease and driver records store it for
+    :func:`process_alive`: ``host``, ``pid``, ``start`` (its creation time) and
+    ``pid_namespace``."""
+    pid = os.getpid()
+    return {"host": socket.gethostname(), "pid": pid, "start": process_start(pid),
+            "pid_namespace": pid_namespace()}
+
+
+def process_alive(info: Mapping[str, Any], stale_seconds: float) -> bool:
+    """Is the process described by ``info`` (:func:`process_identity`, with ``updated``:
+    its last heartbeat) still running?
+
+    In this pid namespace of this host by pid and creation time (a reused pid has a later
+    one); elsewhere (another host, or another container of this one, whose pids are not
+    ours to look up) the heartbeat must be younger than ``stale_seconds``.
     """
-    if info.get("host") != socket.gethostname():
+    recorded_ns = info.get("pid_namespace")
+    elsewhere = info.get("host") != socket.gethostname() or (
+        recorded_ns is not None and recorded_ns != pid_namespace())
+    if elsewhere:
         return bool(_dt.datetime.now(_dt.UTC).timestamp() - float(info.get("updated", 0.0))
                     < stale_seconds)
     pid = info.get("pid")

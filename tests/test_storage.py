@@ -490,3 +490,27 @@ def test_results_roots_that_are_refused(value: str, monkeypatch: pytest.MonkeyPa
     monkeypatch.setenv(storage.RESULTS_ENV, value)
     with pytest.raises(StorageError, match="results root"):
         storage.results_root()
+
+
+def test_a_process_of_another_pid_namespace_is_judged_by_its_heartbeat() -> None:
+    """fault: a lease or driver record of another container of this host (same host name
+    under host networking, its own pid namespace) is alive while its heartbeat is fresh:
+    its pid means nothing here (a review took over a live holder's lease at once from
+    another pid namespace, where the pid was not found); a record of this namespace is
+    judged by pid and creation time, as before."""
+    import os
+    import socket
+    import time
+
+    from pipeline.storage import pid_namespace, process_alive, process_identity
+
+    me = process_identity()
+    assert me["pid"] == os.getpid() and me["host"] == socket.gethostname()
+    assert process_alive({**me, "updated": 0.0}, 60.0)  # this process: by pid
+    absent = {**me, "pid": 2**22 + 12345, "updated": time.time()}  # no such pid here
+    assert not process_alive(absent, 60.0)
+    if pid_namespace() is None:
+        pytest.skip("no pid namespaces on this system")
+    other = {**absent, "pid_namespace": "another-boot/pid:[1]"}
+    assert process_alive(other, 60.0)  # fresh heartbeat: alive, whatever the pid
+    assert not process_alive({**other, "updated": time.time() - 120.0}, 60.0)

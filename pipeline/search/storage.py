@@ -40,7 +40,6 @@ import json
 import os
 import re
 import secrets
-import socket
 import time
 import warnings
 from collections.abc import Sequence
@@ -66,7 +65,7 @@ from pipeline.storage import (
     damaged_chunks,
     is_remote,
     process_alive,
-    process_start,
+    process_identity,
     read_json,
     remove_chunk,
     utc_now,
@@ -472,9 +471,8 @@ class Driver:
             self.last_write = time.monotonic()
             return
         (Path(self.directory) / DRIVERS).mkdir(exist_ok=True)
-        write_json_atomic(self.path, {"host": socket.gethostname(), "pid": os.getpid(),
-                                      "start": process_start(os.getpid()),
-                                      "updated": time.time(), "running": sorted(self.running)})
+        write_json_atomic(self.path, {**process_identity(), "updated": time.time(),
+                                      "running": sorted(self.running)})
         self.last_write = time.monotonic()
 
     def heartbeat(self) -> None:
