@@ -120,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--json", action="store_true", help="print one JSON object")
     solve.add_argument("--mode-shapes", action="store_true",
                        help="also report tip displacement per blade and nodal diameters")
+    solve.add_argument("--mode-forces", action="store_true",
+                       help="also report F_k of every stored mode for every engine order "
+                            "(mode_forces: one list per mode, in the order of the orders)")
     solve.add_argument("--designs", type=Path, help="CSV or Parquet file, one design per row")
     solve.add_argument("--output", type=Path, help="Parquet file for --designs results")
 
@@ -186,6 +189,8 @@ def _metric_options(args: argparse.Namespace) -> Any:
     given = {k: getattr(args, k) for k in ("n_sets", "cluster_tolerance", "resonance_orders",
                                             "excitation_threshold")
              if getattr(args, k) is not None}
+    if getattr(args, "mode_forces", False):
+        given["mode_forces"] = True
     try:
         if "resonance_orders" in given:
             given["resonance_orders"] = parse_orders(given["resonance_orders"])
@@ -273,9 +278,12 @@ def _solve_one(args: argparse.Namespace) -> int:
     if args.mode_shapes:
         out["mode_nodal_diameter"] = out["nodal_diameter"] = one["nodal_diameter"]
         out["mode_tip_shapes"] = out["tip_shapes"] = one["tip_shapes"]
+    if options.mode_forces:  # F_k of each stored mode, one per engine order
+        out["orders"] = options.orders
+        out["mode_forces"] = row["mode_forces"]
     out["metrics"] = {k: v for k, v in row.items()
                       if k not in ("frequencies", "harmonics", "sets", "mode_nodal_diameter",
-                                   "mode_tip_shapes")}
+                                   "mode_tip_shapes", "mode_forces")}
     out["axial_frequencies"] = spectra.axial(0)
     out["stable"] = bool(spectra.stable[0])
     out["sets_overlap"] = bool(spectra.sets_overlap[0])

@@ -381,3 +381,29 @@ def test_a_swallowed_ctrl_c_still_ends_the_command(designs: bool, tmp_path: Path
     pressed[0] = False
     assert main(argv) == 0
     assert out.exists() if designs else json.loads(capsys.readouterr().out)["stable"]
+
+
+def test_solve_mode_forces_json_and_table(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """property: ``solve --mode-forces`` gives F_k of every stored mode for every engine
+    order (JSON ``orders`` and ``mode_forces``; a ``mode_forces`` column of the table), in
+    [0, 1], and the SAFE margin is the least |f − kγ|/f over the pairs with F_k at the
+    threshold or above (a designer's trial found the flag missing: only studies had it)."""
+    args = ["--n-blades", "12", "--n-packets", "3", "--speed", "2", "--n-sets", "2",
+            "--resonance-orders", "4", "--n-modes", "3", "--basis", "cantilever"]
+    assert main(["solve", *args, "--mode-forces", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    forces = np.array(out["mode_forces"], dtype=float)
+    f = np.array(out["frequencies"])[np.array(out["sets"]) <= 2]
+    assert out["orders"] == [1, 2, 3, 4] and forces.shape == (f.size, 4)
+    assert np.all((forces >= 0) & (forces <= 1 + 1e-12))
+    k = np.array(out["orders"])
+    rel = np.abs(f[:, None] - k[None, :] * 2.0) / f[:, None]
+    excited = forces >= out["metrics"]["excitation_threshold"] - 1e-9
+    assert out["metrics"]["safe_margin"] == pytest.approx(rel[excited].min(), rel=1e-12)
+    table = tmp_path / "d.csv"
+    table.write_text("n_blades,n_packets,speed,n_modes,basis\n12,3,2,3,cantilever\n")
+    assert main(["solve", "--designs", str(table), "--output", str(tmp_path / "o.parquet"),
+                 "--n-sets", "2", "--resonance-orders", "4", "--mode-forces"]) == 0
+    row = pd.read_parquet(tmp_path / "o.parquet").iloc[0]
+    np.testing.assert_allclose(np.stack(row["mode_forces"]), forces, rtol=0, atol=1e-12)
