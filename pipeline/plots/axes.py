@@ -83,10 +83,11 @@ def shade_operating(ax: Any, operating: Mapping[str, Any] | None, axes: SpeedAxe
     low, high = operating["band"]
     point = operating.get("point")
     unit = " rpm" if axes.physical else ""
+    # black and grey: the colours of the figures are the clusters' and the orders'
     if high > low:
-        ax.axvspan(low, high, color="tab:orange", alpha=0.18, lw=0,
+        ax.axvspan(low, high, color="0.5", alpha=0.16, lw=0,
                    label=f"operating band {low:g}-{high:g}{unit}")
     if point is not None:
-        ax.axvline(point, color="tab:orange", lw=1.0,
+        ax.axvline(point, color="k", lw=1.0, ls="-.",
                    label=f"operating point {point:g}{unit}")
     return True

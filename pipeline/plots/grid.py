@@ -72,30 +72,36 @@ def set_frequencies(frame: pd.DataFrame, s: int, column: str = "frequencies"
 
 
 def draw_loci(ax: plt.Axes, frame: pd.DataFrame, s: int, x: str = "speed",
-              axes: SpeedAxes | None = None) -> None:
+              axes: SpeedAxes | None = None, point: float | None = None) -> None:
     """Frequency loci of set ``s`` against ``x``; loci of one cluster share a colour.
 
-    Clusters are taken at the middle x value with the stored tolerance, so a colour marks
-    one "densely populated location" of the paper. ``axes`` (physical units) replaces
-    ``x`` by rpm and the frequencies by Hz.
+    Clusters are taken with the stored tolerance at the operating ``point`` when it is one
+    of the x values (it is marked already), else at the middle x value (dotted), so a
+    colour marks one "densely populated location" of the paper. ``axes`` (physical units)
+    replaces ``x`` by rpm and the frequencies by Hz.
     """
     if axes is not None:
         x = axes.x
     frame = frame.sort_values(x)
     f = set_frequencies(frame, s, "frequencies" if axes is None else axes.frequencies)
     tol = float(frame["cluster_tolerance"].iloc[0])
-    mid = f.shape[0] // 2
-    labels = cluster_labels(f[mid:mid + 1], tol)[0]
-    cmap = plt.get_cmap("tab10")
     xs = frame[x].to_numpy()
+    on_point = point is not None and bool(np.isclose(xs, point).any())
+    mid = int(np.argmin(np.abs(xs - point))) if on_point else f.shape[0] // 2
+    labels = cluster_labels(f[mid:mid + 1], tol)[0]
+    count = int(labels.max()) + 1
+    cmap = plt.get_cmap("tab10" if count <= 10 else "tab20")  # no colour twice up to 20
     for i in range(f.shape[1]):
-        ax.plot(xs, f[:, i], color=cmap(int(labels[i]) % 10), lw=0.8)
+        ax.plot(xs, f[:, i], color=cmap(int(labels[i]) % cmap.N), lw=0.8)
     ax.set_xlabel(SYMBOLS.get(x, x) if axes is None else axes.x_label)
     ax.set_ylabel(f"{(axes or DIMENSIONLESS).y_label}, set {s}")
     at = f"{SYMBOLS.get(x, x)} = {xs[mid]:g}" if axes is None else axes.value(xs[mid])
-    ax.axvline(xs[mid], color="0.6", lw=0.8, ls=":")
-    ax.set_title(f"colour = frequency cluster at {at} (dotted): {int(labels.max()) + 1} "
-                 "clusters", fontsize=8)
+    if on_point:
+        where = f"the operating point, {at}"
+    else:
+        where = f"{at} (dotted)"
+        ax.axvline(xs[mid], color="0.6", lw=0.8, ls=":")
+    ax.set_title(f"colour = frequency cluster at {where}: {count} clusters", fontsize=8)
 
 
 def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path,
@@ -113,7 +119,9 @@ def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path,
         ax.set_visible(False)
     for ax, (values, group) in zip(axes.ravel(), groups, strict=False):
         vals = values if isinstance(values, tuple) else (values,)
-        draw_loci(ax, group, s, axes=units)
+        point = operating.get("point") if operating and operating.get("name") == units.x \
+            else None
+        draw_loci(ax, group, s, axes=units, point=point)  # type: ignore[arg-type]
         if shade_operating(ax, operating, units) and ax is axes[0][0]:
             ax.legend(fontsize=6, loc="upper left")
         if keys:

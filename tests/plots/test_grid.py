@@ -102,3 +102,32 @@ def test_plot_of_a_results_directory_draws_the_operating_band(
     assert main(["plot", str(root / "p")]) == 0
     assert seen and all(op is None for op in seen)
     capsys.readouterr()
+
+
+def test_loci_cluster_at_the_operating_point() -> None:
+    """unit: the loci are coloured by the clusters at the operating point when it is one of
+    the swept values (the title says so, no second line drawn over it), else at the middle
+    speed (dotted); more than 10 clusters get 20 colours, none twice (a designer's trial:
+    the dotted line was hidden under the operating line, and 12-13 clusters repeated the
+    10-colour palette)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.plots.grid import draw_loci
+
+    frame = evaluate_frame(pd.DataFrame({"speed": np.linspace(0.0, 8.0, 9), "n_blades": 48,
+                                         "n_packets": 4, "basis": "cantilever",
+                                         "n_modes": 3}))
+    fig, ax = plt.subplots()
+    draw_loci(ax, frame, 1, point=2.0)
+    assert "at the operating point, γ = 2" in ax.get_title()
+    assert not ax.lines[48:]  # the 48 loci only
+    colours = {line.get_color() for line in ax.lines}
+    count = int(ax.get_title().rsplit(": ", 1)[1].split()[0])
+    assert len(colours) == min(count, 20)
+    ax.clear()
+    draw_loci(ax, frame, 1, point=2.5)  # not swept: the middle speed, dotted
+    assert "γ = 4 (dotted)" in ax.get_title() and len(ax.lines) == 49
+    plt.close(fig)
