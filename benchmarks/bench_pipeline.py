@@ -14,20 +14,20 @@ Throughput mode
     and the end-to-end rate per core against the 1-worker bare rate.
 
 Grid-million mode
-    Runs ``studies/grid-million.toml`` (one million designs, the converged default basis)
-    and then the same grid with the paper's 5 cantilever modes, each on a LocalCluster of
-    ``--workers`` (last value, default 2) and samples the resident memory of the driver and
-    of every worker process (psutil, every 0.25 s); prints the wall time, the peak of the
-    summed RSS, and the end-to-end rate per core against the bare solver over 10 chunks
-    spread across the grid, on one core alone and per worker with ``--workers`` workers
-    solving at once (the same contention for cores, caches and memory as the run; target
-    >= 70 %). Those bare workers start with an empty blade cache, while a run's workers
-    keep the blades of the chunks they already solved; the third and fourth figures time
-    the sample with every blade cached (the solve alone, no basis built), on one core
-    alone and with ``--workers`` solving at once; the fifth solves only the sets the run
-    solves (1..n_sets + 1, what its metrics read: ``solve(n_sets=...)``), with every blade
-    cached and ``--workers`` at once. The fifth is the like-for-like baseline: the run's
-    solve at the run's contention.
+    Runs ``studies/grid-million.toml`` (one million designs, the converged default basis) and
+    then the same grid with the paper's 5 cantilever modes, each on a LocalCluster of
+    ``--workers`` (last value, default 2) and samples the resident memory of the driver and of
+    every worker process (psutil, every 0.25 s); prints the wall time, the peak of the summed
+    RSS, and the end-to-end rate per core against the bare solver over ``--samples`` chunks per
+    worker (default 40 of the 200) spread across the grid, on one core alone and per worker with
+    ``--workers`` workers solving at once (the same contention for cores, caches and memory as
+    the run; target >= 70 %). Those bare workers start with an empty blade cache, while a run's
+    workers keep the blades of the chunks they already solved; the third and fourth figures time
+    the sample with every blade cached (the solve alone, no basis built), on one core alone and
+    with ``--workers`` solving at once; the fifth solves only the sets the run solves (1..n_sets
+    + 1, what its metrics read: ``solve(n_sets=...)``), with every blade cached and
+    ``--workers`` at once. The fifth is the like-for-like baseline: the run's solve at the run's
+    contention.
 """
 
 from __future__ import annotations
@@ -205,11 +205,12 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
     size = sum(f.stat().st_size for f in summary.directory.glob("*.parquet"))
     if not args.results:
         shutil.rmtree(root, ignore_errors=True)
-    bare = bare_sample_rate(study)
-    bare_n = bare_sample_rate(study, workers=workers) if workers > 1 else bare
-    warm = bare_sample_rate(study, warm=True)
-    warm_n = bare_sample_rate(study, workers=workers, warm=True) if workers > 1 else warm
-    run_n = bare_sample_rate(study, workers=workers, warm=True, run_sets=True)
+    k = args.samples
+    bare = bare_sample_rate(study, k)
+    bare_n = bare_sample_rate(study, k, workers=workers) if workers > 1 else bare
+    warm = bare_sample_rate(study, k, warm=True)
+    warm_n = bare_sample_rate(study, k, workers=workers, warm=True) if workers > 1 else warm
+    run_n = bare_sample_rate(study, k, workers=workers, warm=True, run_sets=True)
     per_core = summary.designs_computed / summary.compute_seconds / workers
     model = f"{study.model['basis']} μ = {study.model['n_modes']}"
     print(f"grid-million, {model}: wall {wall:.0f} s ({wall / 60:.1f} min), compute "
@@ -221,11 +222,12 @@ def one_grid_run(study: Study, args: argparse.Namespace, label: str) -> None:
         return f"{ratio:.0%}" + ("" if ratio >= 0.70 else "  (below the 70 % target)")
 
     print(f"    end to end {per_core:,.0f} designs/s per core; bare solver {bare:,.0f} "
-          f"designs/s on one core (10 chunks, blade cache cold): {verdict(per_core / bare)}",
+          f"designs/s on one core ({k} chunks, blade cache cold): "
+          f"{verdict(per_core / bare)}",
           flush=True)
     if workers > 1:
         print(f"    bare solver {bare_n:,.0f} designs/s per worker with {workers} workers "
-              f"solving at once (10 chunks each): end to end per core / that "
+              f"solving at once ({k} chunks each): end to end per core / that "
               f"{verdict(per_core / bare_n)}", flush=True)
     print(f"    bare solver {warm:,.0f} designs/s on one core with every blade cached (the "
           f"solve alone, no basis built): end to end per core / that "
@@ -266,6 +268,9 @@ def main() -> None:
     parser.add_argument("--grid-million", action="store_true")
     parser.add_argument("--results", default=None, help="keep grid-million results here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--samples", type=int, default=40,
+                        help="grid-million: chunks per worker of the bare-solver baselines "
+                             "(more chunks: a steadier baseline)")
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores, {psutil.virtual_memory().total / 2**30:.0f} GiB")
     if args.grid_million:

@@ -52,14 +52,14 @@ import os
 import secrets
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 import pyarrow as pa
 
-from pipeline.errors import StorageError
+from pipeline.errors import RunError, StorageError
 from pipeline.storage import (
     CHECKSUMS,
     CHUNK_RE,
@@ -326,17 +326,19 @@ class Lease:
         return time.monotonic() - self.renewed > self.seconds * 2.0 / 3.0
 
     def check(self, again: str = "run it again to resume") -> None:
-        """Raise :class:`StorageError` when this driver must stop writing: another driver
-        took the lease over (:attr:`lost`), or no renewal has reached the store for a while
-        (:attr:`expired`: another driver may take it over). ``again``: what to do then."""
+        """Stop this driver before its next write when another driver took the lease over
+        (:attr:`lost`: :class:`StorageError`) or no renewal has reached the store for a
+        while (:attr:`expired`, the store out of reach: :class:`RunError`, status 1, as
+        any storage lost; another driver may take the lease over). ``again``: what to do
+        then."""
         if self.lost:
             raise StorageError(f"the lease {self.url} was taken over by another driver; "
                                f"this driver stopped before its next write: {again}")
         if self.expired:
-            raise StorageError(f"the lease {self.url} could not be renewed for "
-                               f"{time.monotonic() - self.renewed:.0f} s (the store is out "
-                               "of reach); this driver stopped before its next write, so "
-                               f"another driver may take over: {again}")
+            raise RunError(f"the lease {self.url} could not be renewed for "
+                           f"{time.monotonic() - self.renewed:.0f} s (the store is out of "
+                           "reach); this driver stopped before its next write, so another "
+                           f"driver may take over: {again}")
 
     def _renew(self) -> None:
         while not self._stop.wait(self.seconds / 3):
@@ -407,6 +409,9 @@ def verify_results(url: str, study: Chunked | None = None) -> Verification:
     """
     fs, paths = chunk_objects(url)
     if not paths:
+        expected = complete_rows(_manifest_or_none(url))
+        if expected:  # complete results whose every chunk object is gone
+            return Verification(url, (), 0, (), expected)
         raise StorageError(f"no results at {url}: run the study or search first (or check "
                            "the prefix)")
     sound: list[Path | str] = []
@@ -427,10 +432,19 @@ def verify_results(url: str, study: Chunked | None = None) -> Verification:
             else:
                 sound.append(f"{url}/{name}")
                 rows += n
-        expected = complete_rows(read_json(f"{url}/{MANIFEST}"))
+        expected = complete_rows(_manifest_or_none(url))
     except Exception as exc:
         raise _error(f"cannot read results at {url}", exc) from None
     return Verification(url, tuple(sound), rows, tuple(damaged), expected)
+
+
+def _manifest_or_none(url: str) -> dict[str, Any] | None:
+    """The study manifest of a prefix for :func:`verify_results`; None when it has none
+    or it is damaged (verify reports the chunks, as before it read manifests)."""
+    try:
+        return read_json(f"{url}/{MANIFEST}")
+    except StorageError:
+        return None
 
 
 def damaged_chunks(url: str, older_than: float | None = None) -> list[str]:
@@ -533,6 +547,20 @@ def upload(local: Path, url: str) -> str:
     except Exception as exc:
         raise _error(f"cannot write {url}", exc) from None
     return url
+
+
+def remove_others(url: str, keep: Sequence[str], suffix: str) -> None:
+    """Delete the objects directly under ``url`` whose names end with ``suffix`` and are
+    not in ``keep`` (URLs): the figures of an earlier plot that a new one did not draw."""
+    fs, path = filesystem(url)
+    kept = {filesystem(k)[1] for k in keep}
+    try:
+        fs.invalidate_cache(path)
+        for other in _listing(fs, path):
+            if other.endswith(suffix) and other not in kept:
+                fs.rm_file(other)
+    except Exception as exc:
+        raise _error(f"cannot tidy {url}", exc) from None
 
 
 # -------------------------------------------------------------------- opening a run

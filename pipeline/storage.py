@@ -742,8 +742,8 @@ class Verification:
         lines = [head, *(f"  damaged: {str(p).rsplit('/', 1)[-1]}" for p in self.damaged)]
         if self.missing:
             lines.append(f"  missing: {self.missing} of the {self.expected} rows the manifest "
-                         "records as complete (a chunk deleted, or written where this "
-                         "machine does not see it)")
+                         "records as complete are in no sound chunk (a chunk damaged or "
+                         "deleted, or written where this machine does not see it)")
         return "\n".join(lines)
 
 
@@ -789,8 +789,11 @@ def verify_results(directory: Path, study: Chunked | None = None) -> Verificatio
         else:
             sound.append(path)
             rows += n
-    expected = complete_rows(read_manifest(directory)) if directory.is_dir() else None
-    return Verification(directory, tuple(sound), rows, tuple(damaged), expected)
+    try:
+        manifest = read_manifest(directory) if directory.is_dir() else None
+    except StorageError:  # a damaged manifest: the chunks are reported all the same
+        manifest = None
+    return Verification(directory, tuple(sound), rows, tuple(damaged), complete_rows(manifest))
 
 
 def damaged_chunks(directory: Path) -> list[Path]:

@@ -49,13 +49,19 @@ from k_S and the section, ...)."""
 def panel_keys(frame: pd.DataFrame, x: str = "speed") -> list[str]:
     """Parameters other than ``x`` that vary across the stored designs; for physical
     designs (``x`` = rpm) the physical inputs that vary instead of the groups they make
-    vary (a thickness, not the β_S and slenderness it changes)."""
-    if x == "rpm":
-        model = [p for p in PARAMETER_NAMES if p not in DERIVED]
-        names = [*model, *(q for q in PHYSICAL_NAMES if q != "rpm")]
-    else:
-        names = [p for p in PARAMETER_NAMES if p != x]
-    return [p for p in names if p in frame.columns and frame[p].nunique() > 1]
+    vary (a thickness, not the β_S and slenderness it changes), leaving out the spring
+    rates and distances and the disc radius that vary only because they were given as
+    their constant dimensionless group (β_D = 2e6 by default is a k_D that follows the
+    thickness): functions of the others, they would only lengthen the names."""
+    def varies(name: str) -> bool:
+        return name in frame.columns and frame[name].nunique() > 1
+
+    if x != "rpm":
+        return [p for p in PARAMETER_NAMES if p != x and varies(p)]
+    model = [p for p in PARAMETER_NAMES if p not in DERIVED]
+    physical = [q for q in PHYSICAL_NAMES if q != "rpm" and varies(q)
+                and (q not in COUNTERPARTS or varies(COUNTERPARTS[q]))]
+    return [p for p in model if varies(p)] + physical
 
 
 def _label(keys: Sequence[str], values: Sequence[object]) -> str:
@@ -297,12 +303,12 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
 def publish(results: Path | str, draw: Callable[[Path], list[Path]]) -> list[Path | str]:
     """Run ``draw(folder)`` for the figures of ``results`` and return what it wrote.
 
-    Local results: ``folder`` is ``<results>/_plots``, and the figures an earlier plot drew
-    there and this one did not (those of a governing design that has since changed, say)
-    are removed, so that it holds one consistent set. Object-store results (``s3://...``):
-    the figures are drawn into a temporary directory and each is stored as
+    Local results: ``folder`` is ``<results>/_plots``. Object-store results
+    (``s3://...``): the figures are drawn into a temporary directory and each is stored as
     ``<results>/_plots/<file>`` with one PUT (:func:`pipeline.objstore.upload`); their URLs
-    are returned.
+    are returned. Either way the figures an earlier plot drew there and this one did not
+    (those of a governing design that has since changed, say) are removed, so that
+    ``_plots`` holds one consistent set.
     """
     if not is_remote(results):
         folder = Path(results) / PLOTS_DIR
@@ -314,7 +320,9 @@ def publish(results: Path | str, draw: Callable[[Path], list[Path]]) -> list[Pat
         return list(files)
     with tempfile.TemporaryDirectory(prefix="pipeline-plots-") as tmp:
         files = draw(Path(tmp))
-        return [objstore.upload(f, f"{results}/{PLOTS_DIR}/{f.name}") for f in files]
+        urls = [objstore.upload(f, f"{results}/{PLOTS_DIR}/{f.name}") for f in files]
+    objstore.remove_others(f"{results}/{PLOTS_DIR}", urls, ".png")
+    return list(urls)
 
 
 def recorded_study(manifest: dict[str, object]) -> Study | None:

@@ -64,16 +64,16 @@ PHYSICAL_SHORT = {
     "density": "rho", "disc_radius": "r", "rpm": "rpm", "disc_spring_rate": "kD",
     "shroud_spring_rate": "kS", "disc_spring_distance": "aD", "shroud_spring_distance": "aS",
 }
-"""Short names of the physical inputs for file names (``kS229.4kNpm-aS200mm``)."""
+"""Short names of the physical inputs for file names (``kS229.376kNpm-aS200mm``)."""
 
 LABEL_BOX = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}
 """Background of the order labels: readable over markers and grid lines."""
 
 
-def value_text(name: str, value: object) -> str:
+def value_text(name: str, value: object, digits: int = 4) -> str:
     """A parameter's value as labels show it: physical inputs with their unit, scaled to a
-    readable prefix (``229.4 kN/m``, ``200 mm``, ``210 GPa``; rpm and densities as they
-    are), dimensionless numbers ``:g``."""
+    readable prefix, to ``digits`` significant digits (``229.4 kN/m``, ``200 mm``,
+    ``210 GPa``; rpm and densities as they are), dimensionless numbers ``:g``."""
     if not isinstance(value, (int, float, np.number)):
         return str(value)
     quantity = QUANTITY_BY_NAME.get(name)
@@ -81,7 +81,8 @@ def value_text(name: str, value: object) -> str:
         return f"{value:g}"
     if quantity.unit in ("rpm", "kg/m^3"):
         return f"{value:g} {quantity.unit.replace('^3', '³')}"
-    return f"{registry().Quantity(float(value), quantity.unit).to_compact():~.4gP}"
+    compact = registry().Quantity(float(value), quantity.unit).to_compact()
+    return f"{compact:~.{digits}gP}"
 
 
 def parameter_text(name: str, value: object) -> str:
@@ -105,11 +106,12 @@ def wrap_parameters(text: str, width: int = 88) -> str:
 
 def panel_tag(keys: Sequence[str], values: Sequence[object]) -> str:
     """A file-name fragment of parameter values: ``np12-kS20``; physical inputs with their
-    unit (``kS229.4kNpm-aS200mm``)."""
+    unit (``kS229.376kNpm-aS200mm``)."""
     def tag(k: str, v: object) -> str:
         short = PHYSICAL_SHORT.get(k) or SHORT.get(k, k)
         if k in PHYSICAL_SHORT and k != "rpm":
-            return short + value_text(k, v).replace(" ", "").replace("/", "p").replace("³", "3")
+            text = value_text(k, v, digits=6)  # file names: two designs, two names
+            return short + text.replace(" ", "").replace("/", "p").replace("³", "3")
         return f"{short}{v:g}" if isinstance(v, (int, float, np.number)) else f"{short}{v}"
 
     return "-".join(tag(k, v) for k, v in zip(keys, values, strict=True))

@@ -32,7 +32,7 @@ import pandas as pd
 from pipeline import objstore
 from pipeline.errors import StorageError
 from pipeline.metrics import orders_label
-from pipeline.plots.axes import DIMENSIONLESS, PHYSICAL
+from pipeline.plots.axes import DIMENSIONLESS, PHYSICAL, shade_operating
 from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt, publish
 from pipeline.search import SearchStudy, stored_trials
 from pipeline.search.file import load_search
@@ -308,11 +308,12 @@ def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: 
         ax.plot(x, shown, "-", color="tab:red", lw=1.4,
                 label=f"SAFE margin (pairs with F_k ≥ {thr:g})")
     ax.plot(x, y, "--", color="tab:blue", lw=1.0, label="resonance margin (every pair)")
+    units = PHYSICAL if search.speed_name == "rpm" else DIMENSIONLESS
     if search.speeds is not None:
-        lo, hi = min(search.speeds), max(search.speeds)
-        ax.axvspan(lo, hi, color="tab:orange", alpha=0.2, label="operating range")
+        band = {"name": units.x, "band": (min(search.speeds), max(search.speeds))}
+        shade_operating(ax, band, units)
         at = np.isin(x, np.asarray(search.speeds))
-        ax.plot(x[at], shown[at], "o", ms=4, color="tab:orange")
+        ax.plot(x[at], shown[at], "o", ms=4, color="k", label="the search's operating speeds")
     # the margin is 1 at standstill and large at low speed: scale to where it is small
     # (the curves leave through the top there), keeping the operating range in view
     running = np.concatenate([shown[x > 0], y[x > 0]])
@@ -326,7 +327,7 @@ def margin_figure(search: SearchStudy, result: pd.DataFrame, trial: int, label: 
         if top > 0:
             ax.set_ylim(0, 1.15 * top)
     ax.legend(fontsize=7)
-    ax.set_xlabel((PHYSICAL if search.speed_name == "rpm" else DIMENSIONLESS).x_label)
+    ax.set_xlabel(units.x_label)
     ax.set_ylabel(f"margin |f − kΩ| / f (orders {orders_label(search.options.resonance_orders)})")
     ax.set_title(f"{search.name} best (trial {trial})\n{label}", fontsize=9)
     fig.tight_layout()

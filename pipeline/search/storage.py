@@ -204,22 +204,19 @@ MASK = "***"
 
 
 def masked_url(url: str) -> str:
-    """``url`` with its password shown as ``***``, whether given as ``user:PASSWORD@`` or
-    as a ``password=`` query parameter (any letter case), as SQLAlchemy parses the URL;
-    unchanged when it has none. A URL SQLAlchemy cannot parse is masked by pattern."""
-    from sqlalchemy.engine import make_url
-
-    try:
-        parsed = make_url(url)
-    except Exception:  # not a database URL (SQLAlchemy's parser raises several kinds)
-        masked = re.sub(r"://([^:/@]+):[^@]*@", rf"://\1:{MASK}@", url)
-        return re.sub(r"([?&]password=)[^&]*", rf"\1{MASK}", masked, flags=re.IGNORECASE)
-    secret = [k for k in parsed.query if k.lower() == "password"]
-    if parsed.password is None and not secret:
-        return url
-    query = {k: (MASK if k in secret else v) for k, v in parsed.query.items()}
-    text = parsed.set(query=query).render_as_string(hide_password=True)
-    return text.replace("%2A%2A%2A", MASK)
+    """``url`` with its password shown as ``***``, whether given as ``user:PASSWORD@``
+    (the password may hold '/' or encoded characters) or as a ``password=`` query
+    parameter (any letter case); every other character stays as given (the label of a
+    resumed search must match the one recorded)."""
+    scheme, sep, rest = url.partition("://")
+    if sep:
+        netloc = rest.split("?", 1)[0]
+        userinfo, at, _ = netloc.rpartition("@")
+        if at and ":" in userinfo:
+            user = userinfo.split(":", 1)[0]
+            rest = f"{user}:{MASK}@" + rest[len(userinfo) + 1:]
+        url = scheme + sep + rest
+    return re.sub(r"([?&]password=)[^&]*", rf"\1{MASK}", url, flags=re.IGNORECASE)
 
 
 def check_storage(url: str | None, search: SearchStudy, directory: Location) -> None:

@@ -361,3 +361,29 @@ def test_a_missing_bucket_is_named_not_taken_for_contention(
                  "1", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "bucket does not exist" in err and "keep taking" not in err
+
+
+def test_plot_and_verify_on_an_object_store_as_on_disk(
+        tmp_path: Path, s3: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """fault: on an object store as on disk, a plot replaces the figures of the one before
+    (a stale figure object was kept), and verify of complete results whose chunk objects
+    are all gone counts the rows missing and ends with status 1 (it said "no results",
+    status 2); found by a review of the local fixes."""
+    from pipeline.cli import main
+
+    study = _study(tmp_path, "tidy", 6)  # 24 designs in one chunk
+    run_study(study, workers=1, processes=False, progress=False,
+              results_root="s3://bucket/tidy")
+    fs = _fs()
+    stale = "bucket/tidy/tidy/_plots/tidy-safe-stale.png"
+    fs.pipe_file(stale, b"a figure of an earlier plot")
+    assert main(["plot", "s3://bucket/tidy/tidy"]) == 0
+    drawn = [line for line in capsys.readouterr().out.splitlines() if line.endswith(".png")]
+    fs.invalidate_cache()
+    assert drawn and not fs.exists(stale)
+    assert sorted(fs.ls("bucket/tidy/tidy/_plots", detail=False)) == sorted(
+        d.removeprefix("s3://") for d in drawn)
+    for path in _chunks("bucket/tidy/tidy"):
+        fs.rm_file(path)
+    assert main(["verify", "s3://bucket/tidy/tidy"]) == 1
+    assert "missing: 24 of the 24 rows" in capsys.readouterr().out

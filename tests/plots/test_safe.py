@@ -154,15 +154,23 @@ def test_physical_designs_are_named_by_their_inputs_in_their_units() -> None:
     assert parameter_text("rpm", 6000.0) == "6000 rpm"
     assert parameter_text("shroud_position", 0.8) == "ξ_S = 0.8"
     assert panel_tag(["n_packets", "shroud_spring_rate", "shroud_spring_distance"],
-                     [8, 229376.0, 0.2]) == "np8-kS229.4kNpm-aS200mm"
+                     [8, 229376.0, 0.2]) == "np8-kS229.376kNpm-aS200mm"
     assert panel_tag(["n_packets", "shroud_stiffness"], [12, 20.0]) == "np12-kS20"
-    frame = pd.DataFrame({"n_packets": [8, 8, 8, 8], "speed": [1.0, 2.0, 1.1, 2.2],
-                          "rpm": [3000.0, 6000.0, 3000.0, 6000.0],
-                          "thickness": [0.006, 0.006, 0.008, 0.008],
-                          "shroud_stiffness": [20.7, 20.7, 8.7, 8.7],
-                          "slenderness": [144.3, 144.3, 108.3, 108.3]})
+    assert panel_tag(["shroud_spring_rate"], [100010.0]) == "kS100.01kNpm"  # not kS100kNpm
+    blade = {"n_blades": 12, "n_packets": 3, "n_modes": 3, "basis": "cantilever",
+             "blade_length": "0.25 m", "chord": "40 mm", "youngs_modulus": "210 GPa",
+             "density": "7850 kg/m^3", "disc_radius": "0.5 m"}
+    # the thickness varies; the springs are their default dimensionless groups, so their
+    # rates in N/m follow the thickness (functions of it, not inputs of their own)
+    rows = [{**blade, "thickness": h, "rpm": r} for h in ("6 mm", "8 mm")
+            for r in ("3000 rpm", "6000 rpm")]
+    frame = evaluate_frame(pd.DataFrame(rows))
+    assert frame["disc_spring_rate"].nunique() == 2  # varies, as a function of h
     assert panel_keys(frame, "rpm") == ["thickness"]
-    assert panel_keys(frame, "speed") == ["shroud_stiffness", "slenderness"]
+    given = evaluate_frame(pd.DataFrame([{**row, "shroud_spring_rate": k} for row in rows
+                                         for k in ("100 kN/m", "200 kN/m")]))
+    assert panel_keys(given, "rpm") == ["thickness", "shroud_spring_rate"]
+    assert "thickness" not in panel_keys(frame, "speed")  # dimensionless: the groups
     text = wrap_parameters(", ".join(f"p{i} = {i}" for i in range(30)), width=40)
     assert all(len(line) <= 41 for line in text.split("\n"))
     assert text.replace(",\n", ", ") == ", ".join(f"p{i} = {i}" for i in range(30))

@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 
 from pipeline import objstore, storage
-from pipeline.errors import SearchError, StorageError
+from pipeline.errors import RunError, SearchError, StorageError
 from pipeline.search import load_search, run_search
 from tests.search.helpers import cli, quiet_run, tiny
 
@@ -251,7 +251,8 @@ def test_empty_prefix_is_a_clear_error(tmp_path: Path, s3: str) -> None:
 def test_driver_cut_off_from_the_store_stops_writing(tmp_path: Path, s3: str) -> None:
     """property: a lease no renewal has reached for 2/3 of LEASE_SECONDS (the store out of
     reach) makes the search driver stop before its next write, since another host may
-    judge it dead and take over; a renewal that reaches the store lifts it; a renewal
+    judge it dead and take over (RunError, status 1, as any storage lost; a review found
+    status 2); a renewal that reaches the store lifts it; a renewal
     whose PUT had succeeded before a retry got 412 still finds the lease its own."""
     from pipeline.search.shared import LeaseClaims
     from pipeline.search.storage import Driver
@@ -260,7 +261,7 @@ def test_driver_cut_off_from_the_store_stops_writing(tmp_path: Path, s3: str) ->
     try:
         claims.check()
         claims.lease.renewed -= objstore.LEASE_SECONDS  # no renewal for a whole lease
-        with pytest.raises(StorageError, match="could not be renewed"):
+        with pytest.raises(RunError, match="could not be renewed"):  # status 1: store lost
             claims.check()
         assert claims.lease.renew()
         claims.check()

@@ -199,12 +199,18 @@ def test_remove_settled_damage(tmp_path: Path) -> None:
     ("postgresql+psycopg2://u:p%40ss@h/db", "postgresql+psycopg2://u:***@h/db"),
     ("sqlite:///tmp/x.db", "sqlite:///tmp/x.db"),
     ("postgresql+psycopg2://u@h:5432/db", "postgresql+psycopg2://u@h:5432/db"),
+    ("postgresql+psycopg2://u:pw@h/opt?sslmode=require&application_name=blades",
+     "postgresql+psycopg2://u:***@h/opt?sslmode=require&application_name=blades"),
+    ("postgresql+psycopg2://u:pw@/opt?host=/var/run/pg",
+     "postgresql+psycopg2://u:***@/opt?host=/var/run/pg"),
+    ("postgresql+psycopg2://u:pw@h/db?options=a@b", "postgresql+psycopg2://u:***@h/db?options=a@b"),
 ])
 def test_storage_passwords_are_masked_in_every_form(url: str, shown: str) -> None:
     """unit: the storage recorded in _search.json and shown in messages never holds a
     password: neither user:PASSWORD@ (a '/' in it included) nor a ?password= parameter
-    (found by a review: the query form was stored and printed in clear); URLs without
-    one are shown unchanged."""
+    (found by a review: the query form was stored and printed in clear); every other
+    character stays as given (query order, unencoded paths: a resumed search compares
+    the label with the recorded one), and URLs without one are shown unchanged."""
     from pipeline.search.storage import storage_label
 
     assert storage_label(url, "r") == shown
