@@ -203,7 +203,18 @@ class Lease:
 
     def _body(self) -> bytes:
         return json.dumps({"token": self.token, **process_identity(),
-                           "updated": time.time(), "started": utc_now()}).encode()
+                           "updated": time.time(), "started": utc_now(),
+                           "lease_seconds": self.seconds}).encode()
+
+    def holder_seconds(self, holder: Mapping[str, Any]) -> float:
+        """The lease time a holder renews by (recorded in its lease; this driver's own
+        when it records none or nonsense): another driver is dead only once *its* lease
+        time has passed without a heartbeat, whatever this one's."""
+        value = holder.get("lease_seconds")
+        if isinstance(value, (int, float)) and not isinstance(value, bool) \
+                and math.isfinite(value) and value >= MIN_LEASE_SECONDS:
+            return float(value)
+        return self.seconds
 
     def _read(self) -> tuple[dict[str, Any] | None, str | None]:
         """The holder (``None``: no lease; ``{}``: unreadable) and the ETag of the version
@@ -275,7 +286,7 @@ class Lease:
                 if holder and holder.get("token") == self.token:
                     self.etag = etag  # our own PUT, retried after it had succeeded
                     break
-                if holder and process_alive(holder, self.seconds):
+                if holder and process_alive(holder, self.holder_seconds(holder)):
                     raise StorageError(
                         f"another {self.what} is active (pid {holder.get('pid')} on "
                         f"{holder.get('host')}, since {holder.get('started')}; lease "

@@ -387,3 +387,24 @@ def test_plot_and_verify_on_an_object_store_as_on_disk(
         fs.rm_file(path)
     assert main(["verify", "s3://bucket/tidy/tidy"]) == 1
     assert "missing: 24 of the 24 rows" in capsys.readouterr().out
+
+
+def test_a_holder_is_judged_by_its_own_lease_time(s3: str) -> None:
+    """fault: a lease records the lease time its holder renews by, and another driver
+    judges it by that, not by its own $PIPELINE_LEASE_SECONDS: a holder renewing every
+    200 s (600 s leases) with a 100 s old heartbeat is alive for a driver of 60 s leases
+    (which took it over before; found by a review); a nonsense recorded time falls back
+    to the driver's own."""
+    fs = _fs()
+    key = "bucket/own-time/_run.lock"
+    body = json.loads(_lease_body("elsewhere.example", 100.0))
+    fs.pipe_file(key, json.dumps({**body, "lease_seconds": 600.0}).encode())
+    with pytest.raises(StorageError, match="another run of this study is active"):
+        objstore.Lease("s3://bucket/own-time").acquire()
+    fs.pipe_file(key, json.dumps({**body, "lease_seconds": "600"}).encode())
+    taker = objstore.Lease("s3://bucket/own-time")  # 60 s: the 100 s old lease is dead
+    taker.acquire()
+    try:
+        assert json.loads(fs.cat_file(key))["lease_seconds"] == objstore.LEASE_SECONDS
+    finally:
+        taker.release()
