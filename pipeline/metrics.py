@@ -900,8 +900,24 @@ def excited_resonance(
 
     Returns
     -------
-    margin, order, mode, force : (b,) as :func:`safe_resonance`
+    margin, order, mode, force : (b,) as :func:`safe_resonance`; NaN, 0, −1, NaN for
+    stretch-coupled designs (no mode vectors: not known)
     """
+    margin, order, mode, force = _excited_pairs(
+        spectra, designs, index, freq, labels, n_sets, f_stored, orders, threshold)
+    # stretch-coupled designs have no mode vectors: their SAFE margin is not known (NaN),
+    # which is not "no pair excited" (+inf)
+    coupled = designs.coupling[index] != "none"
+    if coupled.any():
+        margin[coupled], order[coupled], mode[coupled], force[coupled] = np.nan, 0, -1, np.nan
+    return margin, order, mode, force
+
+
+def _excited_pairs(
+    spectra: Spectra, designs: DesignBatch, index: IntArray, freq: FloatArray,
+    labels: IntArray, n_sets: int, f_stored: FloatArray, orders: IntArray, threshold: float,
+) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
+    """:func:`excited_resonance` before the stretch-coupled designs are set to NaN."""
     b, n_modes = freq.shape
     k = np.asarray(orders, dtype=np.int64)
     speed = designs.speed[index]

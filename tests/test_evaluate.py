@@ -142,7 +142,9 @@ def test_bending_rows_of_a_mixed_batch_are_those_of_their_own_batch() -> None:
                 np.testing.assert_array_equal(np.asarray(got), np.asarray(want), column)
             else:
                 assert got == want or (got != got and want != want), column
-    assert np.isinf(mixed["safe_margin"][~bend]).all()
+    # stretch-coupled: no mode vectors, the SAFE margin not known (NaN, as the README
+    # says; it was +inf, "no pair excited", found by an audit of the figures)
+    assert np.isnan(mixed["safe_margin"][~bend]).all()
     assert (mixed["safe_order"][~bend] == 0).all()
 
 

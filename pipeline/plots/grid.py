@@ -189,6 +189,7 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
     forces = np.stack([np.array([list(x) for x in f], dtype=float).reshape(freq.shape[1], -1)
                        for f in frame["mode_forces"]])  # (S, stored, K)
     excited = forces >= options.excitation_threshold
+    known = np.isfinite(forces)  # stretch-coupled designs: no mode vectors, no F_k
     ks = options.orders
     fig, ax = plt.subplots(figsize=(7.4, 5.8))
     shade_operating(ax, operating, axes)
@@ -196,7 +197,9 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
     ax.plot([], [], color="0.35", lw=0.5, label="natural frequencies (stored sets)")
     top = float(np.nanmax(freq)) * 1.05
     rate = speed * axes.per_order  # order-1 line: γ, or rev/s (Hz per order)
-    marked = {True: False, False: False}
+    marked: dict[bool | None, bool] = {True: False, False: False, None: False}
+    legend = {True: "excited crossing", False: "crossing, not excited",
+              None: "crossing (excitation not known: stretch-coupled)"}
     order_name = "k·rpm/60" if axes.physical else "kγ"
     for j, k in enumerate(ks):
         line = axes.order_line(speed, int(k))
@@ -215,16 +218,19 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
             for sx, sf in crossings(rate, freq[:, i], int(k)):
                 sx = sx / axes.per_order
                 at = min(int(np.searchsorted(speed, sx)), speed.size - 1)
-                hit = bool(excited[max(at - 1, 0), i, j] or excited[at, i, j])
+                near = [max(at - 1, 0), at]
+                hit: bool | None = bool(excited[near, i, j].any())
+                if not hit and not known[near, i, j].any():
+                    hit = None
                 label = None
                 if not marked[hit]:
-                    label = "excited crossing" if hit else "crossing, not excited"
+                    label = legend[hit]
                     marked[hit] = True
                 # excited crossings over the others: a faint one drawn at the same point
                 # must not hide that the mode is excited there
                 ax.plot([sx], [sf], "o", label=label, ms=5 if hit else 3,
                         color="tab:red" if hit else "0.6", alpha=1.0 if hit else 0.5,
-                        zorder=4 if hit else 3)
+                        zorder=4 if hit else 3, mfc="none" if hit is None else None)
     ax.set_xlim(speed[0], speed[-1])
     ax.set_ylim(0, top)
     ax.set_xlabel(axes.x_label)
@@ -238,17 +244,30 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
     return path
 
 
+SPECTRUM_DESIGNS = 20
+"""Designs drawn on a spectrum figure at most (spread over the study)."""
+
+
 def spectrum_figure(frame: pd.DataFrame, title: str, path: Path, count: int = 16) -> Path:
-    """Lowest ``count`` frequencies of each stored design (Table 2 style, one speed)."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    keys = panel_keys(frame, x="") or ["n_blades"]
-    for _, row in frame.iterrows():
-        f = np.sort(np.asarray(row["frequencies"]))[:count]
-        ax.plot(np.arange(1, f.shape[0] + 1), f, "o-", ms=3,
+    """Lowest ``count`` frequencies of each stored design (Table 2 style, one speed), in Hz
+    for physical designs; at most :data:`SPECTRUM_DESIGNS` of them, spread over the study
+    (the title says how many), the legend below the axes."""
+    units = speed_axes(frame)
+    shown = frame
+    if len(frame) > SPECTRUM_DESIGNS:
+        shown = frame.iloc[np.linspace(0, len(frame) - 1, SPECTRUM_DESIGNS).round().astype(int)]
+        title += f" ({SPECTRUM_DESIGNS} of {len(frame)} designs)"
+    keys = panel_keys(frame, x=units.x if units.physical else "") or ["n_blades"]
+    colours = plt.get_cmap("tab10" if len(shown) <= 10 else "tab20")
+    fig, ax = plt.subplots(figsize=(6.4, 4.4 + 0.16 * -(-len(shown) // 2)))
+    for i, (_, row) in enumerate(shown.iterrows()):
+        f = np.sort(np.asarray(row[units.frequencies], dtype=float))[:count]
+        ax.plot(np.arange(1, f.shape[0] + 1), f, "o-", ms=3, color=colours(i % colours.N),
                 label=_label(keys, [row[k] for k in keys]))
     ax.set_xlabel("mode")
-    ax.set_ylabel("ωT (dimensionless frequency)")
-    ax.legend(fontsize=7)
+    ax.set_ylabel(units.y_label)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2,
+              frameon=False)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -274,15 +293,18 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
     out_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     n_sets = int(max(max(k) for k in frame["sets"])) if len(frame) else 0
-    keys = panel_keys(frame, speed_axes(frame).x)
-    if frame["speed"].nunique() > 1:
+    x = speed_axes(frame).x
+    keys = panel_keys(frame, x)
+    groups = list(frame.groupby(keys)) if keys else [((), frame)]
+    # panels swept in speed (a sample or a zip varies the speed with other parameters:
+    # every panel one point, no loci to draw)
+    swept = [(values, group) for values, group in groups if group[x].nunique() > 1]
+    if swept:
+        loci_frame = pd.concat([group for _, group in swept])
         for s in range(1, n_sets + 1):
-            written.append(loci_figure(frame, s, f"{name}: set {s} frequency loci",
+            written.append(loci_figure(loci_frame, s, f"{name}: set {s} frequency loci",
                                        out_dir / f"{name}-set{s}-loci.png", operating))
-        groups = list(frame.groupby(keys)) if keys else [((), frame)]
-        for values, group in groups:
-            if group["speed"].nunique() < 2:  # one speed: no loci to draw
-                continue
+        for values, group in swept:
             vals = values if isinstance(values, tuple) else (values,)
             # the panel's own values, then the parameters the whole diagram shares
             label = wrap_parameters(", ".join(part for part in (

@@ -149,6 +149,10 @@ HIGHLIGHT_BAND = 0.05
 MAX_DESIGNS = 12
 """Studies with more designs get the figures of their governing designs only."""
 
+MAX_ZIGZAG = 100_000
+"""Engine orders drawn on an interference diagram at most (a speed near zero would
+otherwise ask for top / γ of them: 10⁸ at γ = 1e-6)."""
+
 
 def design_tag(row: pd.Series, keys: list[str]) -> str:
     """A file-name fragment naming the design: ``n90-np15-g6`` (+ varying parameters);
@@ -249,8 +253,13 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     ax.set_ylim(0, top)
     ax.set_xlabel("packet harmonic h (packet-level nodal diameter)")
     ax.set_ylabel(y_label)
-    ax.set_title(title + f"\nSAFE margin {100 * margin:.2f} % (threshold F ≥ {thr:g})",
-                 fontsize=9)
+    if np.isfinite(margin):
+        verdict = f"SAFE margin {100 * margin:.2f} %"
+    elif margin == np.inf:
+        verdict = "no stored pair excited"
+    else:
+        verdict = "SAFE margin not known"
+    ax.set_title(title + f"\n{verdict} (threshold F ≥ {thr:g})", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
               frameon=False)
@@ -321,7 +330,8 @@ def zzenf_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
     gamma = float(row["speed"]) * scale  # the order-1 line in the figure's units
     thr = options.excitation_threshold
     top = float(np.nanmax(f)) * 1.08
-    k_max = int(np.ceil(top / gamma)) if gamma > 0 else 0
+    # the zig-zag up to the top of the figure, or MAX_ZIGZAG orders at a speed near zero
+    k_max = int(min(np.ceil(top / gamma), MAX_ZIGZAG)) if gamma > 0 else 0
     k_all = np.arange(0, k_max + 1)
     fig, ax = plt.subplots(figsize=(7.0, 5.6), dpi=FIGURE_DPI)
     best = np.nan_to_num(np.nanmax(forces, axis=1), nan=0.0)
@@ -367,18 +377,28 @@ def zzenf_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
 def excitation_figures(frame: pd.DataFrame, options: MetricOptions, name: str,
                        out_dir: Path, keys: list[str],
                        operating: Mapping[str, Any] | None = None) -> list[Path]:
-    """SAFE and ZZENF diagrams of every design (of the governing design of each panel
-    group when there are more than :data:`MAX_DESIGNS`: the least ``safe_margin`` inside
-    the ``operating`` band when the study has one, as
-    :attr:`pipeline.grid.study.Study.operating`, else over the whole sweep)."""
+    """SAFE and ZZENF diagrams of every bending design (of the governing design of each
+    panel group when there are more than :data:`MAX_DESIGNS`: the least ``safe_margin``
+    inside the ``operating`` band when the study has one, as
+    :attr:`pipeline.grid.study.Study.operating`, else over the whole sweep; of the
+    :data:`MAX_DESIGNS` governing designs with the least margins when there are more
+    panels than that, as when every design is its own panel in a sample). Stretch-coupled
+    designs have no mode vectors, so no diagrams."""
     if "safe_margin" not in frame.columns or len(frame) == 0:
         return []
+    if "coupling" in frame.columns:
+        frame = frame[frame["coupling"] == "none"]
     if len(frame) > MAX_DESIGNS:
         groups = [g for _, g in frame.groupby(keys)] if keys else [frame]
-        rows = pd.concat([g.loc[[_in_band(g, operating)["safe_margin"].idxmin()]]
-                          for g in groups])
+        governing = [_in_band(g, operating)["safe_margin"] for g in groups]
+        rows = pd.concat([g.loc[[m.idxmin()]] for g, m in zip(groups, governing, strict=True)
+                          if m.notna().any()] or [frame.iloc[:0]])
+        if len(rows) > MAX_DESIGNS:
+            rows = rows.sort_values("safe_margin", kind="stable").head(MAX_DESIGNS)
     else:
         rows = frame
+    if len(rows) == 0:
+        return []
     evaluated = with_mode_forces(rows, options, mode_shapes=True)
     written = []
     for _, row in evaluated.iterrows():

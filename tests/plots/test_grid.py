@@ -131,3 +131,45 @@ def test_loci_cluster_at_the_operating_point() -> None:
     draw_loci(ax, frame, 1, point=2.5)  # not swept: the middle speed, dotted
     assert "γ = 4 (dotted)" in ax.get_title() and len(ax.lines) == 49
     plt.close(fig)
+
+
+def test_figures_of_awkward_studies(tmp_path: Path) -> None:
+    """fault: studies an audit of `plot` found failing, each now drawn: stretch-coupled
+    designs (no mode vectors: the SAFE and interference diagrams are left out, the
+    Campbell crossings say their excitation is not known; the command ended with status
+    2), a speed that varies only with another parameter (a [[zip]] or a sample: a
+    spectrum, not empty loci panels, and at most MAX_DESIGNS designs with SAFE diagrams,
+    not every design), and a speed near zero (the interference diagram asked for 10⁸
+    engine orders)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.metrics import MetricOptions
+    from pipeline.plots.grid import study_figures
+    from pipeline.plots.safe import MAX_DESIGNS, MAX_ZIGZAG, with_mode_forces, zzenf_diagram
+
+    stretch = evaluate_frame(pd.DataFrame({"speed": np.linspace(0, 6, 7), "n_blades": 12,
+                                           "n_packets": 3, "coupling": "stretch",
+                                           "n_modes": 3}))
+    assert stretch["safe_margin"].isna().all()
+    names = [p.name for p in study_figures(stretch, "st", tmp_path / "st")]
+    assert "st-campbell.png" in names
+    assert not [n for n in names if n.startswith(("st-safe", "st-zzenf"))]
+
+    rng = np.random.default_rng(3)
+    zipped = evaluate_frame(pd.DataFrame({"speed": rng.uniform(1, 9, 30),
+                                          "shroud_stiffness": rng.uniform(1, 50, 30),
+                                          "n_blades": 12, "n_packets": 3, "n_modes": 3,
+                                          "basis": "cantilever"}))
+    names = [p.name for p in study_figures(zipped, "z", tmp_path / "z")]
+    assert "z-spectrum.png" in names and not [n for n in names if "loci" in n]
+    assert len([n for n in names if n.startswith("z-safe-")]) == MAX_DESIGNS
+
+    slow = with_mode_forces(evaluate_frame(pd.DataFrame({"speed": [1e-6], "n_blades": 12,
+                                                         "n_packets": 3, "n_modes": 3})),
+                            MetricOptions(), mode_shapes=True)
+    fig = zzenf_diagram(slow.iloc[0], MetricOptions(), "near standstill")
+    assert max(len(line.get_xdata()) for line in fig.axes[0].lines) <= MAX_ZIGZAG + 1
+    plt.close(fig)
