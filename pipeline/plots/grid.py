@@ -212,8 +212,9 @@ def campbell_figure(frame: pd.DataFrame, title: str, path: Path,
                 label=f"engine orders {order_name}" if j == 0 else None)
         end = int(np.searchsorted(line, top)) - 1
         if end >= 0 and line[end] > 0:
+            near_top = line[end] > 0.95 * top  # below its line there, not over the frame
             ax.annotate(f"{k}E", (speed[end], line[end]), fontsize=7, color="tab:red",
-                        textcoords="offset points", xytext=(2, 2))
+                        textcoords="offset points", xytext=(2, -9 if near_top else 2))
         for i in range(freq.shape[1]):
             for sx, sf in crossings(rate, freq[:, i], int(k)):
                 sx = sx / axes.per_order

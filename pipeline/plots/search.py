@@ -32,8 +32,10 @@ import pandas as pd
 from pipeline import objstore
 from pipeline.errors import StorageError
 from pipeline.metrics import orders_label
+from pipeline.model.units import QUANTITY_BY_NAME
 from pipeline.plots.axes import DIMENSIONLESS, PHYSICAL, shade_operating
 from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt, publish
+from pipeline.plots.safe import PHYSICAL_SYMBOLS
 from pipeline.search import SearchStudy, stored_trials
 from pipeline.search.file import load_search
 from pipeline.search.space import design_row
@@ -178,14 +180,14 @@ def importance_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> P
         results.append((o.name, dict(imp)))
     if not results:
         return None
-    fig, axes = plt.subplots(1, len(results), figsize=(4.5 * len(results), 0.5 + 0.45 *
+    fig, axes = plt.subplots(1, len(results), figsize=(4.5 * len(results), 1.8 + 0.4 *
                                                        max(len(search.space), 2)),
                              squeeze=False)
     for ax, (name, imp) in zip(axes[0], results, strict=True):
         keys = list(imp)[::-1]
         ax.barh(range(len(keys)), [imp[k] for k in keys], color="tab:blue")
         ax.set_yticks(range(len(keys)))
-        ax.set_yticklabels([f"{k} ({SYMBOLS.get(k, k)})" for k in keys], fontsize=8)
+        ax.set_yticklabels([_parameter_label(k) for k in keys], fontsize=8)
         ax.set_xlabel("importance (PED-ANOVA)")
         ax.set_title(name, fontsize=9)
     fig.suptitle(f"{search.name}: parameter importances", fontsize=10)
@@ -195,6 +197,15 @@ def importance_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> P
     return path
 
 
+def _parameter_label(name: str) -> str:
+    """``shroud_stiffness (β_S)``; a physical input with its unit, ``shroud_spring_rate
+    (k_S, N/m)``."""
+    quantity = QUANTITY_BY_NAME.get(name)
+    if quantity is not None:
+        return f"{name} ({PHYSICAL_SYMBOLS.get(name, name)}, {quantity.unit})"
+    return f"{name} ({SYMBOLS.get(name, name)})"
+
+
 def slices_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> Path:
     """The first objective against each searched parameter, coloured by trial number."""
     o = search.objectives[0]
@@ -202,7 +213,9 @@ def slices_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> Path:
     n = len(search.space)
     cols = min(n, 3)
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.2 * rows), squeeze=False)
+    # constrained layout: tick labels and axis labels of neighbouring panels never meet
+    fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols + 0.8, 3.2 * rows + 0.4),
+                             squeeze=False, layout="constrained")
     y = pd.to_numeric(good[f"objective_{o.name}"], errors="coerce").to_numpy()
     for ax, p in zip(axes.flat, search.space, strict=False):
         values = good[p.name].to_numpy()
@@ -216,7 +229,7 @@ def slices_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> Path:
             if p.log:
                 ax.set_xscale("log")
         sc = ax.scatter(x, y, c=good["trial"].to_numpy(), s=8, cmap="viridis")
-        ax.set_xlabel(f"{p.name} ({SYMBOLS.get(p.name, p.name)})", fontsize=8)
+        ax.set_xlabel(_parameter_label(p.name), fontsize=8)
         ax.set_ylabel(o.name, fontsize=8)
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
