@@ -242,7 +242,7 @@ def safe_diagram(row: pd.Series, options: MetricOptions, title: str) -> Figure:
             i = sel[np.argmin(np.abs(f[sel] - k * gamma))]  # the closest, labelled
             excited.append((abs(f[i] - k * gamma) / f[i], int(k), h[i], f[i], forces[i, j]))
     margin = row.get("safe_margin", np.nan)
-    governing = _governing(row, f.size)
+    governing = _governing(row, f.size) if gamma > 0 else None  # at rest: no excitation
     if governing is not None:  # the pair behind the SAFE margin, however far it is
         mode, k = governing
         ax.scatter(h[mode], f[mode], marker="D", s=90, facecolor="none", edgecolor="black",
