@@ -112,13 +112,22 @@ def lease_seconds() -> float:
     if text is None:
         return LEASE_SECONDS
     try:
-        value = float(text)
+        value = _lease_time(float(text))
     except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value >= MIN_LEASE_SECONDS):
+        value = None
+    if value is None:
         raise StorageError(f"${LEASE_ENV}={text!r}: must be a number of seconds >= "
                            f"{MIN_LEASE_SECONDS:g}")
     return value
+
+
+def _lease_time(value: object) -> float | None:
+    """``value`` as a lease time in seconds (finite, >= :data:`MIN_LEASE_SECONDS`), else
+    None."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) \
+            and math.isfinite(value) and value >= MIN_LEASE_SECONDS:
+        return float(value)
+    return None
 
 
 def remote_root(root: str | os.PathLike[str] | None) -> str | None:
@@ -210,11 +219,8 @@ class Lease:
         """The lease time a holder renews by (recorded in its lease; this driver's own
         when it records none or nonsense): another driver is dead only once *its* lease
         time has passed without a heartbeat, whatever this one's."""
-        value = holder.get("lease_seconds")
-        if isinstance(value, (int, float)) and not isinstance(value, bool) \
-                and math.isfinite(value) and value >= MIN_LEASE_SECONDS:
-            return float(value)
-        return self.seconds
+        recorded = _lease_time(holder.get("lease_seconds"))
+        return self.seconds if recorded is None else recorded
 
     def _read(self) -> tuple[dict[str, Any] | None, str | None]:
         """The holder (``None``: no lease; ``{}``: unreadable) and the ETag of the version
@@ -332,8 +338,9 @@ class Lease:
 
     @property
     def expired(self) -> bool:
-        """No renewal has reached the store for 2/3 of :data:`LEASE_SECONDS`: another
-        driver may soon judge this one dead and take the lease, so stop writing."""
+        """No renewal has reached the store for 2/3 of this driver's lease time
+        (:attr:`seconds`): another driver may soon judge it dead and take the lease, so
+        stop writing."""
         return time.monotonic() - self.renewed > self.seconds * 2.0 / 3.0
 
     def check(self, again: str = "run it again to resume") -> None:
@@ -419,8 +426,8 @@ def verify_results(url: str, study: Chunked | None = None) -> Verification:
         The prefix holds no chunk object, or cannot be listed or read.
     """
     fs, paths = chunk_objects(url)
+    expected = complete_rows(_manifest_or_none(url))
     if not paths:
-        expected = complete_rows(_manifest_or_none(url))
         if expected:  # complete results whose every chunk object is gone
             return Verification(url, (), 0, (), expected)
         raise StorageError(f"no results at {url}: run the study or search first (or check "
@@ -443,7 +450,6 @@ def verify_results(url: str, study: Chunked | None = None) -> Verification:
             else:
                 sound.append(f"{url}/{name}")
                 rows += n
-        expected = complete_rows(_manifest_or_none(url))
     except Exception as exc:
         raise _error(f"cannot read results at {url}", exc) from None
     return Verification(url, tuple(sound), rows, tuple(damaged), expected)
@@ -566,7 +572,6 @@ def remove_others(url: str, keep: Sequence[str], suffix: str) -> None:
     fs, path = filesystem(url)
     kept = {filesystem(k)[1] for k in keep}
     try:
-        fs.invalidate_cache(path)
         for other in _listing(fs, path):
             if other.endswith(suffix) and other not in kept:
                 fs.rm_file(other)

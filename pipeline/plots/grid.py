@@ -340,7 +340,7 @@ def publish(results: Path | str, draw: Callable[[Path], list[Path]]) -> list[Pat
         for old in folder.glob("*.png"):
             if old.resolve() not in drawn:
                 old.unlink(missing_ok=True)
-        return list(files)
+        return list(files)  # list[Path | str]
     with tempfile.TemporaryDirectory(prefix="pipeline-plots-") as tmp:
         files = draw(Path(tmp))
         urls = [objstore.upload(f, f"{results}/{PLOTS_DIR}/{f.name}") for f in files]

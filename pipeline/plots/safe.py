@@ -85,11 +85,16 @@ def value_text(name: str, value: object, digits: int = 4) -> str:
     return f"{compact:~.{digits}gP}"
 
 
+def parameter_symbol(name: str) -> str:
+    """The symbol labels show for a parameter: ``k_S``, ``β_S`` (the name if none)."""
+    return PHYSICAL_SYMBOLS.get(name) or SYMBOLS.get(name, name)
+
+
 def parameter_text(name: str, value: object) -> str:
     """``k_S = 229.4 kN/m``, ``ξ_S = 0.8``: a parameter and its value, for titles."""
-    symbol = PHYSICAL_SYMBOLS.get(name) or SYMBOLS.get(name, name)
-    return f"{value:g} rpm" if name == "rpm" and isinstance(value, (int, float, np.number)) \
-        else f"{symbol} = {value_text(name, value)}"
+    if name == "rpm" and isinstance(value, (int, float, np.number)):
+        return f"{value:g} rpm"
+    return f"{parameter_symbol(name)} = {value_text(name, value)}"
 
 
 def wrap_parameters(text: str, width: int = 88) -> str:

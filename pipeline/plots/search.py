@@ -34,8 +34,8 @@ from pipeline.errors import StorageError
 from pipeline.metrics import orders_label
 from pipeline.model.units import QUANTITY_BY_NAME
 from pipeline.plots.axes import DIMENSIONLESS, PHYSICAL, shade_operating
-from pipeline.plots.grid import SYMBOLS, campbell_figure, loci_figure, plt, publish
-from pipeline.plots.safe import PHYSICAL_SYMBOLS
+from pipeline.plots.grid import campbell_figure, loci_figure, plt, publish
+from pipeline.plots.safe import parameter_symbol
 from pipeline.search import SearchStudy, stored_trials
 from pipeline.search.file import load_search
 from pipeline.search.space import design_row
@@ -201,9 +201,8 @@ def _parameter_label(name: str) -> str:
     """``shroud_stiffness (β_S)``; a physical input with its unit, ``shroud_spring_rate
     (k_S, N/m)``."""
     quantity = QUANTITY_BY_NAME.get(name)
-    if quantity is not None:
-        return f"{name} ({PHYSICAL_SYMBOLS.get(name, name)}, {quantity.unit})"
-    return f"{name} ({SYMBOLS.get(name, name)})"
+    unit = "" if quantity is None else f", {quantity.unit}"
+    return f"{name} ({parameter_symbol(name)}{unit})"
 
 
 def slices_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> Path:
