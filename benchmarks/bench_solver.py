@@ -38,6 +38,7 @@ from pipeline.model.assembly import (  # noqa: E402
     standing_halves,
     whiten,
 )
+from pipeline.model.basis import reference_speed  # noqa: E402
 from pipeline.model.bending import design_blade_matrices, harmonic_values  # noqa: E402
 from pipeline.model.blade import BladeMatrices  # noqa: E402
 from pipeline.model.parameters import DesignBatch, make_designs  # noqa: E402
@@ -148,9 +149,14 @@ def breakdown(count: int) -> None:
 
 
 def speed_sweep(count: int, top: float, sets: int = 4) -> None:
-    """Cost per design of a speed sweep (Table 2 design, γ from 0 to ``top``, every design
-    its own blade) for the default basis against the paper's 5 cantilever modes: all μ sets,
-    and only the sets 1..``sets`` (what a study storing ``sets`` − 1 sets solves)."""
+    """Cost per design of a speed sweep (Table 2 design, ``count`` speeds from 0 to ``top``)
+    for the default basis against the paper's 5 cantilever modes: all μ sets, and only the
+    sets 1..``sets`` (what a study storing ``sets`` − 1 sets solves).
+
+    The default basis builds one blade per reference speed (multiples of 0.5 in γ,
+    :func:`pipeline.model.basis.reference_speed`): a sweep finer than that shares each
+    blade between the designs of one reference speed, a sweep at 0.5 or coarser shares
+    nothing (every design its own blade)."""
     rates: dict[str, tuple[float, float]] = {}
     for label, model in (("cantilever μ=5", {"basis": "cantilever", "n_modes": 5}),
                          ("enriched μ=5", {"n_modes": 5}), ("enriched μ=8", {"n_modes": 8}),
@@ -159,11 +165,21 @@ def speed_sweep(count: int, top: float, sets: int = 4) -> None:
         rates[label] = (best_of(lambda d=designs: solve(d)) / count * 1e6,
                         best_of(lambda d=designs: solve(d, n_sets=sets)) / count * 1e6)
     base, base_sets = rates["cantilever μ=5"]
-    print(f"\nspeed sweep γ = 0..{top:g} ({count} designs, n=48, n_p=8): µs/design and ratio to "
-          f"cantilever μ=5 (target for the default: ≤ 2), all sets | sets 1..{sets}")
+    blades = np.unique(reference_speed(np.linspace(0.0, top, count))).size
+    print(f"\nspeed sweep γ = 0..{top:g} ({count} designs, n=48, n_p=8; {blades} distinct "
+          f"blades of the default basis, {count / blades:.1f} designs each): µs/design and "
+          f"ratio to cantilever μ=5 (target for the default: ≤ 2), all sets | sets 1..{sets}")
     for label, (us, us_sets) in rates.items():
         print(f"  {label:24s} {us:8.1f} µs   ×{us / base:5.2f}   | {us_sets:8.1f} µs   "
               f"×{us_sets / base_sets:5.2f}")
+
+
+def sweeps() -> None:
+    """The speed sweeps: 1,000 speeds on γ = 0..10 and 0..50 (10-50 designs a reference
+    speed), the paper's figures (101 speeds on 0..10: 5 a reference speed) and 101 speeds on
+    0..50 (one design a reference speed: no blade shared, the worst case)."""
+    for count, top in ((1000, 10.0), (1000, 50.0), (101, 10.0), (101, 50.0)):
+        speed_sweep(count, top)
 
 
 def blade_build(count: int) -> None:
@@ -205,7 +221,8 @@ def main() -> None:
     parser.add_argument("--designs", type=int, default=4000)
     parser.add_argument("--dense", type=int, default=10)
     parser.add_argument("--sweep-only", action="store_true",
-                        help="only the speed sweep (default basis against 5 cantilever modes)")
+                        help="only the speed sweeps (default basis against 5 cantilever modes; "
+                        "fixed sizes, --designs not used)")
     parser.add_argument("--blades-only", action="store_true",
                         help="only the cost of building blade matrices (default basis)")
     args = parser.parse_args()
@@ -214,8 +231,7 @@ def main() -> None:
         blade_build(args.designs)
         return
     if args.sweep_only:
-        speed_sweep(args.designs, 10.0)
-        speed_sweep(args.designs, 50.0)
+        sweeps()
         return
     compare(48, 8, "cantilever", 5, args.designs, args.dense)
     compare(48, 8, "enriched", 9, args.designs, args.dense)
@@ -226,8 +242,7 @@ def main() -> None:
                 max(2, args.dense * 48 // n) if n <= 96 else 2)
     breakdown(args.designs)
     blade_build(args.designs)
-    speed_sweep(args.designs, 10.0)
-    speed_sweep(args.designs, 50.0)
+    sweeps()
 
 
 if __name__ == "__main__":

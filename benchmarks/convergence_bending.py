@@ -9,6 +9,9 @@ and the paper's 5 cantilever modes, at
 - the four Table 2 cases (``tests/data/fem_reference.json``), worst of the four;
 - the corners of the paper's ranges at γ ≤ 10 (FE computed here, 20/40/80 elements);
 - the high-speed ring cases up to γ = 50 (``tests/data/fem_reference_high_speed.json``);
+- the same a quarter below their speed, and two Table 2 designs at γ = 4.75 and 9.75
+  (``tests/data/fem_reference_off_grid.json``), where the enriched basis takes its
+  rotating functions from the blade a quarter faster (the worst offset);
 
 and the single-blade first frequency at γ = 50 (Table 1, FE 160/320 elements).
 ``--quick`` leaves out the corners at γ ≤ 10 (their FE takes a minute).
@@ -70,14 +73,15 @@ def main() -> None:
                       "shroud_position": xs}
             fem, _ = fem_converged(k=144, **design)
             row(f"α = {a}, β = {b}, δ = {d:g}, γ = {g:g}, ξ_S = {xs}", design, fem)
-    high = json.loads((ROOT / "tests" / "data" / "fem_reference_high_speed.json").read_text())
-    for case in high["cases"]:
-        design = case["design"]
-        names = {"thickness_taper": "α", "width_taper": "β", "hub_radius": "δ", "speed": "γ",
-                 "shroud_position": "ξ_S", "shroud_stiffness": "β_S", "disc_position": "ξ_D",
-                 "disc_stiffness": "β_D"}
-        label = ", ".join(f"{names[k]} = {v:g}" for k, v in design.items())
-        row(label, design, np.asarray(case["frequencies"]))
+    names = {"thickness_taper": "α", "width_taper": "β", "hub_radius": "δ", "speed": "γ",
+             "shroud_position": "ξ_S", "shroud_stiffness": "β_S", "disc_position": "ξ_D",
+             "disc_stiffness": "β_D"}
+    for reference in ("fem_reference_high_speed.json", "fem_reference_off_grid.json"):
+        cases = json.loads((ROOT / "tests" / "data" / reference).read_text())["cases"]
+        for case in cases:
+            design = case["design"]
+            label = ", ".join(f"{names[k]} = {v:g}" for k, v in design.items())
+            row(label, design, np.asarray(case["frequencies"]))
     print("\nsingle blade, γ = 50, first frequency: value (relative excess over FE)")
     for delta in (0.0, 1.0, 5.0):
         fem, _ = fem_converged(k=1, levels=(160, 320), n_blades=1, n_packets=1, speed=50.0,

@@ -62,6 +62,23 @@ rotating attachment corrections are built from (μ for μ > 12): 36 functions of
 ≤ 13 on the three panels [0, ξ_D], [ξ_D, ξ_S], [ξ_S, 1] (10 per panel left up to 1e-4
 in the ring at γ = 50 with μ = 8; with μ = 9, 12 and 14 differ by < 4e-6)."""
 
+REFERENCE_SPEED_STEP = 0.5
+"""Spacing h of the speeds the enriched basis's rotating functions are computed at: a
+design at speed γ takes the blade's own modes and attachment modes at the nearest
+multiple of h (:func:`reference_speed`), and solves its ring at γ itself. Designs whose
+speeds round alike share one basis (a sweep finer than h builds each blade once per h).
+Any basis gives upper bounds; this one is within 1e-4 of the converged ring over the
+paper's ranges at every speed (docs/model.md §5.4: at |γ − γ_ref| = h/2 the excess over
+the FE model grows by at most 3.4e-6 at γ = 50, 1e-7 at γ = 5)."""
+
+
+def reference_speed(speed: npt.ArrayLike) -> FloatArray:
+    """The speed at which the enriched basis of a design at ``speed`` is built: the
+    nearest multiple of :data:`REFERENCE_SPEED_STEP` (halves upward), shape as ``speed``."""
+    gamma = np.asarray(speed, dtype=np.float64)
+    return np.floor(gamma / REFERENCE_SPEED_STEP + 0.5) * REFERENCE_SPEED_STEP
+
+
 DEPENDENT_TOL = 1e-9
 """Relative QR pivot below which an attachment mode counts as dependent."""
 

@@ -22,7 +22,12 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline._arrays import FloatArray, IntArray
-from pipeline.model.basis import BasisValues, cantilever_basis, enriched_basis
+from pipeline.model.basis import (
+    BasisValues,
+    cantilever_basis,
+    enriched_basis,
+    reference_speed,
+)
 from pipeline.model.parameters import DesignBatch
 from pipeline.model.section import (
     centrifugal_tension,
@@ -302,8 +307,9 @@ def distinct_blades(designs: DesignBatch
                     ) -> Iterator[tuple[str, int, IntArray, FloatArray, IntArray]]:
     """The designs of each (basis, μ) and the distinct blades among them.
 
-    A blade is its row (α, β, ξ_D, ξ_S), with (γ, δ) for ``enriched``, whose functions
-    depend on the rotation too (the blade's own modes).
+    A blade is its row (α, β, ξ_D, ξ_S), with (γ_ref, δ) for ``enriched``, whose functions
+    depend on the rotation too (the blade's own modes, built at the reference speed
+    γ_ref of :func:`pipeline.model.basis.reference_speed`; the ring is solved at γ).
 
     Yields
     ------
@@ -311,7 +317,8 @@ def distinct_blades(designs: DesignBatch
     distinct rows (:func:`cached_blade_matrices`), inverse (b,) each design's row
     """
     keys = np.stack([designs.thickness_taper, designs.width_taper, designs.disc_position,
-                     designs.shroud_position, designs.speed, designs.hub_radius], axis=1)
+                     designs.shroud_position, reference_speed(designs.speed),
+                     designs.hub_radius], axis=1)
     for basis in np.unique(designs.basis):
         width = 6 if basis == "enriched" else 4
         for mu in np.unique(designs.n_modes[designs.basis == basis]):

@@ -173,3 +173,42 @@ def test_cached_coupled_blades_are_the_fresh_bits() -> None:
                                                     cache=cache)
     np.testing.assert_array_equal(through.coupling, cantilever.coupling)
     np.testing.assert_array_equal(through.bending.mass, cantilever.bending.mass)
+
+
+def test_reference_speed_is_the_nearest_multiple_of_the_step() -> None:
+    """definition: γ_ref is the nearest multiple of 0.5, halves upward, shape kept."""
+    from pipeline.model.basis import REFERENCE_SPEED_STEP, reference_speed
+
+    assert REFERENCE_SPEED_STEP == 0.5
+    gamma = np.array([0.0, 0.2, 0.25, 0.26, 4.74, 4.75, 5.0, 49.74, 49.75, 50.0])
+    np.testing.assert_array_equal(
+        reference_speed(gamma), [0.0, 0.0, 0.5, 0.5, 4.5, 5.0, 5.0, 49.5, 50.0, 50.0])
+    assert reference_speed(7.3).shape == ()
+
+
+def test_speeds_that_round_alike_share_one_blade() -> None:
+    """property: designs at γ = 4.8, 5.0 and 5.2 (one reference speed) build one enriched
+    blade (one cache entry) and are solved at their own speeds (distinct spectra, rising
+    with γ); the cantilever basis keys blades without the speed at all."""
+    speeds = np.array([4.8, 5.0, 5.2])
+    designs = make_designs(speed=speeds)
+    (_, _, _, blades, inverse), = blade.distinct_blades(designs)
+    assert blades.shape == (1, 6) and blades[0, 4] == 5.0
+    np.testing.assert_array_equal(inverse, [0, 0, 0])
+    blade.BLADE_CACHE.clear()
+    f = solve(designs).frequency.reshape(3, -1)
+    assert len(blade.BLADE_CACHE) == 1
+    assert np.all(np.diff(f[:, 0]) > 0)
+    other = make_designs(speed=np.array([5.3]))
+    assert blade.distinct_blades(other).__next__()[3][0, 4] == 5.5
+
+
+def test_spectrum_is_nearly_continuous_across_a_reference_speed_boundary() -> None:
+    """property: where γ_ref steps (γ = 10.25, 49.75), the lowest three sets move by less
+    than 1e-5 relative (measured 3.6e-7 .. 5.5e-6, at the corner of the paper's ranges)."""
+    for gamma in (10.25, 49.75):
+        for corner in ({}, {"thickness_taper": 0.7, "width_taper": 0.7, "hub_radius": 5.0,
+                            "shroud_position": 0.5}):
+            designs = make_designs(speed=np.array([gamma - 1e-9, gamma]), **corner)
+            f = solve(designs).frequency.reshape(2, -1)[:, :144]
+            assert np.max(np.abs(f[1] / f[0] - 1)) < 1e-5

@@ -118,3 +118,36 @@ def test_enriched_default_table1_high_speed(delta: float) -> None:
     assert ritz[0] / fem[0] - 1 < 1e-7
     if delta == 0.0:
         assert f"{ritz[0]:.1f}" == "10.4"  # converged: the printed 10.5 is not
+
+
+OFF_GRID = json.loads(
+    (Path(__file__).resolve().parents[1] / "data" / "fem_reference_off_grid.json").read_text())
+
+
+@pytest.mark.parametrize("case", OFF_GRID["cases"],
+                         ids=lambda c: "-".join(f"{k}={v:g}" for k, v in c["design"].items()))
+def test_enriched_default_converged_between_reference_speeds(case: dict[str, object]) -> None:
+    """oracle: a quarter below a multiple of 0.5 in γ (49.75, 29.75, 19.75, 9.75, 4.75), the
+    default basis's rotating functions come from the blade a quarter faster
+    (:func:`pipeline.model.basis.reference_speed`), the worst offset and the worse side; the
+    lowest three sets of the 48-blade ring are still within 1e-4 of the FE model at the
+    corners of the paper's ranges (measured ≤ 7.9e-5) and above it
+    (``python -m tests.oracle.fem --off-grid``)."""
+    fem = np.asarray(case["frequencies"])
+    err = np.asarray(case["error_estimate"])
+    ritz = solve(make_designs(**case["design"])).frequency[:144]
+    assert np.all(ritz >= fem - err - 1e-9 * fem)
+    assert np.max(ritz / fem - 1) < 1e-4
+
+
+@pytest.mark.parametrize("delta", [0.0, 5.0])
+def test_enriched_default_single_blade_between_reference_speeds(delta: float) -> None:
+    """oracle: a single blade at γ = 49.75 (functions from γ_ref = 50) is within 1e-5 of
+    the FE oracle in its five lowest modes (measured ≤ 1.8e-6; at γ = 50 itself 1e-7) and
+    above it."""
+    fem, err = fem_converged(k=5, levels=(160, 320), n_blades=1, n_packets=1, speed=49.75,
+                             hub_radius=delta)
+    ritz = solve(make_designs(n_blades=1, n_packets=1, speed=49.75,
+                              hub_radius=delta)).frequency[:5]
+    assert np.all(ritz >= fem - err - 1e-9 * fem)
+    assert np.max(ritz / fem - 1) < 1e-5

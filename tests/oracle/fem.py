@@ -95,6 +95,17 @@ HIGH_SPEED_CASES: tuple[dict[str, float], ...] = (
      "disc_position": 0.3, "disc_stiffness": 1e7},
 )
 HIGH_SPEED_LEVELS: tuple[int, int] = (160, 320)
+OFF_GRID_PATH = REFERENCE_PATH.with_name("fem_reference_off_grid.json")
+#: The high-speed designs a quarter below their speed, and two Table 2 designs likewise:
+#: the worst place for the enriched basis, whose rotating functions are built at the
+#: nearest multiple of 0.5 in γ (pipeline.model.basis.reference_speed), here a quarter
+#: ABOVE the design's speed (functions from a faster blade raise the ring's values).
+OFF_GRID_CASES: tuple[dict[str, float], ...] = (
+    *({**case, "speed": case["speed"] - 0.25} for case in HIGH_SPEED_CASES),
+    {"thickness_taper": 0.5, "width_taper": 0.5, "hub_radius": 0.0, "speed": 4.75},
+    {"thickness_taper": 0.7, "width_taper": 0.7, "hub_radius": 5.0, "speed": 9.75,
+     "shroud_position": 0.5},
+)
 REFERENCE_LEVELS: tuple[int, int, int] = (40, 80, 160)
 
 
@@ -909,11 +920,15 @@ def write_reference(path: Path = REFERENCE_PATH) -> dict[str, object]:
     return data
 
 
-def write_high_speed_reference(path: Path = HIGH_SPEED_PATH) -> dict[str, object]:
-    """Compute the :data:`HIGH_SPEED_CASES` (lowest 144, two finest of 160/320 elements per
-    blade: the root boundary layer at γ = 50, δ = 5 is ~0.01 long) and write them to ``path``."""
+def write_high_speed_reference(
+    path: Path = HIGH_SPEED_PATH, designs: tuple[dict[str, float], ...] = HIGH_SPEED_CASES,
+    regenerate: str = "python -m tests.oracle.fem --high-speed",
+) -> dict[str, object]:
+    """Compute ``designs`` (default :data:`HIGH_SPEED_CASES`; lowest 144, two finest of
+    160/320 elements per blade: the root boundary layer at γ = 50, δ = 5 is ~0.01 long) and
+    write them to ``path``."""
     cases = []
-    for case in HIGH_SPEED_CASES:
+    for case in designs:
         t0 = time.perf_counter()
         values, error = fem_converged(k=REFERENCE_K, levels=HIGH_SPEED_LEVELS,
                                       **{**TABLE2_PARAMETERS, **case})
@@ -926,7 +941,7 @@ def write_high_speed_reference(path: Path = HIGH_SPEED_PATH) -> dict[str, object
                        "error_estimate": "|omega(finest level) - omega(extrapolated)|",
                        "numpy": np.__version__, "scipy": scipy.__version__},
         "cases": cases,
-        "regenerate": "python -m tests.oracle.fem --high-speed",
+        "regenerate": regenerate,
     }
     path.write_text(json.dumps(data, indent=1) + "\n")
     return data
@@ -935,5 +950,8 @@ def write_high_speed_reference(path: Path = HIGH_SPEED_PATH) -> dict[str, object
 if __name__ == "__main__":
     if "--high-speed" in sys.argv[1:]:
         write_high_speed_reference()
+    elif "--off-grid" in sys.argv[1:]:
+        write_high_speed_reference(OFF_GRID_PATH, OFF_GRID_CASES,
+                                   "python -m tests.oracle.fem --off-grid")
     else:
         write_reference()
