@@ -281,12 +281,15 @@ def _solve_one(args: argparse.Namespace) -> int:
     if options.mode_forces:  # F_k of each stored mode, one per engine order
         out["orders"] = options.orders
         out["mode_forces"] = row["mode_forces"]
-    out["metrics"] = {k: v for k, v in row.items()
-                      if k not in ("frequencies", "harmonics", "sets", "mode_nodal_diameter",
-                                   "mode_tip_shapes", "mode_forces")}
+    metrics = {str(k): v for k, v in row.items()
+               if k not in ("frequencies", "harmonics", "sets", "mode_nodal_diameter",
+                            "mode_tip_shapes", "mode_forces")}
+    out["metrics"] = metrics
     out["axial_frequencies"] = spectra.axial(0)
     out["stable"] = bool(spectra.stable[0])
     out["sets_overlap"] = bool(spectra.sets_overlap[0])
+    # the metrics also at the top level, as the JSON contract lists them beside the spectrum
+    out.update({k: v for k, v in metrics.items() if k not in out})
     out["method"] = args.method
     out["version"] = __version__
     check_interrupt()  # a swallowed Ctrl-C: nothing printed
@@ -379,12 +382,47 @@ def read_designs(path: Path) -> pd.DataFrame:
     try:
         if suffix == ".csv":
             _check_csv_rows(path)
-            return pd.read_csv(path)
-        return pd.read_parquet(path)
+            frame = pd.read_csv(path)
+            written = None
+        else:
+            import pyarrow.parquet as pq
+
+            table = pq.read_table(path)
+            frame, written = table.to_pandas(), table
     except UsageError:
         raise
     except Exception as exc:  # any reader failure is bad input
         raise UsageError(f"--designs: cannot read {path}: {exc}") from None
+    _refuse_written_nan(frame, path, written)
+    return frame
+
+
+def _refuse_written_nan(frame: pd.DataFrame, path: Path, table: pa.Table | None) -> None:
+    """An empty cell of a design column takes its default; a NaN written as a value
+    (``nan`` in a CSV cell, a NaN float in Parquet, not a null) is bad input."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    design_columns = [c for c in (*(f.name for f in FIELDS), *PHYSICAL_NAMES)
+                      if c in frame.columns and frame[c].isna().any()]
+    if not design_columns:
+        return
+    if table is None:  # CSV: the cells as written
+        raw = pd.read_csv(path, dtype=str, keep_default_na=False, usecols=design_columns)
+        written = {c: frame[c].isna().to_numpy() & (raw[c].str.strip() != "").to_numpy()
+                   for c in design_columns}
+        shown = {c: raw[c] for c in design_columns}
+    else:  # Parquet: NaN floats, not nulls
+        written = {c: pc.fill_null(pc.is_nan(table.column(c)), False).to_numpy(
+                       zero_copy_only=False)
+                   for c in design_columns if pa.types.is_floating(table.column(c).type)}
+        shown = {}
+    for name, where in written.items():
+        if where.any():
+            row = int(np.flatnonzero(where)[0])
+            value = shown[name].iloc[row] if name in shown else "NaN"
+            raise UsageError(f"--designs: invalid {name}={value!r} (design row {row}) in "
+                             f"{path}: a number, or an empty cell for the default")
 
 
 def _check_csv_rows(path: Path) -> None:

@@ -76,7 +76,7 @@ def test_solve_designs_file(tmp_path: Path, suffix: str) -> None:
     ("thickness_taper", 1.0, "thickness_taper"),
     ("shroud_position", 0.0, "shroud_position"),
     ("disc_stiffness", -1.0, "disc_stiffness"),
-    ("speed", float("nan"), "speed"),
+    ("speed", "nan", "speed"),  # written as a value (an empty cell takes the default)
     ("basis", "legendre", "basis"),
     ("n_modes", 0, "n_modes"),
 ])
@@ -407,3 +407,55 @@ def test_solve_mode_forces_json_and_table(tmp_path: Path,
                  "--n-sets", "2", "--resonance-orders", "4", "--mode-forces"]) == 0
     row = pd.read_parquet(tmp_path / "o.parquet").iloc[0]
     np.testing.assert_allclose(np.stack(row["mode_forces"]), forces, rtol=0, atol=1e-12)
+
+
+def test_solve_json_has_the_metrics_at_the_top_level(capsys: pytest.CaptureFixture[str]
+                                                     ) -> None:
+    """contract: ``solve --json`` prints one object with the frequencies, harmonics, sets
+    and the metrics: each metric at the top level by its Parquet column name, the same
+    value as under ``"metrics"``."""
+    assert main(["solve", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("frequencies", "harmonic", "set", "resonance_margin", "safe_margin",
+                "set1_clusters", "set1_cluster_centres", "stable"):
+        assert key in out
+    for key, value in out["metrics"].items():
+        assert out[key] == value
+
+
+def test_empty_cells_take_their_defaults(tmp_path: Path) -> None:
+    """contract: an empty cell of a design table (CSV, or a Parquet null) takes its
+    parameter's default, as a missing column does; the output row shows the value used."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    src = tmp_path / "d.csv"
+    src.write_text("n_blades,n_packets,speed,basis\n48,,,\n,6,2,cantilever\n")
+    out = tmp_path / "o.parquet"
+    assert main(["solve", "--designs", str(src), "--output", str(out)]) == 0
+    rows = pd.read_parquet(out)
+    assert rows["n_packets"].tolist() == [8, 6] and rows["speed"].tolist() == [5.0, 2.0]
+    assert rows["basis"].tolist() == ["enriched", "cantilever"]
+    assert rows["n_modes"].tolist() == [9, 5] and rows["n_blades"].tolist() == [48, 48]
+    nulls = tmp_path / "d.parquet"
+    pq.write_table(pa.table({"speed": pa.array([None, 2.0])}), nulls)
+    assert main(["solve", "--designs", str(nulls), "--output", str(out)]) == 0
+    assert pd.read_parquet(out)["speed"].tolist() == [5.0, 2.0]
+
+
+@pytest.mark.parametrize("kind", ["csv", "parquet"])
+def test_a_nan_written_as_a_value_is_refused(tmp_path: Path, kind: str) -> None:
+    """bad input: ``nan`` in a CSV cell, or a NaN float (not a null) in Parquet, is not an
+    empty cell: status 2, the column, value and row named, nothing written."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    src = tmp_path / f"d.{kind}"
+    if kind == "csv":
+        src.write_text("n_blades,speed\n48,2\n48,nan\n")
+    else:
+        pq.write_table(pa.table({"n_blades": [48, 48], "speed": [2.0, float("nan")]}), src)
+    out = tmp_path / "o.parquet"
+    proc = run_cli("solve", "--designs", str(src), "--output", str(out))
+    assert proc.returncode == 2 and not out.exists()
+    assert "speed=" in proc.stderr and "row 1" in proc.stderr and "Traceback" not in proc.stderr

@@ -55,3 +55,51 @@ def test_readme_recipe_runs(results: Path, heading: str) -> None:
     exec(compile(code, str(README), "exec"), namespace)  # the README's own code
     if "law" in namespace:
         assert namespace["law"].shape == (2, 2)  # type: ignore[attr-defined]
+
+
+PHYSICAL_FORMS = """
+name = "readme-columns"
+[model]
+basis = "cantilever"
+n_modes = 5
+[store]
+n_sets = 2
+mode_shapes = true
+mode_forces = true
+[parameters]
+n_blades = 12
+n_packets = 3
+blade_length = "0.5 m"
+chord = "100 mm"
+thickness = "10 mm"
+youngs_modulus = "210 GPa"
+density = "7850 kg/m^3"
+disc_radius = "0.8 m"
+disc_spring_rate = "2.8e10 N/m"
+disc_spring_distance = "50 mm"
+shroud_spring_rate = "1.4e5 N/m"
+shroud_spring_distance = "0.5 m"
+rpm = [3000, 3100]
+"""
+
+
+def test_readme_column_table_is_the_stored_order(tmp_path: Path) -> None:
+    """contract: the README's "Columns, in order" table lists the columns of a stored
+    study (physical parameters, mode shapes and forces: every optional column) in the order
+    they are stored; the first name of each of its rows is a stored column."""
+    import pandas as pd
+
+    text = README.read_text()
+    table = text[text.index("Columns, in order:"):].split("\n\n")[1]
+    names = []
+    for line in table.splitlines()[2:]:
+        first = re.search(r"`([^`]+)`", line)
+        assert first is not None, line
+        names.append(first.group(1).replace("{s}", "1"))
+    study = parse_study(PHYSICAL_FORMS)
+    run_study(study, workers=1, progress=False, results_root=tmp_path, processes=False)
+    stored = list(pd.read_parquet(tmp_path / "readme-columns").columns)
+    missing = [n for n in names if n not in stored]
+    assert not missing
+    positions = [stored.index(n) for n in names]
+    assert positions == sorted(positions), list(zip(names, positions, strict=True))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -62,6 +63,17 @@ def panel_keys(frame: pd.DataFrame, x: str = "speed") -> list[str]:
     physical = [q for q in PHYSICAL_NAMES if q != "rpm" and varies(q)
                 and (q not in COUNTERPARTS or varies(COUNTERPARTS[q]))]
     return [p for p in model if varies(p)] + physical
+
+
+def panel_groups(frame: pd.DataFrame, keys: list[str]) -> list[tuple[Any, pd.DataFrame]]:
+    """The designs of each panel, panels in the order the study lists their values (the
+    first design id first: variant (a) of a paper's figure is its first panel, as the
+    study file lists it), not sorted by value."""
+    if not keys:
+        return [((), frame)]
+    if "design_id" in frame:
+        frame = frame.sort_values("design_id", kind="stable")
+    return list(frame.groupby(keys, sort=False))
 
 
 def _label(keys: Sequence[str], values: Sequence[object]) -> str:
@@ -116,7 +128,7 @@ def loci_figure(frame: pd.DataFrame, s: int, title: str, path: Path,
     against rpm for physical designs, ``operating`` band shaded)."""
     units = speed_axes(frame)
     keys = panel_keys(frame, units.x)
-    groups = list(frame.groupby(keys, sort=True)) if keys else [((), frame)]
+    groups = panel_groups(frame, keys)
     cols = min(3, len(groups))
     rows = -(-len(groups) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.6 * rows + 0.6),
@@ -296,7 +308,7 @@ def study_figures(frame: pd.DataFrame, name: str, out_dir: Path,
     n_sets = int(max(max(k) for k in frame["sets"])) if len(frame) else 0
     x = speed_axes(frame).x
     keys = panel_keys(frame, x)
-    groups = list(frame.groupby(keys)) if keys else [((), frame)]
+    groups = panel_groups(frame, keys)
     # panels swept in speed (a sample or a zip varies the speed with other parameters:
     # every panel one point, no loci to draw)
     swept = [(values, group) for values, group in groups if group[x].nunique() > 1]

@@ -10,7 +10,7 @@ import pytest
 
 from pipeline.cli import main
 from pipeline.evaluate import evaluate_frame
-from pipeline.plots.grid import PLOTS_DIR, crossings
+from pipeline.plots.grid import PLOTS_DIR, crossings, panel_groups
 
 
 def test_crossings_of_engine_order_lines() -> None:
@@ -173,3 +173,14 @@ def test_figures_of_awkward_studies(tmp_path: Path) -> None:
     fig = zzenf_diagram(slow.iloc[0], MetricOptions(), "near standstill")
     assert max(len(line.get_xdata()) for line in fig.axes[0].lines) <= MAX_ZIGZAG + 1
     plt.close(fig)
+
+
+def test_panels_in_the_order_the_study_lists_them() -> None:
+    """property: Fig. 13 lists n_p = 12 as (a) and 6 as (b); its panels come in that order,
+    not sorted by value, whatever order the rows arrive in."""
+    from pipeline.grid.studyfile import load_study
+
+    study = load_study(Path(__file__).resolve().parents[2] / "studies" / "fig13-packets.toml")
+    frame = pd.concat([study.chunk(i) for i in range(study.n_chunks)]).iloc[::-1]
+    groups = panel_groups(frame, ["n_packets"])
+    assert [values for values, _ in groups] == [(12,), (6,)]
