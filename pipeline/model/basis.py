@@ -68,8 +68,8 @@ design at speed γ takes the blade's own modes and attachment modes at the neare
 multiple of h (:func:`reference_speed`), and solves its ring at γ itself. Designs whose
 speeds round alike share one basis (a sweep finer than h builds each blade once per h).
 Any basis gives upper bounds; this one is within 1e-4 of the converged ring over the
-paper's ranges at every speed (docs/model.md §5.4: at |γ − γ_ref| = h/2 the excess over
-the FE model grows by at most 3.4e-6 at γ = 50, 1e-7 at γ = 5)."""
+paper's ranges at every speed (docs/model.md §5.4: a quarter below a multiple of h, the
+worst offset, the excess over the FE model grows by at most 4e-6 and stays below 7.9e-5)."""
 
 
 def reference_speed(speed: npt.ArrayLike) -> FloatArray:
@@ -455,11 +455,12 @@ def enriched_basis(
     ξ_D and ξ_S, orthonormalised.
 
     The blade's own modes (:func:`rotating_pool_modes`) make each frequency set exact for an
-    uncoupled blade; the attachment modes (same function) let the blade bend
+    uncoupled blade at ``speed``; the attachment modes (same function) let the blade bend
     sharply at the springs. Both live in a pool of C¹ piecewise polynomials with panel
     ends at the springs, which resolves the bending boundary layers of a fast-rotating
     blade. Together they converge to 7.6e-5 in the lowest three sets with μ = 9 across
-    the paper's parameter ranges up to γ = 50 (docs/model.md §5.4,
+    the paper's parameter ranges up to γ = 50, and to 7.9e-5 when the solver builds them
+    at the design's :func:`reference_speed` instead of its own (docs/model.md §5.4,
     tests/model/test_convergence.py).
 
     Quadrature is split at ξ_D and ξ_S (the pool's panels), where the attachment modes'
