@@ -21,6 +21,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -33,6 +34,7 @@ from pipeline.cluster import check_interrupt, remembered_interrupts, was_interru
 from pipeline.errors import (
     DesignError,
     ExpressionError,
+    IncompleteResultsWarning,
     RunError,
     StorageError,
     StudyError,
@@ -518,14 +520,22 @@ def _plot(args: argparse.Namespace) -> int:
         raise UsageError(f"plot: {target} is a file, not a study or search file (.toml) "
                          "or a results directory (a table written by solve --designs has "
                          "no figures of its own)")
-    if (local and is_search_file(target)) or is_search_results(target):
-        from pipeline.plots import plot_search
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", IncompleteResultsWarning)
+        if (local and is_search_file(target)) or is_search_results(target):
+            from pipeline.plots import plot_search
 
-        paths = plot_search(target, root)
-    else:
-        from pipeline.plots import plot_study
+            paths = plot_search(target, root)
+        else:
+            from pipeline.plots import plot_study
 
-        paths = plot_study(target, root)
+            paths = plot_study(target, root)
+    for warning in caught:
+        if issubclass(warning.category, IncompleteResultsWarning):
+            print(f"warning: {warning.message}", file=sys.stderr)
+        else:  # the others as Python shows them
+            warnings.showwarning(warning.message, warning.category, warning.filename,
+                                 warning.lineno)
     for path in paths:
         print(path)
     return 0

@@ -16,14 +16,19 @@ Environment errors:
   message says what to do);
 - :class:`RunError`: a run that could not finish (scheduler unreachable, a chunk failing
   repeatedly; exit status 1).
+
+Warnings:
+
+- :class:`IncompleteResultsWarning`: figures drawn from results that hold fewer designs
+  than their study (the command line prints it as ``warning: ...``).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["NO_VALUE", "DesignError", "ExpressionError", "RunError", "SearchError",
-           "StorageError", "StudyError", "UsageError"]
+__all__ = ["NO_VALUE", "DesignError", "ExpressionError", "IncompleteResultsWarning",
+           "RunError", "SearchError", "StorageError", "StudyError", "UsageError"]
 
 
 class _NoValue:
@@ -129,3 +134,8 @@ class StorageError(Exception):
 
 class RunError(RuntimeError):
     """A run that could not finish (scheduler unreachable, a chunk failing repeatedly)."""
+
+
+class IncompleteResultsWarning(UserWarning):
+    """Results that hold fewer designs than their study (a run not finished, a chunk file
+    deleted): what is drawn from them leaves the others out."""

@@ -10,6 +10,7 @@ against rpm, with the study's operating band shaded (:mod:`pipeline.plots.axes`)
 from __future__ import annotations
 
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from pipeline import objstore
-from pipeline.errors import StudyError
+from pipeline.errors import IncompleteResultsWarning, StudyError
 from pipeline.grid import Study, load_study
 from pipeline.metrics import MetricOptions, cluster_labels
 from pipeline.model.parameters import PARAMETER_NAMES
@@ -393,11 +394,13 @@ def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path 
     operating = None
     options = None
     results: Path | str
+    expected: object = None
     if not is_remote(target) and Path(target).suffix == ".toml":
         study = load_study(Path(target))
         results, name = results_location(study, root), study.name
         operating = None if study.operating is None else dict(study.operating)
         options = study.options
+        expected = study.n_designs
     else:
         if is_remote(target):
             results = str(target).rstrip("/")
@@ -415,5 +418,11 @@ def plot_study(target: str | Path, root: str | Path | None = None) -> list[Path 
             store = manifest.get("definition", {}).get("store", {})
             keys = ("n_sets", "cluster_tolerance", "resonance_orders", "excitation_threshold")
             options = MetricOptions(**{k: store[k] for k in keys if k in store})
+        expected = manifest.get("n_designs")
     frame = load(results)
+    if isinstance(expected, int) and len(frame) < expected:
+        warnings.warn(f"{results} holds {len(frame)} of the study's {expected} designs (a run "
+                      "not finished, or a chunk file deleted): the figures show those only; "
+                      "run the study again to complete it", IncompleteResultsWarning,
+                      stacklevel=2)
     return publish(results, lambda out: study_figures(frame, name, out, operating, options))

@@ -184,3 +184,23 @@ def test_panels_in_the_order_the_study_lists_them() -> None:
     frame = pd.concat([study.chunk(i) for i in range(study.n_chunks)]).iloc[::-1]
     groups = panel_groups(frame, ["n_packets"])
     assert [values for values, _ in groups] == [(12,), (6,)]
+
+
+def test_plot_of_incomplete_results_warns(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: a results directory holding fewer designs than its study (a chunk file
+    deleted) still plots, status 0, with a ``warning:`` on stderr naming the counts, from
+    the study file and from the directory; complete results plot without one."""
+    study = tmp_path / "p.toml"
+    study.write_text('name = "p"\nchunk_size = 2\n[model]\nbasis = "cantilever"\n'
+                     "n_modes = 3\n[parameters]\nn_blades = 12\nn_packets = 3\n"
+                     "speed = [0.0, 2.0, 4.0, 6.0]\n")
+    assert main(["run", str(study), "--workers", "1", "--no-progress",
+                 "--results", str(tmp_path)]) == 0
+    assert main(["plot", str(study), "--results", str(tmp_path)]) == 0
+    assert "warning" not in capsys.readouterr().err
+    next((tmp_path / "p").glob("*.parquet")).unlink()
+    for target in ([str(study), "--results", str(tmp_path)], [str(tmp_path / "p")]):
+        assert main(["plot", *target]) == 0
+        err = capsys.readouterr().err
+        assert "warning:" in err and "2 of the study's 4 designs" in err
