@@ -20,7 +20,8 @@ Environment errors:
 Warnings:
 
 - :class:`IncompleteResultsWarning`: figures drawn from results that hold fewer designs
-  than their study (the command line prints it as ``warning: ...``).
+  than their study, or a search none of whose trials completed (the command line prints
+  it as ``warning: ...``).
 """
 
 from __future__ import annotations
@@ -138,4 +139,5 @@ class RunError(RuntimeError):
 
 class IncompleteResultsWarning(UserWarning):
     """Results that hold fewer designs than their study (a run not finished, a chunk file
-    deleted): what is drawn from them leaves the others out."""
+    deleted), or a search none of whose stored trials completed: what is drawn from them
+    leaves the rest out."""

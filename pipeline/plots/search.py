@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import objstore
-from pipeline.errors import StorageError
+from pipeline.errors import IncompleteResultsWarning, StorageError
 from pipeline.metrics import orders_label
 from pipeline.model.units import QUANTITY_BY_NAME
 from pipeline.plots.axes import DIMENSIONLESS, PHYSICAL, shade_operating
@@ -66,6 +66,11 @@ def _draw(search: SearchStudy, frame: pd.DataFrame, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     name = search.name
     written = [history_figure(search, frame, out / f"{name}-history.png")]
+    if not _good(frame).any():  # nothing to rank, slice or draw the best of
+        warnings.warn(f"none of the {len(frame)} stored trials of {name} completed (failed "
+                      "or penalised): only the history is drawn", IncompleteResultsWarning,
+                      stacklevel=2)
+        return written
     imp = importance_figure(search, frame, out / f"{name}-importance.png")
     if imp is not None:
         written.append(imp)
@@ -94,7 +99,8 @@ def history_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> Path
         col = f"objective_{o.name}"
         y = pd.to_numeric(frame[col], errors="coerce")
         x = frame["trial"].to_numpy()
-        ax.plot(x[feasible], y[feasible], "o", ms=3, color="tab:blue", label="feasible")
+        if feasible.any():
+            ax.plot(x[feasible], y[feasible], "o", ms=3, color="tab:blue", label="feasible")
         if (good & ~feasible).any():
             ax.plot(x[good & ~feasible], y[good & ~feasible], "o", ms=3, color="0.7",
                     label="infeasible")
@@ -108,10 +114,16 @@ def history_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> Path
                     else np.minimum.accumulate(filled))
             best = np.where(np.isfinite(best), best, np.nan)
             ax.step(x, best, where="post", color="tab:orange", lw=1.2, label="best so far")
+        if not good.any():
+            ax.set_ylim(0.0, 1.0)  # no values: the failures in a row of their own
         if failed.any():
-            lo = ax.get_ylim()[0]
+            lo = ax.get_ylim()[0] if good.any() else 0.3
             ax.plot(x[failed], np.full(int(failed.sum()), lo), "|", ms=8, color="k",
                     label=f"failed ({int(failed.sum())})")
+        if not good.any():  # no value to show: say so rather than draw an empty scale
+            ax.set_yticks([])
+            ax.text(0.5, 0.6, "no trial completed (the reasons: fail_reason column)",
+                    transform=ax.transAxes, ha="center", va="center", fontsize=9)
         ax.set_ylabel(f"{o.name}\n({o.direction})", fontsize=8)
         ax.legend(fontsize=7, loc="best")
     axes[-1, 0].set_xlabel("trial")
