@@ -484,11 +484,15 @@ def _holder(fd: int) -> dict[str, Any]:
 
 
 def process_start(pid: int) -> float | None:
-    """Creation time of process ``pid`` (seconds since the epoch), ``None`` if none runs."""
+    """Creation time of process ``pid`` (seconds since the epoch), ``None`` if none runs
+    (a zombie, dead but not yet reaped by its parent, runs no more)."""
     try:
         import psutil
 
-        return float(psutil.Process(pid).create_time())
+        process = psutil.Process(pid)
+        if process.status() == psutil.STATUS_ZOMBIE:
+            return None
+        return float(process.create_time())
     except Exception:  # psutil.NoSuchProcess, AccessDenied, ...
         return None
 

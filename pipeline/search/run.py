@@ -313,10 +313,12 @@ def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory
           pending: list[list[tuple[int, dict[str, Any]]]], progress: bool) -> int:
     """Keep ``executor.slots`` batches in flight until the budget is asked and told.
 
-    On a shared storage a driver that finds the budget asked claims the trials of
-    drivers that died meanwhile (:func:`claim_stale`) and runs them too, and it ends only
-    when every trial is finished (polling every :data:`SHARED_POLL` seconds), so that its
-    results directory can be completed with the rows of the other machines.
+    Where other drivers may share the storage (:attr:`Claims.coordinated`: the drivers of
+    one results directory, or of a shared PostgreSQL) a driver that finds the budget asked
+    claims the trials of drivers that died meanwhile (:func:`claim_stale`) and runs them
+    too, and it ends only when every trial is finished (polling every
+    :data:`SHARED_POLL` seconds), so that no trial is left RUNNING and its results
+    directory can be completed with the rows of the others.
     """
     bar = _Progress(search, study, budget, progress)
     in_flight: dict[Any, tuple[list[tuple[int, dict[str, Any]]], dict[int, Any]]] = {}
@@ -332,7 +334,7 @@ def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory
                 else:
                     asked = ask(search, study, store, claims, driver, budget, batch)
                     if not asked:
-                        if claims.shared:
+                        if claims.coordinated:
                             stale = claim_stale(study, store, claims, driver)
                             pending += recover_trials(search, study, directory, stale,
                                                       [p.name for p in search.space],
@@ -346,7 +348,7 @@ def _loop(search: SearchStudy, study: Any, store: Any, claims: Claims, directory
                 fut = executor.submit(search, items)
                 in_flight[fut] = (items, handles)
             if not in_flight:
-                if claims.shared and _others_running(study):
+                if claims.coordinated and _others_running(study):
                     time.sleep(SHARED_POLL)  # wait for them: they may die and need us
                     driver.heartbeat()
                     exhausted = False

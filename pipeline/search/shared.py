@@ -203,6 +203,11 @@ class Claims(Protocol):
     """What the search loop needs from its coordination (see the module docstring)."""
 
     shared: bool
+    coordinated: bool
+    """Other drivers may run trials of this storage at the same time (the drivers of one
+    results directory, or on a shared PostgreSQL): a driver that has asked its budget
+    claims the trials of those that died meanwhile, and waits for the live ones before it
+    ends, so that no trial is left RUNNING."""
 
     def lock(self) -> contextlib.AbstractContextManager[None]: ...
 
@@ -232,6 +237,7 @@ class LocalClaims:
     """Drivers of one results directory: its lock and its ``_drivers/`` registry."""
 
     shared = False
+    coordinated = True
 
     def __init__(self, directory: Path, driver: Driver, url: str | None = None):
         self.directory = directory
@@ -275,6 +281,7 @@ class LeaseClaims:
     """The one driver of an object-store prefix: its lease (see the module docstring)."""
 
     shared = False
+    coordinated = False
 
     def __init__(self, url: str, driver: Driver, storage: str | None = None):
         self.driver = driver
@@ -317,6 +324,7 @@ class PostgresClaims:
     """Drivers on any machines sharing a PostgreSQL storage (see the module docstring)."""
 
     shared = True
+    coordinated = True
 
     def __init__(self, url: str, search: SearchStudy, directory: Location | None = None):
         import sqlalchemy

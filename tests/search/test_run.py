@@ -154,6 +154,39 @@ def test_recovers_trials_a_dead_driver_left_running(tmp_path: Path) -> None:
     assert list(load(root / "tiny")["design_id"]) == list(range(10))
 
 
+def test_a_driver_finishes_the_trials_of_one_that_dies_while_it_runs(tmp_path: Path) -> None:
+    """property: driver B finds trials RUNNING under a live driver A of the same results
+    directory; once B has asked its budget it waits for A, and when A dies (here a stand-in
+    process that exits after 3 s) B claims and finishes A's trials: the search ends with
+    exactly its budget, none left RUNNING (B used to exit 0 leaving them)."""
+    import json as json_module
+
+    from pipeline.search.storage import DRIVERS
+    from pipeline.storage import pid_namespace, process_start
+
+    path = tiny(tmp_path, trials=6, batch=3)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    search = load_search(path)
+    study = optuna.load_study(study_name="tiny", storage=open_storage(None, root / "tiny"))
+    held = [study.ask(search.distributions).number for _ in range(2)]  # A's trials
+    stand_in = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(3)"])
+    try:
+        (root / "tiny" / DRIVERS).mkdir(exist_ok=True)
+        (root / "tiny" / DRIVERS / "a0a0a0a0a0a0a0a0.json").write_text(json_module.dumps({
+            "host": os.uname().nodename, "pid": stand_in.pid,
+            "start": process_start(stand_in.pid), "pid_namespace": pid_namespace(),
+            "updated": time.time(), "running": held}))
+        summary = quiet_run(path, root, trials=10)
+    finally:
+        stand_in.kill()
+        stand_in.wait()
+    assert summary.ran == 4  # type: ignore[attr-defined]  # two new trials, A's two
+    trials = journal_trials(root / "tiny", "tiny")
+    assert len(trials) == 10 and all(t.state.is_finished() for t in trials)
+    assert list(load(root / "tiny")["design_id"]) == list(range(10))
+
+
 def test_missing_rows_are_rewritten(tmp_path: Path) -> None:
     """unit: a finished trial whose Parquet file was lost gets its row back on re-run."""
     path = tiny(tmp_path, trials=10, batch=5)
