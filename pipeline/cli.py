@@ -40,7 +40,7 @@ from pipeline.errors import (
     StudyError,
     UsageError,
 )
-from pipeline.model.parameters import BASES, COUPLINGS, FIELDS
+from pipeline.model.parameters import BASES, COUPLINGS, FIELDS, is_number_text
 from pipeline.model.units import COUNTERPARTS, PHYSICAL_NAMES, QUANTITIES
 
 if TYPE_CHECKING:
@@ -210,19 +210,19 @@ def parse_orders(text: str) -> int | tuple[int, ...]:
         Naming ``resonance_orders`` and the text.
     """
     from pipeline.errors import DesignError
-    from pipeline.metrics import ORDERS_ALLOWED
+    from pipeline.metrics import MAX_ORDER, ORDERS_ALLOWED
 
     allowed = ORDERS_ALLOWED + ", written K or a comma list with ranges a-b"
     body = text.strip()
     try:
-        if body.isdigit():
+        if body.isascii() and body.isdigit():
             return int(body)
         out: list[int] = []
         for part in body.split(","):
             lo, sep, hi = part.strip().partition("-")
             if sep:
                 a, b = int(lo), int(hi)
-                if b < a:
+                if not 1 <= a <= b <= MAX_ORDER:  # checked before a range is built
                     raise ValueError(part)
                 out.extend(range(a, b + 1))
             else:
@@ -307,10 +307,12 @@ def _parse_scalar(name: str, text: str) -> Any:
     field = next(f for f in FIELDS if f.name == name)
     if field.kind == "str":
         return text
-    if field.kind == "int":
+    if field.kind == "int" and is_number_text(text):
         with contextlib.suppress(ValueError):
             return int(text)  # exact, whatever its size: range checks name it as given
     try:
+        if not is_number_text(text):  # float() would read 1_000 and full-width digits
+            raise ValueError(text)
         number = float(text)
     except ValueError:
         allowed = f"a number, {field.allowed}"

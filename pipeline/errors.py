@@ -70,7 +70,7 @@ class DesignError(ValueError):
             # a NumPy scalar as the number it is (48.5, not np.float64(48.5))
             shown = value.item() if hasattr(value, "item") and hasattr(value, "dtype") \
                 and getattr(value, "ndim", 1) == 0 else value
-            super().__init__(f"invalid {field}={shown!r}{where}: must be {allowed}")
+            super().__init__(f"invalid {field}={show(shown)}{where}: must be {allowed}")
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.field, self.value, self.allowed, self.row))

@@ -459,3 +459,31 @@ def test_a_nan_written_as_a_value_is_refused(tmp_path: Path, kind: str) -> None:
     proc = run_cli("solve", "--designs", str(src), "--output", str(out))
     assert proc.returncode == 2 and not out.exists()
     assert "speed=" in proc.stderr and "row 1" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("args,field", [
+    (["--speed", "1_0"], "speed"),  # float() reads 10
+    (["--speed", "\uff15"], "speed"),  # a full-width 5
+    (["--n-blades", "\uff14\uff18"], "n_blades"),
+    (["--resonance-orders", "1-1000000000"], "resonance_orders"),  # not built first
+])
+def test_loose_numbers_and_huge_order_ranges_exit_2(args: list[str], field: str) -> None:
+    """bad input: numbers Python reads but a user did not mean as written, and an order
+    range far past the limit (it used to be expanded first: all memory), exit 2 at once
+    naming the field, no traceback."""
+    proc = run_cli("solve", *args, "--json")
+    assert proc.returncode == 2 and field in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr) < 600
+
+
+def test_loose_numbers_in_a_design_table_are_refused(tmp_path: Path) -> None:
+    """bad input: a CSV cell ``1_000`` (read by float() as 1000) names its column and row;
+    an over-long value is shown shortened."""
+    src = tmp_path / "d.csv"
+    src.write_text("n_blades,disc_stiffness\n48,2e6\n48,1_000\n")
+    out = tmp_path / "o.parquet"
+    proc = run_cli("solve", "--designs", str(src), "--output", str(out))
+    assert proc.returncode == 2 and not out.exists()
+    assert "disc_stiffness='1_000'" in proc.stderr and "row 1" in proc.stderr
+    proc = run_cli("solve", "--n-blades", "9" * 3000, "--json")
+    assert proc.returncode == 2 and "n_blades" in proc.stderr and len(proc.stderr) < 600

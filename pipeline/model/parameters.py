@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Container, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
@@ -164,6 +165,27 @@ def default_n_modes(basis: str) -> int:
 INT_LIMIT = 2**31 - 1
 """Integer inputs beyond this are refused as given (no int64 wrap-around)."""
 
+NUMBER_TEXT = re.compile(
+    r"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf(?:inity)?|nan)",
+    re.IGNORECASE)
+"""A number as text: an ASCII decimal literal (``48``, ``-1.5e3``, ``.5``) or inf / nan
+(refused later by the ranges, naming the field). Python's ``float`` also reads ``1_000``
+and full-width digits; a design table or flag giving those is refused rather than read."""
+
+
+def is_number_text(text: str) -> bool:
+    """Whether ``text`` (surrounding blanks aside) is one :data:`NUMBER_TEXT`."""
+    return NUMBER_TEXT.fullmatch(text.strip()) is not None
+
+
+def _refuse_loose_text(name: str, arr: np.ndarray) -> None:
+    """Text cells of a numeric column must be plain numbers (:func:`is_number_text`)."""
+    if arr.dtype != object:
+        return
+    for i, v in enumerate(arr.flat):
+        if isinstance(v, str) and not is_number_text(v):
+            raise DesignError(name, v, FIELD_BY_NAME[name].allowed, i)
+
 
 def _as_int(name: str, values: npt.ArrayLike) -> npt.NDArray[np.int64]:
     arr = np.atleast_1d(np.asarray(values))
@@ -182,6 +204,7 @@ def _as_int(name: str, values: npt.ArrayLike) -> npt.NDArray[np.int64]:
         raise DesignError(name, arr.flat[bad], FIELD_BY_NAME[name].allowed, bad)
     if arr.dtype.kind in "bmM":
         raise DesignError(name, str(arr.flat[0]), FIELD_BY_NAME[name].allowed, 0)
+    _refuse_loose_text(name, arr)
     try:
         as_float = arr.astype(np.float64)
     except (TypeError, ValueError):
@@ -199,6 +222,7 @@ def _as_float(name: str, values: npt.ArrayLike) -> npt.NDArray[np.float64]:
     arr = np.atleast_1d(np.asarray(values))
     if arr.dtype.kind in "bmMSU":  # booleans, times and durations, text: never numbers
         raise DesignError(name, str(arr.flat[0]), FIELD_BY_NAME[name].allowed, 0)
+    _refuse_loose_text(name, arr)
     try:
         return arr.astype(np.float64)
     except (TypeError, ValueError):

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -196,9 +197,43 @@ def quantity(name: str, value: Any) -> float:
     return number
 
 
+_LEADING_NUMBER = re.compile(r"\s*[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_EXPONENT = re.compile(r"(?:\^|\*\*)\(?-?$")
+
+
+def quantity_text_problem(text: str) -> str | None:
+    """Why ``text`` is not one number followed by a unit (None when it is).
+
+    pint reads juxtaposition as a product and evaluates arithmetic, so ``"3 000 rpm"``
+    would be 0 rpm, ``"1 400 N/m"`` 400 N/m and ``"2*1500 rpm"`` 3000 rpm: a value must be
+    one plain number (ASCII digits, no digit groups), then nothing or a unit that starts
+    with a letter and has digits only in exponents (``kg/m^3``, ``m**2``).
+    """
+    head = _LEADING_NUMBER.match(text)
+    if head is None:
+        return ("unknown unit or not a quantity: a value starts with a plain number "
+                "(ASCII digits, e.g. '3000 rpm')")
+    unit = text[head.end():].strip()
+    if not unit:
+        return None
+    if unit.startswith("1/"):  # a reciprocal unit, "3000 1/min"
+        unit = unit[2:]
+    if not unit[:1].isalpha():
+        return ("one number, then its unit: no digit groups or arithmetic ('3000 rpm', "
+                "not '3 000 rpm' or '2*1500 rpm')")
+    for digits in re.finditer(r"[0-9]+", unit):
+        if not _EXPONENT.search(unit[:digits.start()]):
+            return ("one number, then its unit: digits in a unit only as exponents "
+                    "('kg/m^3'), no arithmetic ('1e5 N/m', not '1e5 N/m * 2')")
+    return None
+
+
 def _parse(name: str, text: str) -> float:
     q = QUANTITY_BY_NAME[name]
     ureg = registry()
+    problem = quantity_text_problem(text)
+    if problem is not None:
+        raise DesignError(name, text, allowed(name) + f"; {problem}")
     try:
         parsed = ureg.Quantity(text.strip())
     except Exception:  # pint's parser fails in many ways (an AssertionError for

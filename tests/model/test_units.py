@@ -161,6 +161,17 @@ def test_equivalent_spellings_give_the_same_design(name: str, spellings: list[ob
     ("thickness", "ten mm", "unknown unit"),
     ("disc_radius", "nan m", "a length >= 0"),
     ("shroud_spring_rate", "1e5 N", "is not a spring rate"),
+    # pint would read juxtaposition as a product and evaluate arithmetic: 0 rpm, 400 N/m
+    ("rpm", "3 000 rpm", "no digit groups"),
+    ("rpm", "3 000", "no digit groups"),
+    ("shroud_spring_rate", "1 400 N/m", "no digit groups"),
+    ("disc_radius", "0 .8 m", "no digit groups"),
+    ("rpm", "2*1500 rpm", "no digit groups or arithmetic"),
+    ("shroud_spring_rate", "1e5 N/m * 0", "no arithmetic"),
+    ("rpm", "1_000 rpm", "one number, then its unit"),
+    ("rpm", "\uff13\uff10\uff10\uff10 rpm", "plain number"),  # full-width digits
+    ("rpm", "rpm", "plain number"),
+    ("rpm", "3000 %", "one number, then its unit"),
 ])
 def test_bad_values_are_refused_naming_field(field: str, value: object, words: str) -> None:
     """unit: bad units, wrong dimensions and unphysical values name field and value."""
