@@ -298,7 +298,7 @@ def read_json(path: Path, what: str = "results directory") -> dict[str, Any] | N
     except FileNotFoundError:
         return None
     except OSError as exc:
-        raise _storage_error(f"cannot read {path}", exc) from None
+        raise storage_error(f"cannot read {path}", exc) from None
     try:
         data = json_object(text)
     except ValueError as exc:
@@ -383,7 +383,7 @@ def mark_complete(directory: Path, rows: int) -> None:
     try:
         write_json_atomic(directory / MANIFEST, manifest)
     except OSError as exc:
-        raise _storage_error(f"cannot update {directory / MANIFEST}", exc) from None
+        raise storage_error(f"cannot update {directory / MANIFEST}", exc) from None
 
 
 # ------------------------------------------------------------------------------ locking
@@ -410,7 +410,7 @@ class FileLock:
             try:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as exc:
-                raise _storage_error(f"cannot open the lock file {self.path}", exc) from None
+                raise storage_error(f"cannot open the lock file {self.path}", exc) from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
             except BlockingIOError:
@@ -438,7 +438,7 @@ class FileLock:
             except OSError as exc:
                 self._fd = fd
                 self.release()
-                raise _storage_error(f"cannot write the lock file {self.path}", exc) from None
+                raise storage_error(f"cannot write the lock file {self.path}", exc) from None
             self._fd = fd
             return
 
@@ -590,7 +590,7 @@ def open_results(study: Chunked, directory: Path) -> ResultState:
         try:
             write_json_atomic(directory / MANIFEST, manifest_for(study))
         except OSError as exc:
-            raise _storage_error(f"results directory {directory} is not writable",
+            raise storage_error(f"results directory {directory} is not writable",
                                  exc) from None
     else:
         check_manifest(study, directory, manifest)
@@ -638,7 +638,7 @@ def ensure_directory(directory: Path) -> None:
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise _storage_error(f"cannot create results directory {directory}", exc) from None
+        raise storage_error(f"cannot create results directory {directory}", exc) from None
     if not os.access(directory, os.W_OK | os.X_OK):
         with contextlib.suppress(OSError):
             if os.statvfs(directory).f_flag & os.ST_RDONLY:
@@ -906,7 +906,7 @@ def write_chunk(frame: pd.DataFrame | pa.Table, study: Definition, index: int, d
         with atomic_file(checksum_path(final), "w") as fh:
             fh.write(file_sha256(final) + "\n")
     except OSError as exc:
-        raise _storage_error(f"cannot write results chunk {final}", exc) from None
+        raise storage_error(f"cannot write results chunk {final}", exc) from None
     return ChunkWrite(index, table.num_rows, size, final)
 
 
@@ -985,7 +985,7 @@ def _fsync_dir(directory: Path) -> None:
             os.close(fd)
 
 
-def _storage_error(what: str, exc: OSError) -> StorageError:
+def storage_error(what: str, exc: OSError) -> StorageError:
     reason = exc.strerror or str(exc)
     code = errno.errorcode.get(exc.errno, "") if exc.errno else ""
     hint = {

@@ -19,6 +19,7 @@ ends with the summary of :mod:`pipeline.search.summary`.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import sys
 import time
@@ -32,7 +33,7 @@ import pandas as pd
 
 from pipeline import objstore
 from pipeline.cluster import check_interrupt
-from pipeline.errors import SearchError
+from pipeline.errors import SearchError, StorageError
 from pipeline.search.evaluate import LOST_TASK, evaluate_trials, failed_trials
 from pipeline.search.sampler import build_sampler, default_batch_size
 from pipeline.search.shared import (
@@ -52,9 +53,11 @@ from pipeline.search.storage import (
     check_object_store,
     check_storage,
     clear_stale_journal_lock,
+    journal_file,
     live_drivers,
     open_manifest,
     open_storage,
+    repair_torn_journal,
     storage_label,
     write_trials,
 )
@@ -71,6 +74,7 @@ from pipeline.search.trials import (
     trial_of,
 )
 from pipeline.storage import (
+    chunk_files,
     damaged_chunks,
     ensure_directory,
     is_remote,
@@ -79,6 +83,7 @@ from pipeline.storage import (
     remove_orphan_checksums,
     remove_temporaries,
     results_location,
+    storage_error,
 )
 
 
@@ -172,6 +177,10 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
         repair_missing_rows(search, study, directory, names, claims)
     except connection_errors() as exc:
         raise unreachable(storage, directory, exc) from None
+    except OSError as exc:  # the storage's own writes (a journal append on a full disk)
+        if exc.errno not in WRITE_ERRNOS:
+            raise
+        raise storage_error(f"cannot write the optuna storage {label}", exc) from None
     finally:
         if executor is not None:
             executor.close()
@@ -187,6 +196,9 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
     print_summary(search, summary, out)
     return summary
 
+
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM})
+"""Errors of a storage's own writes that say what to fix (space, quota, permissions)."""
 
 SHARED_POLL = 2.0
 """Seconds between two looks at the trials other drivers are running (shared storage)."""
@@ -233,7 +245,8 @@ def _open_study(search: SearchStudy, storage: str | None, directory: Location, l
             if storage is None:
                 clear_stale_journal_lock(Path(directory))
         with claims.schema():
-            store = open_storage(storage, directory)
+            repair_torn_journal(storage, directory)  # a writer killed mid-record
+            store = _open_storage_of_rows(storage, search, directory, label)
             study = optuna.create_study(study_name=search.name, storage=store,
                                         directions=search.directions,  # type: ignore[arg-type]
                                         load_if_exists=True)
@@ -259,6 +272,36 @@ def _open_study(search: SearchStudy, storage: str | None, directory: Location, l
         driver.running |= {t.number for t in stale}
         driver.write()
     return study, store, manifest, stale
+
+
+def _open_storage_of_rows(storage: str | None, search: SearchStudy, directory: Location,
+                          label: str) -> Any:
+    """The optuna storage of a search, refused when trial rows are stored for the search
+    but the storage does not know it (its journal deleted, an empty database): starting
+    afresh would silently replace them. A missing journal file is not created first.
+
+    Raises
+    ------
+    StorageError
+    """
+    journal = journal_file(storage, directory)
+    store = None if journal is not None and not journal.exists() \
+        else open_storage(storage, directory)
+    if store is not None:
+        try:
+            store.get_study_id_from_name(search.name)
+            return store
+        except KeyError:
+            pass
+    names = objstore.chunk_objects(str(directory))[1] if is_remote(directory) \
+        else chunk_files(directory)
+    if names:
+        raise StorageError(
+            f"{directory} holds {len(names)} chunk files of trials of search {search.name!r}, "
+            f"but its optuna storage {label} has no such search (its journal deleted, or "
+            "an empty database): restore the storage to resume, or move the results away "
+            "to start the search afresh")
+    return store if store is not None else open_storage(storage, directory)
 
 
 class _Progress:

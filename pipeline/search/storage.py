@@ -347,6 +347,54 @@ def open_storage(url: str | None, directory: Location) -> Any:
     return optuna.storages.RDBStorage(url)
 
 
+def journal_file(url: str | None, directory: Location) -> Path | None:
+    """The journal file of a search's storage (the default one in its results directory,
+    or a ``journal:`` URL's), else None (an RDB, ``:memory:``, object-store results)."""
+    if url is None:
+        return None if is_remote(directory) else Path(directory) / JOURNAL
+    journal = journal_path(url)
+    return None if journal is None else Path(journal).absolute()
+
+
+def repair_torn_journal(url: str | None, directory: Location) -> int:
+    """Drop a torn last record of a journal storage; returns the bytes dropped.
+
+    A writer killed (or out of disk space) in the middle of appending leaves a last line
+    without its newline. optuna's reader skips it, but the next append would follow it on
+    the same line and make a record no reader can parse: the search could never be opened
+    again. The check runs under optuna's own journal lock, which every append holds, so a
+    line without its newline then is not one being written.
+    """
+    from optuna.storages.journal import JournalFileSymlinkLock
+
+    path = journal_file(url, directory)
+    if path is None or not path.is_file() or path.stat().st_size == 0:
+        return 0
+    lock = JournalFileSymlinkLock(str(path))
+    lock.acquire()
+    try:
+        with open(path, "rb+") as fh:
+            size = fh.seek(0, os.SEEK_END)
+            fh.seek(size - 1)
+            if fh.read(1) == b"\n":
+                return 0
+            keep, block = size, 1 << 16
+            while keep > 0:  # back to the last complete record's newline
+                start = max(0, keep - block)
+                fh.seek(start)
+                at = fh.read(keep - start).rfind(b"\n")
+                if at >= 0:
+                    keep = start + at + 1
+                    break
+                keep = start
+            fh.truncate(keep)
+            fh.flush()
+            os.fsync(fh.fileno())
+        return size - keep
+    finally:
+        lock.release()
+
+
 def clear_stale_journal_lock(directory: Path, hold: float = 1.0) -> None:
     """Remove the journal's lock file left by a killed driver (call when none is alive).
 

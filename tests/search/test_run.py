@@ -450,3 +450,57 @@ def test_an_unreachable_scheduler_stops_the_search_before_it_writes(
         run_search(load_search(tiny(tmp_path)), results_root=root,
                    scheduler="tcp://127.0.0.1:1", progress=False, out=io.StringIO())
     assert [p for p in root.rglob("*") if p.is_file()] == []
+
+
+def test_a_torn_journal_record_is_dropped_on_resume(tmp_path: Path) -> None:
+    """property: a driver killed (or out of disk) while appending leaves a last journal
+    line without its newline; the next run drops it before appending and reaches the
+    budget (every later open used to fail with a JSONDecodeError: the search was lost)."""
+    path = tiny(tmp_path, trials=6, batch=3)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    journal = root / "tiny" / "_optuna.journal"
+    whole = journal.read_bytes()
+    journal.write_bytes(whole + b'{"op_code": 5, "worker_id": "x", "trial_id": 3, "val')
+    summary = quiet_run(path, root, trials=9)
+    assert summary.ran == 3  # type: ignore[attr-defined]
+    assert journal.read_bytes().startswith(whole)
+    trials = journal_trials(root / "tiny", "tiny")
+    assert len(trials) == 9 and all(t.state.is_finished() for t in trials)
+    assert list(load(root / "tiny")["design_id"]) == list(range(9))
+
+
+def test_a_full_disk_under_the_journal_is_a_clear_error(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """bad environment: the journal's append failing with ENOSPC ends the search with a
+    StorageError naming the storage and what to do (it used to be a raw OSError
+    traceback, status 1)."""
+    import errno
+
+    from optuna.storages.journal import JournalFileBackend
+
+    path = tiny(tmp_path, trials=6, batch=3)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+
+    def full(self: object, logs: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(JournalFileBackend, "append_logs", full)
+    with pytest.raises(StorageError, match=r"optuna storage.*ENOSPC.*free disk space"):
+        quiet_run(path, root, trials=9)
+
+
+def test_rows_without_their_trial_storage_are_not_replaced(tmp_path: Path) -> None:
+    """property: a search whose journal was deleted while its trial rows remain is
+    refused (StorageError naming both), nothing rewritten; it used to start a new search
+    over the old rows (a trial stored twice, or every earlier row replaced)."""
+    path = tiny(tmp_path, trials=6, batch=3)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    before = {p.name: p.read_bytes() for p in (root / "tiny").glob("chunk-*.parquet")}
+    (root / "tiny" / "_optuna.journal").unlink()
+    with pytest.raises(StorageError, match=r"chunk files of trials.*has no such search"):
+        quiet_run(path, root)
+    assert {p.name: p.read_bytes() for p in (root / "tiny").glob("chunk-*.parquet")} == before
+    assert not (root / "tiny" / "_optuna.journal").exists()
