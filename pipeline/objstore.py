@@ -66,6 +66,7 @@ from pipeline.storage import (
     LOCK,
     MANIFEST,
     OPTIONS_ENV,
+    SEARCH_MANIFEST,
     Chunked,
     ChunkWrite,
     Definition,
@@ -459,7 +460,7 @@ def _manifest_or_none(url: str) -> dict[str, Any] | None:
     """The study manifest of a prefix for :func:`verify_results`; None when it has none
     or it is damaged (verify reports the chunks, as before it read manifests)."""
     try:
-        return read_json(f"{url}/{MANIFEST}")
+        return read_json(f"{url}/{MANIFEST}") or read_json(f"{url}/{SEARCH_MANIFEST}")
     except StorageError:
         return None
 
@@ -630,16 +631,17 @@ def _listing(fs: Any, path: str) -> list[str]:
         return []
 
 
-def mark_complete(url: str, rows: int) -> None:
-    """Record in the manifest object that every chunk is stored."""
+def mark_complete(url: str, rows: int, name: str = MANIFEST) -> None:
+    """Record in the manifest object (``name``: a study's or a search's) that every chunk
+    is stored, holding ``rows`` rows."""
     fs, path = filesystem(url)
     try:
-        manifest = json.loads(fs.cat_file(f"{path}/{MANIFEST}"))
+        manifest = json.loads(fs.cat_file(f"{path}/{name}"))
         manifest.update(complete=True, rows=rows, completed=utc_now())
-        fs.pipe_file(f"{path}/{MANIFEST}", json.dumps(manifest, indent=1,
-                                                       sort_keys=True).encode())
+        fs.pipe_file(f"{path}/{name}", json.dumps(manifest, indent=1,
+                                                  sort_keys=True).encode())
     except Exception as exc:
-        raise _error(f"cannot update {url}/{MANIFEST}", exc) from None
+        raise _error(f"cannot update {url}/{name}", exc) from None
 
 
 def write_chunk(frame: pd.DataFrame | pa.Table, study: Definition, index: int, url: str,

@@ -65,6 +65,8 @@ import pipeline
 from pipeline.errors import StorageError
 
 MANIFEST = "_study.json"
+SEARCH_MANIFEST = "_search.json"
+"""The manifest of a search's results (:mod:`pipeline.search.storage`)."""
 LOCK = "_run.lock"
 METADATA_KEY = b"pipeline"
 CHUNK_RE = re.compile(r"^chunk-(\d{6,})-([0-9a-f]{20})\.parquet$")
@@ -374,16 +376,17 @@ def atomic_file(final: Path, mode: str = "wb") -> Iterator[Any]:
     _fsync_dir(final.parent)
 
 
-def mark_complete(directory: Path, rows: int) -> None:
-    """Record in the manifest that every chunk is on disk."""
-    manifest = read_manifest(directory)
+def mark_complete(directory: Path, rows: int, name: str = MANIFEST) -> None:
+    """Record in the manifest (``name``: a study's, or :data:`SEARCH_MANIFEST`) that every
+    chunk is on disk, holding ``rows`` rows (what :func:`verify_results` then expects)."""
+    manifest = read_manifest(directory, name)
     if manifest is None:
         return
     manifest.update(complete=True, rows=rows, completed=utc_now())
     try:
-        write_json_atomic(directory / MANIFEST, manifest)
+        write_json_atomic(directory / name, manifest)
     except OSError as exc:
-        raise storage_error(f"cannot update {directory / MANIFEST}", exc) from None
+        raise storage_error(f"cannot update {directory / name}", exc) from None
 
 
 # ------------------------------------------------------------------------------ locking
@@ -794,7 +797,8 @@ def verify_results(directory: Path, study: Chunked | None = None) -> Verificatio
             sound.append(path)
             rows += n
     try:
-        manifest = read_manifest(directory) if directory.is_dir() else None
+        manifest = (read_manifest(directory) or read_manifest(directory, SEARCH_MANIFEST)) \
+            if directory.is_dir() else None
     except StorageError:  # a damaged manifest: the chunks are reported all the same
         manifest = None
     return Verification(directory, tuple(sound), rows, tuple(damaged), complete_rows(manifest))

@@ -78,6 +78,7 @@ from pipeline.storage import (
     damaged_chunks,
     ensure_directory,
     is_remote,
+    mark_complete,
     read_json,
     remove_chunk,
     remove_orphan_checksums,
@@ -175,6 +176,7 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
         ran = _loop(search, study, store, claims, directory, driver, executor, budget,
                     batch, pending, progress)
         repair_missing_rows(search, study, directory, names, claims)
+        _mark_complete(study, directory)
     except connection_errors() as exc:
         raise unreachable(storage, directory, exc) from None
     except OSError as exc:  # the storage's own writes (a journal append on a full disk)
@@ -272,6 +274,19 @@ def _open_study(search: SearchStudy, storage: str | None, directory: Location, l
         driver.running |= {t.number for t in stale}
         driver.write()
     return study, store, manifest, stale
+
+
+def _mark_complete(study: Any, directory: Location) -> None:
+    """Every trial finished (and its row rewritten where it was missing): record in the
+    manifest how many rows the results hold, for ``verify`` (a resumed run with a larger
+    budget records its own count when it ends)."""
+    trials = study.get_trials(deepcopy=False)
+    if not trials or not all(t.state.is_finished() for t in trials):
+        return
+    if is_remote(directory):
+        objstore.mark_complete(str(directory), len(trials), MANIFEST)
+    else:
+        mark_complete(Path(directory), len(trials), MANIFEST)
 
 
 def _open_storage_of_rows(storage: str | None, search: SearchStudy, directory: Location,

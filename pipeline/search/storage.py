@@ -59,6 +59,7 @@ from pipeline.search.evaluate import result_schema
 from pipeline.search.sampler import resolve_sampler
 from pipeline.search.study import SearchStudy
 from pipeline.storage import (
+    SEARCH_MANIFEST,
     FileLock,
     check_manifest,
     chunk_files,
@@ -73,7 +74,7 @@ from pipeline.storage import (
     write_json_atomic,
 )
 
-MANIFEST = "_search.json"
+MANIFEST = SEARCH_MANIFEST
 JOURNAL = "_optuna.journal"
 LOCK = "_search.lock"
 DRIVERS = "_drivers"

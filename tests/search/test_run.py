@@ -504,3 +504,24 @@ def test_rows_without_their_trial_storage_are_not_replaced(tmp_path: Path) -> No
         quiet_run(path, root)
     assert {p.name: p.read_bytes() for p in (root / "tiny").glob("chunk-*.parquet")} == before
     assert not (root / "tiny" / "_optuna.journal").exists()
+
+
+def test_verify_counts_the_rows_a_finished_search_is_missing(tmp_path: Path) -> None:
+    """property: a search that ends with every trial finished records its row count in
+    its manifest; ``verify`` of it with a chunk file deleted exits 1 naming the missing
+    rows (it used to say all sound, status 0), and a rerun restores them."""
+    import json as json_module
+
+    path = tiny(tmp_path, trials=6, batch=3)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    manifest = json_module.loads((root / "tiny" / "_search.json").read_text())
+    assert manifest["complete"] is True and manifest["rows"] == 6
+    assert cli("verify", str(path), "--results", str(root)).returncode == 0
+    first = sorted((root / "tiny").glob("chunk-*.parquet"))[0]
+    lost = len(pd.read_parquet(first))
+    first.unlink()
+    proc = cli("verify", str(path), "--results", str(root))
+    assert proc.returncode == 1 and f"missing: {lost} of the 6 rows" in proc.stdout
+    quiet_run(path, root)
+    assert cli("verify", str(path), "--results", str(root)).returncode == 0
