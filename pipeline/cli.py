@@ -30,7 +30,12 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__
-from pipeline.cluster import check_interrupt, remembered_interrupts, was_interrupted
+from pipeline.cluster import (
+    check_interrupt,
+    check_local_workers,
+    remembered_interrupts,
+    was_interrupted,
+)
 from pipeline.errors import (
     DesignError,
     ExpressionError,
@@ -126,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also report F_k of every stored mode for every engine order "
                             "(mode_forces: one list per mode, in the order of the orders)")
     solve.add_argument("--designs", type=Path, help="CSV or Parquet file, one design per row")
-    solve.add_argument("--output", type=Path, help="Parquet file for --designs results")
+    solve.add_argument("--output", help="Parquet file for --designs results")
 
     run = sub.add_parser("run", **no_abbrev, help="run a parameter study on a Dask cluster")
     run.add_argument("study", type=Path)
@@ -437,6 +442,10 @@ def _check_csv_rows(path: Path) -> None:
             header = next(reader, None)
             if header is None:
                 raise UsageError(f"--designs: {path} is empty (no header row)")
+            unnamed = [i + 1 for i, name in enumerate(header) if not name.strip()]
+            if unnamed:  # pandas would call it "Unnamed: 0" and pass it through
+                raise UsageError(f"--designs: {path}: column {unnamed[0]} of the header has "
+                                 "no name (an index column written with the table?)")
             for row in reader:
                 if row and len(row) != len(header):
                     raise UsageError(
@@ -446,11 +455,21 @@ def _check_csv_rows(path: Path) -> None:
             raise UsageError(f"--designs: {path} line {reader.line_num}: {exc}") from None
 
 
-def check_output(target: Path | None, *, inputs: Sequence[Path] = ()) -> Path:
-    """Refuse an output file before any work: empty name, one of the inputs, an existing
-    directory or device (never replaced), or a directory that cannot be written."""
-    if target is None or str(target) in ("", "."):
-        raise UsageError(f"--output: a file name is needed, not {str(target or '')!r}")
+def check_output(given: str | Path | None, *, inputs: Sequence[Path] = ()) -> Path:
+    """Refuse an output file before any work: empty name, a URL, a name not ending in
+    ``.parquet``, one of the inputs, an existing directory or device (never replaced), or
+    a directory that cannot be written; returns it as a path."""
+    if given is None or str(given) in ("", "."):
+        raise UsageError(f"--output: a file name is needed, not {str(given or '')!r}")
+    from pipeline.storage import url_scheme
+
+    if url_scheme(str(given)) is not None:  # as a path, 's3://b/x' would be ./s3:/b/x
+        raise UsageError(f"--output {given}: a local file name, not a URL (write the table "
+                         "here, then copy it)")
+    target = Path(given)
+    if target.suffix.lower() not in (".parquet", ".pq"):
+        raise UsageError(f"--output {target}: the table is written as Parquet; name it "
+                         "*.parquet (or *.pq)")
     for source in inputs:
         with contextlib.suppress(OSError):
             if target.exists() and os.path.samefile(target, source):
@@ -474,13 +493,15 @@ def _solve_many(args: argparse.Namespace) -> int:
         raise UsageError("--designs needs --output OUT.parquet")
     if _design_columns(args):
         raise UsageError("--designs takes the designs from the file; drop the design options")
-    check_output(args.output, inputs=[args.designs])
+    if args.json:
+        raise UsageError("--json prints one design; --designs writes its table to --output")
+    output = check_output(args.output, inputs=[args.designs])
     frame = read_designs(args.designs)
     options = _metric_options(args)
     result = evaluate_table(frame.reset_index(drop=True), options, method=args.method)
     check_interrupt()  # a swallowed Ctrl-C: nothing written
-    write_table_atomic(result, args.output, metadata={"command": "solve", "version": __version__})
-    print(f"wrote {result.num_rows} designs to {args.output}", file=sys.stderr)
+    write_table_atomic(result, output, metadata={"command": "solve", "version": __version__})
+    print(f"wrote {result.num_rows} designs to {output}", file=sys.stderr)
     return 0
 
 
@@ -493,6 +514,7 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.study} is a search study: use `python -m pipeline search "
                          f"{args.study}`")
     study = load_study(args.study)
+    check_local_workers(args.workers, args.scheduler)
     summary = run_study(study, scheduler=args.scheduler, workers=args.workers,
                         progress=not args.no_progress, results_root=args.results)
     print(summary)
@@ -504,6 +526,7 @@ def _search(args: argparse.Namespace) -> int:
     from pipeline.search import load_search, run_search
 
     search = load_search(args.study)
+    check_local_workers(args.workers, args.scheduler)
     run_search(search, trials=args.trials, storage=args.storage, scheduler=args.scheduler,
                workers=args.workers, results_root=args.results,
                progress=not args.no_progress)
@@ -518,6 +541,10 @@ def _plot(args: argparse.Namespace) -> int:
     target: str = args.target
     root = args.results
     local = not is_remote(target)
+    if not local:
+        from pipeline.storage import check_results_root
+
+        check_results_root(target)
     if local and Path(target).is_file() and Path(target).suffix != ".toml":
         raise UsageError(f"plot: {target} is a file, not a study or search file (.toml) "
                          "or a results directory (a table written by solve --designs has "
@@ -559,6 +586,8 @@ def _verify(args: argparse.Namespace) -> int:
         location = storage.results_location(owner, args.results)
         study = None if search else owner
     else:
+        if storage.is_remote(target):
+            storage.check_results_root(target)
         location = target if storage.is_remote(target) \
             else Path(target.removeprefix("file://"))
         if isinstance(location, Path):
@@ -592,6 +621,20 @@ def _check_results_target(path: Path) -> None:
     elif path.is_file():
         if path.suffix != ".parquet":
             raise StorageError(f"{path}: not a results directory or a Parquet chunk file")
+        import pyarrow.parquet as pq
+
+        try:
+            meta = pq.read_metadata(path).metadata or {}
+        except Exception:  # an unreadable footer: a damaged chunk, verify reports it
+            return
+        try:
+            record = storage.json_object(meta.get(b"pipeline", b"{}"))
+        except ValueError:
+            record = {}
+        if "chunk_id" not in record:
+            raise StorageError(f"{path}: a Parquet file, but not a chunk of a study's or a "
+                               "search's results (a solve --designs table?): nothing to "
+                               "verify against")
     else:
         raise StorageError(f"{path}: no such results directory or file")
 

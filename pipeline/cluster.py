@@ -258,6 +258,29 @@ def warm_up(client: Any) -> None:
                        f"install it in the workers' environment") from None
 
 
+LOCAL_WORKERS_PER_CORE = 4
+"""A local cluster starts at most this many worker processes a core (``--workers``)."""
+
+
+def check_local_workers(workers: int | None, scheduler: str | None) -> None:
+    """Refuse a local cluster of more workers than :data:`LOCAL_WORKERS_PER_CORE` a core
+    (``--workers 100000`` would start processes until memory runs out); with a scheduler
+    (``--scheduler`` or ``$DASK_SCHEDULER_ADDRESS``) ``--workers`` is how many to wait
+    for, and any number is allowed.
+
+    Raises
+    ------
+    UsageError
+    """
+    if workers is None or scheduler or os.environ.get(SCHEDULER_ENV):
+        return
+    top = LOCAL_WORKERS_PER_CORE * _cpu_count()
+    if workers > top:
+        raise UsageError(f"--workers {workers}: a local cluster on this machine runs at most "
+                         f"{top} worker processes ({LOCAL_WORKERS_PER_CORE} a core); give "
+                         "--scheduler for a cluster of more")
+
+
 def _cpu_count() -> int:
     try:
         return len(os.sched_getaffinity(0))

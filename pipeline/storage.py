@@ -127,6 +127,20 @@ class Chunked(Definition, Protocol):
 
 
 _URL_LIKE = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]+):(/*)(.*)$")
+RESULTS_SCHEMES = frozenset({"file", "s3", "s3a", "gs", "gcs", "az", "abfs", "abfss"})
+"""URL schemes a results root may have: local files and the object stores whose writes
+are whole objects (no partial chunk visible). fsspec knows others (ftp, http, zip,
+github, ...): read-only, or without those guarantees; they are refused."""
+
+
+def url_scheme(value: str) -> str | None:
+    """The scheme of ``value`` when it is written like a URL of a known kind (a
+    :data:`RESULTS_SCHEMES` one with any slashes, or anything with ``://``), else None."""
+    url = _URL_LIKE.match(value)
+    if url is None:
+        return None
+    scheme, slashes, _ = url.groups()
+    return scheme.lower() if len(slashes) >= 2 or scheme.lower() in RESULTS_SCHEMES else None
 
 
 def check_results_root(value: str) -> str:
@@ -147,6 +161,15 @@ def check_results_root(value: str) -> str:
     url = _URL_LIKE.match(value)
     if url is not None:
         scheme, slashes, rest = url.groups()
+        if not slashes and scheme.lower() in RESULTS_SCHEMES:  # 's3:bucket': a slip
+            raise StorageError(f"results root {value!r}: {scheme}: must be followed by two "
+                               f"slashes ({scheme}://...)")
+        if len(slashes) >= 2 and scheme.lower() not in RESULTS_SCHEMES | {"memory"}:
+            raise StorageError(
+                f"results root {value!r}: {scheme}:// cannot hold results with the "
+                "guarantees of a run (whole chunks written at once, resumable); give a "
+                "directory or an object store URL (" +
+                ", ".join(f"{k}://" for k in sorted(RESULTS_SCHEMES - {"file"})) + ")")
         if len(slashes) == 1:  # none ('run:3') may well be a directory's name
             raise StorageError(f"results root {value!r}: {scheme}: must be followed by two "
                                f"slashes ({scheme}://...); a local directory of that name "

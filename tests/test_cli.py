@@ -487,3 +487,58 @@ def test_loose_numbers_in_a_design_table_are_refused(tmp_path: Path) -> None:
     assert "disc_stiffness='1_000'" in proc.stderr and "row 1" in proc.stderr
     proc = run_cli("solve", "--n-blades", "9" * 3000, "--json")
     assert proc.returncode == 2 and "n_blades" in proc.stderr and len(proc.stderr) < 600
+
+
+@pytest.mark.parametrize("output,extra,words", [
+    ("s3://bucket/x.parquet", [], "not a URL"),
+    ("file:///tmp/x.parquet", [], "not a URL"),
+    ("x.csv", [], "name it *.parquet"),
+    ("o.parquet", ["--json"], "--json prints one design"),
+])
+def test_solve_designs_output_slips_exit_2(tmp_path: Path, output: str, extra: list[str],
+                                           words: str) -> None:
+    """bad input: ``--output`` is a local Parquet file (a URL used to become a local
+    directory ``s3:``, a .csv name got Parquet), and ``--json`` does not go with
+    ``--designs`` (it was ignored): status 2, nothing written."""
+    src = tmp_path / "d.csv"
+    src.write_text("n_blades\n48\n")
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "solve", "--designs", str(src),
+                           "--output", output, *extra], capture_output=True, text=True,
+                          cwd=tmp_path)
+    assert proc.returncode == 2 and words in proc.stderr, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.csv"]
+
+
+def test_a_design_table_column_without_a_name_is_refused(tmp_path: Path) -> None:
+    """bad input: a CSV header cell with no name (an index written with the table) is
+    refused naming its position; it was passed through as "Unnamed: 0" while n_blades
+    silently took its default."""
+    src = tmp_path / "d.csv"
+    src.write_text(",n_packets\n24,4\n")
+    out = tmp_path / "o.parquet"
+    proc = run_cli("solve", "--designs", str(src), "--output", str(out))
+    assert proc.returncode == 2 and "column 1 of the header has no name" in proc.stderr
+    assert not out.exists()
+
+
+def test_verify_of_a_parquet_file_that_is_no_chunk_exits_2(tmp_path: Path) -> None:
+    """bad input: ``verify`` of a ``solve --designs`` table is refused (status 2), not
+    reported as one damaged chunk (status 1)."""
+    src = tmp_path / "d.csv"
+    src.write_text("n_blades\n48\n")
+    out = tmp_path / "o.parquet"
+    assert main(["solve", "--designs", str(src), "--output", str(out)]) == 0
+    proc = run_cli("verify", str(out))
+    assert proc.returncode == 2 and "not a chunk" in proc.stderr
+
+
+def test_a_local_cluster_of_too_many_workers_is_refused(tmp_path: Path) -> None:
+    """bad input: ``--workers 100000`` without a scheduler (a local cluster) is refused
+    at once (status 2, nothing written); it used to grow the driver's memory without end."""
+    study = tmp_path / "s.toml"
+    study.write_text('name = "s"\n[parameters]\nn_blades = 12\nn_packets = 3\n')
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "run", str(study), "--workers",
+                           "100000", "--results", str(tmp_path / "r")], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2 and "--workers 100000" in proc.stderr
+    assert not (tmp_path / "r").exists()

@@ -480,11 +480,15 @@ def test_results_roots_that_are_taken(value: str) -> None:
     assert storage.check_results_root(value) == value
 
 
-@pytest.mark.parametrize("value", ["", "  ", "s3:/bucket", "run:/x", "s3://", "file://"])
+@pytest.mark.parametrize("value", ["", "  ", "s3:/bucket", "run:/x", "s3://", "file://",
+                                   "s3:bucket", "file:relative", "ftp://x/y", "zip://x",
+                                   "github://a:b@/", "http://host/r"])
 def test_results_roots_that_are_refused(value: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    """unit: an empty root (the working directory), one slash after a scheme and a URL
-    with nothing after ``://`` are refused naming the value, from the flag and from
-    $PIPELINE_RESULTS alike."""
+    """unit: an empty root (the working directory), one slash or none after a known
+    scheme, a URL with nothing after ``://`` and a file system that cannot hold results
+    with a run's guarantees (ftp, zip, github, http: read-only or without whole-object
+    writes; they used to end in tracebacks) are refused naming the value, from the flag
+    and from $PIPELINE_RESULTS alike."""
     with pytest.raises(StorageError, match="results root"):
         storage.check_results_root(value)
     monkeypatch.setenv(storage.RESULTS_ENV, value)

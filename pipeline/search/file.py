@@ -15,6 +15,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import inspect
+import math
 import re
 import tomllib
 import warnings
@@ -345,6 +346,8 @@ class _Sampling(_Goals):
                 if "Callable" in str(params[k].annotation):
                     raise self.fail(f"{key}.{k}", v, f"is a function in {cls.__name__}: a "
                                     "search file cannot set it")
+                if isinstance(v, float) and not math.isfinite(v):  # not even JSON
+                    raise self.fail(f"{key}.{k}", v, "must be a finite number")
                 low = OPTION_LOWER_BOUNDS.get((name, k))
                 if low is not None and isinstance(v, (int, float)) \
                         and not isinstance(v, bool) and v < low:

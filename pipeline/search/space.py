@@ -25,6 +25,9 @@ from pipeline.options import DERIVED, INT_PARAMETERS, STUDY_PARAMETERS, TomlChec
 SEARCH_PARAMETERS: tuple[str, ...] = STUDY_PARAMETERS
 """What can be searched or fixed: the design parameters and ``blades_per_packet``."""
 SPACE_KEYS = ("low", "high", "log", "step", "choices", "divisors")
+MAX_GRID_STEPS = 1e9
+"""Most steps a float range with ``step`` may have (1e-300 made optuna's decimal grid
+fail mid-search)."""
 
 
 @dataclass(frozen=True)
@@ -190,6 +193,10 @@ class _SpaceTables(TomlChecks):
                 if step <= 0:
                     raise self.fail(f"{key}.step", step, "must be > 0")
                 n = (high - low) / step
+                if n > MAX_GRID_STEPS:  # optuna's step grid is built in decimals
+                    raise self.fail(f"{key}.step", step, f"must cut high - low "
+                                    f"({high - low:g}) into at most {MAX_GRID_STEPS:.0e} "
+                                    "steps (leave step out for a continuous range)")
                 if abs(n - round(n)) > 1e-9 * max(1.0, abs(n)):
                     raise self.fail(f"{key}.step", step, f"must divide high - low "
                                     f"({high - low:g}) into whole steps")

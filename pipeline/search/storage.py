@@ -40,6 +40,7 @@ import json
 import os
 import re
 import secrets
+import tempfile
 import time
 import warnings
 from collections.abc import Sequence
@@ -240,7 +241,7 @@ def check_storage(url: str | None, search: SearchStudy, directory: Location) -> 
                   "journal:PATH) or leave it out for the journal file in the results")
     journal = journal_path(url)
     if journal is not None:
-        _check_file_target(Path(journal).absolute(), bad)
+        _check_file_target(Path(journal).absolute(), bad, "journal")
         return
     import sqlalchemy
     import sqlalchemy.exc
@@ -262,7 +263,7 @@ def check_storage(url: str | None, search: SearchStudy, directory: Location) -> 
         file = storage_file(url)
         if file is None:
             raise bad("an in-memory SQLite database cannot hold a search (use :memory:)")
-        _check_file_target(file, bad)
+        _check_file_target(file, bad, "sqlite")
         return
     from pipeline.errors import RunError
 
@@ -286,8 +287,14 @@ def check_storage(url: str | None, search: SearchStudy, directory: Location) -> 
                        "written") from None
 
 
-def _check_file_target(path: Path, bad: Any) -> None:
-    """A storage file must be a (new or existing) regular file in a writable directory."""
+STORAGE_FILE_HEADS = {"sqlite": b"SQLite format 3\x00", "journal": b"{"}
+"""How an existing storage file of each kind begins (an SQLite database; a journal of
+JSON records)."""
+
+
+def _check_file_target(path: Path, bad: Any, kind: str) -> None:
+    """A storage file must be a (new or existing) regular file in a writable directory,
+    and an existing one must be of its ``kind`` ("sqlite" or "journal")."""
     if path.is_dir():
         raise bad(f"{path} is a directory, not a storage file")
     if path.exists() and not path.is_file():
@@ -297,6 +304,19 @@ def _check_file_target(path: Path, bad: Any) -> None:
     if not os.access(path.parent, os.W_OK | os.X_OK) or (
             path.exists() and not os.access(path, os.W_OK)):
         raise bad(f"cannot write {path} (read-only or no permission)")
+    if path.exists():
+        head = STORAGE_FILE_HEADS[kind]
+        with contextlib.suppress(OSError), open(path, "rb") as fh:
+            first = fh.read(len(head))
+            if first and first != head:
+                raise bad(f"{path} exists and is not an "
+                          f"{'SQLite database' if kind == 'sqlite' else 'optuna journal'}")
+        return
+    try:  # a directory that lets nothing be created in it (/proc), root or not
+        probe = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.")
+    except OSError as exc:
+        raise bad(f"cannot create files in {path.parent} ({exc.strerror or exc})") from None
+    probe.close()
 
 
 def journal_path(url: str | None) -> str | None:

@@ -181,3 +181,41 @@ def test_sampler_options_at_their_bounds_are_taken(sampler: str, tmp_path: Path)
         body += ("[[search.objectives]]\nmetric = 'set1_width'\ndirection = 'minimize'\n")
     search = parse_search(body, path=tmp_path / "ok.toml")
     assert search.sampler in ("tpe", "nsga3")
+
+
+@pytest.mark.parametrize("body,key", [
+    ("[search]\nsampler = { name = 'tpe', prior_weight = nan }\n", "search.sampler.prior_weight"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.5, high = 1.0, step = 1e-300 }\n",
+     "search.space.shroud_position.step"),
+])
+def test_options_that_failed_mid_search_are_refused(tmp_path: Path, body: str,
+                                                    key: str) -> None:
+    """bad input: a NaN sampler option (it could not even be recorded: a JSON traceback)
+    and a step cutting a range into more than 1e9 steps (optuna's decimal grid failed
+    mid-search, leaving files) are refused when the file is read, naming the key."""
+    text = BASE.format(name="x").replace("n_blades = 12", "n_blades = 12\nn_packets = 3") \
+        + body.replace("[search]\n", "[search]\ntrials = 2\n", 1)
+    if "search.space" not in body:
+        text += "[search.space]\nshroud_position = { low = 0.5, high = 1.0 }\n"
+    text += "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
+    with pytest.raises(SearchError) as info:
+        parse_search(text, path=tmp_path / "x.toml")
+    assert info.value.key == key
+
+
+@pytest.mark.parametrize("storage,words", [
+    ("sqlite:///{tmp}/notdb", "is not an SQLite database"),
+    ("journal:{tmp}/notdb", "is not an optuna journal"),
+    ("journal:/proc/x.journal", "cannot create files in /proc"),
+])
+def test_storage_files_that_cannot_be_used_are_refused_before_anything_is_written(
+        tmp_path: Path, storage: str, words: str) -> None:
+    """bad input: ``--storage`` naming a file that is not a database or journal, or one in
+    a directory where nothing can be created, exits 2 with nothing written (it used to end
+    in a traceback, or write the manifest before failing)."""
+    (tmp_path / "notdb").write_text("x\n")
+    path = tiny(tmp_path, trials=2, batch=2)
+    proc = cli("search", str(path), "--workers", "1", "--results", str(tmp_path / "r"),
+               "--storage", storage.format(tmp=tmp_path))
+    assert proc.returncode == 2 and words in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "r").exists()
