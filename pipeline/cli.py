@@ -467,9 +467,6 @@ def check_output(given: str | Path | None, *, inputs: Sequence[Path] = ()) -> Pa
         raise UsageError(f"--output {given}: a local file name, not a URL (write the table "
                          "here, then copy it)")
     target = Path(given)
-    if target.suffix.lower() not in (".parquet", ".pq"):
-        raise UsageError(f"--output {target}: the table is written as Parquet; name it "
-                         "*.parquet (or *.pq)")
     for source in inputs:
         with contextlib.suppress(OSError):
             if target.exists() and os.path.samefile(target, source):
@@ -483,6 +480,9 @@ def check_output(given: str | Path | None, *, inputs: Sequence[Path] = ()) -> Pa
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise UsageError(f"--output {target}: cannot write in {parent} (not a writable "
                          "directory)")
+    if target.suffix.lower() not in (".parquet", ".pq"):
+        raise UsageError(f"--output {target}: the table is written as Parquet; name it "
+                         "*.parquet (or *.pq)")
     return target
 
 

@@ -442,10 +442,11 @@ class FileLock:
             except BlockingIOError:
                 holder = _holder(fd)
                 os.close(fd)
-                raise StorageError(
-                    f"another {self.what} is active (pid {holder.get('pid')} on "
-                    f"{holder.get('host')}, since {holder.get('started')}); wait for it to "
-                    "finish") from None
+                who = (f" (pid {holder.get('pid')} on {holder.get('host')}, since "
+                       f"{holder.get('started')})") if holder.get("pid") else \
+                    f" (a process that records no holder holds {self.path})"
+                raise StorageError(f"another {self.what} is active{who}; wait for it to "
+                                   "finish") from None
             except BaseException:
                 os.close(fd)
                 raise

@@ -518,3 +518,18 @@ def test_a_process_of_another_pid_namespace_is_judged_by_its_heartbeat() -> None
     other = {**absent, "pid_namespace": "another-boot/pid:[1]"}
     assert process_alive(other, 60.0)  # fresh heartbeat: alive, whatever the pid
     assert not process_alive({**other, "updated": time.time() - 120.0}, 60.0)
+
+
+def test_a_lock_held_by_a_foreign_process_is_named_as_such(tmp_path: Path) -> None:
+    """unit: a run lock held (flock) by a process that wrote no holder record is refused
+    saying so, not "pid None on None, since None"."""
+    import fcntl
+
+    fd = os.open(tmp_path / storage.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        with pytest.raises(StorageError, match="records no holder") as info:
+            storage.RunLock(tmp_path).acquire()
+        assert "None" not in str(info.value)
+    finally:
+        os.close(fd)
