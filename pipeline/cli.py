@@ -225,6 +225,9 @@ def parse_orders(text: str) -> int | tuple[int, ...]:
         out: list[int] = []
         for part in body.split(","):
             lo, sep, hi = part.strip().partition("-")
+            numbers = (lo, hi) if sep else (lo,)
+            if not all(t.strip().isascii() and t.strip().isdigit() for t in numbers):
+                raise ValueError(part)  # int() would read 1_0 and full-width digits
             if sep:
                 a, b = int(lo), int(hi)
                 if not 1 <= a <= b <= MAX_ORDER:  # checked before a range is built
@@ -403,7 +406,35 @@ def read_designs(path: Path) -> pd.DataFrame:
     except Exception as exc:  # any reader failure is bad input
         raise UsageError(f"--designs: cannot read {path}: {exc}") from None
     _refuse_written_nan(frame, path, written)
-    return frame
+    return fill_empty_cells(frame)
+
+
+def fill_empty_cells(frame: pd.DataFrame) -> pd.DataFrame:
+    """A design table's empty cells (NaN or None as read) of dimensionless parameters take
+    their defaults, as a missing column does, except where the row gives the quantity in
+    engineering units (``rpm`` sets ``speed``; a physical blade sets ``slenderness``);
+    ``n_modes`` is left to :func:`pipeline.model.make_designs` (the default of the row's
+    basis)."""
+    from pipeline.model.parameters import FIELD_BY_NAME
+
+    out = frame
+    physical_blade = [q.name for q in QUANTITIES if q.counterpart is None]
+    for name in (f.name for f in FIELDS):
+        if name not in frame.columns or name == "n_modes" or not frame[name].isna().any():
+            continue
+        empty = frame[name].isna().to_numpy().copy()
+        sources = [p for p, d in COUNTERPARTS.items() if d == name and p in frame.columns]
+        if name == "slenderness":
+            sources = [p for p in physical_blade if p in frame.columns]
+        for source in sources:
+            empty = empty & frame[source].isna().to_numpy()
+        if empty.any():
+            if out is frame:
+                out = frame.copy()
+            column = out[name].astype(object)
+            column[empty] = FIELD_BY_NAME[name].default
+            out[name] = column.infer_objects()
+    return out
 
 
 def _refuse_written_nan(frame: pd.DataFrame, path: Path, table: pa.Table | None) -> None:

@@ -168,3 +168,19 @@ def test_a_failing_design_in_a_table_of_mixed_n_modes(monkeypatch: pytest.Monkey
     assert (out.loc[:2, "solve_error"] == "").all()
     with pytest.raises(DesignError, match="n_sets"):
         evaluate_frame(frame, MetricOptions(n_sets=7))
+
+
+def test_a_nan_handed_to_the_python_api_is_refused() -> None:
+    """bad input: ``designs_from_frame`` (and so ``evaluate_frame``) refuses a NaN as a
+    value out of range, naming field and row; only a design table's reader fills its empty
+    cells with defaults (a NaN from a user's own arithmetic must not be solved at γ = 5)."""
+    import pandas as pd
+
+    from pipeline.errors import DesignError
+    from pipeline.model import designs_from_frame
+
+    with pytest.raises(DesignError, match=r"speed=nan \(design row 1\)"):
+        designs_from_frame(pd.DataFrame({"speed": [1.0, float("nan")]}))
+    batch = designs_from_frame(pd.DataFrame({"n_blades": [48, 48], "n_packets": [8, 6],
+                                             "blades_per_packet": [float("nan"), 8.0]}))
+    assert list(batch.blades_per_packet) == [6, 8]  # an empty blades_per_packet: not given

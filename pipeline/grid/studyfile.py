@@ -145,8 +145,9 @@ class _Samples(TomlChecks):
         if not isinstance(r, list) or len(r) != 2:
             raise self.fail(key, r, "must be [low, high] or {low, high, scale}")
         low, high = (self.coerce(f"{key}[{i}]", pname, v) for i, v in enumerate(r))
-        if not low <= high:
-            raise self.fail(key, r, "low must not exceed high")
+        if not low < high:  # equal bounds would sample one design n times
+            raise self.fail(key, r, "low must be below high (a fixed value goes in "
+                            "[parameters])")
         if scale == "log" and (low <= 0 or pname in INT_PARAMETERS):
             raise self.fail(key, r, "log scale needs low > 0 and a continuous parameter")
         self.validate(key, pname, np.array([low, high]))

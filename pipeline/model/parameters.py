@@ -344,11 +344,12 @@ def make_designs(**columns: Any) -> DesignBatch:
 def designs_from_frame(frame: pd.DataFrame) -> DesignBatch:
     """Validated batch from a DataFrame, one design per row.
 
-    Parameter columns are read by name; missing ones take the defaults, and so do empty
-    cells (NaN or None: how pandas reads an empty CSV cell or a Parquet null; the table
-    readers refuse a NaN that was written as a value); other columns are ignored here
-    (callers pass them through). A ``blades_per_packet`` column, if present, must agree
-    with ``n_blades / n_packets``.
+    Parameter columns are read by name; missing ones take the defaults; other columns
+    are ignored here (callers pass them through). A NaN is refused like any value out of
+    range (a design table's empty cells are filled with defaults by its reader,
+    :func:`pipeline.cli.read_designs`, which can tell them from a NaN written as a
+    value). A ``blades_per_packet`` column, if present, must agree with
+    ``n_blades / n_packets`` where it is given.
     """
     columns: dict[str, Any] = {}
     for name in PARAMETER_NAMES:
@@ -356,11 +357,8 @@ def designs_from_frame(frame: pd.DataFrame) -> DesignBatch:
             col = frame[name]
             if name == "n_modes" and isinstance(col.dtype, np.dtype) and col.dtype.kind == "i":
                 columns[name] = col.to_numpy()  # NumPy integers: none missing
-            elif name == "n_modes":  # empty: the default of the row's basis
+            elif name in ("n_modes", "basis", "coupling"):
                 columns[name] = col.astype(object).where(col.notna(), None).to_numpy()
-            elif col.isna().any():
-                columns[name] = col.astype(object).where(
-                    col.notna(), FIELD_BY_NAME[name].default).to_numpy()
             else:
                 columns[name] = col.to_numpy()
     if len(frame) == 0:
@@ -372,7 +370,7 @@ def designs_from_frame(frame: pd.DataFrame) -> DesignBatch:
         batch = batch.take(np.zeros(len(frame), dtype=np.int64))
     if "blades_per_packet" in frame.columns:
         given = frame["blades_per_packet"].to_numpy()
-        ok = given == batch.blades_per_packet
+        ok = (given == batch.blades_per_packet) | pd.isna(given)  # empty: not given
         _check("blades_per_packet", given, ok, "n_blades / n_packets")
     return batch
 

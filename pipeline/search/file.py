@@ -483,6 +483,9 @@ class _Parser(_Sampling):
                                                 space)
         on_failure, penalty = self.failure(s, objectives)
         enqueue = self.enqueue(s.get("enqueue", []), space, fixed, derive, speeds)
+        if len(enqueue) > trials:  # they would all run, past the budget
+            raise self.fail("search.enqueue", f"{len(enqueue)} designs",
+                            f"at most search.trials = {trials} (each is a trial)")
 
         definition: dict[str, Any] = {
             "format": SEARCH_FORMAT,

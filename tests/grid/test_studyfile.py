@@ -212,6 +212,8 @@ BAD = {
                        "sample.seed", "reproducible"),
     "sample-bounds": ('[sample]\nmethod = "random"\nn = 4\nseed = 1\n[sample.ranges]\n'
                       "speed = [5, 1]", "sample.ranges.speed", "[5, 1]"),
+    "sample-equal-bounds": ('[sample]\nmethod = "random"\nn = 4\nseed = 1\n[sample.ranges]\n'
+                            "speed = [1.0, 1.0]", "sample.ranges.speed", "[1.0, 1.0]"),
     "chunk-size": ("chunk_size = 0", "chunk_size", "0"),
     "store-n-sets": ("[store]\nn_sets = 9\n[model]\nbasis = 'cantilever'\nn_modes = 5",
                      "store.n_sets", "9"),

@@ -204,9 +204,10 @@ def test_speeds_that_round_alike_share_one_blade() -> None:
 
 
 def test_spectrum_is_nearly_continuous_across_a_reference_speed_boundary() -> None:
-    """property: where γ_ref steps (γ = 10.25, 49.75), the lowest three sets move by less
-    than 1e-5 relative (measured 3.6e-7 .. 5.5e-6, at the corner of the paper's ranges)."""
-    for gamma in (10.25, 49.75):
+    """property: where γ_ref steps (γ = 10.25, 19.75, 49.75), the lowest three sets move
+    by less than 1e-5 relative (measured 1.7e-7 .. 6.3e-6, the most at γ = 19.75 at the
+    corner of the paper's ranges)."""
+    for gamma in (10.25, 19.75, 49.75):
         for corner in ({}, {"thickness_taper": 0.7, "width_taper": 0.7, "hub_radius": 5.0,
                             "shroud_position": 0.5}):
             designs = make_designs(speed=np.array([gamma - 1e-9, gamma]), **corner)

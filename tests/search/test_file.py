@@ -79,6 +79,10 @@ BAD_FILES = [
     ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
      "[[search.enqueue]]\nshroud_position = 0.1\n", "search.enqueue[0].shroud_position", "0.1"),
+    ("[search]\ntrials = 1\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
+     "[[search.enqueue]]\nshroud_position = 0.4\n[[search.enqueue]]\nshroud_position = 0.5\n",
+     "search.enqueue", "at most search.trials = 1"),
     ("[search]\non_failure = 'penalise'\n[search.space]\n"
      "shroud_position = { low = 0.3, high = 1.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -157,8 +158,9 @@ def test_recovers_trials_a_dead_driver_left_running(tmp_path: Path) -> None:
 def test_a_driver_finishes_the_trials_of_one_that_dies_while_it_runs(tmp_path: Path) -> None:
     """property: driver B finds trials RUNNING under a live driver A of the same results
     directory; once B has asked its budget it waits for A, and when A dies (here a stand-in
-    process that exits after 3 s) B claims and finishes A's trials: the search ends with
-    exactly its budget, none left RUNNING (B used to exit 0 leaving them)."""
+    process killed once B has asked its budget) B claims and finishes A's trials: the
+    search ends with exactly its budget, none left RUNNING (B used to exit 0 leaving
+    them)."""
     import json as json_module
 
     from pipeline.search.storage import DRIVERS
@@ -170,17 +172,30 @@ def test_a_driver_finishes_the_trials_of_one_that_dies_while_it_runs(tmp_path: P
     search = load_search(path)
     study = optuna.load_study(study_name="tiny", storage=open_storage(None, root / "tiny"))
     held = [study.ask(search.distributions).number for _ in range(2)]  # A's trials
-    stand_in = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(3)"])
+    stand_in = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+
+    def die_once_b_waits() -> None:  # A dies only after B has asked its whole budget
+        deadline = time.monotonic() + 100
+        while len(journal_trials(root / "tiny", "tiny")) < 10 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        stand_in.kill()
+        stand_in.wait()  # reaped: no zombie left to look alive
+
+    killer = threading.Thread(target=die_once_b_waits)
     try:
         (root / "tiny" / DRIVERS).mkdir(exist_ok=True)
         (root / "tiny" / DRIVERS / "a0a0a0a0a0a0a0a0.json").write_text(json_module.dumps({
             "host": os.uname().nodename, "pid": stand_in.pid,
             "start": process_start(stand_in.pid), "pid_namespace": pid_namespace(),
             "updated": time.time(), "running": held}))
+        killer.start()
         summary = quiet_run(path, root, trials=10)
     finally:
-        stand_in.kill()
-        stand_in.wait()
+        killer.join()
+        if stand_in.poll() is None:
+            stand_in.kill()
+            stand_in.wait()
     assert summary.ran == 4  # type: ignore[attr-defined]  # two new trials, A's two
     trials = journal_trials(root / "tiny", "tiny")
     assert len(trials) == 10 and all(t.state.is_finished() for t in trials)
