@@ -457,12 +457,16 @@ def _refuse_written_nan(frame: pd.DataFrame, path: Path, table: pa.Table | None)
                        zero_copy_only=False)
                    for c in design_columns if pa.types.is_floating(table.column(c).type)}
         shown = {}
+    kinds = {f.name: f for f in FIELDS}
     for name, where in written.items():
         if where.any():
             row = int(np.flatnonzero(where)[0])
             value = shown[name].iloc[row] if name in shown else "NaN"
+            field = kinds.get(name)
+            wanted = f"{field.allowed}" if field is not None and field.kind == "str" \
+                else "a number" if field is not None else "a number or a value with units"
             raise UsageError(f"--designs: invalid {name}={value!r} (design row {row}) in "
-                             f"{path}: a number, or an empty cell for the default")
+                             f"{path}: {wanted}, or an empty cell for the default")
 
 
 def _check_csv_rows(path: Path) -> None:
@@ -473,15 +477,19 @@ def _check_csv_rows(path: Path) -> None:
             header = next(reader, None)
             if header is None:
                 raise UsageError(f"--designs: {path} is empty (no header row)")
-            unnamed = [i + 1 for i, name in enumerate(header) if not name.strip()]
-            if unnamed:  # pandas would call it "Unnamed: 0" and pass it through
-                raise UsageError(f"--designs: {path}: column {unnamed[0]} of the header has "
-                                 "no name (an index column written with the table?)")
+            unnamed = [i for i, name in enumerate(header) if not name.strip()]
             for row in reader:
                 if row and len(row) != len(header):
                     raise UsageError(
                         f"--designs: {path} line {reader.line_num}: {len(row)} cells, but the "
                         f"header has {len(header)} ({', '.join(header)})")
+                filled = [i for i in unnamed if row and row[i].strip()]
+                if filled:  # values without a name (an index written with the table):
+                    # pandas would pass them through as "Unnamed: 0" (trailing empty
+                    # columns, as spreadsheets write them, are left alone)
+                    raise UsageError(f"--designs: {path} line {reader.line_num}: column "
+                                     f"{filled[0] + 1} holds values but the header gives it "
+                                     "no name (an index column written with the table?)")
         except csv.Error as exc:
             raise UsageError(f"--designs: {path} line {reader.line_num}: {exc}") from None
 
@@ -652,17 +660,10 @@ def _check_results_target(path: Path) -> None:
     elif path.is_file():
         if path.suffix != ".parquet":
             raise StorageError(f"{path}: not a results directory or a Parquet chunk file")
-        import pyarrow.parquet as pq
-
-        try:
-            meta = pq.read_metadata(path).metadata or {}
-        except Exception:  # an unreadable footer: a damaged chunk, verify reports it
+        footer = storage.chunk_footer(path)
+        if footer is None:  # no readable footer: a damaged chunk, verify reports it
             return
-        try:
-            record = storage.json_object(meta.get(b"pipeline", b"{}"))
-        except ValueError:
-            record = {}
-        if "chunk_id" not in record:
+        if "chunk_id" not in footer[1]:
             raise StorageError(f"{path}: a Parquet file, but not a chunk of a study's or a "
                                "search's results (a solve --designs table?): nothing to "
                                "verify against")

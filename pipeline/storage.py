@@ -685,7 +685,7 @@ def verify_chunk(path: Path, study: Chunked, index: int) -> int | None:
     return chunk_rows(path, study, index) if sha256_matches(path) else None
 
 
-def _footer(source: Path | BinaryIO) -> tuple[int, dict[str, Any]] | None:
+def chunk_footer(source: Path | BinaryIO) -> tuple[int, dict[str, Any]] | None:
     """Rows and provenance of a chunk's footer, ``None`` when it cannot be read."""
     try:
         meta = pq.read_metadata(source)
@@ -698,7 +698,7 @@ def _footer(source: Path | BinaryIO) -> tuple[int, dict[str, Any]] | None:
 def chunk_rows(source: Path | BinaryIO, study: Chunked, index: int) -> int | None:
     """Rows of a chunk (a file or an open binary stream) whose footer is readable and
     names chunk ``index`` of ``study`` with its expected row count, else ``None``."""
-    footer = _footer(source)
+    footer = chunk_footer(source)
     if footer is None or footer[1].get("chunk_id") != chunk_id(study, index):
         return None
     return footer[0] if footer[0] == study.chunk_design_count(index) else None
@@ -730,7 +730,7 @@ def sha256_matches(path: Path) -> bool:
 def check_file(path: Path) -> int | None:
     """Rows of a chunk file whose bytes match its recorded sha256 and whose footer and
     provenance read; ``None`` for a damaged file (or one whose checksum is missing)."""
-    footer = _footer(path) if sha256_matches(path) else None
+    footer = chunk_footer(path) if sha256_matches(path) else None
     return None if footer is None else footer[0]
 
 
@@ -798,7 +798,7 @@ def check_chunk_bytes(data: bytes, recorded: str | None, study: Chunked | None =
         return None
     if study is not None:
         return chunk_rows(io.BytesIO(data), study, index)
-    footer = _footer(io.BytesIO(data))
+    footer = chunk_footer(io.BytesIO(data))
     return None if footer is None else footer[0]
 
 

@@ -518,8 +518,11 @@ def test_a_design_table_column_without_a_name_is_refused(tmp_path: Path) -> None
     src.write_text(",n_packets\n24,4\n")
     out = tmp_path / "o.parquet"
     proc = run_cli("solve", "--designs", str(src), "--output", str(out))
-    assert proc.returncode == 2 and "column 1 of the header has no name" in proc.stderr
+    assert proc.returncode == 2 and "column 1 holds values but the header gives it no name" \
+        in proc.stderr
     assert not out.exists()
+    src.write_text("n_packets,\n4,\n")  # a spreadsheet's trailing empty column: taken
+    assert main(["solve", "--designs", str(src), "--output", str(out)]) == 0
 
 
 def test_verify_of_a_parquet_file_that_is_no_chunk_exits_2(tmp_path: Path) -> None:

@@ -165,9 +165,10 @@ def default_n_modes(basis: str) -> int:
 INT_LIMIT = 2**31 - 1
 """Integer inputs beyond this are refused as given (no int64 wrap-around)."""
 
-NUMBER_TEXT = re.compile(
-    r"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf(?:inity)?|nan)",
-    re.IGNORECASE)
+DECIMAL = r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
+"""An ASCII decimal literal (the number of :data:`NUMBER_TEXT` and of a value with units,
+:func:`pipeline.model.units.quantity_text_problem`)."""
+NUMBER_TEXT = re.compile(rf"{DECIMAL}|[+-]?(?:inf(?:inity)?|nan)", re.IGNORECASE)
 """A number as text: an ASCII decimal literal (``48``, ``-1.5e3``, ``.5``) or inf / nan
 (refused later by the ranges, naming the field). Python's ``float`` also reads ``1_000``
 and full-width digits; a design table or flag giving those is refused rather than read."""

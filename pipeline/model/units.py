@@ -43,7 +43,7 @@ import pandas as pd
 
 from pipeline._arrays import FloatArray
 from pipeline.errors import NO_VALUE, DesignError
-from pipeline.model.parameters import FIELD_BY_NAME, DesignBatch, make_designs
+from pipeline.model.parameters import DECIMAL, FIELD_BY_NAME, DesignBatch, make_designs
 
 
 @dataclass(frozen=True)
@@ -197,7 +197,7 @@ def quantity(name: str, value: Any) -> float:
     return number
 
 
-_LEADING_NUMBER = re.compile(r"\s*[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_LEADING_NUMBER = re.compile(rf"\s*{DECIMAL}")
 _EXPONENT = re.compile(r"(?:\^|\*\*)\(?-?$")
 
 
@@ -218,7 +218,7 @@ def quantity_text_problem(text: str) -> str | None:
         return None
     if unit.startswith("1/"):  # a reciprocal unit, "3000 1/min"
         unit = unit[2:]
-    if not unit[:1].isalpha():
+    if not (unit[:1].isalpha() or unit[:1] in "°/"):  # "18000 °/s", "3000 /min"
         return ("one number, then its unit: no digit groups or arithmetic ('3000 rpm', "
                 "not '3 000 rpm' or '2*1500 rpm')")
     for digits in re.finditer(r"[0-9]+", unit):

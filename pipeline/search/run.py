@@ -59,6 +59,7 @@ from pipeline.search.storage import (
     open_storage,
     repair_torn_journal,
     storage_label,
+    stored_chunks,
     write_trials,
 )
 from pipeline.search.study import SearchStudy
@@ -74,7 +75,6 @@ from pipeline.search.trials import (
     trial_of,
 )
 from pipeline.storage import (
-    chunk_files,
     damaged_chunks,
     ensure_directory,
     is_remote,
@@ -179,10 +179,12 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
         _mark_complete(study, directory)
     except connection_errors() as exc:
         raise unreachable(storage, directory, exc) from None
-    except OSError as exc:  # the storage's own writes (a journal append on a full disk)
+    except OSError as exc:  # a write of the search's own files (a journal append, the
+        # drivers' registry) on a full disk or without permission
         if exc.errno not in WRITE_ERRNOS:
             raise
-        raise storage_error(f"cannot write the optuna storage {label}", exc) from None
+        what = exc.filename or f"the optuna storage {label} or the results in {directory}"
+        raise storage_error(f"cannot write {what}", exc) from None
     finally:
         if executor is not None:
             executor.close()
@@ -308,8 +310,7 @@ def _open_storage_of_rows(storage: str | None, search: SearchStudy, directory: L
             return store
         except KeyError:
             pass
-    names = objstore.chunk_objects(str(directory))[1] if is_remote(directory) \
-        else chunk_files(directory)
+    names = stored_chunks(directory)
     if names:
         raise StorageError(
             f"{directory} holds {len(names)} chunk files of trials of search {search.name!r}, "

@@ -435,6 +435,13 @@ def clear_stale_journal_lock(directory: Path, hold: float = 1.0) -> None:
             lock.unlink()
 
 
+def stored_chunks(directory: Location) -> list[Any]:
+    """The chunk files (or object paths) a search's results directory (or prefix) holds."""
+    if is_remote(directory):
+        return list(objstore.chunk_objects(str(directory))[1])
+    return list(chunk_files(directory))
+
+
 def open_manifest(search: SearchStudy, directory: Location, label: str,
                   budget: int) -> dict[str, Any]:
     """Create the manifest, or check that the directory (or prefix) holds this search.
@@ -447,9 +454,7 @@ def open_manifest(search: SearchStudy, directory: Location, label: str,
     manifest = objstore.read_json(str(where)) if where else \
         read_json(Path(directory) / MANIFEST, "search")
     if manifest is None:
-        has_rows = bool(objstore.chunk_objects(str(directory))[1]) if remote \
-            else bool(chunk_files(directory))
-        if has_rows:
+        if stored_chunks(directory):
             raise StorageError(f"{directory} holds Parquet files but no {MANIFEST}: it is not "
                                "this search's results directory (a grid study of the same "
                                "name?). Move it away or rename the search.")

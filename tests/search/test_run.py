@@ -502,7 +502,7 @@ def test_a_full_disk_under_the_journal_is_a_clear_error(
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(JournalFileBackend, "append_logs", full)
-    with pytest.raises(StorageError, match=r"optuna storage.*ENOSPC.*free disk space"):
+    with pytest.raises(StorageError, match=r"cannot write.*ENOSPC.*free disk space"):
         quiet_run(path, root, trials=9)
 
 
