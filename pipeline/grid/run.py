@@ -335,17 +335,20 @@ def _check_visible(directory: Any, remote: bool, expected: int) -> None:
     Raises
     ------
     StorageError
-        Fewer chunk files (objects) than ``expected`` where the driver looks.
+        Fewer sound chunk files (objects) than ``expected`` where the driver looks.
     """
-    seen = len(objstore.chunk_objects(directory)[1]) if remote \
-        else len(storage.chunk_files(directory))
+    if remote:  # whole objects: seen is sound
+        seen = len(objstore.chunk_objects(directory)[1])
+    else:  # a file cut short after its worker wrote it has no footer
+        seen = sum(storage.chunk_footer(f) is not None for f in storage.chunk_files(directory))
     if seen < expected:
         raise StorageError(
             f"the workers reported {expected} chunks written to {directory}, but this "
-            f"machine sees {seen}: they write where the driver does not look (a worker on "
-            "another machine writes its own disk). Give every machine the same results "
-            "directory (a shared file system) or an object store (--results s3://...), "
-            "then re-run")
+            f"machine sees {seen} sound ones: a chunk file was removed or damaged while "
+            "the run ran (run it again: those chunks are recomputed), or the workers write "
+            "where the driver does not look (a worker on another machine writes its own "
+            "disk: give every machine the same results directory, a shared file system, or "
+            "an object store, --results s3://..., then run again)")
 
 
 def _chain(first: int, rest: Iterator[int]) -> Iterator[int]:

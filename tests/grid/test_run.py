@@ -323,7 +323,7 @@ def test_chunks_the_driver_cannot_see_are_not_called_complete(
         return real(study, index, str(elsewhere), reference)  # type: ignore[arg-type]
 
     monkeypatch.setattr(grid_run, "compute_chunk", other_disk)
-    with pytest.raises(StorageError, match="this machine sees 0"):
+    with pytest.raises(StorageError, match="this machine sees 0 sound ones"):
         run_study(study, workers=1, processes=False, progress=False, results_root=tmp_path)
     assert storage.read_manifest(tmp_path / "unseen")["complete"] is False
     monkeypatch.setattr(grid_run, "compute_chunk", real)
@@ -336,3 +336,34 @@ def test_chunks_the_driver_cannot_see_are_not_called_complete(
     assert main(["verify", str(summary.directory)]) == 1
     out = capsys.readouterr()
     assert "missing: 400 of the 1000 rows" in out.out and "missing chunks" in out.err
+
+
+def test_a_chunk_cut_short_during_the_run_leaves_it_unfinished(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """fault: a chunk file truncated after its worker reported it written (a disk error,
+    another process) is not counted as seen: the run ends with a StorageError saying a
+    chunk was damaged, not marked complete (it used to report every row stored), and the
+    next run recomputes it."""
+    import pipeline.grid.run as grid_run
+    from pipeline.errors import StorageError
+
+    study = make_study(tmp_path, "cut", 250)  # 1000 designs in 3 chunks
+    real = grid_run.compute_chunk
+
+    def cut_first(study: Study, index: int, directory: str, reference: object = None
+                  ) -> grid_run.ChunkStats:
+        stats = real(study, index, directory, reference)  # type: ignore[arg-type]
+        if index == 0:
+            path = storage.chunk_files(Path(directory))[0]
+            path.write_bytes(path.read_bytes()[:100])
+        return stats
+
+    monkeypatch.setattr(grid_run, "compute_chunk", cut_first)
+    with pytest.raises(StorageError, match="sees 2 sound ones: a chunk file was removed or "
+                                           "damaged"):
+        run_study(study, workers=1, processes=False, progress=False, results_root=tmp_path)
+    assert storage.read_manifest(tmp_path / "cut")["complete"] is False
+    monkeypatch.setattr(grid_run, "compute_chunk", real)
+    summary = run_study(study, workers=1, processes=False, progress=False,
+                        results_root=tmp_path)
+    assert summary.complete and len(storage.load(summary.directory)) == 1000
