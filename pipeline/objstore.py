@@ -87,6 +87,7 @@ from pipeline.storage import (
     process_alive,
     process_identity,
     storage_options,
+    unfinished_designs,
     utc_now,
 )
 
@@ -427,7 +428,8 @@ def verify_results(url: str, study: Chunked | None = None) -> Verification:
         The prefix holds no chunk object, or cannot be listed or read.
     """
     fs, paths = chunk_objects(url)
-    expected = complete_rows(_manifest_or_none(url))
+    manifest = _manifest_or_none(url)
+    expected = complete_rows(manifest)
     if not paths:
         if expected:  # complete results whose every chunk object is gone
             return Verification(url, (), 0, (), expected)
@@ -453,7 +455,8 @@ def verify_results(url: str, study: Chunked | None = None) -> Verification:
                 rows += n
     except Exception as exc:
         raise _error(f"cannot read results at {url}", exc) from None
-    return Verification(url, tuple(sound), rows, tuple(damaged), expected)
+    return Verification(url, tuple(sound), rows, tuple(damaged), expected,
+                        unfinished_designs(manifest))
 
 
 def _manifest_or_none(url: str) -> dict[str, Any] | None:

@@ -762,6 +762,8 @@ class Verification:
     rows: int
     damaged: tuple[Path | str, ...]
     expected: int | None = None
+    designs: int | None = None
+    """The designs of a study whose results are not complete yet (said, not an error)."""
 
     @property
     def missing(self) -> int:
@@ -775,6 +777,9 @@ class Verification:
             lines.append(f"  missing: {self.missing} of the {self.expected} rows the manifest "
                          "records as complete are in no sound chunk (a chunk damaged or "
                          "deleted, or written where this machine does not see it)")
+        elif self.expected is None and self.designs is not None and self.rows < self.designs:
+            lines.append(f"  incomplete: {self.rows} of the study's {self.designs} designs "
+                         "stored (its run has not finished: run it again to complete it)")
         return "\n".join(lines)
 
 
@@ -825,7 +830,16 @@ def verify_results(directory: Path, study: Chunked | None = None) -> Verificatio
             if directory.is_dir() else None
     except StorageError:  # a damaged manifest: the chunks are reported all the same
         manifest = None
-    return Verification(directory, tuple(sound), rows, tuple(damaged), complete_rows(manifest))
+    return Verification(directory, tuple(sound), rows, tuple(damaged), complete_rows(manifest),
+                        unfinished_designs(manifest))
+
+
+def unfinished_designs(manifest: Mapping[str, Any] | None) -> int | None:
+    """The designs of a grid study whose manifest is not marked complete, else None."""
+    if not manifest or manifest.get("complete") is True:
+        return None
+    designs = manifest.get("n_designs")
+    return designs if isinstance(designs, int) and not isinstance(designs, bool) else None
 
 
 def damaged_chunks(directory: Path) -> list[Path]:

@@ -367,3 +367,25 @@ def test_a_chunk_cut_short_during_the_run_leaves_it_unfinished(
     summary = run_study(study, workers=1, processes=False, progress=False,
                         results_root=tmp_path)
     assert summary.complete and len(storage.load(summary.directory)) == 1000
+
+
+def test_verify_of_an_unfinished_run_says_so(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: ``verify`` of results whose run has not finished (a chunk never written)
+    reports its sound chunks (status 0) and says how many of the study's designs are
+    stored; it read like finished results."""
+    from pipeline.cli import main
+
+    study = make_study(tmp_path, "part", 250)  # 1000 designs in 3 chunks
+    summary = run_study(study, workers=1, processes=False, progress=False,
+                        results_root=tmp_path)
+    manifest = storage.read_manifest(summary.directory)
+    storage.write_json_atomic(summary.directory / storage.MANIFEST,
+                              {**manifest, "complete": False})
+    lost = storage.chunk_files(summary.directory)[0]
+    rows = len(pd.read_parquet(lost))
+    lost.unlink()
+    capsys.readouterr()
+    assert main(["verify", str(summary.directory)]) == 0
+    out = capsys.readouterr().out
+    assert f"incomplete: {1000 - rows} of the study's 1000 designs stored" in out
