@@ -387,7 +387,18 @@ def to_model(columns: Mapping[str, Any]) -> tuple[dict[str, Any], PhysicalColumn
     length, chord, thick = blade["blade_length"], blade["chord"], blade["thickness"]
     ei0 = bending_stiffness(blade["youngs_modulus"], chord, thick)
     rho0 = mass_per_length(blade["density"], chord, thick)
-    t = time_scale(rho0, ei0, length)
+    with np.errstate(all="ignore"):  # extremes are refused below, by name
+        t = time_scale(rho0, ei0, length)
+    for name, symbol, derived in (("youngs_modulus", "EI₀", ei0), ("density", "ρ₀", rho0),
+                                  ("youngs_modulus", "T = sqrt(ρ₀l⁴/EI₀)", t)):
+        # each value may be in range while the blade they make is not (E = 1e300 with
+        # ρ = 1e-300: T = 0, every speed γ = 0)
+        bad = mask & ~(np.isfinite(derived) & (derived > 0) & (derived < 1e300))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise DesignError(name, blade[name][i], "a value that, with the rest of the "
+                              f"blade, gives a finite nonzero {symbol} (here "
+                              f"{derived[i]:.3g})", i)
     result: dict[str, FloatArray] = {n: np.where(mask, blade[n], np.nan) for n in BLADE}
     result.update(bending_stiffness=np.where(mask, ei0, np.nan),
                   mass_per_length=np.where(mask, rho0, np.nan),

@@ -309,3 +309,11 @@ def test_conversions_invert(length: float, chord: float, thickness: float, modul
         back = to_physical(name, np.asarray(model[COUNTERPARTS[name]]), length, ei0, t)
         np.testing.assert_allclose(back, value, rtol=1e-12, atol=1e-300)
     assert phys.columns["rpm"][0] == rpm  # the given value itself is reported
+
+
+def test_a_blade_whose_time_scale_vanishes_is_refused() -> None:
+    """bad input: E = 1e300 with ρ = 1e-300 is each in range, but T = sqrt(ρ₀l⁴/EI₀)
+    underflows to 0 (every rpm became γ = 0, frequencies in Hz NaN): refused naming
+    youngs_modulus and T."""
+    with pytest.raises(DesignError, match=r"youngs_modulus.*T = sqrt"):
+        physical_designs(**{**EXAMPLE, "youngs_modulus": 1e300, "density": 1e-300})
