@@ -302,7 +302,7 @@ def read_text(path: Path, error: type[StudyError], what: str) -> str:
         raise error(str(path), "<file>", NO_VALUE,
                     f"cannot read {what} file: {exc.strerror or exc}") from None
     try:
-        return raw.decode("utf-8")
+        return raw.decode("utf-8-sig")  # a byte-order mark, as some editors write, skipped
     except UnicodeDecodeError as exc:
         raise error(str(path), "<file>", NO_VALUE, f"not UTF-8 text: {exc}") from None
 

@@ -267,6 +267,8 @@ def check_storage(url: str | None, search: SearchStudy, directory: Location) -> 
         return
     from pipeline.errors import RunError
 
+    if parsed.port is not None and not 1 <= parsed.port <= 65535:
+        raise bad(f"port {parsed.port} is not a TCP port (1-65535)")
     try:
         engine = sqlalchemy.create_engine(
             url, connect_args={"connect_timeout": 10} if "postgres" in parsed.drivername
@@ -282,6 +284,9 @@ def check_storage(url: str | None, search: SearchStudy, directory: Location) -> 
         raise bad(f"not a usable storage URL ({exc})") from None
     except sqlalchemy.exc.SQLAlchemyError as exc:
         first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+        if first and first[0].startswith(("invalid ", "invalid connection option")):
+            # libpq refusing the URL itself (sslmode=bogus, an unknown option): input
+            raise bad(f"not a usable storage URL ({first[0]})") from None
         raise RunError(f"cannot reach the optuna storage {label}: "
                        f"{first[0] if first else type(exc).__name__}; nothing was "
                        "written") from None

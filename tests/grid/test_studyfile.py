@@ -346,3 +346,11 @@ def test_store_engine_order_lists_and_safe_options(tmp_path: Path) -> None:
     assert same.definition_hash == plain.definition_hash
     assert other.definition_hash != plain.definition_hash
     assert other.options.excitation_threshold == 0.2 and other.options.mode_forces
+
+
+def test_a_study_file_with_a_byte_order_mark_is_read(tmp_path: Path) -> None:
+    """unit: a UTF-8 byte-order mark (as some editors write) is skipped; it used to be a
+    TOML syntax error at line 1, column 1."""
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b'\xef\xbb\xbfname = "bom"\n[parameters]\nn_blades = 12\nn_packets = 3\n')
+    assert load_study(path).name == "bom"

@@ -223,3 +223,20 @@ def test_storage_files_that_cannot_be_used_are_refused_before_anything_is_writte
                "--storage", storage.format(tmp=tmp_path))
     assert proc.returncode == 2 and words in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("url,words", [
+    ("postgresql+psycopg2://u@h:99999/db", "not a TCP port"),
+    ("postgresql+psycopg2://u@127.0.0.1:9/db?sslmode=bogus", "invalid sslmode"),
+    ("postgresql+psycopg2://u@127.0.0.1:9/db?badopt=1", "invalid connection option"),
+])
+def test_malformed_postgresql_urls_are_bad_input(tmp_path: Path, url: str, words: str) -> None:
+    """bad input: a PostgreSQL URL libpq refuses as written (a port past 65535, a bad
+    sslmode, an unknown option) exits 2 naming --storage; it was "cannot reach", status 1,
+    as if the server were down."""
+    pytest.importorskip("psycopg2")
+    path = tiny(tmp_path, trials=2, batch=2)
+    proc = cli("search", str(path), "--workers", "1", "--results", str(tmp_path / "r"),
+               "--storage", url)
+    assert proc.returncode == 2 and "--storage" in proc.stderr and words in proc.stderr
+    assert not (tmp_path / "r").exists()
