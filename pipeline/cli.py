@@ -715,10 +715,29 @@ def _refuse_unknown(parser: argparse.ArgumentParser, command: str,
               + (f" ({'; '.join(hints)})" if hints else ""))
 
 
+def _negative_values_joined(argv: list[str]) -> list[str]:
+    """``--speed -inf`` as ``--speed=-inf``: argparse takes ``-1`` and ``-1.5`` for
+    values but ``-inf`` and ``-1e-300`` for options ("expected one argument"), so a bad
+    value would not be named; joined, it reaches the field's own check."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        if token.startswith("--") and "=" not in token and i + 1 < len(argv) \
+                and argv[i + 1].startswith("-") and is_number_text(argv[i + 1]):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()
-    args, unknown = parser.parse_known_args(argv)
+    args, unknown = parser.parse_known_args(_negative_values_joined(
+        sys.argv[1:] if argv is None else list(argv)))
     if unknown:
         _refuse_unknown(parser, args.command, unknown)
     # a Ctrl-C that some library swallows still ends the run (cluster.check_interrupt)

@@ -467,6 +467,8 @@ def test_a_nan_written_as_a_value_is_refused(tmp_path: Path, kind: str) -> None:
     (["--n-blades", "\uff14\uff18"], "n_blades"),
     (["--resonance-orders", "1-1000000000"], "resonance_orders"),  # not built first
     (["--resonance-orders", "1_0,2"], "resonance_orders"),
+    (["--speed", "-inf"], "speed=-inf"),  # argparse took -inf for an option
+    (["--shroud-stiffness", "-1e-300"], "shroud_stiffness=-1e-300"),
 ])
 def test_loose_numbers_and_huge_order_ranges_exit_2(args: list[str], field: str) -> None:
     """bad input: numbers Python reads but a user did not mean as written, and an order
