@@ -377,27 +377,18 @@ def test_bad_arguments() -> None:
 
 
 @pytest.mark.parametrize("delta", [0.0, 1.0, 5.0])
-def test_table1_coupled_high_speed_default_basis(delta: float) -> None:
+@pytest.mark.parametrize("speed,bound", [(50.0, 1e-6), (49.75, 1e-5)])
+def test_table1_coupled_high_speed_default_basis(delta: float, speed: float,
+                                                 bound: float) -> None:
     """oracle: γ = 50, S = 70 with the default bending basis (enriched, μ = 9) and the
     default μ₁ = 6: within 1e-6 of the coupled FE oracle (120 graded elements; measured
     3.9e-8 .. 8.6e-8) and above it, where 40 cantilever modes are 2e-4 off and the former
-    default basis needed μ = 20."""
-    oracle = _fe_coupled(50.0, delta, S_TABLE1, n_el=120)
-    designs = make_designs(n_blades=1, n_packets=1, speed=50.0, hub_radius=delta,
+    default basis needed μ = 20. At γ = 49.75 the bending functions come from the blade
+    at γ_ref = 50 (:func:`pipeline.model.basis.reference_speed`): within 1e-5 (measured
+    5.8e-8 .. 1.8e-6)."""
+    oracle = _fe_coupled(speed, delta, S_TABLE1, n_el=120)
+    designs = make_designs(n_blades=1, n_packets=1, speed=speed, hub_radius=delta,
                            disc_stiffness=0.0, shroud_stiffness=0.0)
     ritz = _lowest(solve_coupled(designs, S_TABLE1), 0)
     assert oracle <= ritz * (1 + 1e-9)
-    assert ritz / oracle - 1 < 1e-6
-
-
-@pytest.mark.parametrize("delta", [0.0, 1.0, 5.0])
-def test_table1_coupled_between_reference_speeds(delta: float) -> None:
-    """oracle: γ = 49.75, S = 70, default bases: the bending functions come from the blade
-    at γ_ref = 50 (:func:`pipeline.model.basis.reference_speed`); within 1e-5 of the
-    coupled FE oracle (measured 5.8e-8 .. 1.8e-6) and above it."""
-    oracle = _fe_coupled(49.75, delta, S_TABLE1, n_el=120)
-    designs = make_designs(n_blades=1, n_packets=1, speed=49.75, hub_radius=delta,
-                           disc_stiffness=0.0, shroud_stiffness=0.0)
-    ritz = _lowest(solve_coupled(designs, S_TABLE1), 0)
-    assert oracle <= ritz * (1 + 1e-9)
-    assert ritz / oracle - 1 < 1e-5
+    assert ritz / oracle - 1 < bound
