@@ -83,8 +83,9 @@ _PRESSED = threading.Event()
 
 @contextlib.contextmanager
 def remembered_interrupts() -> Iterator[None]:
-    """Inside the block Ctrl-C raises KeyboardInterrupt, as Python's default handler does,
-    and is also remembered, so that code which swallows the exception (a library's bare
+    """Inside the block Ctrl-C (and SIGTERM) raises KeyboardInterrupt, as Python's default
+    handler does for Ctrl-C, and is also remembered, so that code which swallows the
+    exception (a library's bare
     ``except``, a wait inside distributed) cannot lose it: :func:`check_interrupt` raises
     it again. For the command line; the previous handler is back afterwards. Re-entrant:
     inside an enclosing block (``python -m pipeline`` opens one before its imports) it
@@ -111,12 +112,16 @@ def remembered_interrupts() -> Iterator[None]:
     _PRESSED.clear()
     _REMEMBERING.set()
     previous = signal.signal(signal.SIGINT, pressed)
+    # SIGTERM (kill PID, a batch system's stop) ends the command as Ctrl-C does: the
+    # cluster closed, "interrupted: rerun the same command to resume", status 130
+    terminated = signal.signal(signal.SIGTERM, pressed)
     sys.unraisablehook = unraisable
     try:
         yield
     finally:
         sys.unraisablehook = hook
         signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if terminated is None else terminated)
         _REMEMBERING.clear()
         _PRESSED.clear()
 

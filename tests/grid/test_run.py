@@ -258,6 +258,28 @@ def test_early_ctrl_c_prints_no_traceback(delay: float, tmp_path: Path) -> None:
     assert "Traceback" not in out and "interrupted: rerun the same command" in out
 
 
+@pytest.mark.slow
+def test_sigterm_ends_a_run_as_ctrl_c_does_and_it_resumes(tmp_path: Path) -> None:
+    """fault: SIGTERM to the driver mid-run (``kill PID``, a batch system's stop) closes
+    the cluster and says how to resume, status 130, no traceback (it died with 143 and a
+    leaked-semaphore warning); the same command then completes every design once."""
+    study = Path(__file__).resolve().parents[2] / "studies" / "grid-million.toml"
+    args = [sys.executable, "-m", "pipeline", "run", str(study), "--results",
+            str(tmp_path / "r"), "--no-progress"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 120
+    while not list((tmp_path / "r" / "grid-million").glob("chunk-*.parquet")):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 130, out
+    assert "Traceback" not in out and "interrupted: rerun the same command" in out
+    again = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert storage.read_manifest(tmp_path / "r" / "grid-million")["complete"] is True
+
+
 def test_ctrl_c_while_a_lost_chunk_is_looked_at_is_not_its_error() -> None:
     """fault: a Ctrl-C while the run waits for a failed chunk's exception is raised, not
     taken for that chunk's error (which would resubmit the chunk and carry on)."""
