@@ -605,9 +605,24 @@ def open_results(study: Chunked, directory: Path) -> ResultState:
         Unwritable or foreign directory, or results of a different definition.
     """
     ensure_directory(directory)
-    manifest = read_manifest(directory)
     existing = sorted(p for p in directory.iterdir() if p.suffix == ".parquet"
                       and not p.name.startswith((".", "_")))
+    try:
+        manifest = read_manifest(directory)
+    except StorageError:  # damaged: rebuilt below if the chunks prove whose they are
+        if not _all_chunks_of(study, existing):
+            raise
+        manifest = None
+    if manifest is None and existing and _all_chunks_of(study, existing):
+        # a manifest deleted or damaged: each chunk's name is a hash of this study's
+        # definition, its index and the package version, so they are this study's
+        # results; the manifest is written afresh (complete again once the run ends)
+        try:
+            write_json_atomic(directory / MANIFEST, manifest_for(study))
+        except OSError as exc:
+            raise storage_error(f"results directory {directory} is not writable",
+                                 exc) from None
+        manifest = read_manifest(directory)
     if manifest is None:
         if existing:
             raise StorageError(
@@ -644,6 +659,15 @@ def open_results(study: Chunked, directory: Path) -> ResultState:
     if removed:
         _fsync_dir(directory)
     return ResultState(directory, done, tuple(removed), stale)
+
+
+def _all_chunks_of(study: Chunked, files: Sequence[Path]) -> bool:
+    """Whether ``files`` (at least one) are all named as chunks of ``study``."""
+    def named(path: Path) -> bool:
+        m = CHUNK_RE.match(path.name)
+        return m is not None and int(m.group(1)) < study.n_chunks \
+            and path.name == chunk_filename(study, int(m.group(1)))
+    return bool(files) and all(named(f) for f in files)
 
 
 def remove_temporaries(directory: Path) -> int:

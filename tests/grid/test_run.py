@@ -20,7 +20,7 @@ import pandas as pd
 import pytest
 
 from pipeline import storage
-from pipeline.errors import RunError
+from pipeline.errors import RunError, StorageError
 from pipeline.grid.run import run_study
 from pipeline.grid.study import Study
 from pipeline.grid.studyfile import load_study
@@ -411,3 +411,29 @@ def test_verify_of_an_unfinished_run_says_so(tmp_path: Path,
     assert main(["verify", str(summary.directory)]) == 0
     out = capsys.readouterr().out
     assert f"incomplete: {1000 - rows} of the study's 1000 designs stored" in out
+
+
+@pytest.mark.parametrize("damage", ["deleted", "truncated"])
+def test_a_lost_manifest_is_rebuilt_from_the_chunk_names(tmp_path: Path, damage: str) -> None:
+    """fault: a results directory whose _study.json was deleted or damaged, but whose
+    chunks are all named as this study's (a hash of its definition, the index and the
+    package version), gets a fresh manifest and keeps its chunks (nothing recomputed);
+    it used to be refused, throwing away every row. Chunks of another definition are
+    still refused."""
+    study = make_study(tmp_path, "lost", 250)  # 1000 designs in 3 chunks
+    first = run_study(study, workers=1, processes=False, progress=False,
+                      results_root=tmp_path)
+    manifest = first.directory / storage.MANIFEST
+    if damage == "deleted":
+        manifest.unlink()
+    else:
+        manifest.write_text(manifest.read_text()[:40])
+    again = run_study(study, workers=1, processes=False, progress=False,
+                      results_root=tmp_path)
+    assert again.chunks_computed == 0 and again.complete  # type: ignore[attr-defined]
+    assert storage.read_manifest(first.directory)["complete"] is True
+    assert len(storage.load(first.directory)) == 1000
+    manifest.unlink()
+    other = make_study(tmp_path, "lost", 200)  # another definition under the same name
+    with pytest.raises(StorageError, match=f"no {storage.MANIFEST}"):
+        run_study(other, workers=1, processes=False, progress=False, results_root=tmp_path)
