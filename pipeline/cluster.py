@@ -209,7 +209,9 @@ def connect(scheduler: str | None, workers: int | None, processes: bool = True,
     n = workers or _cpu_count()
     if n < 1:
         raise RunError(f"workers must be >= 1, got {n}")
-    kwargs: dict[str, Any] = {"env": dict(WORKER_ENV)} if processes else {}
+    # worker processes ignore the terminal's Ctrl-C (pipeline._worker): the driver stops them
+    kwargs: dict[str, Any] = {"env": dict(WORKER_ENV), "preload": ["pipeline._worker"]} \
+        if processes else {}
     cluster: LocalCluster | None = None
     local: Client | None = None
     try:

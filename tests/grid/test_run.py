@@ -280,6 +280,25 @@ def test_sigterm_ends_a_run_as_ctrl_c_does_and_it_resumes(tmp_path: Path) -> Non
     assert storage.read_manifest(tmp_path / "r" / "grid-million")["complete"] is True
 
 
+@pytest.mark.slow
+def test_ctrl_c_in_a_terminal_prints_one_line(tmp_path: Path) -> None:
+    """fault: a terminal's Ctrl-C reaches the whole process group, workers included; the
+    workers ignore it (a Dask preload, pipeline._worker) and the driver stops them: one
+    line, no traceback (each worker printed its KeyboardInterrupt and CancelledError)."""
+    study = Path(__file__).resolve().parents[2] / "studies" / "grid-million.toml"
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", str(study), "--results",
+                             str(tmp_path / "r"), "--no-progress"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list((tmp_path / "r" / "grid-million").glob("chunk-*.parquet")):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 130, out
+    assert "Traceback" not in out and "interrupted: rerun the same command" in out
+
+
 def test_ctrl_c_while_a_lost_chunk_is_looked_at_is_not_its_error() -> None:
     """fault: a Ctrl-C while the run waits for a failed chunk's exception is raised, not
     taken for that chunk's error (which would resubmit the chunk and carry on)."""
