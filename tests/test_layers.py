@@ -25,7 +25,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("pipeline", "pipeline.errors", "pipeline._arrays"),
     ("pipeline.model",),
     ("pipeline.metrics", "pipeline.evaluate", "pipeline.options"),
-    ("pipeline.storage", "pipeline.objstore", "pipeline.cluster"),
+    ("pipeline.storage", "pipeline.objstore", "pipeline.cluster", "pipeline._worker"),
     ("pipeline.grid", "pipeline.search"),
     ("pipeline.plots",),
     ("pipeline.cli", "pipeline.__main__"),
