@@ -389,7 +389,10 @@ def repair_torn_journal(url: str | None, directory: Location) -> int:
     without its newline. optuna's reader skips it, but the next append would follow it on
     the same line and make a record no reader can parse: the search could never be opened
     again. The check runs under optuna's own journal lock, which every append holds, so a
-    line without its newline then is not one being written.
+    line without its newline then is not one being written. Only the last record can be
+    repaired: a torn record followed by others (a live driver breaking a dead writer's
+    lock after optuna's 30 s grace and appending after it) is not, and opening the
+    journal then fails.
     """
     from optuna.storages.journal import JournalFileSymlinkLock
 
