@@ -31,8 +31,8 @@ import pandas as pd
 
 from pipeline import __version__
 from pipeline.cluster import (
+    check_cluster_flags,
     check_interrupt,
-    check_local_workers,
     remembered_interrupts,
     was_interrupted,
 )
@@ -553,7 +553,7 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.study} is a search study: use `python -m pipeline search "
                          f"{args.study}`")
     study = load_study(args.study)
-    check_local_workers(args.workers, args.scheduler)
+    check_cluster_flags(args.workers, args.scheduler)
     summary = run_study(study, scheduler=args.scheduler, workers=args.workers,
                         progress=not args.no_progress, results_root=args.results)
     print(summary)
@@ -565,7 +565,7 @@ def _search(args: argparse.Namespace) -> int:
     from pipeline.search import load_search, run_search
 
     search = load_search(args.study)
-    check_local_workers(args.workers, args.scheduler)
+    check_cluster_flags(args.workers, args.scheduler)
     run_search(search, trials=args.trials, storage=args.storage, scheduler=args.scheduler,
                workers=args.workers, results_root=args.results,
                progress=not args.no_progress)

@@ -269,9 +269,10 @@ LOCAL_WORKERS_PER_CORE = 4
 """A local cluster starts at most this many worker processes a core (``--workers``)."""
 
 
-def check_local_workers(workers: int | None, scheduler: str | None) -> None:
-    """Refuse a local cluster of more workers than :data:`LOCAL_WORKERS_PER_CORE` a core
-    (``--workers 100000`` would start processes until memory runs out); with a scheduler
+def check_cluster_flags(workers: int | None, scheduler: str | None) -> None:
+    """Refuse an empty ``--scheduler`` (it used to mean a local cluster) and a local
+    cluster of more workers than :data:`LOCAL_WORKERS_PER_CORE` a core (``--workers
+    100000`` would start processes until memory runs out); with a scheduler
     (``--scheduler`` or ``$DASK_SCHEDULER_ADDRESS``) ``--workers`` is how many to wait
     for, and any number is allowed.
 
@@ -279,6 +280,9 @@ def check_local_workers(workers: int | None, scheduler: str | None) -> None:
     ------
     UsageError
     """
+    if scheduler is not None and not scheduler.strip():  # it would mean a local cluster
+        raise UsageError("--scheduler: empty; give [PROTOCOL://]HOST:PORT, or leave it out "
+                         "for a local cluster")
     if workers is None or scheduler or os.environ.get(SCHEDULER_ENV):
         return
     top = LOCAL_WORKERS_PER_CORE * _cpu_count()

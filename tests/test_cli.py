@@ -548,3 +548,13 @@ def test_a_local_cluster_of_too_many_workers_is_refused(tmp_path: Path) -> None:
                           text=True, timeout=60)
     assert proc.returncode == 2 and "--workers 100000" in proc.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_an_empty_scheduler_flag_is_refused(tmp_path: Path) -> None:
+    """bad input: ``--scheduler ''`` is refused (status 2, nothing written); it silently
+    meant a local cluster."""
+    study = tmp_path / "s.toml"
+    study.write_text('name = "s"\n[parameters]\nn_blades = 12\nn_packets = 3\n')
+    proc = run_cli("run", str(study), "--scheduler", "", "--results", str(tmp_path / "r"))
+    assert proc.returncode == 2 and "--scheduler: empty" in proc.stderr
+    assert not (tmp_path / "r").exists()

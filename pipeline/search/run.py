@@ -165,6 +165,10 @@ def run_search(search: SearchStudy, *, trials: int | None = None, storage: str |
         claims = open_claims(storage, search, directory, driver)
         study, store, manifest, stale = _open_study(search, storage, directory, label,
                                                     budget, driver, claims)
+        stored = len(study.get_trials(deepcopy=False))
+        if stored > budget:  # nothing is asked; trials left running are still finished
+            print(f"note: the budget of {budget} trials is below the {stored} already in "
+                  f"{label}: no new trial is asked", file=sys.stderr)
         sampler_name = manifest["sampler"]["name"]
         sampler_options = manifest["sampler"]["options"]
         dims = len(search.space)

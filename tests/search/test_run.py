@@ -540,3 +540,17 @@ def test_verify_counts_the_rows_a_finished_search_is_missing(tmp_path: Path) -> 
     assert proc.returncode == 1 and f"missing: {lost} of the 6 rows" in proc.stdout
     quiet_run(path, root)
     assert cli("verify", str(path), "--results", str(root)).returncode == 0
+
+
+def test_a_budget_below_the_stored_trials_says_so(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """unit: ``--trials`` below the trials a search already holds asks nothing and says so
+    on stderr (it ended silently, as if it had run)."""
+    path = tiny(tmp_path, trials=6, batch=3)
+    root = tmp_path / "r"
+    quiet_run(path, root)
+    capsys.readouterr()
+    summary = quiet_run(path, root, trials=4)
+    assert summary.ran == 0  # type: ignore[attr-defined]
+    assert "budget of 4 trials is below the 6 already in" in capsys.readouterr().err
+    assert len(journal_trials(root / "tiny", "tiny")) == 6
