@@ -155,6 +155,9 @@ class _Goals(SpaceParser):
             num = self.integer(f"{key}.num", value["num"], 1, MAX_OPERATING_POINTS)
             if high < low:
                 raise self.fail(f"{key}.high", value["high"], f"must be >= low ({low:g})")
+            if num == 1 and high != low:  # linspace would keep low alone
+                raise self.fail(f"{key}.num", num, f"one point cannot span {low:g}..{high:g}: "
+                                "give num >= 2, or one speed as a list")
             speeds = [float(v) for v in np.linspace(low, high, num)]
         elif isinstance(value, list):
             if not value or len(value) > MAX_OPERATING_POINTS:

@@ -79,6 +79,10 @@ BAD_FILES = [
     ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
      "[[search.enqueue]]\nshroud_position = 0.1\n", "search.enqueue[0].shroud_position", "0.1"),
+    ("[search]\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
+     "[search.operating]\nspeed = { low = 1.0, high = 2.0, num = 1 }\n"
+     "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n",
+     "search.operating.speed.num", "one point cannot span"),
     ("[search]\ntrials = 1\n[search.space]\nshroud_position = { low = 0.3, high = 1.0 }\n"
      "[[search.objectives]]\nmetric = 'resonance_margin'\ndirection = 'maximize'\n"
      "[[search.enqueue]]\nshroud_position = 0.4\n[[search.enqueue]]\nshroud_position = 0.5\n",
