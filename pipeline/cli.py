@@ -45,8 +45,8 @@ from pipeline.errors import (
     StudyError,
     UsageError,
 )
-from pipeline.model.parameters import BASES, COUPLINGS, FIELDS, is_number_text
-from pipeline.model.units import COUNTERPARTS, PHYSICAL_NAMES, QUANTITIES
+from pipeline.model.parameters import BASES, COUPLINGS, FIELD_BY_NAME, FIELDS, is_number_text
+from pipeline.model.units import BLADE, COUNTERPARTS, PHYSICAL_NAMES, QUANTITIES
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -415,17 +415,14 @@ def fill_empty_cells(frame: pd.DataFrame) -> pd.DataFrame:
     engineering units (``rpm`` sets ``speed``; a physical blade sets ``slenderness``);
     ``n_modes`` is left to :func:`pipeline.model.make_designs` (the default of the row's
     basis)."""
-    from pipeline.model.parameters import FIELD_BY_NAME
-
     out = frame
-    physical_blade = [q.name for q in QUANTITIES if q.counterpart is None]
     for name in (f.name for f in FIELDS):
         if name not in frame.columns or name == "n_modes" or not frame[name].isna().any():
             continue
         empty = frame[name].isna().to_numpy().copy()
         sources = [p for p, d in COUNTERPARTS.items() if d == name and p in frame.columns]
         if name == "slenderness":
-            sources = [p for p in physical_blade if p in frame.columns]
+            sources = [p for p in BLADE if p in frame.columns]
         for source in sources:
             empty = empty & frame[source].isna().to_numpy()
         if empty.any():
@@ -457,12 +454,11 @@ def _refuse_written_nan(frame: pd.DataFrame, path: Path, table: pa.Table | None)
                        zero_copy_only=False)
                    for c in design_columns if pa.types.is_floating(table.column(c).type)}
         shown = {}
-    kinds = {f.name: f for f in FIELDS}
     for name, where in written.items():
         if where.any():
             row = int(np.flatnonzero(where)[0])
             value = shown[name].iloc[row] if name in shown else "NaN"
-            field = kinds.get(name)
+            field = FIELD_BY_NAME.get(name)
             wanted = f"{field.allowed}" if field is not None and field.kind == "str" \
                 else "a number" if field is not None else "a number or a value with units"
             raise UsageError(f"--designs: invalid {name}={value!r} (design row {row}) in "

@@ -608,23 +608,16 @@ def open_results(study: Chunked, directory: Path) -> ResultState:
     existing = sorted(p for p in directory.iterdir() if p.suffix == ".parquet"
                       and not p.name.startswith((".", "_")))
     try:
-        manifest = read_manifest(directory)
-    except StorageError:  # damaged: rebuilt below if the chunks prove whose they are
-        if not _all_chunks_of(study, existing):
-            raise
-        manifest = None
-    if manifest is None and existing and _all_chunks_of(study, existing):
-        # a manifest deleted or damaged: each chunk's name is a hash of this study's
-        # definition, its index and the package version, so they are this study's
-        # results; the manifest is written afresh (complete again once the run ends)
-        try:
-            write_json_atomic(directory / MANIFEST, manifest_for(study))
-        except OSError as exc:
-            raise storage_error(f"results directory {directory} is not writable",
-                                 exc) from None
-        manifest = read_manifest(directory)
+        manifest, damaged = read_manifest(directory), None
+    except StorageError as exc:
+        manifest, damaged = None, exc
+    # a manifest deleted or damaged beside chunks all named as this study's (each name is a
+    # hash of its definition, index and package version): written afresh, chunks kept
+    ours = manifest is None and _all_chunks_of(study, existing)
+    if damaged is not None and not ours:
+        raise damaged
     if manifest is None:
-        if existing:
+        if existing and not ours:
             raise StorageError(
                 f"{directory} contains Parquet files but no {MANIFEST}: it was not written "
                 f"by this pipeline (or its manifest was deleted). Move or delete it, or give "
@@ -633,7 +626,7 @@ def open_results(study: Chunked, directory: Path) -> ResultState:
             write_json_atomic(directory / MANIFEST, manifest_for(study))
         except OSError as exc:
             raise storage_error(f"results directory {directory} is not writable",
-                                 exc) from None
+                                exc) from None
     else:
         check_manifest(study, directory, manifest)
 
@@ -811,8 +804,12 @@ def complete_rows(manifest: Mapping[str, Any] | None) -> int | None:
     """The rows a study manifest records when it marked its results complete, else None."""
     if not manifest or manifest.get("complete") is not True:
         return None
-    rows = manifest.get("rows")
-    return rows if isinstance(rows, int) and not isinstance(rows, bool) else None
+    return _count(manifest, "rows")
+
+
+def _count(manifest: Mapping[str, Any], key: str) -> int | None:
+    value = manifest.get(key)
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
 
 
 def check_chunk_bytes(data: bytes, recorded: str | None, study: Chunked | None = None,
@@ -862,8 +859,7 @@ def unfinished_designs(manifest: Mapping[str, Any] | None) -> int | None:
     """The designs of a grid study whose manifest is not marked complete, else None."""
     if not manifest or manifest.get("complete") is True:
         return None
-    designs = manifest.get("n_designs")
-    return designs if isinstance(designs, int) and not isinstance(designs, bool) else None
+    return _count(manifest, "n_designs")
 
 
 def damaged_chunks(directory: Path) -> list[Path]:

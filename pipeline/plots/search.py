@@ -92,6 +92,7 @@ def history_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> Path
     k = len(search.objectives)
     fig, axes = plt.subplots(k, 1, figsize=(7.0, 3.0 * k), squeeze=False, sharex=True)
     good = _good(frame)
+    none_good = not good.any()
     feasible = good & frame["feasible"].astype(bool)
     failed = frame["trial_state"] == "FAIL"
     pen = frame["penalised"].astype(bool)
@@ -114,13 +115,13 @@ def history_figure(search: SearchStudy, frame: pd.DataFrame, path: Path) -> Path
                     else np.minimum.accumulate(filled))
             best = np.where(np.isfinite(best), best, np.nan)
             ax.step(x, best, where="post", color="tab:orange", lw=1.2, label="best so far")
-        if not good.any():
+        if none_good:
             ax.set_ylim(0.0, 1.0)  # no values: the failures in a row of their own
         if failed.any():
-            lo = ax.get_ylim()[0] if good.any() else 0.3
+            lo = 0.3 if none_good else ax.get_ylim()[0]
             ax.plot(x[failed], np.full(int(failed.sum()), lo), "|", ms=8, color="k",
                     label=f"failed ({int(failed.sum())})")
-        if not good.any():  # no value to show: say so rather than draw an empty scale
+        if none_good:  # no value to show: say so rather than draw an empty scale
             ax.set_yticks([])
             ax.text(0.5, 0.6, "no trial completed (the reasons: fail_reason column)",
                     transform=ax.transAxes, ha="center", va="center", fontsize=9)
